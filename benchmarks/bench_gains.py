@@ -19,7 +19,8 @@ import numpy as np
 import scipy.optimize
 import scipy.signal
 
-from fastscc_ctrl.gains import cost_curves, margin_limited_gain, rejection_coefficients
+from fastscc_ctrl.gains import cost_curves, rejection_coefficients
+from fastscc_ctrl.margins import margin_limited_gain
 from fastscc_ctrl.margins import _phase_crossings_cached
 from fastscc_ctrl.loop import LoopModel
 from fastscc_ctrl.controllers import Integrator

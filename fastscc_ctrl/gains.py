@@ -16,41 +16,25 @@ matrix product (modes x frequencies) @ (frequencies x gains); each mode's grid m
 then polished by a bracketed Newton iteration on J'(g) = 0 with the analytic derivatives,
 to far below 1e-3 in g.
 
-Closed-loop telemetry (y = H_rej (phi + n)) is turned into pseudo open-loop data first
-(:func:`pseudo_open_loop`): by default in the time domain, POL_k = y_k + (DM average over
-frame k), with the DM commands either recorded or rebuilt from y with the known controller
-(the discrete model, which is exact for frame-averaged measurements); or in the frequency
-domain, PSD_CL / |H_rej(g_CL)|^2 (Poyneer & Véran 2005, JOSA A 22, 1515), guarded against
-leakage where |H_rej|^2 is tiny (:func:`pseudo_open_loop_psd`).
+The PSDs come from :mod:`fastscc_ctrl.psd`, closed-loop telemetry is turned into pseudo
+open-loop data by :mod:`fastscc_ctrl.pol`, and the margin-limited upper gain bound is
+:func:`fastscc_ctrl.margins.margin_limited_gain`.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal
 
-from .controllers import LeakyIntegrator
-from .loop import LoopModel, loop_terms, split_delay
-from .margins import is_stable, max_stable_gain
-from .psd import check_series, welch_psd
+from .loop import loop_terms
 
 __all__ = [
     "GainSearch",
     "rejection_coefficients",
     "cost_curves",
-    "minimise_cost",
-    "margin_limited_gain",
-    "mode_psd",
-    "pseudo_open_loop",
-    "pseudo_open_loop_psd",
+    "minimize_cost",
     "psd_weights",
     "cost_curves_diag",
-    "check_closed_loop_gain",
-    "REJECTION_FLOOR",
 ]
-
-#: |H_rej(g_CL)|^2 floor of the frequency-domain pseudo open-loop estimate (-20 dB).
-REJECTION_FLOOR = 1e-2
 
 
 @dataclass(frozen=True)
@@ -131,7 +115,7 @@ def _gain_grid(lo, hi, n):
     return np.unique(np.concatenate([np.geomspace(lo, hi, n // 3), np.linspace(lo, hi, n - n // 3)]))
 
 
-def minimise_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6):
+def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6):
     """Minimiser of each mode's J(g) on [g_lo, g_hi] (module docstring).
 
     Newton steps (at most ``n_newton``) stop once no gain moves by more than ``tol``; from
@@ -197,162 +181,3 @@ def cost_curves_diag(f, psd, gains, coeffs):
     g = np.asarray(gains, dtype=float)[None, :]
     rej = a / (a + 2 * g * b + g * g * c)
     return np.sum(np.asarray(psd, dtype=float) * psd_weights(f)[:, None] * rej, axis=0)
-
-
-def margin_limited_gain(ts, delay, leak=1.0, model="hybrid", min_gain_margin=2.0,
-                        min_phase_margin=30.0, n_grid=4096):
-    """Largest gain with gain margin >= ``min_gain_margin`` and PM >= ``min_phase_margin``.
-
-    The gain margin is g_crit / g (g_crit: :func:`~fastscc_ctrl.margins.max_stable_gain`).
-    For the phase margin: |H_OL| = g |L1(f)| is strictly decreasing in f (L1 = P/d, see
-    :func:`~fastscc_ctrl.margins.crossover_margins`), so the crossover f_c(g) rises with g and
-    g = 1 / |L1(f_c)|. The admissible gains are those whose crossover lies below the first
-    frequency f* where 180 + arg L1(f) drops below ``min_phase_margin`` (arg unwrapped from
-    -90 deg at f -> 0), i.e. g <= 1 / |L1(f*)|; f* is bracketed on a grid and bisected.
-    Vectorised over ``leak``.
-
-    References
-    ----------
-    Skogestad & Postlethwaite, *Multivariable Feedback Control*, sec. 2.4.
-    """
-    leak = np.asarray(leak, dtype=float)
-    lk = np.atleast_1d(leak).ravel()
-    gcrit = np.atleast_1d(max_stable_gain(ts, delay, lk, model))
-    f = (0.5 / ts) * np.arange(1, n_grid + 1) / n_grid
-    d, p = loop_terms(f, ts, delay, model, 1.0, lk[:, None])
-    l1 = p / d
-    phase = np.unwrap(np.angle(l1), axis=1)
-    below = 180.0 + np.degrees(phase) < min_phase_margin
-    has = below.any(axis=1)
-    j = np.argmax(below, axis=1)
-    rows = np.nonzero(has & (j > 0))[0]
-    lo, hi = f[j[rows] - 1], f[j[rows]]
-    ref = phase[rows, j[rows] - 1]
-
-    def pm_excess(x):
-        dd, pp = loop_terms(x, ts, delay, model, 1.0, lk[rows])
-        ang = np.angle(pp / dd)
-        ang = ang + 2 * np.pi * np.round((ref - ang) / (2 * np.pi))  # continue the unwrap
-        return 180.0 + np.degrees(ang) - min_phase_margin
-
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        pos = pm_excess(mid) > 0
-        lo, hi = np.where(pos, mid, lo), np.where(pos, hi, mid)
-    g_pm = np.full(lk.size, np.inf)
-    dd, pp = loop_terms(0.5 * (lo + hi), ts, delay, model, 1.0, lk[rows])
-    g_pm[rows] = np.abs(dd) / np.abs(pp)
-    g_pm[has & (j == 0)] = 0.0
-    out = np.minimum(gcrit / min_gain_margin, g_pm)
-    return float(out[0]) if leak.ndim == 0 else out.reshape(leak.shape)
-
-
-def mode_psd(series, ts, nperseg=256, combine="sum"):
-    """PSD of each mode, or of each cosine/sine pair.
-
-    Parameters
-    ----------
-    series : ndarray (n_frames, ...) or tuple (cos, sin)
-    combine : {"sum", "amplitude"}
-        For pairs: PSD(cos) + PSD(sin), or the PSD of sqrt(cos^2 + sin^2) (the paper's
-        choice, sec. 3.2.1 step 2).
-
-    Returns
-    -------
-    f : ndarray (K,)
-    psd : ndarray (K, *mode_shape)
-    """
-    if isinstance(series, tuple):
-        cos, sin = (check_series(s, nperseg, name, finite=False) for s, name in zip(series, ("cos", "sin")))
-        if cos.shape != sin.shape:
-            raise ValueError(f"cos and sin must have equal shapes, got {cos.shape} and {sin.shape}")
-        if combine == "sum":
-            f, p = welch_psd(cos, ts, nperseg, name="cos")
-            return f, p + welch_psd(sin, ts, nperseg, name="sin")[1]
-        if combine == "amplitude":
-            check_series(cos, nperseg, "cos")
-            check_series(sin, nperseg, "sin")
-            return welch_psd(np.hypot(cos, sin), ts, nperseg)
-        raise ValueError(f"combine must be 'sum' or 'amplitude', got {combine!r}")
-    return welch_psd(series, ts, nperseg)
-
-
-def _dm_average(u, ts, delay):
-    """Frame average of the DM over each frame: (1 - a) u[k-1-m] + a u[k-2-m] (zero before 0)."""
-    m, a = split_delay(ts, delay)
-    out = np.zeros_like(u, dtype=float)
-    out[1 + m:] += (1 - a) * u[:u.shape[0] - 1 - m]
-    if a > 0:
-        out[2 + m:] += a * u[:u.shape[0] - 2 - m]
-    return out
-
-
-def pseudo_open_loop(y, ts, delay, gain=None, leak=1.0, commands=None):
-    """Pseudo open-loop series from closed-loop measurements (time domain).
-
-    POL_k = y_k + (1 - a) u_{k-1-m} + a u_{k-2-m}: the measurement plus the frame average of
-    the DM (discrete model, exact for frame-averaged measurements). ``u`` are the recorded
-    ``commands`` if given, else rebuilt from ``y`` by the controller u_k = l u_{k-1} + g y_k
-    with per-mode ``gain`` (and ``leak``). Commands from before the record are unknown and
-    taken as zero: for the integrator this leaves a constant offset, removed by the PSD's
-    detrend; for a leaky one a transient that decays as l^k. With recorded commands the first
-    m + 2 frames (which need earlier commands) are dropped.
-
-    Parameters
-    ----------
-    y : ndarray (n_frames, ...)
-    gain, leak : float or ndarray of the mode shape
-    commands : ndarray like ``y``, optional
-
-    Returns
-    -------
-    ndarray
-    """
-    y = np.asarray(y, dtype=float)
-    if commands is not None:
-        commands = np.asarray(commands, dtype=float)
-        if commands.shape != y.shape:
-            raise ValueError(f"commands must have the telemetry's shape {y.shape}, got {commands.shape}")
-        m, _ = split_delay(ts, delay)
-        return (y + _dm_average(commands, ts, delay))[m + 2:]
-    gain = np.broadcast_to(np.asarray(gain, dtype=float), y.shape[1:])
-    leak = np.broadcast_to(np.asarray(leak, dtype=float), y.shape[1:])
-    u = np.empty_like(y)
-    for lv in np.unique(leak):  # one recursive filter per distinct leak, all modes at once
-        sel = leak == lv
-        u[:, sel] = gain[sel] * scipy.signal.lfilter([1.0], [1.0, -lv], y[:, sel], axis=0)
-    return y + _dm_average(u, ts, delay)
-
-
-def pseudo_open_loop_psd(f, psd_cl, ts, delay, gain, leak=1.0, floor=REJECTION_FLOOR):
-    """PSD_CL / max(|H_rej(g_CL)|^2, floor): the frequency-domain pseudo open-loop PSD.
-
-    Guard against leakage: where the loop rejected by more than -10 log10(floor) dB, the
-    Welch estimate of PSD_CL is dominated by window leakage and estimation noise, and
-    dividing by the tiny |H_rej|^2 would blow that up (cf. MagAO-X PR #381). There the
-    division uses ``floor`` instead, which can only under-estimate the open-loop PSD, and
-    the resulting error in J(g) for g near g_CL is at most the measured closed-loop power in
-    those bins. |H_rej(g_CL)| is from the discrete model (exact for measured frames).
-    """
-    shape = np.shape(psd_cl)[1:]
-    g = np.broadcast_to(np.asarray(gain, dtype=float), shape)[None]
-    l = np.broadcast_to(np.asarray(leak, dtype=float), shape)[None]
-    a, b, c = (v.reshape((-1,) + (1,) * len(shape))
-               for v in rejection_coefficients(f, ts, delay, "discrete", 1.0))
-    d, p = loop_terms(f.reshape((-1,) + (1,) * len(shape)), ts, delay, "discrete", g, l)
-    rej2 = np.abs(d) ** 2 / np.abs(d + p) ** 2
-    return psd_cl / np.maximum(rej2, floor)
-
-
-def check_closed_loop_gain(ts, delay, gain, leak, model):
-    """Raise ValueError if a closed-loop gain (map) is unstable for the model."""
-    gain = np.asarray(gain, dtype=float)
-    if np.any(gain < 0) or not np.all(np.isfinite(gain)):
-        raise ValueError("closed-loop gain must be finite and >= 0")
-    loop = LoopModel(ts, delay, LeakyIntegrator(gain, leak), model)
-    bad = ~np.asarray(is_stable(loop))
-    if bad.any():
-        gmax = max_stable_gain(ts, delay, float(np.max(leak)), model)
-        raise ValueError(f"closed-loop gain {float(np.max(gain[bad]) if gain.ndim else gain):.4g} "
-                         f"is unstable: the {model} model's maximum stable gain is {gmax:.4g} at "
-                         f"ts={ts} s, delay={delay} s")

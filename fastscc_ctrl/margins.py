@@ -51,6 +51,7 @@ __all__ = [
     "closed_loop_poles",
     "is_stable",
     "noise_gain",
+    "margin_limited_gain",
 ]
 
 _BISECT_ITERS = 56  # bracket width / 2^56: below double precision of any grid step
@@ -458,3 +459,51 @@ def _modulus_and_bandwidth(cols, sl, f, loop, g, l):
     cb = np.full(n, np.nan)
     cb[ib] = fb
     cols["correction_bandwidth_hz"][sl] = cb
+
+
+def margin_limited_gain(ts, delay, leak=1.0, model="hybrid", min_gain_margin=2.0,
+                        min_phase_margin=30.0, n_grid=4096):
+    """Largest gain with gain margin >= ``min_gain_margin`` and PM >= ``min_phase_margin``.
+
+    The gain margin is g_crit / g (g_crit: :func:`~fastscc_ctrl.margins.max_stable_gain`).
+    For the phase margin: |H_OL| = g |L1(f)| is strictly decreasing in f (L1 = P/d, see
+    :func:`~fastscc_ctrl.margins.crossover_margins`), so the crossover f_c(g) rises with g and
+    g = 1 / |L1(f_c)|. The admissible gains are those whose crossover lies below the first
+    frequency f* where 180 + arg L1(f) drops below ``min_phase_margin`` (arg unwrapped from
+    -90 deg at f -> 0), i.e. g <= 1 / |L1(f*)|; f* is bracketed on a grid and bisected.
+    Vectorised over ``leak``.
+
+    References
+    ----------
+    Skogestad & Postlethwaite, *Multivariable Feedback Control*, sec. 2.4.
+    """
+    leak = np.asarray(leak, dtype=float)
+    lk = np.atleast_1d(leak).ravel()
+    gcrit = np.atleast_1d(max_stable_gain(ts, delay, lk, model))
+    f = (0.5 / ts) * np.arange(1, n_grid + 1) / n_grid
+    d, p = loop_terms(f, ts, delay, model, 1.0, lk[:, None])
+    l1 = p / d
+    phase = np.unwrap(np.angle(l1), axis=1)
+    below = 180.0 + np.degrees(phase) < min_phase_margin
+    has = below.any(axis=1)
+    j = np.argmax(below, axis=1)
+    rows = np.nonzero(has & (j > 0))[0]
+    lo, hi = f[j[rows] - 1], f[j[rows]]
+    ref = phase[rows, j[rows] - 1]
+
+    def pm_excess(x):
+        dd, pp = loop_terms(x, ts, delay, model, 1.0, lk[rows])
+        ang = np.angle(pp / dd)
+        ang = ang + 2 * np.pi * np.round((ref - ang) / (2 * np.pi))  # continue the unwrap
+        return 180.0 + np.degrees(ang) - min_phase_margin
+
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        pos = pm_excess(mid) > 0
+        lo, hi = np.where(pos, mid, lo), np.where(pos, hi, mid)
+    g_pm = np.full(lk.size, np.inf)
+    dd, pp = loop_terms(0.5 * (lo + hi), ts, delay, model, 1.0, lk[rows])
+    g_pm[rows] = np.abs(dd) / np.abs(pp)
+    g_pm[has & (j == 0)] = 0.0
+    out = np.minimum(gcrit / min_gain_margin, g_pm)
+    return float(out[0]) if leak.ndim == 0 else out.reshape(leak.shape)

@@ -10,18 +10,11 @@ import numpy as np
 from ._version import __version__
 from .controllers import LeakyIntegrator
 from .gainmap import FLAG_LOW_SNR, FLAG_MASKED, FLAG_NO_SIGNAL, GainMap, now_utc
-from .gains import (
-    GainSearch,
-    check_closed_loop_gain,
-    margin_limited_gain,
-    minimise_cost,
-    mode_psd,
-    pseudo_open_loop,
-    pseudo_open_loop_psd,
-    rejection_coefficients,
-)
+from .gains import GainSearch, minimize_cost, rejection_coefficients
 from .loop import LoopModel
-from .margins import crossover_margins, is_stable
+from .margins import crossover_margins, is_stable, margin_limited_gain
+from .pol import check_closed_loop_gain, pseudo_open_loop, pseudo_open_loop_psd
+from .psd import mode_psd
 
 __all__ = ["optimize_gains", "DEFAULT_LEAKS", "POL_METHODS"]
 
@@ -59,7 +52,7 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
     nperseg : int
         Welch segment length.
     combine : {"sum", "amplitude"}
-        PSD of a cos/sin pair (:func:`~fastscc_ctrl.gains.mode_psd`).
+        PSD of a cos/sin pair (:func:`~fastscc_ctrl.psd.mode_psd`).
     search : GainSearch, optional
         Gain bounds and margins (default: GainSearch()).
     closed_loop_gain : float or ndarray, optional
@@ -151,7 +144,7 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
             raise ValueError(f"gain bound {g_hi:.4g} (from the margins at leak {lk}) is not above "
                              f"gain_min = {search.gain_min}")
         highs.append(g_hi)
-        g, j, low = minimise_cost(f, psd2[:, active], rejection_coefficients(f, ts, delay, model, lk),
+        g, j, low = minimize_cost(f, psd2[:, active], rejection_coefficients(f, ts, delay, model, lk),
                                   search.gain_min, g_hi, search.n_grid)
         better = j < best_j
         best_j[better], gains_a[better], leaks_a[better], low_a[better] = j[better], g[better], lk, low[better]

@@ -24,7 +24,7 @@ import numpy as np
 import scipy.fft
 import scipy.signal
 
-__all__ = ["welch_psd", "psd_frequencies", "check_series"]
+__all__ = ["welch_psd", "psd_frequencies", "check_series", "mode_psd"]
 
 _WORKERS = os.cpu_count() or 1
 
@@ -152,3 +152,33 @@ def welch_psd(x, ts, nperseg=256, detrend=True, dtype=np.float32, name="telemetr
     scale = 2.0 * ts / (float(w.astype(float) @ w.astype(float)) * starts.size)
     psd = acc[1:] * dtype(scale)  # every bin doubled, Nyquist included: a density there too
     return psd_frequencies(ts, nperseg), psd.reshape((nperseg // 2,) + mode_shape)
+
+
+def mode_psd(series, ts, nperseg=256, combine="sum"):
+    """PSD of each mode, or of each cosine/sine pair.
+
+    Parameters
+    ----------
+    series : ndarray (n_frames, ...) or tuple (cos, sin)
+    combine : {"sum", "amplitude"}
+        For pairs: PSD(cos) + PSD(sin), or the PSD of sqrt(cos^2 + sin^2) (the paper's
+        choice, sec. 3.2.1 step 2).
+
+    Returns
+    -------
+    f : ndarray (K,)
+    psd : ndarray (K, *mode_shape)
+    """
+    if isinstance(series, tuple):
+        cos, sin = (check_series(s, nperseg, name, finite=False) for s, name in zip(series, ("cos", "sin")))
+        if cos.shape != sin.shape:
+            raise ValueError(f"cos and sin must have equal shapes, got {cos.shape} and {sin.shape}")
+        if combine == "sum":
+            f, p = welch_psd(cos, ts, nperseg, name="cos")
+            return f, p + welch_psd(sin, ts, nperseg, name="sin")[1]
+        if combine == "amplitude":
+            check_series(cos, nperseg, "cos")
+            check_series(sin, nperseg, "sin")
+            return welch_psd(np.hypot(cos, sin), ts, nperseg)
+        raise ValueError(f"combine must be 'sum' or 'amplitude', got {combine!r}")
+    return welch_psd(series, ts, nperseg)

@@ -1,7 +1,7 @@
 """Empirical rejection transfer function and a fit of the loop delay to it.
 
 |H_rej|^2 is estimated per mode as PSD_CL / PSD_OL (Gerard et al. 2018 eq. 3; Dessenne
-et al. 1999), with both PSDs from :func:`~fastscc_ctrl.gains.mode_psd`. The loop delay tau,
+et al. 1999), with both PSDs from :func:`~fastscc_ctrl.psd.mode_psd`. The loop delay tau,
 and optionally a gain scale s (an optical-gain error: the true loop gain is s g), are then
 fitted by least squares on the logarithm: minimise
 
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.optimize
 
-from .gains import mode_psd
+from .psd import mode_psd
 from .loop import LoopModel, loop_terms
 from .controllers import LeakyIntegrator
 

@@ -7,8 +7,9 @@ import scipy.signal
 from numpy.testing import assert_allclose
 
 from fastscc_ctrl.controllers import Integrator, LeakyIntegrator
-from fastscc_ctrl.gains import (GainSearch, cost_curves, margin_limited_gain, minimise_cost,
-                                pseudo_open_loop, rejection_coefficients)
+from fastscc_ctrl.gains import GainSearch, cost_curves, minimize_cost, rejection_coefficients
+from fastscc_ctrl.margins import margin_limited_gain
+from fastscc_ctrl.pol import pseudo_open_loop
 from fastscc_ctrl.loop import LoopModel
 from fastscc_ctrl.margins import margins
 from fastscc_ctrl.optimize import optimize_gains
@@ -38,7 +39,7 @@ def test_minimiser_matches_scalar_minimisation_of_discretised_cost():
     f, p = welch_psd(y, TS)
     coeffs = rejection_coefficients(f, TS, TAU, "hybrid")
     g_hi = margin_limited_gain(TS, TAU, 1.0, "hybrid")
-    g, j, low = minimise_cost(f, p, coeffs, 1e-3, g_hi)
+    g, j, low = minimize_cost(f, p, coeffs, 1e-3, g_hi)
     for k in range(0, 60, 7):
         ref = scipy.optimize.minimize_scalar(
             lambda x: cost_curves(f, p[:, [k]], [x], coeffs)[0, 0], bounds=(1e-3, g_hi),
