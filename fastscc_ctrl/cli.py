@@ -1,12 +1,19 @@
-"""The ``fastscc-ctrl`` console script.
+"""The ``fastscc-ctrl`` console script (also ``python -m fastscc_ctrl``).
 
 Bad input (a ``ValueError``, an existing output file without ``--force``, an unreadable
-file) is reported as one line on stderr with exit code 2 and no traceback.
+file) is reported as one line on stderr with exit code 2 and no traceback. Ctrl-C ends the
+command with exit code 130 and one line on stderr; output files are written atomically, so
+none is left half-written. Output into a closed pipe (``... --json | head -1``) ends quietly
+with exit code 0. The argument list given to :func:`main` (by default ``sys.argv[1:]``, read
+here and nowhere else) is the provenance line quoted in reports.
 """
 
 import argparse
 import importlib
+import os
 import sys
+
+from ._version import __version__
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
@@ -28,9 +35,23 @@ class _OneLineParser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+DESCRIPTION = (
+    "Stability margins, per-mode gain maps from telemetry and loop simulations for a "
+    "focal-plane (self-coherent camera) wavefront control loop (Gerard et al. 2018, sec. 3). "
+    "Run 'fastscc-ctrl COMMAND --help' for a command's options.")
+
+
 def build_parser():
-    """Build the top-level parser with every available sub-command."""
-    parser = _OneLineParser(prog="fastscc-ctrl", description=__doc__.splitlines()[0])
+    """Build the top-level parser with every available sub-command.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The ``fastscc-ctrl`` parser; each sub-command sets ``func`` in the parsed namespace.
+    """
+    parser = _OneLineParser(prog="fastscc-ctrl", description=DESCRIPTION)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
+                        help="print the package version and exit")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_OneLineParser)
     for name, module in COMMANDS.items():
         try:
@@ -43,15 +64,59 @@ def build_parser():
     return parser
 
 
-def main(argv=None):
-    """Run the console script; returns the exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def _silence_stdout():
+    """Point the standard-output descriptor at the null device (after a broken pipe).
+
+    Python flushes ``sys.stdout`` again at exit; without this, that flush into the closed
+    pipe prints an "Exception ignored" message.
+    """
     try:
-        return int(args.func(args) or 0)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (AttributeError, OSError, ValueError):  # no real descriptor (e.g. captured output)
+        pass
+
+
+def main(argv=None):
+    """Run the console script.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments after the program name; default ``sys.argv[1:]``. Passed down to the
+        sub-command as ``args.argv`` (reports quote it as the command that made them).
+
+    Returns
+    -------
+    int
+        Exit code: 0 on success (also when standard output is a pipe closed early), 2 for
+        bad input, 130 when interrupted (Ctrl-C).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = None
+    try:
+        args = parser.parse_args(argv)
+        args.argv = tuple(argv)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows up here, inside the handlers below
+        return code
+    except BrokenPipeError:  # the reader went away (``| head``): nothing more to say
+        _silence_stdout()
+        return 0
+    except KeyboardInterrupt:
+        sys.stderr.write(f"{_prog(args)}: interrupted\n")
+        return 130
     except (ValueError, OSError) as exc:  # bad input, unreadable or existing files
-        sys.stderr.write(f"fastscc-ctrl {args.command}: error: {exc}\n")
+        sys.stderr.write(f"{_prog(args)}: error: {exc}\n")
         return 2
+
+
+def _prog(args):
+    """``fastscc-ctrl COMMAND`` for messages (``fastscc-ctrl`` before parsing is done)."""
+    command = getattr(args, "command", None)
+    return "fastscc-ctrl" + (f" {command}" if command else "")
 
 
 if __name__ == "__main__":

@@ -20,9 +20,8 @@ OUT = "reports/demo"
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=OUT, help=f"report folder (default {OUT}, from the repository root)")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--seed", type=int, default=1, help="random seed, >= 0 (default 1)")
+    p.add_argument("--force", action="store_true", help="overwrite existing report files")
     a = p.parse_args()
     argv = ["demo", "--out", a.out, "--seed", str(a.seed)] + (["--force"] if a.force else [])
-    sys.argv = ["fastscc-ctrl"] + argv  # quoted in the report as the command that made it
     sys.exit(main(argv))

@@ -10,22 +10,19 @@ Without ``--force`` existing report files are kept and the script exits with cod
 
 import argparse
 import sys
-from pathlib import Path
 
 from fastscc_ctrl.cli import main
 
 __all__ = []
 
-ROOT = Path(__file__).resolve().parents[1]
 OUT = "reports/margins"
 
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=OUT, help=f"report folder (default {OUT}, from the repository root)")
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--force", action="store_true", help="overwrite existing report files")
     a = p.parse_args()
     argv = ["margins", "--ts", "0.004", "--delay", "0.001", "--gain", "0.2", "1.1",
             "--model", "both", "--report", a.out] + (["--force"] if a.force else [])
-    sys.argv = ["fastscc-ctrl"] + argv  # quoted in the report as the command that made it
     sys.exit(main(argv))

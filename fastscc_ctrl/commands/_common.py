@@ -7,17 +7,72 @@ bad input becomes one line on stderr and exit code 2 (see :mod:`fastscc_ctrl.cli
 import argparse
 import json
 import math
+import shlex
 import sys
 
 __all__ = [
+    "add_common_options",
+    "command_line",
     "finite_float",
     "float_in",
     "positive_float",
     "nonnegative_float",
     "unit_interval_leak",
     "positive_int",
+    "nonnegative_int",
+    "SEED_HELP",
     "print_json",
 ]
+
+
+def add_common_options(parser, json_help, report_help=None, force_help="overwrite existing output files"):
+    """Add the options every sub-command shares: ``--json``, ``--report DIR``, ``--force``.
+
+    Defined here once so that their spelling and behaviour are the same everywhere.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The sub-command's parser.
+    json_help : str
+        Help text of ``--json`` (what the command prints as JSON on standard output).
+    report_help : str, optional
+        Help text of ``--report DIR``; without it the command has no ``--report``.
+    force_help : str, optional
+        Help text of ``--force``; ``None`` leaves the option out.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        ``parser``, for chaining.
+    """
+    parser.add_argument("--json", action="store_true", help=json_help)
+    if report_help is not None:
+        parser.add_argument("--report", metavar="DIR", help=report_help)
+    if force_help is not None:
+        parser.add_argument("--force", action="store_true", help=force_help)
+    return parser
+
+
+def command_line(args):
+    """The command line that produced ``args``, as a shell would take it back.
+
+    :func:`fastscc_ctrl.cli.main` stores the argument list it was given in ``args.argv``;
+    reports quote this line as their provenance. Library code never reads ``sys.argv``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed arguments of a sub-command.
+
+    Returns
+    -------
+    str or None
+        ``"fastscc-ctrl ..."`` with each argument shell-quoted, or ``None`` when ``args``
+        was not made by :func:`~fastscc_ctrl.cli.main`.
+    """
+    argv = getattr(args, "argv", None)
+    return None if argv is None else shlex.join(["fastscc-ctrl", *argv])
 
 
 def finite_float(text):
@@ -75,6 +130,32 @@ def positive_int(text):
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
     return value
+
+
+def nonnegative_int(text):
+    """Parse an integer >= 0 (argparse type), e.g. a random seed.
+
+    Parameters
+    ----------
+    text : str
+        The command-line text.
+
+    Returns
+    -------
+    int
+        The parsed value.
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text}")
+    return value
+
+
+#: Help text of every ``--seed`` option: one rule for all commands (any integer >= 0).
+SEED_HELP = "seed of numpy.random.default_rng, an integer >= 0 (default %(default)s)"
 
 
 def _jsonable(value):

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import positive_int, print_json
+from ._common import SEED_HELP, add_common_options, command_line, nonnegative_int, positive_int, print_json
 
 __all__ = ["add_parser", "run", "JSON_KEYS"]
 
@@ -36,12 +36,12 @@ def add_parser(subparsers):
     )
     p.add_argument("config", nargs="?", metavar="CONFIG.toml",
                    help="SCCConfig parameters (top level or an [scc] table); default: the paper's set-up")
-    p.add_argument("--seed", type=positive_int, default=1, help="seed of the static aberrations, >= 1")
+    p.add_argument("--seed", type=nonnegative_int, default=1, help="static aberrations: " + SEED_HELP)
     p.add_argument("--timing-frames", type=positive_int, default=1000,
                    help="frames for the median real-time latency, >= 1")
-    p.add_argument("--json", action="store_true", help="print the results as one JSON object")
-    p.add_argument("--report", metavar="DIR", help="write DIR/calibration.md with figures")
-    p.add_argument("--force", action="store_true", help="overwrite existing report files")
+    add_common_options(p, json_help="print the results as one JSON object",
+                       report_help="write DIR/calibration.md with figures",
+                       force_help="overwrite existing report files")
     p.set_defaults(func=run)
 
 
@@ -65,8 +65,8 @@ def run(args):
     if args.report:
         from ..report.calibration import write_calibration_report
 
-        command = "fastscc-ctrl " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["calibrate"] else None
-        write_calibration_report(args.report, config, summary, data, force=args.force, command=command)
+        write_calibration_report(args.report, config, summary, data, force=args.force,
+                                 command=command_line(args))
     if args.json:
         print_json({k: summary[k] for k in JSON_KEYS} | {k: v for k, v in summary.items() if k not in JSON_KEYS})
     else:

@@ -3,7 +3,7 @@
 import sys
 from pathlib import Path
 
-from ._common import print_json
+from ._common import SEED_HELP, add_common_options, command_line, nonnegative_int, print_json
 
 __all__ = ["add_parser", "run"]
 
@@ -19,9 +19,8 @@ def add_parser(subparsers):
         "g = 0.2, 1.1 and the map -> residuals -> empirical rejection with a delay fit; "
         "writes DIR/README.md with figures.")
     p.add_argument("--out", default="fastscc_demo", help="report folder (default ./fastscc_demo)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    p.add_argument("--json", action="store_true", help="print a JSON summary")
-    p.add_argument("--force", action="store_true", help="overwrite an existing report")
+    p.add_argument("--seed", type=nonnegative_int, default=1, help=SEED_HELP)
+    add_common_options(p, json_help="print a JSON summary", force_help="overwrite an existing report")
     p.set_defaults(func=run)
 
 
@@ -43,7 +42,7 @@ def run(args):
 
         result = run_demo(seed=args.seed, progress=step)
         info = write_demo_report(result, out, force=args.force,
-                                 command=" ".join(["fastscc-ctrl"] + sys.argv[1:]))
+                                 command=command_line(args))
         step("report")
     if args.json:
         print_json(info)

@@ -12,8 +12,8 @@ from ..gainmap import read_gains
 from ..optimize import DEFAULT_LEAKS, optimize_gains
 from ..rejection import empirical_rejection, fit_rejection
 from ..telemetry import FITS_SUFFIXES, load_mode_array, load_telemetry
-from ._common import (float_in, nonnegative_float, positive_float, positive_int, print_json,
-                      unit_interval_leak)
+from ._common import (add_common_options, command_line, float_in, nonnegative_float,
+                      positive_float, positive_int, print_json, unit_interval_leak)
 
 __all__ = ["add_parser", "run", "gain_or_file", "delay_or_auto"]
 
@@ -41,14 +41,18 @@ def add_parser(subparsers):
     p = subparsers.add_parser(
         "gains", help="optimise a gain per mode from telemetry and write a gain map",
         description="Gerard et al. 2018 sec. 3.2.1: per-mode PSD (linear detrend, Welch/Hann, "
-        "50%% overlap), gain minimising the integral of PSD |H_rej|^2 within the margins, "
+        "50 % overlap), gain minimising the integral of PSD |H_rej|^2 within the margins, "
         "gain map for an RTC.")
     p.add_argument("telemetry", help=".npy, .npz (coeffs, or cos and sin) or FITS")
     p.add_argument("--ts", type=positive_float, help="frame period (s), > 0 (or TS in the file)")
     p.add_argument("--delay", type=delay_or_auto,
                    help="loop delay (s), >= 0, or 'auto' (fit from --fit-open-loop/--fit-closed-loop)")
-    p.add_argument("--model", choices=("hybrid", "discrete"), default="hybrid")
-    p.add_argument("--controller", choices=("integrator", "leaky"), default="integrator")
+    p.add_argument("--model", choices=("hybrid", "discrete"), default="hybrid",
+                   help="loop model of the cost (default hybrid, the paper's); the margins are "
+                   "checked in both")
+    p.add_argument("--controller", choices=("integrator", "leaky"), default="integrator",
+                   help="integrator g/(1 - z^-1) (default), or leaky g/(1 - l z^-1) with the leak "
+                   "chosen per mode")
     p.add_argument("--nperseg", type=positive_int, default=256, help="Welch segment length (frames)")
     p.add_argument("--combine", choices=("sum", "amplitude"), default="sum",
                    help="PSD of a cos/sin pair: PSD(cos)+PSD(sin), or PSD of the amplitude")
@@ -72,9 +76,8 @@ def add_parser(subparsers):
     p.add_argument("--fit-gain", type=positive_float, help="gain of the --fit-closed-loop record, > 0")
     p.add_argument("--max-delay", type=positive_float, help="--delay auto search bound (s), > 0 (default 10 ts)")
     p.add_argument("--out", required=True, help="gain map: .fits, .npy or .json")
-    p.add_argument("--force", action="store_true", help="overwrite existing output files")
-    p.add_argument("--json", action="store_true", help="print a JSON summary")
-    p.add_argument("--report", metavar="DIR", help="write DIR/gains.md with figures")
+    add_common_options(p, json_help="print a JSON summary", report_help="write DIR/gains.md with figures",
+                       force_help="overwrite existing output files")
     p.set_defaults(func=run)
 
 
@@ -131,7 +134,7 @@ def run(args):
         from ..report.gains import write_gains_report
 
         write_gains_report(gm, args.report, force=args.force,
-                           command=" ".join(["fastscc-ctrl"] + sys.argv[1:]))
+                           command=command_line(args))
     gm.write(args.out, force=args.force)
     if args.json:
         d = gm.to_dict()

@@ -7,7 +7,8 @@ import numpy as np
 from ..controllers import as_controller
 from ..loop import LoopModel
 from ..margins import margins
-from ._common import nonnegative_float, positive_float, print_json, unit_interval_leak
+from ._common import (add_common_options, command_line, nonnegative_float, positive_float,
+                      print_json, unit_interval_leak)
 
 __all__ = ["add_parser", "run", "build_loops"]
 
@@ -25,10 +26,12 @@ def add_parser(subparsers):
                    help="one or more loop gains, >= 0")
     p.add_argument("--leak", type=unit_interval_leak, default=None,
                    help="leak factor in (0, 1] (default: pure integrator)")
-    p.add_argument("--model", choices=("hybrid", "discrete", "both"), default="both")
-    p.add_argument("--json", action="store_true", help="print a JSON list, one object per (model, gain)")
-    p.add_argument("--report", metavar="DIR", help="write DIR/margins.md with figures")
-    p.add_argument("--force", action="store_true", help="overwrite existing report files")
+    p.add_argument("--model", choices=("hybrid", "discrete", "both"), default="both",
+                   help="loop model: hybrid (the paper's), discrete (exact sampled loop) or both "
+                   "(default)")
+    add_common_options(p, json_help="print a JSON list, one object per (model, gain)",
+                       report_help="write DIR/margins.md with figures",
+                       force_help="overwrite existing report files")
     p.set_defaults(func=run)
 
 
@@ -56,8 +59,8 @@ def run(args):
     if args.report:
         from ..report.margins import write_margins_report
 
-        command = "fastscc-ctrl margins " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["margins"] else None
-        records = write_margins_report(loops, args.report, force=args.force, command=command)
+        records = write_margins_report(loops, args.report, force=args.force,
+                                       command=command_line(args))
     else:
         records = [r for loop in loops for r in margins(loop).to_records(loop)]
     if args.json:

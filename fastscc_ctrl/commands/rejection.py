@@ -7,7 +7,8 @@ import numpy as np
 from ..gainmap import read_gains
 from ..rejection import empirical_rejection, fit_rejection
 from ..telemetry import load_telemetry
-from ._common import nonnegative_float, positive_float, positive_int, print_json, unit_interval_leak
+from ._common import (add_common_options, command_line, nonnegative_float, positive_float, positive_int,
+                      print_json, unit_interval_leak)
 from .gains import gain_or_file
 
 __all__ = ["add_parser", "run"]
@@ -30,11 +31,13 @@ def add_parser(subparsers):
                    help="model fitted (discrete: exact for frame-sampled telemetry)")
     p.add_argument("--no-gain-scale", action="store_true", help="fit the delay only")
     p.add_argument("--max-delay", type=positive_float, help="delay search bound (s), > 0 (default 10 ts)")
-    p.add_argument("--nperseg", type=positive_int, default=256)
-    p.add_argument("--combine", choices=("sum", "amplitude"), default="sum")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--report", metavar="DIR", help="write DIR/rejection.md with a figure")
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--nperseg", type=positive_int, default=256,
+                   help="Welch segment length (frames), >= 1 (default 256)")
+    p.add_argument("--combine", choices=("sum", "amplitude"), default="sum",
+                   help="PSD of a cos/sin pair: PSD(cos)+PSD(sin) (default), or PSD of the amplitude")
+    add_common_options(p, json_help="print the fit and the median rejection curve as one JSON object",
+                       report_help="write DIR/rejection.md with a figure",
+                       force_help="overwrite existing report files")
     p.set_defaults(func=run)
 
 
@@ -66,7 +69,7 @@ def run(args):
         from ..report.rejection import write_rejection_report
 
         write_rejection_report(f, ratio, fit, ts, gain, leak, args.report, args.delay,
-                               force=args.force, command=" ".join(["fastscc-ctrl"] + sys.argv[1:]))
+                               force=args.force, command=command_line(args))
     if args.json:
         print_json(out)
     else:
