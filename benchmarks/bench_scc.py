@@ -118,12 +118,26 @@ def main():
     img32 = img.astype(np.float32)
     ref = recon.dm_command(recon.coefficients(img))
     err = np.abs(rt(img32) - ref).max() / np.abs(ref).max()
-    t_rt = 1e3 * median_ms(lambda: rt(img32), args.rt_frames)
+    gains = np.full(rt.n_modes, 0.5, dtype=np.float32)
+    state = np.zeros(rt.n_modes, dtype=np.float32)
+
+    def rtc_frame():
+        # what an RTC runs per frame: coefficients, one integrator step per mode, DM command
+        state[:] += gains * rt.coefficients(img32)
+        return rt.command(state)
+
+    t_sense = 1e3 * median_ms(lambda: rt.sensor.interleaved_vector(img32), args.rt_frames)
+    t_coef = 1e3 * median_ms(lambda: rt.coefficients(img32), args.rt_frames)
+    t_rt = 1e3 * median_ms(rtc_frame, args.rt_frames)
     t_ref = 1e3 * median_ms(lambda: recon.dm_command(recon.coefficients(img)), max(args.rt_frames // 10, 1))
     print(f"real-time reconstruction ({sensing.optics.n_det}^2 image -> {recon.modes.patterns.shape[-1]}^2 "
-          f"command, rank {rt.rank}, factored {rt.factored}):")
-    print(f"  fast path float32  : {t_rt:8.1f} us (median of {args.rt_frames}); max |diff| / max |ref| {err:.1e}")
-    print(f"  reference float64  : {t_ref:8.1f} us")
+          f"command, SVD cutoff {sensing.config.svd_cutoff:g}: {recon.n_kept} of {int(recon.modes.active.sum())} "
+          f"active modes kept, {2 * rt.sensor.n_points} I_- values):")
+    print(f"  I_- (side-lobe DFT): {t_sense:8.1f} us")
+    print(f"  + coefficients     : {t_coef:8.1f} us")
+    print(f"  whole frame float32: {t_rt:8.1f} us (median of {args.rt_frames}; with the integrator step and the "
+          f"DM synthesis); max |diff| / max |ref| {err:.1e}")
+    print(f"  reference float64  : {t_ref:8.1f} us   ratio {t_ref / t_rt:.2f} x")
     print("  paper's estimate   :    850.0 us (two FFTs 350 us + matrix-vector product < 500 us); goal <= 300 us")
 
 

@@ -19,7 +19,7 @@ from .calibration import Reconstructor, calibrate
 from .config import SCCConfig, load_config
 from .contrast import contrast_5sigma, contrast_curve, dark_hole_mask
 from .dm import DeformableMirror, FourierModes, fourier_modes
-from .loop import RealTimeReconstructor
+from .reconstructor import RealTimeReconstructor
 from .optics import OpticalTrain, prolate_apodizer
 from .photometry import photons_per_frame
 from .sensing import SideLobeSensor, fringe_visibility, i_minus, mtf

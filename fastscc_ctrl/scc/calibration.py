@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from .loop import RealTimeReconstructor
+from .reconstructor import RealTimeReconstructor
 from .sensing import SideLobeSensor
 
 __all__ = ["calibrate", "Reconstructor"]
@@ -92,15 +92,13 @@ class Reconstructor:
         return -self.probe_amplitude * np.tensordot(coefficients, self.modes.patterns, axes=1)
 
     def real_time(self):
-        """The single-matrix float32 real-time path image -> DM command.
+        """The float32 real-time path image -> coefficients -> DM command.
 
         Returns
         -------
         RealTimeReconstructor
         """
-        n_act = self.modes.patterns.shape[-1]
-        probes = self.modes.patterns.reshape(self.modes.n_modes, -1)
-        return RealTimeReconstructor(self.optics, -self.probe_amplitude * probes.T @ self.matrix, n_act)
+        return RealTimeReconstructor(self.optics, self.modes, self.matrix, self.probe_amplitude)
 
 
 def calibrate(system, batch=32):

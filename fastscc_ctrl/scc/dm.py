@@ -81,6 +81,8 @@ class FourierModes:
         False for modes at separation <= effective_iwa (their probes are set to zero).
     patterns : ndarray, shape (n_modes, n_actuators, n_actuators)
         Unit-amplitude actuator patterns.
+    x_act : ndarray, shape (n_actuators,)
+        Actuator positions (units of D) the patterns are sampled at.
     """
 
     kx: np.ndarray
@@ -88,11 +90,60 @@ class FourierModes:
     is_sine: np.ndarray
     active: np.ndarray
     patterns: np.ndarray
+    x_act: np.ndarray
 
     @property
     def n_modes(self):
         """Number of modes (N^2)."""
         return self.kx.size
+
+    @property
+    def pair_shape(self):
+        """Layout ``(n_ky, n_kx)`` of the sine/cosine pairs (one gain map pixel per pair)."""
+        return (np.unique(self.ky).size, np.unique(self.kx).size)
+
+    def split_pairs(self, coefficients):
+        """Cosine and sine coefficients on the pair layout.
+
+        Parameters
+        ----------
+        coefficients : ndarray, shape (..., n_modes)
+            In mode order (ky, then kx, then cosine before sine; :func:`fourier_modes`).
+
+        Returns
+        -------
+        cos, sin : ndarray, shape (..., n_ky, n_kx)
+        """
+        c = np.asarray(coefficients)
+        pairs = c.reshape(c.shape[:-1] + self.pair_shape + (2,))
+        return pairs[..., 0], pairs[..., 1]
+
+    def join_pairs(self, cos, sin):
+        """Inverse of :meth:`split_pairs`.
+
+        Parameters
+        ----------
+        cos, sin : ndarray, shape (..., n_ky, n_kx)
+
+        Returns
+        -------
+        ndarray, shape (..., n_modes)
+        """
+        both = np.stack(np.broadcast_arrays(cos, sin), axis=-1)
+        return both.reshape(both.shape[:-3] + (self.n_modes,))
+
+    def pair_values(self, per_pair):
+        """Spread one value per pair (e.g. a gain map) to both of its modes.
+
+        Parameters
+        ----------
+        per_pair : ndarray, shape (..., n_ky, n_kx)
+
+        Returns
+        -------
+        ndarray, shape (..., n_modes)
+        """
+        return self.join_pairs(per_pair, per_pair)
 
     def to_dict(self):
         """Mode layout (without the patterns) as lists, e.g. for JSON."""
@@ -131,4 +182,4 @@ def fourier_modes(config, x_act):
     arg = 2 * np.pi * (kx[:, None, None] * x_act[None, None, :] + ky[:, None, None] * x_act[None, :, None])
     patterns = np.where(sine[:, None, None], np.sin(arg), np.cos(arg))
     active = np.hypot(kx, ky) > config.effective_iwa
-    return FourierModes(kx=kx, ky=ky, is_sine=sine, active=active, patterns=patterns)
+    return FourierModes(kx=kx, ky=ky, is_sine=sine, active=active, patterns=patterns, x_act=np.asarray(x_act))

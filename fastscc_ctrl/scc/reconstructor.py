@@ -1,24 +1,25 @@
-"""The real-time path of the SCC loop: image -> DM command with precomputed matrices, in float32.
+"""The real-time reconstructor of the SCC loop: image -> modal coefficients -> DM command, float32.
 
-Per frame (all exact evaluations of the reference route of
+Per frame, everything precomputed (all exact evaluations of the float64 reference route of
 :class:`~fastscc_ctrl.scc.calibration.Reconstructor`):
 
-1. a partial DFT of the image over the MTF side lobe only: one real matrix product
-   ``image @ A_x`` (window folded in; Re and Im interleaved, read as complex without a
-   copy), then one complex product ``A_y @ .`` over the lobe's rows — instead of the two full
-   FFTs of the paper's estimate (section 3.2.1);
-2. the side-lobe mask m1 and two tiny inverse DFTs to I_- at the dark-hole points (one
-   sample per lambda/D, carrier removed);
-3. the reconstructor ``G = -P^T pinv(C) R`` (P: probe patterns) applied to the I_- vector.
-   ``pinv`` with a relative cutoff has rank ``n_kept``, so G is stored as ``L @ W`` with
-   L of shape (n_act^2, rank) and W of shape (rank, n_vector) whenever that is cheaper
-   than G itself (rank 65 with the default cutoff 0.15: 130 k instead of 970 k
-   multiply-adds, and 0.5 MB instead of 3.9 MB of matrix to stream per frame).
+1. I_- at the dark-hole points from the side-lobe sensor
+   (:meth:`SideLobeSensor.interleaved_vector`: a partial DFT over the MTF side lobe only,
+   instead of the two full FFTs of the paper's estimate, section 3.2.1), as float32
+   (Re, Im) pairs;
+2. the least-squares coefficients of the active probes, ``c = W v`` with
+   ``W = pinv(C) R`` (this paper, section 3.1: covariance C = R R^T, references R; LOCI,
+   Lafrenière et al. 2007, eq. 2-4), restricted to the active probes and with its columns
+   permuted to the interleaved order;
+3. after the temporal controller (one per sine/cosine pair, applied by the caller), the DM
+   command ``-a sum_k c_k p_k`` (optical subtraction, probe amplitude a, probe patterns p_k)
+   by a separable Fourier synthesis: with ``Z[ky, kx] = c_cos - i c_sin``,
+   ``sum_k c_k p_k = Re(E_y Z E_x^T)``, ``E[j, k] = exp(2 pi i k x_j)`` (x: actuator
+   positions), since ``Re((a - i b) e^{i theta}) = a cos theta + b sin theta``. That is
+   two small complex products instead of the N^2 x N^2 matrix of the probes.
 
-Folding step 2 into the matrix (a single matrix on the ~1700 masked side-lobe pixels) is
-exact too, but its input is 3.6 times longer than the I_- vector, which costs more than the
-two small separable products it removes unless the rank is small (measured: the same
-latency at rank 65).
+With the tuned (small) SVD cutoff the matrix W is full rank, so no low-rank factorisation
+is kept: step 2 is one float32 matrix-vector product of n_active x 2 n_points.
 """
 
 import numpy as np
@@ -27,64 +28,54 @@ from .sensing import SideLobeSensor
 
 __all__ = ["RealTimeReconstructor"]
 
-#: Singular values of G below this fraction of the largest are round-off (float32 output).
-_RANK_TOL = 1e-7
-
 
 class RealTimeReconstructor:
-    """Image -> actuator command, float32, everything precomputed.
+    """Image -> modal coefficients -> actuator command, float32, everything precomputed.
 
     Parameters
     ----------
     optics : OpticalTrain
         Detector grid and Lyot geometry.
-    matrix : ndarray, shape (n_act**2, n_vector)
-        Reconstructor from the I_- vector ``[Re I_-, Im I_-]`` (as
-        :meth:`SideLobeSensor.vector`) to actuator commands (m OPD).
-    n_actuators : int
-        Actuators across the DM.
+    modes : FourierModes
+        The probes (their layout, activity and actuator positions).
+    matrix : ndarray, shape (n_modes, 2 * n_points)
+        Coefficients from the I_- vector ``[Re I_-, Im I_-]`` (:meth:`SideLobeSensor.vector`
+        order), e.g. :attr:`Reconstructor.matrix`.
+    probe_amplitude : float
+        Probe amplitude (m OPD): the command is ``-probe_amplitude * sum_k c_k p_k``.
 
     Attributes
     ----------
     sensor : SideLobeSensor
         float32 partial-DFT sensor.
-    rank : int
-        Numerical rank of ``matrix`` (singular values above 1e-7 of the largest).
-    factored : bool
-        True when ``matrix`` is applied as ``L @ (W @ vector)``.
+    n_modes : int
+        Number of modes (coefficients per frame; inactive ones stay 0).
     """
 
-    def __init__(self, optics, matrix, n_actuators):
-        matrix = np.asarray(matrix, dtype=float)
+    def __init__(self, optics, modes, matrix, probe_amplitude):
         self.sensor = SideLobeSensor(optics, dtype=np.float32)
-        self.n_actuators = n_actuators
-        inside = np.flatnonzero(self.sensor.inside.ravel())
-        n_pts = inside.size
-        if matrix.shape != (n_actuators**2, 2 * n_pts):
-            raise ValueError(f"matrix must have shape {(n_actuators**2, 2 * n_pts)}, got {matrix.shape}")
-        # I_- as float32 pairs (Re, Im) per grid point: gather the points inside the dark
-        # hole in that interleaved order and permute the matrix columns to match.
-        self._gather = np.empty(2 * n_pts, dtype=np.intp)
-        self._gather[0::2] = 2 * inside
-        self._gather[1::2] = 2 * inside + 1
-        interleaved = np.empty_like(matrix)
-        interleaved[:, 0::2] = matrix[:, :n_pts]
-        interleaved[:, 1::2] = matrix[:, n_pts:]
-        u, s, wt = np.linalg.svd(interleaved, full_matrices=False)
-        self.rank = int(np.sum(s > _RANK_TOL * s[0])) if s.size and s[0] > 0 else 0
-        n_out, n_in = interleaved.shape
-        self.factored = self.rank * (n_out + n_in) < n_out * n_in
-        if self.factored:
-            self._left = np.ascontiguousarray(u[:, : self.rank] * s[: self.rank], dtype=np.float32)
-            self._right = np.ascontiguousarray(wt[: self.rank], dtype=np.float32)
-        else:
-            self._left = None
-            self._right = np.ascontiguousarray(interleaved, dtype=np.float32)
-        sen = self.sensor
-        self._t = np.empty((optics.n_det, sen._ax_ri.shape[1]), dtype=np.float32)
+        self.modes = modes
+        self.n_modes = modes.n_modes
+        matrix = np.asarray(matrix, dtype=float)
+        if matrix.shape != (modes.n_modes, 2 * self.sensor.n_points):
+            raise ValueError(
+                f"matrix must have shape {(modes.n_modes, 2 * self.sensor.n_points)}, got {matrix.shape}"
+            )
+        self._active = np.flatnonzero(modes.active)
+        self._w = np.ascontiguousarray(self.sensor.interleave_columns(matrix[self._active]), dtype=np.float32)
+        # Fourier synthesis of the probes: Z[ky, kx] = c_cos - i c_sin, command = Re(E_y Z E_x^T).
+        ky_u, iy = np.unique(modes.ky, return_inverse=True)
+        kx_u, ix = np.unique(modes.kx, return_inverse=True)
+        self._z_index = np.ravel_multi_index((iy, ix), (ky_u.size, kx_u.size))
+        self._zshape = (ky_u.size, kx_u.size)
+        x = modes.x_act
+        amp = float(probe_amplitude)
+        self._ey = (-amp * np.exp(2j * np.pi * np.outer(x, ky_u))).astype(np.complex64)
+        self._ext = np.exp(2j * np.pi * np.outer(kx_u, x)).astype(np.complex64)
+        self._is_sine = np.asarray(modes.is_sine, bool)
 
-    def __call__(self, image):
-        """DM command for one frame.
+    def coefficients(self, image):
+        """Least-squares probe coefficients of one frame (steps 1-2 of the module docstring).
 
         Parameters
         ----------
@@ -92,14 +83,41 @@ class RealTimeReconstructor:
 
         Returns
         -------
+        ndarray, float32, shape (n_modes,)
+            Zero for the inactive probes.
+        """
+        out = np.zeros(self.n_modes, dtype=np.float32)
+        out[self._active] = self._w @ self.sensor.interleaved_vector(image)
+        return out
+
+    def command(self, coefficients):
+        """DM command ``-a sum_k c_k p_k`` (step 3 of the module docstring).
+
+        Parameters
+        ----------
+        coefficients : ndarray, shape (n_modes,)
+            Modal coefficients (e.g. the controller's output).
+
+        Returns
+        -------
+        ndarray, float32, shape (n_actuators, n_actuators)
+            Actuator OPD (m).
+        """
+        c = np.asarray(coefficients, dtype=np.float32)
+        z = np.zeros(self._zshape[0] * self._zshape[1], dtype=np.complex64)
+        z.real[self._z_index[~self._is_sine]] = c[~self._is_sine]
+        z.imag[self._z_index[self._is_sine]] = -c[self._is_sine]
+        return (self._ey @ z.reshape(self._zshape) @ self._ext).real
+
+    def __call__(self, image):
+        """DM correction for one frame: ``command(coefficients(image))``.
+
+        Parameters
+        ----------
+        image : ndarray, shape (n_det, n_det)
+
+        Returns
+        -------
         ndarray, float32, shape (n_actuators, n_actuators)
         """
-        sen = self.sensor
-        np.matmul(np.asarray(image, dtype=np.float32), sen._ax_ri, out=self._t)
-        lobe = sen._ay @ self._t.view(np.complex64)
-        lobe *= sen._m1
-        z = sen._by @ lobe @ sen._bxt
-        out = self._right @ z.view(np.float32).ravel()[self._gather]
-        if self.factored:
-            out = self._left @ out
-        return out.reshape(self.n_actuators, self.n_actuators)
+        return self.command(self.coefficients(image))

@@ -248,6 +248,11 @@ class SideLobeSensor:
         self._by = (np.exp(2j * np.pi * np.outer(self.v, f[rows])) / n).astype(cdt)
         self._bxt = (np.exp(2j * np.pi * np.outer(self.u, f[cols] - sep)) / n).T.astype(cdt)
         self.dtype = np.dtype(dtype)
+        # Positions of (Re, Im) of each inside point in the complex grid read as real pairs.
+        inside = np.flatnonzero(self.inside.ravel())
+        self._gather = np.empty(2 * inside.size, dtype=np.intp)
+        self._gather[0::2] = 2 * inside
+        self._gather[1::2] = 2 * inside + 1
 
     def lobe(self, image):
         """Masked side lobe ``m1 MTF`` on its bounding box.
@@ -276,6 +281,11 @@ class SideLobeSensor:
         """
         return self._by @ self.lobe(image) @ self._bxt
 
+    @property
+    def n_points(self):
+        """Number of dark-hole points in the I_- vector."""
+        return int(self.inside.sum())
+
     def vector(self, image):
         """Real vector ``[Re I_-, Im I_-]`` at the points inside the dark hole.
 
@@ -289,3 +299,42 @@ class SideLobeSensor:
         """
         z = self(image)[..., self.inside]
         return np.concatenate([z.real, z.imag], axis=-1)
+
+    def interleaved_vector(self, image):
+        """The I_- vector as ``[Re_0, Im_0, Re_1, Im_1, ...]`` (the order an RTC reads).
+
+        The same numbers as :meth:`vector`, permuted: they are gathered straight from the
+        complex I_- grid read as real pairs, with no concatenation. Use
+        :meth:`interleave_columns` on a matrix built for :meth:`vector`.
+
+        Parameters
+        ----------
+        image : ndarray, shape (..., n_det, n_det)
+
+        Returns
+        -------
+        ndarray of :attr:`dtype`, shape (..., 2 * n_points)
+        """
+        z = np.ascontiguousarray(self(image))
+        flat = z.view(self.dtype).reshape(z.shape[:-2] + (-1,))
+        return flat[..., self._gather]
+
+    def interleave_columns(self, matrix):
+        """Permute the last axis of a matrix from :meth:`vector` order to :meth:`interleaved_vector` order.
+
+        Parameters
+        ----------
+        matrix : ndarray, shape (..., 2 * n_points)
+
+        Returns
+        -------
+        ndarray, same shape: ``out @ interleaved_vector(im) == matrix @ vector(im)``.
+        """
+        matrix = np.asarray(matrix)
+        n = self.n_points
+        if matrix.shape[-1] != 2 * n:
+            raise ValueError(f"matrix must have {2 * n} columns (2 x n_points), got {matrix.shape[-1]}")
+        out = np.empty_like(matrix)
+        out[..., 0::2] = matrix[..., :n]
+        out[..., 1::2] = matrix[..., n:]
+        return out

@@ -166,11 +166,22 @@ def test_real_time_path_equals_the_reference_path(cal, cutoff):
     system, recon, *_ = cal
     r = Reconstructor(system.optics, system.modes, recon.references, A0, cutoff)
     rt = r.real_time()
-    # G = -P^T pinv(C) R has the rank of pinv(C) (P^T has full column rank).
-    assert rt.rank == r.n_kept
     rng = np.random.default_rng(14)
     img = system.image(2e-9 * rng.standard_normal((SMALL.n_actuators,) * 2))
-    ref = r.dm_command(r.coefficients(img))
+    coeffs = r.coefficients(img)
+    ref = r.dm_command(coeffs)
     # float32 (eps 6e-8) through products of length <= n_det and the conditioning of the
-    # kept singular values (<= 316 for 1e-5): 1e-5 of the largest actuator command.
+    # kept singular values (<= 316 for 1e-5): 1e-5 of the largest coefficient / command.
+    c32 = rt.coefficients(img.astype(np.float32))
+    assert_allclose(c32, coeffs, atol=1e-5 * np.abs(coeffs).max())
     assert_allclose(rt(img.astype(np.float32)), ref, atol=1e-5 * np.abs(ref).max())
+
+
+def test_fourier_synthesis_equals_the_probe_sum(cal):
+    system, recon, *_ = cal
+    rt = recon.real_time()
+    c = np.random.default_rng(3).standard_normal(system.modes.n_modes)
+    # Re((a - i b) e^{i theta}) = a cos + b sin: the separable synthesis is the probe sum
+    # itself; float32 rounding of sums of n_modes unit terms: 1e-5 of the largest value.
+    ref = -A0 * np.tensordot(c, system.modes.patterns, axes=1)
+    assert_allclose(rt.command(c), ref, atol=1e-5 * np.abs(ref).max())
