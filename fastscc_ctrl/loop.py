@@ -2,7 +2,8 @@
 
 One convention everywhere (``../shared/DESIGN.md``, "The loop model"): T = frame period (s),
 tau = delay (s) from the end of a WFS integration to the DM update, f in Hz,
-z = exp(2 pi i f T), controller C(z) = g / (1 - l z^-1).
+z = exp(2 pi i f T), controller C(z) = B(z^-1) / A(z^-1) (any linear controller,
+:mod:`fastscc_ctrl.controllers`; integrators g / (1 - l z^-1) have closed forms).
 
 - ``hybrid`` (Gerard et al. 2018 section 3.2.1; Roddier, *Adaptive Optics in Astronomy*,
   ch. 5; Madec 1999): H_OL(f) = C(z) exp(-2 pi i f tau) [(1 - z^-1) / (2 pi i f T)]^2,
@@ -12,14 +13,15 @@ z = exp(2 pi i f T), controller C(z) = g / (1 - l z^-1).
   H_OL(z) = C(z) z^-(1+m) ((1 - a) + a z^-1).
 
 H_rej = 1 / (1 + H_OL), H_n = H_OL / (1 + H_OL), so H_rej + H_n = 1. All three are evaluated
-in the form H_rej = (1 - l z^-1) / ((1 - l z^-1) + g P), which stays finite at f = 0.
+in the form H_rej = A / (A + B P) (A, B: the controller's denominator and numerator at
+z^-1), which stays finite at a pole of the controller such as the integrator's at f = 0.
 """
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controllers import Integrator, LeakyIntegrator
+from .controllers import Integrator, LinearController, _IntegratorBase, controller_from_dict
 
 __all__ = [
     "LoopModel",
@@ -29,6 +31,7 @@ __all__ = [
     "plant_discrete",
     "split_delay",
     "loop_terms",
+    "controller_terms",
 ]
 
 MODELS = ("hybrid", "discrete")
@@ -91,6 +94,32 @@ def loop_terms(f, ts, delay, model, gain, leak):
     return d, gain * _PLANTS[model](f, ts, delay)
 
 
+def controller_terms(controller, f, ts, delay, model):
+    """Pieces (A, B P) of the loop of any controller, outer over controller and frequency.
+
+    Parameters
+    ----------
+    controller : LinearController
+    f : ndarray
+        Frequencies (Hz).
+    ts, delay : float
+        Frame period and delay (s).
+    model : {"hybrid", "discrete"}
+
+    Returns
+    -------
+    d, bp : ndarray of complex, shape ``controller.shape + f.shape``
+        d = A(z^-1) and bp = B(z^-1) P(f), so that H_OL = bp/d, H_rej = d/(d + bp) and
+        H_n = bp/(d + bp).
+    """
+    f = np.asarray(f, dtype=float)
+    if isinstance(controller, _IntegratorBase):
+        g, l = controller.params_for(f.ndim)
+        return loop_terms(f, ts, delay, model, g, l)
+    num, den = controller.num_den(np.exp(-2j * np.pi * f * ts))
+    return den, num * _PLANTS[model](f, ts, delay)
+
+
 @dataclass(frozen=True)
 class LoopModel:
     """A modal DM control loop: frame period, delay, controller and model.
@@ -102,9 +131,10 @@ class LoopModel:
     delay : float
         Delay tau (s) from the end of a frame's integration to the DM update, in
         [0, 1000 ts]. Delays longer than one frame are allowed.
-    controller : Integrator or LeakyIntegrator
-        The controller; its gain (and leak) may be arrays, and every transfer function then
-        carries the controller's shape in front of the frequency axes.
+    controller : LinearController
+        Any controller of :mod:`fastscc_ctrl.controllers` (``FilterController``,
+        ``Integrator``, ``LeakyIntegrator``); it may hold one controller per mode, and every
+        transfer function then carries the controller's shape in front of the frequency axes.
     model : {"hybrid", "discrete"}
         Loop model (module docstring). Default ``"hybrid"``, the paper's.
 
@@ -135,8 +165,9 @@ class LoopModel:
                              f"{MAX_DELAY_FRAMES * self.ts:g}] s, got {self.delay}")
         if self.model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
-        if not isinstance(self.controller, (Integrator, LeakyIntegrator)):
-            raise ValueError("controller must be an Integrator or a LeakyIntegrator")
+        if not isinstance(self.controller, LinearController):
+            raise ValueError("controller must be a FilterController, Integrator or "
+                             f"LeakyIntegrator, got {type(self.controller).__name__}")
 
     @property
     def nyquist_hz(self):
@@ -144,14 +175,25 @@ class LoopModel:
         return 0.5 / self.ts
 
     @property
+    def is_integrator(self):
+        """Whether the controller is an (leaky) integrator, with the fast closed forms."""
+        return isinstance(self.controller, _IntegratorBase)
+
+    @property
     def gain(self):
-        """The controller's gain (scalar or array)."""
-        return self.controller.gain
+        """The (leaky) integrator's gain (scalar or array)."""
+        return self._integrator_param("gain")
 
     @property
     def leak(self):
-        """The controller's leak (1 for an integrator)."""
-        return self.controller.leak
+        """The (leaky) integrator's leak (1 for an integrator)."""
+        return self._integrator_param("leak")
+
+    def _integrator_param(self, name):
+        if not self.is_integrator:
+            raise AttributeError(f"{name} is defined for integrators only; this loop's "
+                                 f"controller is a {type(self.controller).__name__}")
+        return getattr(self.controller, name)
 
     def with_controller(self, controller):
         """A copy with another controller."""
@@ -162,9 +204,7 @@ class LoopModel:
         return _PLANTS[self.model](f, self.ts, self.delay)
 
     def _terms(self, f):
-        f = np.asarray(f, dtype=float)
-        g, l = self.controller.params_for(f.ndim)
-        return loop_terms(f, self.ts, self.delay, self.model, g, l)
+        return controller_terms(self.controller, f, self.ts, self.delay, self.model)
 
     def h_ol(self, f):
         """Open-loop transfer function H_OL(f), shape ``controller.shape + f.shape``.
@@ -201,19 +241,20 @@ class LoopModel:
         Returns
         -------
         control.TransferFunction or control.FrequencyResponseData
-            Discrete model: H_OL(z) = g ((1-a) z + a) / ((z - l) z^(m+1)) with dt = ts.
+            Discrete model: H_OL(z) = C(z) ((1-a) z + a) / z^(m+2) with dt = ts (the product
+            of the controller's and the plant's transfer functions).
             Hybrid model: its frequency response on ``n`` points, omega in rad/s.
         """
         import control
 
         if self.controller.shape != ():
-            raise ValueError("to_control needs a scalar gain and leak; use with_controller")
-        g, l = float(self.gain), float(self.leak)
+            raise ValueError("to_control needs one controller (shape ()); use with_controller")
         if self.model == "discrete":
             m, a = split_delay(self.ts, self.delay)
-            num = [g * (1.0 - a), g * a] if a > 0 else [g]
-            den = np.polymul([1.0, -l], np.r_[1.0, np.zeros(m + (1 if a > 0 else 0))])
-            return control.TransferFunction(num, den, dt=self.ts)
+            num = [1.0 - a, a] if a > 0 else [1.0]
+            plant = control.TransferFunction(num, np.r_[1.0, np.zeros(m + 1 + (a > 0))],
+                                             dt=self.ts)
+            return self.controller.to_control(self.ts) * plant
         f = self.frequencies(n)
         return control.FrequencyResponseData(self.h_ol(f), 2 * np.pi * f)
 
@@ -229,6 +270,4 @@ class LoopModel:
     @classmethod
     def from_dict(cls, d):
         """Inverse of :meth:`to_dict`."""
-        c = d["controller"]
-        ctrl = (Integrator if c["type"] == "Integrator" else LeakyIntegrator).from_dict(c)
-        return cls(d["ts"], d["delay"], ctrl, d["model"])
+        return cls(d["ts"], d["delay"], controller_from_dict(d["controller"]), d["model"])

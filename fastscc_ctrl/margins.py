@@ -41,13 +41,17 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .controllers import Integrator, LeakyIntegrator  # noqa: F401 (Integrator: doctests)
-from .loop import LoopModel, loop_terms, split_delay
+from .loop import LoopModel, loop_terms, plant_discrete, plant_hybrid, split_delay
+
+_PLANTS = {"hybrid": plant_hybrid, "discrete": plant_discrete}
 
 __all__ = [
     "Margins",
     "margins",
     "crossover_margins",
     "max_stable_gain",
+    "max_stable_scale",
+    "characteristic_polynomial",
     "closed_loop_poles",
     "is_stable",
     "noise_gain",
@@ -130,7 +134,11 @@ class Margins:
     modulus_margin, modulus_margin_hz : ndarray
         min |1 + H_OL| and where it is reached (Hz).
     max_stable_gain : ndarray
-        Largest stable gain for the loop's ts, delay, leak and model.
+        Integrators: the largest stable gain for the loop's ts, delay, leak and model
+        (NaN for other controllers).
+    max_stable_scale : ndarray
+        Largest k for which k C(z) is stable (:func:`max_stable_scale`); g_max / g for an
+        integrator.
     correction_bandwidth_hz : ndarray
         First frequency where |H_rej| = 1 (Hz); NaN if |H_rej| never reaches 1.
     noise_gain : ndarray
@@ -147,6 +155,7 @@ class Margins:
     modulus_margin: np.ndarray
     modulus_margin_hz: np.ndarray
     max_stable_gain: np.ndarray
+    max_stable_scale: np.ndarray
     correction_bandwidth_hz: np.ndarray
     noise_gain: np.ndarray
 
@@ -155,15 +164,32 @@ class Margins:
         return Margins(**{f.name: np.asarray(getattr(self, f.name))[index] for f in fields(self)})
 
     def to_records(self, loop):
-        """One plain dict per loop (C order), NaN/inf as None, with the loop's parameters."""
+        """One plain dict per loop (C order), NaN/inf as None, with the loop's parameters.
+
+        Parameters
+        ----------
+        loop : LoopModel
+            The loops these margins belong to.
+
+        Returns
+        -------
+        list of dict
+            ``model``, ``ts``, ``delay``, the controller (``gain`` and ``leak`` for an
+            integrator, else ``b`` and ``a``) and every margin.
+        """
         shape = np.shape(self.stable)
-        gains = np.broadcast_to(loop.gain, shape).ravel()
-        leaks = np.broadcast_to(loop.leak, shape).ravel()
+        if loop.is_integrator:
+            gains = np.broadcast_to(loop.gain, shape).ravel()
+            leaks = np.broadcast_to(loop.leak, shape).ravel()
+            params = [{"gain": float(g), "leak": float(l)} for g, l in zip(gains, leaks)]
+        else:
+            b, a = loop.controller.coefficients()
+            b, a = b.reshape(-1, b.shape[-1]), a.reshape(-1, a.shape[-1])
+            params = [{"b": bi.tolist(), "a": ai.tolist()} for bi, ai in zip(b, a)]
         cols = {f.name: np.asarray(getattr(self, f.name)).ravel() for f in fields(self)}
         records = []
-        for i in range(gains.size):
-            rec = {"model": loop.model, "ts": loop.ts, "delay": loop.delay,
-                   "gain": float(gains[i]), "leak": float(leaks[i])}
+        for i, par in enumerate(params):
+            rec = {"model": loop.model, "ts": loop.ts, "delay": loop.delay, **par}
             for name, col in cols.items():
                 v = col[i].item()
                 rec[name] = bool(v) if name == "stable" else (v if np.isfinite(v) else None)
@@ -172,26 +198,24 @@ class Margins:
 
 
 def closed_loop_poles(loop):
-    """Closed-loop poles of the discrete model, shape ``controller.shape + (m + 2,)``.
+    """Closed-loop poles of the discrete model, shape ``controller.shape + (N,)``.
 
-    Roots of (z - l) z^(m+1) + g ((1 - a) z + a) (DESIGN.md, the discrete model), computed
+    Roots of the characteristic polynomial (:func:`characteristic_polynomial`); for an
+    integrator (z - l) z^(m+1) + g ((1 - a) z + a) (DESIGN.md, the discrete model). Computed
     for all loops at once as eigenvalues of stacked companion matrices.
+
+    Parameters
+    ----------
+    loop : LoopModel
+        Any controller.
+
+    Returns
+    -------
+    ndarray of complex
     """
-    m, a = split_delay(loop.ts, loop.delay)
-    shape = loop.controller.shape
-    g = np.broadcast_to(loop.gain, shape).ravel()
-    l = np.broadcast_to(loop.leak, shape).ravel()
-    deg = m + 2
-    # monic coefficients c[0] z^deg + c[1] z^(deg-1) + ... + c[deg]
-    coeffs = np.zeros((g.size, deg + 1))
-    coeffs[:, 0] = 1.0
-    coeffs[:, 1] = -l
-    coeffs[:, deg - 1] += g * (1.0 - a)
-    coeffs[:, deg] += g * a
-    comp = np.zeros((g.size, deg, deg))
-    comp[:, 0, :] = -coeffs[:, 1:]
-    comp[:, np.arange(1, deg), np.arange(deg - 1)] = 1.0
-    return np.linalg.eigvals(comp).reshape(shape + (deg,))
+    ch = characteristic_polynomial(loop)
+    poles = _roots_batched(ch.reshape(-1, ch.shape[-1]))
+    return poles.reshape(loop.controller.shape + poles.shape[-1:])
 
 
 def _phase_crossings_unit(ts, delay, leaks, model, n_grid):
@@ -286,7 +310,22 @@ def max_stable_gain(ts, delay, leak=1.0, model="hybrid", n_grid=4096):
 
 
 def is_stable(loop):
-    """Whether each loop is stable (module docstring), shape ``controller.shape``."""
+    """Whether each loop is stable (module docstring), shape ``controller.shape``.
+
+    Discrete model: exact, from the closed-loop poles, for any controller. Hybrid model:
+    k = 1 below the first critical scaling (:func:`max_stable_scale`). A controller without
+    feedback (zero numerator) leaves the open loop, reported stable.
+
+    Parameters
+    ----------
+    loop : LoopModel
+
+    Returns
+    -------
+    ndarray of bool
+    """
+    if not loop.is_integrator:
+        return _stable_general(loop)
     shape = loop.controller.shape
     g = np.broadcast_to(loop.gain, shape)
     m, _ = split_delay(loop.ts, loop.delay)
@@ -305,7 +344,20 @@ def noise_gain(loop, n_panels=512, order=8):
     Composite Gauss-Legendre quadrature (``n_panels`` x ``order`` nodes on (0, f_n)); the
     integrand is smooth, so this converges fast except at a resonance of a loop at the edge
     of stability.
+
+    Parameters
+    ----------
+    loop : LoopModel
+        Any controller.
+    n_panels, order : int
+        Quadrature panels and Gauss-Legendre nodes per panel.
+
+    Returns
+    -------
+    ndarray, shape ``controller.shape``
     """
+    if not loop.is_integrator:
+        return _noise_gain_general(loop, _Rows(loop), n_panels, order)
     x, w = np.polynomial.legendre.leggauss(order)
     edges = np.linspace(0.0, loop.nyquist_hz, n_panels + 1)
     half = 0.5 * np.diff(edges)
@@ -355,6 +407,9 @@ def crossover_margins(loop, n_grid=4096):
         ``delay_margin_s`` (NaN where undefined; not yet masked for unstable loops) and
         ``max_stable_gain``.
     """
+    if not loop.is_integrator:
+        raise ValueError("crossover_margins is the integrators' fast path; use margins() for "
+                         f"a {type(loop.controller).__name__}")
     shape = loop.controller.shape
     g = np.broadcast_to(loop.gain, shape).ravel().astype(float)
     l = np.broadcast_to(loop.leak, shape).ravel().astype(float)
@@ -399,12 +454,20 @@ def margins(loop, n_grid=4096):
     -------
     Margins
 
+    Notes
+    -----
+    Integrators use closed forms (one gain crossover, phase crossovers shared by all gains
+    of one leak); any other controller is bracketed on the grid and bisected at every gain
+    and phase crossover, vectorised over its modes.
+
     Examples
     --------
     >>> m = margins(LoopModel(0.004, 0.001, Integrator(1.1)))
     >>> round(float(m.phase_margin_deg), 2)  # the paper's "45 deg"
     44.87
     """
+    if not loop.is_integrator:
+        return _general_margins(loop, n_grid)
     shape = loop.controller.shape
     cm = {k: v.ravel() for k, v in crossover_margins(loop, n_grid).items()}
     g_all = np.broadcast_to(loop.gain, shape).ravel().astype(float)
@@ -422,7 +485,10 @@ def margins(loop, n_grid=4096):
     ng[~stable] = np.nan
     with np.errstate(divide="ignore"):
         gm_db = 20 * np.log10(cm["gain_margin"])
-    out = dict(cols, **cm, stable=stable, gain_margin_db=gm_db, noise_gain=ng)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(g_all > 0, cm["max_stable_gain"] / g_all, np.inf)
+    out = dict(cols, **cm, stable=stable, gain_margin_db=gm_db, noise_gain=ng,
+               max_stable_scale=scale)
     return Margins(**{k: v.reshape(shape) for k, v in out.items()})
 
 
@@ -507,3 +573,315 @@ def margin_limited_gain(ts, delay, leak=1.0, model="hybrid", min_gain_margin=2.0
     g_pm[has & (j == 0)] = 0.0
     out = np.minimum(gcrit / min_gain_margin, g_pm)
     return float(out[0]) if leak.ndim == 0 else out.reshape(leak.shape)
+
+
+# --------------------------------------------------------------------------------------
+# Any linear controller C(z) = B(z^-1) / A(z^-1): the general path.
+# --------------------------------------------------------------------------------------
+
+class _Rows:
+    """The loops of a LoopModel flattened to rows: evaluates (A, B P) at per-row frequencies.
+
+    ``terms(x, idx)``: x of shape (k,) (one frequency per selected row) or (k, F) (a grid
+    per selected row), rows ``idx`` (k,).
+    """
+
+    def __init__(self, loop):
+        self.ts, self.delay, self.model = loop.ts, loop.delay, loop.model
+        b, a = loop.controller.coefficients()
+        self.b = np.asarray(b, dtype=float).reshape(-1, b.shape[-1])
+        self.a = np.asarray(a, dtype=float).reshape(-1, a.shape[-1])
+        self.n = self.b.shape[0]
+
+    def terms(self, x, idx):
+        x = np.asarray(x, dtype=float)
+        zinv = np.exp(-2j * np.pi * x * self.ts)
+        num = _rows_polyval(self.b[idx], zinv)
+        den = _rows_polyval(self.a[idx], zinv)
+        return den, num * _PLANTS[self.model](x, self.ts, self.delay)
+
+
+def _rows_polyval(c, zinv):
+    """sum_k c[r, k] zinv[r, ...]^k for every row r (Horner)."""
+    shape = (c.shape[0],) + (1,) * (zinv.ndim - 1)
+    out = np.broadcast_to(c[:, -1].reshape(shape), zinv.shape).astype(complex)
+    for k in range(c.shape[1] - 2, -1, -1):
+        out = out * zinv + c[:, k].reshape(shape)
+    return out
+
+
+def characteristic_polynomial(loop):
+    """Closed-loop characteristic polynomial of the discrete model, in descending powers of z.
+
+    With x = z^-1 and tau = (m + a) T, 1 + C P = 0 reads A(x) + x^(1+m) ((1 - a) + a x) B(x)
+    = 0 (DESIGN.md, the discrete model); its coefficients c_0..c_N in ascending powers of x are
+    those of z^N (...) in descending powers of z, c_0 = a_0 != 0.
+
+    Parameters
+    ----------
+    loop : LoopModel
+        Any controller; the model is ignored (the sampled loop is the discrete one).
+
+    Returns
+    -------
+    ndarray (*controller.shape, N + 1)
+    """
+    m, a = split_delay(loop.ts, loop.delay)
+    bb, aa = loop.controller.coefficients()
+    plant = np.array([1.0 - a, a]) if a > 0 else np.array([1.0])
+    bp = np.zeros(bb.shape[:-1] + (bb.shape[-1] + plant.size - 1 + 1 + m,))
+    for j, pj in enumerate(plant):
+        bp[..., 1 + m + j:1 + m + j + bb.shape[-1]] += pj * bb
+    n = max(bp.shape[-1], aa.shape[-1])
+    out = np.zeros(np.broadcast_shapes(bp.shape[:-1], aa.shape[:-1]) + (n,))
+    out[..., :aa.shape[-1]] += aa
+    out[..., :bp.shape[-1]] += bp
+    return out
+
+
+def _roots_batched(coeffs):
+    """Roots of many polynomials of one degree (descending coefficients, rows), as eigenvalues
+    of stacked companion matrices; shape (rows, N)."""
+    c = coeffs / coeffs[:, :1]
+    deg = c.shape[1] - 1
+    if deg == 0:
+        return np.zeros((c.shape[0], 0), dtype=complex)
+    comp = np.zeros((c.shape[0], deg, deg))
+    comp[:, 0, :] = -c[:, 1:]
+    comp[:, np.arange(1, deg), np.arange(deg - 1)] = 1.0
+    return np.linalg.eigvals(comp)
+
+
+def _general_phase_crossings(rows, f, sel):
+    """Phase crossovers (B P / A real and negative) of rows ``sel`` on the grid ``f``.
+
+    Returns ``(|H| at the crossings, their frequencies, owner row)``; a crossing exactly at
+    Nyquist (z = -1 is real in the discrete model) is taken as such (python-control #87).
+    """
+    d, bp = rows.terms(np.broadcast_to(f, (sel.size, f.size)), sel)
+    h = bp / d
+    with np.errstate(invalid="ignore", divide="ignore"):
+        im = h.imag / np.abs(h)
+    neg = h.real < 0
+    at_ny_mask = (np.abs(im[:, -1]) <= 1e-9) & neg[:, -1]
+    im[at_ny_mask, -1] = im[at_ny_mask, -2]
+    i, j = np.nonzero((np.signbit(im[:, :-1]) != np.signbit(im[:, 1:])) & neg[:, :-1] & neg[:, 1:])
+
+    def fun(x):
+        dd, bb = rows.terms(x, sel[i])
+        hh = bb / dd
+        return hh.imag / np.abs(hh)
+
+    fx = np.concatenate([_bisect(fun, f[j], f[j + 1]), np.full(at_ny_mask.sum(), f[-1])])
+    owner = np.concatenate([sel[i], sel[np.nonzero(at_ny_mask)[0]]])
+    dd, bb = rows.terms(fx, owner)
+    return np.abs(bb / dd), fx, owner
+
+
+def _general_gain_crossings(rows, f, sel):
+    """Gain crossovers |B P / A| = 1 of rows ``sel``: (frequencies, owner row)."""
+    d, bp = rows.terms(np.broadcast_to(f, (sel.size, f.size)), sel)
+    with np.errstate(divide="ignore"):
+        lm = np.log(np.abs(bp)) - np.log(np.abs(d))
+    i, j = np.nonzero(np.signbit(lm[:, :-1]) != np.signbit(lm[:, 1:]))
+
+    def fun(x):
+        dd, bb = rows.terms(x, sel[i])
+        with np.errstate(divide="ignore"):
+            return np.log(np.abs(bb)) - np.log(np.abs(dd))
+
+    return _bisect(fun, f[j], f[j + 1]), sel[i]
+
+
+def _critical_scales(loop, n_grid):
+    """All critical scalings k = 1/|L(f_180)| of every loop: (values, owner row), n rows."""
+    rows = _Rows(loop)
+    f = _grid(loop.nyquist_hz, n_grid)
+    parts = [_general_phase_crossings(rows, f, np.arange(s, min(s + _CHUNK, rows.n)))
+             for s in range(0, rows.n, _CHUNK)]
+    mag = np.concatenate([p[0] for p in parts])
+    owner = np.concatenate([p[2] for p in parts])
+    with np.errstate(divide="ignore"):
+        return 1.0 / mag, owner, rows.n
+
+
+def _stable_discrete_scaled(loop, k, owner):
+    """Exact stability of the sampled loops k C (rows ``owner`` of the loop), by poles."""
+    ch = characteristic_polynomial(loop)
+    ch = ch.reshape(-1, ch.shape[-1])
+    aa = np.asarray(loop.controller.coefficients()[1])
+    aa = aa.reshape(-1, aa.shape[-1])
+    base = np.zeros_like(ch)
+    base[:, :aa.shape[1]] = aa
+    # A + k (B P): the B P part is ch - A
+    poly = base[owner] + k[:, None] * (ch - base)[owner]
+    if poly.shape[0] == 0:
+        return np.zeros(0, bool)
+    return np.max(np.abs(_roots_batched(poly)), axis=1, initial=0.0) < 1.0
+
+
+def max_stable_scale(loop, n_grid=4096):
+    """Largest k for which the loop with controller k C(z) is stable, for every controller.
+
+    The poles of 1 + k C P cross the unit circle only where C P is real and negative, at
+    k = 1/|C P| (the critical scalings, at the phase crossovers, whose frequencies do not
+    depend on k). If the loop is stable for k -> 0+ (e.g. an integrator), the answer is the
+    first critical scaling met as k grows from 0 (inf if none); otherwise (a conditionally
+    stable loop) it is the upper end of the stable interval of k that contains k = 1, and NaN
+    if k = 1 is unstable. Discrete model: the stability of each interval between critical
+    scalings is decided exactly from the closed-loop poles. Hybrid model (no poles): the
+    Nyquist argument of the module docstring, valid for controllers without poles outside
+    the unit circle (others give NaN). For an integrator C = g / (1 - l z^-1) this is
+    g_max / g (:func:`max_stable_gain`).
+
+    Parameters
+    ----------
+    loop : LoopModel
+        Any controller (array of controllers: the result has its shape).
+    n_grid : int
+        Bracketing grid size over (0, f_n].
+
+    Returns
+    -------
+    ndarray of float, shape ``controller.shape``
+
+    References
+    ----------
+    Skogestad & Postlethwaite, *Multivariable Feedback Control*, 2nd ed., sec. 2.4 (gain
+    margin); Franklin, Powell & Workman, *Digital Control of Dynamic Systems*, ch. 7.
+    """
+    shape = loop.controller.shape
+    kc, owner, n = _critical_scales(loop, n_grid)
+    order = np.lexsort((kc, owner))
+    kc, owner = kc[order], owner[order]
+    first = _reduce_min(kc, owner, n)
+    if loop.model == "hybrid":
+        _, aa = loop.controller.coefficients()
+        aa = np.asarray(aa).reshape(-1, aa.shape[-1])
+        poles = _roots_batched(aa) if aa.shape[1] > 1 else np.zeros((aa.shape[0], 0))
+        ok = np.max(np.abs(poles), axis=1, initial=0.0) <= 1.0 + 1e-12
+        out = np.where(np.broadcast_to(ok, (n,)), first, np.nan)
+        return out.reshape(shape)
+    # test scales: one inside each interval between consecutive critical scalings
+    counts = np.bincount(owner, minlength=n)
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    # vectorised: interval q of row r spans (edge[q-1], edge[q]) with edge[-1] = 0 and
+    # edge[counts] = inf
+    rows_iv = np.repeat(np.arange(n), counts + 1)
+    pos = np.arange(rows_iv.size) - np.repeat(starts + np.arange(n), counts + 1)
+    idx_lo = starts[rows_iv] + pos - 1
+    idx_hi = starts[rows_iv] + pos
+    has_lo = pos > 0
+    has_hi = pos < counts[rows_iv]
+    padded = np.r_[kc, 0.0]  # a safe index target where an edge does not exist
+    lo = np.where(has_lo, padded[np.where(has_lo, idx_lo, -1)], 0.0)
+    hi = np.where(has_hi, padded[np.where(has_hi, idx_hi, -1)], np.inf)
+    with np.errstate(invalid="ignore", over="ignore"):
+        test = np.where(has_hi & has_lo, np.sqrt(lo * np.where(has_hi, hi, 1.0)),
+                        np.where(has_hi, 0.5 * hi, np.where(has_lo, 2.0 * lo, 1.0)))
+    stable_iv = _stable_discrete_scaled(loop, test, rows_iv)
+    out = np.full(n, np.nan)
+    from_zero = stable_iv[pos == 0]  # interval 0 of each row, in row order
+    out[from_zero] = first[from_zero]
+    contains_one = (lo < 1.0) & (1.0 <= hi) & stable_iv
+    r1 = rows_iv[contains_one & ~from_zero[rows_iv]]
+    out[r1] = hi[contains_one & ~from_zero[rows_iv]]
+    out[np.asarray(loop.controller.is_zero()).ravel()] = np.inf  # no feedback at any k
+    return out.reshape(shape)
+
+
+def _stable_general(loop):
+    """Stability of every loop of any controller (exact in the discrete model)."""
+    shape = loop.controller.shape
+    zero = np.asarray(loop.controller.is_zero()).reshape(shape)
+    if loop.model == "discrete":
+        ch = characteristic_polynomial(loop)
+        ch = ch.reshape(-1, ch.shape[-1])
+        stable = np.max(np.abs(_roots_batched(ch)), axis=1, initial=0.0) < 1.0
+        return stable.reshape(shape) | zero
+    return (max_stable_scale(loop) > 1.0) | zero
+
+
+def _general_margins(loop, n_grid):
+    """:func:`margins` for any controller (bracketing on the grid, then bisection)."""
+    shape = loop.controller.shape
+    rows = _Rows(loop)
+    n = rows.n
+    f = _grid(loop.nyquist_hz, n_grid)
+    cols = {name: np.full(n, np.nan) for name in (
+        "modulus_margin", "modulus_margin_hz", "correction_bandwidth_hz")}
+    pm = np.full(n, np.nan)
+    fc = np.full(n, np.nan)
+    dm = np.full(n, np.nan)
+    gm = np.full(n, np.inf)
+    f180 = np.full(n, np.nan)
+    for s in range(0, n, _CHUNK):
+        sel = np.arange(s, min(s + _CHUNK, n))
+        fx, owner = _general_gain_crossings(rows, f, sel)
+        d, bp = rows.terms(fx, owner)
+        pms = np.remainder(np.angle(bp / d, deg=True), 360.0) - 180.0
+        best, at = _pick_by_min(pms, owner, fx, n)
+        pm[sel] = best[sel]
+        fc[sel] = at[sel]
+        dm[sel] = _reduce_min(np.remainder(pms, 360.0) / (360.0 * fx), owner, n)[sel]
+        mag, fx, owner = _general_phase_crossings(rows, f, sel)
+        with np.errstate(divide="ignore"):
+            best, at = _pick_by_min(1.0 / mag, owner, fx, n)
+        gm[sel] = best[sel]
+        f180[sel] = at[sel]
+        _modulus_and_bandwidth_rows(cols, sel, f, rows)
+    pm[~np.isfinite(fc)] = np.nan
+    dm[~np.isfinite(fc)] = np.nan
+    stable = np.asarray(_stable_general(loop)).ravel()
+    dm[~stable] = np.nan
+    ng = np.asarray(_noise_gain_general(loop, rows)).ravel()
+    ng[~stable] = np.nan
+    with np.errstate(divide="ignore"):
+        gm_db = 20 * np.log10(gm)
+    out = dict(cols, stable=stable, phase_margin_deg=pm, crossover_hz=fc, gain_margin=gm,
+               gain_margin_db=gm_db, phase_crossover_hz=f180, delay_margin_s=dm,
+               max_stable_gain=np.full(n, np.nan),
+               max_stable_scale=np.asarray(max_stable_scale(loop, n_grid)).ravel(),
+               noise_gain=ng)
+    return Margins(**{k: v.reshape(shape) for k, v in out.items()})
+
+
+def _modulus_and_bandwidth_rows(cols, sel, f, rows):
+    """Modulus margin and correction bandwidth of rows ``sel`` of any controller."""
+    d, bp = rows.terms(np.broadcast_to(f, (sel.size, f.size)), sel)
+    ret = np.abs(d + bp) / np.abs(d)
+    k = np.argmin(ret, axis=1)
+    lo = f[np.maximum(k - 1, 0)]
+    hi = f[np.minimum(k + 1, f.size - 1)]
+
+    def dist(x, idx=sel):
+        dd, bb = rows.terms(x, idx)
+        return np.abs(dd + bb) / np.abs(dd)
+
+    fmm, mm = _golden_min(dist, lo, hi)
+    at_end = ret[:, -1] <= mm
+    cols["modulus_margin"][sel] = np.where(at_end, ret[:, -1], mm)
+    cols["modulus_margin_hz"][sel] = np.where(at_end, f[-1], fmm)
+    amplifies = ret <= 1.0
+    change = amplifies[:, 1:] & ~amplifies[:, :-1]
+    ib = np.nonzero(change.any(axis=1))[0]
+    jb = np.argmax(change[ib], axis=1)
+    fb = _bisect(lambda x: np.log(dist(x, sel[ib])), f[jb], f[jb + 1])
+    cb = np.full(sel.size, np.nan)
+    cb[ib] = fb
+    cols["correction_bandwidth_hz"][sel] = cb
+
+
+def _noise_gain_general(loop, rows, n_panels=512, order=8):
+    """:func:`noise_gain` for any controller (same quadrature), chunked over rows."""
+    x, w = np.polynomial.legendre.leggauss(order)
+    edges = np.linspace(0.0, loop.nyquist_hz, n_panels + 1)
+    half = 0.5 * np.diff(edges)
+    nodes = (edges[:-1, None] + half[:, None] * (x + 1)).ravel()
+    weights = (half[:, None] * w).ravel()
+    out = np.empty(rows.n)
+    for s in range(0, rows.n, _CHUNK):
+        sel = np.arange(s, min(s + _CHUNK, rows.n))
+        d, bp = rows.terms(np.broadcast_to(nodes, (sel.size, nodes.size)), sel)
+        out[sel] = (np.abs(bp) ** 2 / np.abs(d + bp) ** 2) @ weights
+    return out.reshape(loop.controller.shape) / loop.nyquist_hz
