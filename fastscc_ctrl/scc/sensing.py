@@ -13,7 +13,10 @@ Before the transform the image is multiplied by a separable window, 1 over the s
 hole and a cosine taper from its edge (``dark_hole_size``) to the detector edge
 (``detector_radius``): the image is truncated at the detector edge, and without the taper
 the truncation's sinc spreads the bright central peak into the side lobe (fringe
-visibility ~7e-3 with the pinhole blocked; < 1e-6 with the taper). Inside the dark hole
+visibility ~7e-3 with the pinhole blocked). The taper's leak falls as 1/L^2 with its length
+L = detector_radius - dark_hole_size (its second derivative jumps by (pi/L)^2/2 at each end,
+so its transform's tail is ~ 1/(L^2 f^3)): 1.7e-5 with the default 6 lambda/D taper
+(``tests/scc/test_optics.py``). Inside the dark hole
 the window is 1, so I_- there is unchanged up to the lobe's convolution with the taper's
 narrow transform.
 

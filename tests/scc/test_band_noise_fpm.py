@@ -87,10 +87,21 @@ def test_extra_piston_is_periodic_in_one_wave_and_changes_fringe_visibility(base
     img0 = base.image()
     img1 = base.variant(fpm_piston=lam).image()
     assert np.abs(img1 - img0).max() < 1e-9 * img0.max()
-    # Other pistons change the phase between the light inside the mask and the light
-    # diffracted by its edge (paper section 2.2, figure 2c): fringe visibility varies over
-    # one period (measured 0.830-0.864 here).
-    fv = [fringe_visibility(base.variant(fpm_piston=p * lam).image(), base.optics) for p in (0, 0.25, 0.375, 0.5)]
+    # Other pistons change the phase phi = 2 pi p / lambda between the light inside the mask
+    # and the light outside it (paper section 2.2, figure 2c). The optics are linear in the
+    # field: E_det(phi) = X + e^{i phi} Y (X: the field without the light inside the mask, Y:
+    # that light), so each pixel's intensity is exactly A + B cos(phi) + C sin(phi), with A,
+    # B, C read from the images at phi = 0, pi/2, pi.
+    i0, i90, i180 = (base.variant(fpm_piston=p * lam).image() for p in (0.0, 0.25, 0.5))
+    a, b = (i0 + i180) / 2, (i0 - i180) / 2
+    c = i90 - a
+    for p in (0.15, 0.8):
+        phi = 2 * np.pi * p
+        assert_allclose(base.variant(fpm_piston=p * lam).image(), a + b * np.cos(phi) + c * np.sin(phi),
+                        atol=1e-12 * i0.max())
+    assert np.abs(b).max() > 0.01 * i0.max()  # the piston term is really there
+    # so the fringe visibility varies over one period (measured 0.830-0.864 here)
+    fv = [fringe_visibility(img, base.optics) for img in (i0, i90, i180)]
     assert max(fv) - min(fv) > 0.01
 
 

@@ -107,10 +107,28 @@ def test_positive_tilt_moves_psf_to_positive_side(small_double, axis):
     assert_allclose(pos, expected, atol=0.5 / ot.config.detector_sampling + 1e-9)
 
 
-def test_pinhole_blocked_has_no_fringes():
-    system = SCCSystem.with_static_aberrations(SMALL, np.random.default_rng(3), dtype=np.complex128)
-    assert fringe_visibility(system.image(pinhole=False), system.optics) < 1e-3
-    assert fringe_visibility(system.image(), system.optics) > 0.1
+def test_pinhole_blocked_fringe_leak_falls_as_one_over_taper_length_squared():
+    # With the pinhole blocked the image is |A_S|^2, whose MTF lies within D_L = 1 D of the
+    # origin; the side-lobe mask begins at separation - (D_L + d_p)/2 = 1.075 D. What reaches
+    # it is the tail of the transform of the detector window (sensing.detector_window), at a
+    # fixed distance >= 0.075 D. A hard edge (no taper: dark_hole_size = detector_radius) has
+    # a sinc tail ~ 1/f. A raised-cosine taper of length L (lambda/D) has a continuous first
+    # derivative; its second derivative jumps by (pi / L)^2 / 2 at both ends of each taper, so
+    # beyond the main lobe the transform is the sum of four terms (pi / L)^2 / 2 / (2 pi f)^3
+    # (Bracewell, "The Fourier transform", derivative theorem): at a fixed f it scales as
+    # 1 / L^2, and so does the leaked fringe visibility. The four terms interfere with phases
+    # 2 pi f L, which modulates the constant: fv L^2 stays within a factor 1.5 (measured 0.78e-3
+    # to 0.98e-3 here), and the hard edge leaks > 100 x more than the L = 4 taper.
+    def leak(radius, hole=8.0):
+        cfg = dataclasses.replace(SMALL, detector_radius=radius, dark_hole_size=hole)
+        system = SCCSystem.with_static_aberrations(cfg, np.random.default_rng(3), dtype=np.complex128)
+        assert fringe_visibility(system.image(), system.optics) > 0.5  # the fringes themselves
+        return fringe_visibility(system.image(pinhole=False), system.optics)
+
+    tapers = np.array([4.0, 8.0, 12.0, 16.0, 24.0])
+    scaled = np.array([leak(8.0 + taper) for taper in tapers]) * tapers**2
+    assert scaled.max() / scaled.min() < 1.5
+    assert leak(8.0) > 100 * scaled[0] / tapers[0] ** 2  # the same flat part, no taper
 
 
 def _hcipy_image(ot, opd, amplitude):

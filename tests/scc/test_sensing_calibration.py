@@ -34,6 +34,36 @@ def test_sine_probe_gives_i_minus_spots_at_plus_minus_k(system):
         assert_allclose((u[ix], u[iy]), (sign * k[0], sign * k[1]), atol=0.5)
 
 
+@pytest.mark.parametrize("taper, bound", [(4.0, 1e-2), (12.0, 3e-3)])
+def test_i_minus_is_a_s_times_conjugate_a_r(taper, bound):
+    # I = |A_S|^2 + |A_R|^2 + A_S A_R^* + c.c.; the side lobe at +separation is the transform
+    # of A_S A_R^* alone (Galicher et al. 2010, eq. 3-6). Fields from the simulator itself:
+    # A_S with the pinhole blocked, A_R = (both) - A_S. At 8 px per lambda/D the lobes do not
+    # alias (the FFT period, 8 D, exceeds 2 (separation + (D_L + d_p)/2) = 4.25 D). Inside the
+    # dark hole the window is 1; what remains is the part of the windowed product's transform
+    # that the lobe mask cuts off, which shrinks as the taper (length L) lengthens: rms
+    # 0.5 % at L = 4 and 0.17 % at L = 12 lambda/D measured; bounds 2x that. The conjugate
+    # product (the other lobe) is far off: the orientation of the identity is pinned too.
+    cfg = dataclasses.replace(SMALL, detector_sampling=8, detector_radius=8.0 + taper)
+    scc = SCCSystem.with_static_aberrations(cfg, np.random.default_rng(3), dtype=np.complex128)
+    ot = scc.optics
+    e_lyot, e_pinhole = ot.lyot_fields(ot.pupil_field(scc.pupil_opd(), scc.static_amplitude))
+    a_s = ot.detector_field(e_lyot, e_pinhole, pinhole=False)
+    a_r = ot.detector_field(e_lyot, e_pinhole) - a_s
+    assert_allclose(np.abs(a_s + a_r) ** 2, scc.image(), atol=1e-12 * scc.image().max())
+    carrier = np.exp(-2j * np.pi * ot.pinhole_separation * ot.u_det)[None, :]  # removed by i_minus
+    expected = a_s * np.conj(a_r) * carrier
+    got = i_minus(scc.image(), ot)
+    u = np.abs(ot.u_det)
+    hole = (u[None, :] <= cfg.dark_hole_size) & (u[:, None] <= cfg.dark_hole_size)
+
+    def rms(x):
+        return np.sqrt(np.mean(np.abs(x[hole]) ** 2))
+
+    assert rms(got - expected) < bound * rms(expected)
+    assert rms(got - np.conj(a_s) * a_r * carrier) > 0.5 * rms(expected)
+
+
 def test_side_lobe_sensor_equals_fft_route(system):
     rng = np.random.default_rng(5)
     img = system.image(2e-9 * rng.standard_normal((16, 16)))
@@ -143,9 +173,30 @@ def test_cli_json_and_report(tmp_path, capsys):
                               "contrast_after_pinhole_blocked", "contrast_after_amplitude_fpm", "n_modes",
                               "calibration_s", "frame_ms", "reconstruct_us"]
     assert all(isinstance(out[k], (int, float)) for k in list(out)[:10])
-    assert out["n_modes"] == 256
-    assert out["contrast_after_pinhole_blocked"] < out["contrast_before"]
-    assert (rep / "calibration.md").exists()
+    # The numbers are those of the configured system with the seed's aberrations (seed 1),
+    # recomputed here from the simulator's own calls.
+    from fastscc_ctrl.scc.config import load_config
+
+    cfg_loaded = load_config(cfg)
+    assert cfg_loaded == dataclasses.replace(SCCConfig(), **{k: v for k, v in SMALL.to_dict().items()
+                                                           if k not in ("svd_cutoff",)})
+    scc = SCCSystem.with_static_aberrations(cfg_loaded, np.random.default_rng(1))
+    before = scc.image()
+    ph, pu = scc.lyot_intensities()
+    from fastscc_ctrl.scc import fringe_visibility
+
+    assert out["fringe_visibility"] == pytest.approx(fringe_visibility(before, scc.optics), rel=1e-9)
+    assert out["pinhole_to_pupil_intensity"] == pytest.approx(ph / pu, rel=1e-9)
+    assert out["contrast_before"] == pytest.approx(scc.contrast(before), rel=1e-9)
+    assert out["n_modes"] == scc.modes.n_modes == 16**2
+    # The speckles (seen with the pinhole blocked) fall with one correction; with the pinhole
+    # open the pinhole's own PSF adds its light, before and after (DESIGN.md, SCC audit).
+    assert out["contrast_after_pinhole_blocked"] < out["contrast_before_pinhole_blocked"]
+    assert out["contrast_after"] < out["contrast_before"]
+    assert out["contrast_after_pinhole_blocked"] < out["contrast_after"]
+    assert out["contrast_before_pinhole_blocked"] < out["contrast_before"]
+    text = (rep / "calibration.md").read_text()
+    assert "fastscc-ctrl calibrate" in text  # the provenance line: the argv given
     # Refuses to overwrite without --force, before computing anything.
     assert main(["calibrate", str(cfg), "--report", str(rep)]) == 2
     assert "--force" in capsys.readouterr().err
