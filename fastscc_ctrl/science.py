@@ -1,0 +1,577 @@
+"""The residual the science camera integrates: exact within-frame mean square of the sampled loop.
+
+The telemetry sees the frame average of the residual; a science exposure integrates the
+continuous residual e(t) = phi(t) - d(t) (phi: turbulence, d: the DM, which holds each command
+for one frame, applied tau after the end of the frame it was computed from). Its time-averaged
+mean square is (derivation and assumptions: ``docs/science_residual.rst``)
+
+    E[e^2] = E[phi^2] - 2 E[phi d] + E[u^2],
+
+    E[u^2]    = integral_0^{f_n} |H_u(f)|^2 S_y(f) df,
+    E[phi d]  = integral_0^{f_n} Re(H_u(f) X(f)) df,
+    S_y(f)    = sum_k S(|f + k/T|) sinc^2((f + k/T) T) + S_n(f)       (frame-averaged + noise),
+    X(f)      = sum_k S(|f + k/T|) sinc^2((f + k/T) T) e^{-2 pi i (f + k/T) (T + tau)},
+
+with S the one-sided continuous PSD of phi, S_n that of the measurement noise, k over all
+integers, f_n = 1/(2T), and H_u = C / (1 + P C) the commands per unit of frame-averaged
+disturbance in the exact discrete model, P(z) = z^-(1+m) ((1 - a) + a z^-1), tau = (m + a) T
+(``DESIGN.md``, "The loop model"). Every controller enters only through H_u, so the residual is a
+quadratic form in H_u; for an integrator family it is the ratio of quadratics in the gain used
+by :func:`minimize_science_cost`.
+
+:class:`ScienceSpectra` holds S_y, X and E[phi^2] of every mode on a grid of the frame band:
+
+- :meth:`ScienceSpectra.from_psd`: exact for a known continuous PSD (the alias sums are
+  truncated at ``n_alias`` frames' worth of bands);
+- :meth:`ScienceSpectra.from_measured`: from measured (pseudo) open-loop PSDs, with a stated
+  model above the frame Nyquist frequency: a power law A f^-p continuing the top of the band,
+  fitted there together with a white noise floor (:func:`fit_tail`). With the DM update on a
+  frame boundary (a = 0) the tail drops out and the residual follows from the telemetry alone.
+
+This module is part of the core: it imports neither matplotlib nor cvxpy nor the simulators.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controllers import FilterController, LinearController
+from .gains import psd_weights
+from .loop import plant_discrete, split_delay
+
+__all__ = [
+    "as_linear_controller",
+    "commands_response",
+    "TailModel",
+    "fit_tail",
+    "ScienceSpectra",
+    "science_residual",
+    "science_cost_curves",
+    "minimize_science_cost",
+]
+
+
+def as_linear_controller(controller):
+    """Any accepted controller description as a :class:`~fastscc_ctrl.controllers.LinearController`.
+
+    Parameters
+    ----------
+    controller : LinearController or tuple (b, a)
+        A controller of :mod:`fastscc_ctrl.controllers` (``FilterController``,
+        ``Integrator``, ``LeakyIntegrator``), or the coefficient arrays of
+        C(z) = B(z^-1) / A(z^-1) in ascending powers of z^-1 (mode axes first).
+
+    Returns
+    -------
+    LinearController
+    """
+    if isinstance(controller, LinearController):
+        return controller
+    if isinstance(controller, tuple) and len(controller) == 2:
+        return FilterController(*controller)
+    raise ValueError("controller must be a FilterController, Integrator, LeakyIntegrator or a "
+                     f"tuple (b, a), got {type(controller).__name__}")
+
+
+def commands_response(f, ts, delay, controller):
+    """H_u(f) = C / (1 + P C): commands per unit of frame-averaged disturbance, discrete model.
+
+    Parameters
+    ----------
+    f : array_like
+        Frequencies (Hz).
+    ts, delay : float
+        Frame period T and delay tau (s).
+    controller : LinearController or tuple (b, a)
+        See :func:`as_linear_controller`.
+
+    Returns
+    -------
+    ndarray of complex, shape ``controller.shape + f.shape``
+        B / (A + P B) with P(z) = z^-(1+m) ((1 - a) + a z^-1) (DESIGN.md, "The loop model";
+        finite at f = 0 for an integrator, where it is 1 / P(1) = 1).
+    """
+    f = np.asarray(f, dtype=float)
+    num, den = as_linear_controller(controller).num_den(np.exp(-2j * np.pi * f * ts))
+    return num / (den + plant_discrete(f, ts, delay) * num)
+
+
+@dataclass(frozen=True)
+class TailModel:
+    """The continuous PSD above the frame Nyquist frequency, for :meth:`ScienceSpectra.from_measured`.
+
+    S(f) = A f^-p for f >= ``fit_from`` f_n, continued to infinity; A (and, unless the noise is
+    given, a white noise floor) is fitted to the measured PSD on [``fit_from`` f_n, f_n],
+    where the model is aliased exactly as the frame average aliases (:func:`fit_tail`).
+
+    Parameters
+    ----------
+    slope : float
+        Power-law index p > 1 (default 17/3: Fourier modes of frozen-flow Kolmogorov
+        turbulence above their knee, Conan, Rousset & Madec 1995, JOSA A 12, 1559).
+    fit_from : float
+        Lower end of the fitted band as a fraction of f_n, in (0, 1) (default 0.5: the top
+        octave).
+    """
+
+    slope: float = 17.0 / 3.0
+    fit_from: float = 0.5
+
+    def __post_init__(self):
+        if not (np.isfinite(self.slope) and self.slope > 1):
+            raise ValueError(f"slope must be > 1 (an integrable power law), got {self.slope}")
+        if not 0 < self.fit_from < 1:
+            raise ValueError(f"fit_from must be in (0, 1) (fraction of the Nyquist frequency), "
+                             f"got {self.fit_from}")
+
+
+#: Alias bands on each side summed for a power-law tail (terms fall as k^-(p + 2)).
+_TAIL_ALIASES = 64
+
+
+def _aliased_power_law(f, ts, slope, skip_zero=False, phase_a=None):
+    """sum_k |f + k/T|^-p sinc^2((f + k/T) T) [e^{-2 pi i k a} - 1], k in [-64, 64].
+
+    Without ``phase_a`` the bracket is 1 (the plain aliased sum); ``skip_zero`` drops k = 0.
+    """
+    out = np.zeros(f.shape, dtype=float if phase_a is None else complex)
+    for k in range(-_TAIL_ALIASES, _TAIL_ALIASES + 1):  # a loop over alias bands
+        if k == 0 and skip_zero:
+            continue
+        nu = f + k / ts
+        term = np.abs(nu) ** (-slope) * np.sinc(nu * ts) ** 2
+        out += term if phase_a is None else term * (np.exp(-2j * np.pi * k * phase_a) - 1.0)
+    return out
+
+
+def fit_tail(f, psd, ts, tail=TailModel(), noise_psd=None):
+    """Fit S_y(f) = S_n + A g_p(f) to the top of the measured band, every mode at once.
+
+    g_p(f) = sum_k |f + k/T|^-p sinc^2((f + k/T) T) is the frame-averaged (aliased) PSD of a
+    unit power law (DESIGN.md, "The loop model"; the box average of a frame is sinc(f T), the
+    sampling folds every band k/T onto f). The fit is a weighted linear least-squares fit on
+    the bins f >= ``tail.fit_from`` f_n with weights 1/S_y^2 (Welch estimates have a relative
+    scatter, Welch 1967), constrained to A >= 0 and S_n >= 0.
+
+    Parameters
+    ----------
+    f : ndarray (K,)
+        Frequencies of the measured PSD (Hz), ending at f_n = 1/(2T).
+    psd : ndarray (K, ...)
+        Measured one-sided PSD of each mode (frequency first), noise included.
+    ts : float
+        Frame period T (s).
+    tail : TailModel
+        Slope and fitted band.
+    noise_psd : float or ndarray (...), optional
+        Known one-sided white noise PSD per mode (2 sigma^2 T for noise rms sigma); fitted if
+        not given.
+
+    Returns
+    -------
+    amplitude, noise : ndarray, shape psd.shape[1:]
+        A (units^2 Hz^(p-1)) and S_n (units^2/Hz).
+    """
+    f = np.asarray(f, dtype=float)
+    s = np.moveaxis(np.asarray(psd, dtype=float), 0, -1)
+    sel = f >= tail.fit_from * (0.5 / ts) * (1 - 1e-12)
+    if sel.sum() < 2:
+        raise ValueError(f"the tail fit needs >= 2 frequency bins above {tail.fit_from} f_n; "
+                         "use a longer PSD segment or a lower fit_from")
+    g = _aliased_power_law(f[sel], ts, tail.slope)
+    y = s[..., sel]
+    with np.errstate(divide="ignore"):
+        w = np.where(y > 0, 1.0 / np.where(y > 0, y, 1.0) ** 2, 0.0)
+    sw, sg, sgg = w.sum(-1), (w * g).sum(-1), (w * g * g).sum(-1)
+    sy, sgy = (w * y).sum(-1), (w * g * y).sum(-1)
+    safe = (lambda x: np.where(x > 0, x, 1.0))
+    if noise_psd is not None:
+        noise = np.broadcast_to(np.asarray(noise_psd, dtype=float), s.shape[:-1]).copy()
+        if not np.all(np.isfinite(noise)) or np.any(noise < 0):
+            raise ValueError(f"noise_psd must be finite and >= 0, got {noise_psd!r}")
+        amp = np.maximum((sgy - noise * sg) / safe(sgg), 0.0)
+        return amp, noise
+    det = sw * sgg - sg * sg
+    amp = (sw * sgy - sg * sy) / safe(det)
+    noise = (sgg * sy - sg * sgy) / safe(det)
+    only_tail = noise < 0  # the floor would be negative: a pure (aliased) power law
+    only_noise = amp < 0
+    amp = np.where(only_tail, sgy / safe(sgg), np.where(only_noise, 0.0, amp))
+    noise = np.where(only_tail, 0.0, np.where(only_noise, sy / safe(sw), noise))
+    amp, noise = np.maximum(amp, 0.0), np.maximum(noise, 0.0)
+    no_data = ~(sw > 0)
+    return np.where(no_data, 0.0, amp), np.where(no_data, 0.0, noise)
+
+
+@dataclass(frozen=True)
+class ScienceSpectra:
+    """Per-mode spectra of the within-frame residual on a grid of the frame band [0, f_n].
+
+    E[e^2] = variance - 2 sum_j w_j Re(H_u(f_j) cross_j) + sum_j w_j |H_u(f_j)|^2 s_y_j
+    (module docstring). Build with :meth:`from_psd` or :meth:`from_measured`.
+
+    Parameters
+    ----------
+    ts, delay : float
+        Frame period T and delay tau (s).
+    f : ndarray (K,)
+        Grid on [0, f_n] (Hz).
+    weights : ndarray (K,)
+        Quadrature weights (Hz).
+    s_y : ndarray (..., K)
+        One-sided PSD of the open-loop measurement, frame-averaged turbulence plus noise.
+    cross : ndarray of complex (..., K)
+        X(f) (module docstring): the turbulence against the DM's continuous response.
+    variance : ndarray (...)
+        E[phi^2], the turbulence variance.
+    noise_psd : ndarray (...)
+        One-sided white noise PSD S_n in ``s_y`` (for the frame-averaged residual).
+    """
+
+    ts: float
+    delay: float
+    f: np.ndarray
+    weights: np.ndarray
+    s_y: np.ndarray
+    cross: np.ndarray
+    variance: np.ndarray
+    noise_psd: np.ndarray
+
+    def __post_init__(self):
+        for name in ("ts", "delay"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v) or v < 0 or (name == "ts" and v == 0):
+                raise ValueError(f"{name} must be {'> 0' if name == 'ts' else '>= 0'} (s), got {v}")
+            object.__setattr__(self, name, v)
+        f = np.asarray(self.f, dtype=float)
+        if f.ndim != 1 or np.shape(self.weights) != f.shape:
+            raise ValueError("f and weights must be 1-d arrays of one length")
+        for name in ("s_y", "cross"):
+            if np.shape(getattr(self, name))[-1:] != f.shape:
+                raise ValueError(f"{name} must have the grid's length {f.size} on its last axis")
+        if np.any(np.asarray(self.s_y) < 0) or not np.all(np.isfinite(self.s_y)):
+            raise ValueError("s_y must be finite and >= 0")
+
+    @property
+    def shape(self):
+        """Mode shape (the leading axes of ``s_y``)."""
+        return np.shape(self.s_y)[:-1]
+
+    @property
+    def nyquist_hz(self):
+        """Frame Nyquist frequency f_n = 1/(2T) (Hz)."""
+        return 0.5 / self.ts
+
+    def plant(self):
+        """Discrete plant P(f) on the grid, z^-(1+m) ((1 - a) + a z^-1)."""
+        return plant_discrete(self.f, self.ts, self.delay)
+
+    def commands(self, controller):
+        """H_u of ``controller`` on the grid (:func:`commands_response`)."""
+        return commands_response(self.f, self.ts, self.delay, controller)
+
+    def cost_of_response(self, h_u):
+        """E[e^2] for a given commands response H_u on the grid.
+
+        Parameters
+        ----------
+        h_u : ndarray of complex (..., K)
+            H_u(f_j), broadcast against the modes.
+
+        Returns
+        -------
+        ndarray
+            variance - 2 sum w Re(H_u X) + sum w |H_u|^2 S_y (module docstring).
+        """
+        w = self.weights
+        return (self.variance - 2.0 * np.sum(w * (h_u * self.cross).real, axis=-1)
+                + np.sum(w * (h_u.real ** 2 + h_u.imag ** 2) * self.s_y, axis=-1))
+
+    def residual(self, controller):
+        """Within-frame mean square of the residual (what a science exposure integrates).
+
+        Parameters
+        ----------
+        controller : LinearController or tuple (b, a)
+            Its shape broadcasts against the modes.
+
+        Returns
+        -------
+        ndarray
+            E[e^2] (units^2), broadcast shape of the controller and the modes.
+        """
+        return self.cost_of_response(self.commands(controller))
+
+    def frame_residual(self, controller):
+        """Variance of the frame-averaged residual (what the telemetry sees), discrete model.
+
+        Parameters
+        ----------
+        controller : LinearController or tuple (b, a)
+
+        Returns
+        -------
+        ndarray
+            sum w [|H_rej|^2 (S_y - S_n) + |H_n|^2 S_n] with H_rej = 1 - P H_u, H_n = P H_u
+            (paper eq. 1 in the discrete model).
+        """
+        hn = self.plant() * self.commands(controller)
+        hr = 1.0 - hn
+        sn = np.asarray(self.noise_psd)[..., None]
+        return np.sum(self.weights * (np.abs(hr) ** 2 * (self.s_y - sn) + np.abs(hn) ** 2 * sn),
+                      axis=-1)
+
+    @classmethod
+    def from_psd(cls, psd, ts, delay, noise_psd=0.0, variance=None, n_freq=2048, n_alias=32):
+        """Exact spectra for a known continuous turbulence PSD.
+
+        Parameters
+        ----------
+        psd : callable
+            ``psd(f)`` -> one-sided continuous PSD (units^2/Hz), shape ``mode shape + f.shape``
+            for an array f >= 0 (e.g. ``FrozenFlowTurbulence(...).psd``).
+        ts, delay : float
+            Frame period T and delay tau (s).
+        noise_psd : float or array_like (...)
+            One-sided white noise PSD S_n per mode (2 sigma^2 T for noise rms sigma).
+        variance : float or array_like (...), optional
+            E[phi^2]; default the integral of ``psd`` over [0, (n_alias + 1/2)/T].
+        n_freq : int
+            Midpoints on [0, f_n], >= 16 (resolve the narrowest feature of H_u and the PSD).
+        n_alias : int
+            Alias bands k in [-n_alias, n_alias]: frequencies up to (n_alias + 1/2)/T. The
+            terms fall as S(f) sinc^2(f T) ~ S(f) / (pi f T)^2.
+
+        Returns
+        -------
+        ScienceSpectra
+            S_y = sum_k S(|nu_k|) sinc^2(nu_k T) + S_n and
+            X = sum_k S(|nu_k|) sinc^2(nu_k T) e^{-2 pi i nu_k (T + tau)}, nu_k = f + k/T
+            (module docstring; ``docs/science_residual.rst``).
+        """
+        if int(n_freq) != n_freq or n_freq < 16:
+            raise ValueError(f"n_freq must be an integer >= 16, got {n_freq!r}")
+        if int(n_alias) != n_alias or n_alias < 0:
+            raise ValueError(f"n_alias must be an integer >= 0, got {n_alias!r}")
+        ts, delay = float(ts), float(delay)
+        df = 0.5 / ts / int(n_freq)
+        f = (np.arange(int(n_freq)) + 0.5) * df
+        s_bar, cross, total = 0.0, 0.0, 0.0
+        for k in range(-int(n_alias), int(n_alias) + 1):  # a loop over alias bands
+            nu = f + k / ts
+            s = np.asarray(psd(np.abs(nu)), dtype=float)
+            box = s * np.sinc(nu * ts) ** 2
+            s_bar = s_bar + box
+            cross = cross + box * np.exp(-2j * np.pi * nu * (ts + delay))
+            total = total + np.sum(s, axis=-1) * df
+        shape = np.shape(s_bar)[:-1]
+        sn = np.broadcast_to(np.asarray(noise_psd, dtype=float), shape)
+        if not np.all(np.isfinite(sn)) or np.any(sn < 0):
+            raise ValueError(f"noise_psd must be finite and >= 0, got {noise_psd!r}")
+        var = total if variance is None else np.broadcast_to(np.asarray(variance, float), shape)
+        return cls(ts, delay, f, np.full(f.size, df), s_bar + sn[..., None], cross,
+                   np.asarray(var, dtype=float), np.asarray(sn, dtype=float))
+
+    @classmethod
+    def from_measured(cls, f, psd, ts, delay, noise_psd=None, tail=TailModel()):
+        """Spectra from measured (pseudo) open-loop PSDs and a power-law model above f_n.
+
+        Parameters
+        ----------
+        f : ndarray (K,)
+            Welch frequencies (Hz), k / (nperseg T), k = 1 .. nperseg/2 (DC dropped).
+        psd : ndarray (K, ...)
+            Measured one-sided PSD of each mode, noise included (frequency first, as
+            :func:`~fastscc_ctrl.psd.welch_psd` returns it).
+        ts, delay : float
+            Frame period T and delay tau (s).
+        noise_psd : float or array_like (...), optional
+            Known white noise PSD per mode; fitted with the tail if not given (:func:`fit_tail`).
+        tail : TailModel
+            The model of the continuous PSD above the fitted band.
+
+        Returns
+        -------
+        ScienceSpectra
+            S_y = the measured PSD; X = P S_y + z^-(1+m) [kappa (S_y - S_n) + e^{-i theta a}
+            sum_{k != 0} A |f + k/T|^-p sinc^2((f + k/T) T) (e^{-2 pi i k a} - 1)], with
+            theta = 2 pi f T, kappa = e^{-i theta a} - (1 - a) - a e^{-i theta}; the variance
+            integrates S = (S_y - S_n - tail aliases) / sinc^2(f T) below f_n and A f^-p above
+            (``docs/science_residual.rst``, "From telemetry"). Weights: the trapezoid rule of
+            :func:`~fastscc_ctrl.gains.psd_weights`.
+        """
+        f = np.asarray(f, dtype=float)
+        s_y = np.moveaxis(np.asarray(psd, dtype=float), 0, -1)
+        if f.ndim != 1 or s_y.shape[-1] != f.size:
+            raise ValueError(f"psd must have the frequencies ({f.size}) on its first axis, "
+                             f"got shape {np.shape(psd)}")
+        amp, sn = fit_tail(f, psd, ts, tail, noise_psd)
+        m, a = split_delay(ts, delay)
+        theta = 2 * np.pi * f * ts
+        zm = np.exp(-1j * theta * (1 + m))
+        s_turb = np.maximum(s_y - sn[..., None], 0.0)
+        kappa = np.exp(-1j * theta * a) - (1 - a) - a * np.exp(-1j * theta)
+        cross = plant_discrete(f, ts, delay) * s_y + zm * kappa * s_turb
+        if a > 0:
+            alias = _aliased_power_law(f, ts, tail.slope, skip_zero=True, phase_a=a)
+            cross = cross + zm * np.exp(-1j * theta * a) * amp[..., None] * alias
+        w = psd_weights(f)
+        folded = _aliased_power_law(f, ts, tail.slope, skip_zero=True)
+        s_low = np.maximum(s_turb - amp[..., None] * folded, 0.0) / np.sinc(f * ts) ** 2
+        f_n = 0.5 / ts
+        variance = np.sum(w * s_low, axis=-1) + amp * f_n ** (1 - tail.slope) / (tail.slope - 1)
+        return cls(ts, delay, f, w, s_y, cross, variance, sn)
+
+
+def science_residual(ts, delay, controller, psd, noise_psd=0.0, variance=None, n_freq=2048,
+                     n_alias=32):
+    """Exact within-frame mean square of the residual for a known continuous turbulence PSD.
+
+    Parameters
+    ----------
+    ts, delay : float
+        Frame period T and delay tau (s).
+    controller : LinearController or tuple (b, a)
+        Any linear controller C(z); its shape broadcasts against the modes.
+    psd : callable
+        One-sided continuous PSD, ``psd(f)`` of shape ``mode shape + f.shape``.
+    noise_psd : float or array_like
+        One-sided white noise PSD per mode.
+    variance, n_freq, n_alias
+        As in :meth:`ScienceSpectra.from_psd`.
+
+    Returns
+    -------
+    ndarray or float
+        E[e^2] = E[phi^2] - 2 E[phi d] + E[u^2] (module docstring).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fastscc_ctrl import Integrator
+    >>> psd = lambda f: 1e-2 / (1 + (f / 5.0) ** 2)   # an Ornstein-Uhlenbeck-like mode
+    >>> float(science_residual(0.004, 0.0, Integrator(0.0), psd, variance=1e-2 * 5 * np.pi / 2))
+    0.07853981633974483
+    """
+    spectra = ScienceSpectra.from_psd(psd, ts, delay, noise_psd, variance, n_freq, n_alias)
+    return spectra.residual(controller)[()]
+
+
+def _integrator_terms(spectra, leak):
+    """Per-frequency pieces of J(g) for C = g / (1 - l z^-1) (see :func:`science_cost_curves`).
+
+    Returns ``(dd, bb, cc, u, r1)``: D(g) = dd + 2 g bb + g^2 cc (shape (K,)), and the
+    per-mode numerator N(g) = g^2 u - 2 g r1 (shape (..., K)), so that
+    J(g) = variance + sum_j w_j N_j(g) / D_j(g).
+    """
+    d = 1.0 - leak * np.exp(-2j * np.pi * spectra.f * spectra.ts)
+    p = spectra.plant()
+    dd, bb, cc = np.abs(d) ** 2, (np.conj(d) * p).real, np.abs(p) ** 2
+    x = spectra.cross
+    r1 = (x * np.conj(d)).real
+    r2 = (x * np.conj(p)).real
+    return dd, bb, cc, spectra.s_y - 2.0 * r2, r1
+
+
+def science_cost_curves(spectra, gains, leak=1.0):
+    """E[e^2] of every mode on a grid of gains of C = g / (1 - l z^-1).
+
+    With H_u = g / (d + g P), d = 1 - l z^-1: |H_u|^2 = g^2 / D and
+    Re(H_u X) = (g Re(X d*) + g^2 Re(X P*)) / D, D = |d|^2 + 2 g Re(d* P) + g^2 |P|^2, so
+    J(g) = variance + sum_j w_j [g^2 (S_y - 2 Re(X P*)) - 2 g Re(X d*)]_j / D_j(g):
+    two matrix products (modes x frequencies) @ (frequencies x gains).
+
+    Parameters
+    ----------
+    spectra : ScienceSpectra
+        Modes of shape (M,) (or scalar).
+    gains : array_like (G,)
+    leak : float
+        Leak l in (0, 1].
+
+    Returns
+    -------
+    ndarray (M, G)
+    """
+    dd, bb, cc, u, r1 = _integrator_terms(spectra, leak)
+    g = np.asarray(gains, dtype=float)[None, :]
+    inv = spectra.weights[:, None] / (dd[:, None] + 2 * g * bb[:, None] + g * g * cc[:, None])
+    u2, r2 = np.atleast_2d(u), np.atleast_2d(r1)
+    return (np.atleast_1d(spectra.variance)[:, None] + u2 @ (g * g * inv) - 2.0 * r2 @ (g * inv))
+
+
+def _cost_and_derivatives(terms, w, g):
+    """J - variance, J' and J'' of each mode at its own gain g (shape (M,))."""
+    dd, bb, cc, u, r1 = terms
+    g = g[:, None]
+    den = dd + g * (2 * bb + g * cc)
+    num = g * (g * u - 2 * r1)
+    n1 = 2 * (g * u - r1)
+    d1 = 2 * (bb + g * cc)
+    inv = 1.0 / den
+    q = num * inv
+    j0 = np.sum(w * q, axis=-1)
+    j1 = np.sum(w * (n1 - q * d1) * inv, axis=-1)
+    j2 = np.sum(w * (2 * u - 2 * n1 * d1 * inv - q * 2 * cc + 2 * q * d1 * d1 * inv) * inv, axis=-1)
+    return j0, j1, j2
+
+
+def minimize_science_cost(spectra, leak, g_lo, g_hi, n_grid=64, n_newton=8, tol=1e-7):
+    """Gain of least within-frame residual for each mode, g in [g_lo, g_hi].
+
+    A grid of ``n_grid`` gains (geometric below, linear above, like the frame objective's
+    search) brackets each mode's minimum; a bracketed Newton iteration on J'(g) = 0 with
+    the analytic derivatives of :func:`science_cost_curves` polishes it (bisection where a
+    Newton step leaves the bracket).
+
+    Parameters
+    ----------
+    spectra : ScienceSpectra
+        Modes of shape (M,).
+    leak : float
+        Leak of the controller family (1: integrator).
+    g_lo, g_hi : float
+        Gain bounds, 0 < g_lo < g_hi (from the stability margins).
+    n_grid : int
+        Grid size.
+    n_newton : int
+        Most Newton steps; they stop once no gain moves by more than ``tol``.
+    tol : float
+        Gain tolerance.
+
+    Returns
+    -------
+    gains, cost : ndarray (M,)
+        Minimiser and E[e^2] there.
+    at_lower : ndarray of bool (M,)
+        The optimum is the lower bound (a mode the loop cannot improve: low SNR).
+    """
+    if not 0 < g_lo < g_hi:
+        raise ValueError(f"need 0 < g_lo < g_hi, got {g_lo}, {g_hi}")
+    grid = np.unique(np.concatenate([np.geomspace(g_lo, g_hi, n_grid // 3),
+                                     np.linspace(g_lo, g_hi, n_grid - n_grid // 3)]))
+    jg = science_cost_curves(spectra, grid, leak)
+    i = np.argmin(jg, axis=1)
+    lo = grid[np.maximum(i - 1, 0)]
+    hi = grid[np.minimum(i + 1, grid.size - 1)]
+    g = grid[i].astype(float)
+    terms = tuple(np.atleast_2d(t) if t.ndim else t for t in _integrator_terms(spectra, leak))
+    w = spectra.weights
+    for _ in range(n_newton):
+        _, j1, j2 = _cost_and_derivatives(terms, w, g)
+        hi = np.where(j1 > 0, g, hi)
+        lo = np.where(j1 > 0, lo, g)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = g - j1 / j2
+        ok = (j2 > 0) & (step >= lo) & (step <= hi)
+        g_new = np.where(ok, step, 0.5 * (lo + hi))
+        done = np.max(np.abs(g_new - g), initial=0.0) < tol
+        g = g_new
+        if done:
+            break
+    j_best = _cost_and_derivatives(terms, w, g)[0]
+    j_grid = jg[np.arange(jg.shape[0]), i] - np.atleast_1d(spectra.variance)
+    take_grid = j_grid < j_best  # never worse than the grid (a Newton step at a kink)
+    g = np.where(take_grid, grid[i], g)
+    cost = np.atleast_1d(spectra.variance) + np.where(take_grid, j_grid, j_best)
+    return g, cost, g <= g_lo * (1 + 1e-12)
