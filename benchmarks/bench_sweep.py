@@ -1,0 +1,72 @@
+"""Benchmark of fastscc_ctrl.sweep: a demo sweep on a LocalCluster against the serial loop.
+
+The sweep: ``--points`` values of the delay (1 to 2 ms), the demo's default configuration
+otherwise (32 x 32 DM, 2,000 + 3 x 2,000 frames), one seed. Baseline, run in the same process:
+the same runs one after the other in this process (``workers=0``, no dask). Then the same
+sweep on an embedded ``LocalCluster`` with ``--workers`` single-threaded processes, timed twice:
+the whole call (cluster start-up included, what ``fastscc-ctrl sweep`` costs) and the tasks
+alone (a second sweep on the warm cluster through ``--scheduler``). Every cluster row is
+checked to equal its serial row before the timings are printed.
+
+Usage: ``python benchmarks/bench_sweep.py [--points 8] [--workers 2]``. Prints wall times (s)
+and the speed-ups over the serial baseline.
+"""
+
+import argparse
+import logging
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fastscc_ctrl.sweep import plan_sweep, run_sweep
+
+FIGURES = ("residual_variance.optimised", "residual_variance.g1.1", "delay_fit_s")
+
+
+def _timed(plan, out, **kw):
+    t0 = time.perf_counter()
+    res = run_sweep(plan, out, **kw)
+    return time.perf_counter() - t0, res
+
+
+def _check(a, b):
+    for name in FIGURES:
+        if not np.array_equal(a.table[name].to_numpy(), b.table[name].to_numpy()):
+            raise SystemExit(f"cluster rows differ from the serial rows in {name}")
+
+
+def main():
+    """Run the benchmark (module docstring)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=8, help="grid points (default 8)")
+    ap.add_argument("--workers", type=int, default=2, help="cluster workers (default 2)")
+    args = ap.parse_args()
+    from distributed import LocalCluster
+
+    delays = ",".join(f"{d:.6g}" for d in np.linspace(0.001, 0.002, args.points))
+    plan = plan_sweep("demo", grid=[f"delay={delays}"])
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        t_serial, serial = _timed(plan, tmp / "serial", workers=0)
+        t_cluster, cluster = _timed(plan, tmp / "cluster", workers=args.workers)
+        _check(serial, cluster)
+        with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                          host="127.0.0.1", dashboard_address=None,
+                          silence_logs=logging.ERROR) as lc:
+            t_warm, warm = _timed(plan, tmp / "warm", scheduler=lc.scheduler_address)
+        _check(serial, warm)
+    print(f"demo sweep, {args.points} points (default demo configuration), "
+          f"{args.workers} workers")
+    print(f"  serial in this process (baseline):       {t_serial:7.2f} s "
+          f"({t_serial / args.points:.2f} s/run)")
+    print(f"  LocalCluster, start-up included:         {t_cluster:7.2f} s  "
+          f"speed-up {t_serial / t_cluster:.2f}x")
+    print(f"  warm cluster (--scheduler), tasks only:  {t_warm:7.2f} s  "
+          f"speed-up {t_serial / t_warm:.2f}x")
+    print("  rows equal to the serial ones: yes")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,214 @@
+"""Parameter sweeps on dask.distributed: grid checking, LocalCluster rows against serial runs,
+failed tasks, resume, run identity, the report, an existing scheduler.
+
+The demo points are small (8 x 8 DM, 256 frames: ~0.1 s a run) so that the sweeps take seconds;
+clusters listen on the loopback address only.
+"""
+
+import contextlib
+import io
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fastscc_ctrl.cli import main
+from fastscc_ctrl.demo import DemoConfig
+from fastscc_ctrl.sweep import load_table, plan_sweep, run_point, run_sweep
+from fastscc_ctrl.sweep.grid import parse_grid, run_id
+
+pytest.importorskip("distributed")
+
+SMALL = ["--grid", "n_actuators=8", "--grid", "n_open=256", "--grid", "n_closed=256"]
+# iwa_lod = 50 lambda/D leaves no mode outside the inner working angle of an 8 x 8 DM: the
+# configuration is valid, but the run fails in the gain optimisation ("no mode to control"),
+# which is how a task fails at run time, on its worker.
+GRID = ["--grid", "delay=0.001,0.002", "--grid", "iwa_lod=1,50", *SMALL, "--seeds", "2"]
+FIGURES = ("residual_variance.g0.2", "residual_variance.g1.1", "residual_variance.optimised",
+           "residual_variance_within_frame.optimised", "open_loop_variance", "delay_fit_s")
+
+
+def _run(argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+def _config(row):
+    return DemoConfig(n_actuators=8, n_open=256, n_closed=256, delay=float(row["delay"]),
+                      iwa_lod=float(row["iwa_lod"]))
+
+
+@pytest.fixture(scope="module")
+def cluster_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "s"
+    code, stdout, err = _run(["sweep", "demo", *GRID, "--workers", "2", "--out", str(out),
+                              "--json"])
+    return out, code, json.loads(stdout), err
+
+
+def test_json_summary_and_exit_code(cluster_sweep):
+    out, code, info, err = cluster_sweep
+    assert set(info) >= {"n_runs", "n_failed", "results", "wall_s"}
+    assert info["n_runs"] == 2 * 2 * 2  # delays x iwa values x seeds
+    assert info["n_failed"] == 4        # every iwa_lod = 50 run
+    assert info["results"] == str(out / "results.parquet")
+    assert code == 1 and "4 of 8 runs failed" in err  # failures are reported, not fatal
+
+
+def test_worker_rows_equal_serial_runs(cluster_sweep):
+    out, *_ = cluster_sweep
+    table = load_table(out)
+    ok = table[table["error"].isna()]
+    assert len(ok) == 4
+    # the rows were computed in other processes (the cluster's workers)
+    assert not ok["worker"].str.endswith(f":{os.getpid()}").any()
+    for _, row in ok.iterrows():
+        serial = run_point("demo", _config(row), int(row["seed"]))
+        assert serial["error"] is None
+        # same code, configuration and seed: numpy's Generator streams are bitwise
+        # reproducible, so the figures are identical, not merely close
+        for name in FIGURES:
+            assert serial["figures"][name] == row[name], name
+    # ... and the seed matters, so the equality above is not that of constants
+    a, b = (ok[(ok["delay"] == 0.001) & (ok["seed"] == s)].iloc[0] for s in (1, 2))
+    assert a["residual_variance.optimised"] != b["residual_variance.optimised"]
+
+
+def test_failed_runs_are_rows_with_their_error(cluster_sweep):
+    out, *_ = cluster_sweep
+    table = load_table(out)
+    bad = table[table["iwa_lod"] == 50]
+    assert len(bad) == 4
+    assert bad["error"].str.contains("no mode to control").all()
+    assert bad["residual_variance.optimised"].isna().all()
+    assert table.loc[table["iwa_lod"] == 1, "error"].isna().all()
+
+
+def test_report_has_tradeoff_figures_and_failures(cluster_sweep):
+    out, *_ = cluster_sweep
+    text = (out / "README.md").read_text()
+    for key in ("delay", "iwa_lod"):
+        assert (out / f"tradeoff_{key}.png").stat().st_size > 0
+        assert f"(tradeoff_{key}.png)" in text
+    assert "## Failed runs" in text and text.count("no mode to control") == 4
+
+
+def test_resume_skips_done_runs_and_retries_failed(cluster_sweep):
+    out, *_ = cluster_sweep
+    table = load_table(out)
+    done = table.loc[table["error"].isna(), "run_id"]
+    before = {r: (out / "runs" / f"{r}.json").read_bytes() for r in done}
+    code, stdout, _ = _run(["sweep", "demo", *GRID, "--workers", "0", "--out", str(out),
+                            "--json"])
+    info = json.loads(stdout)
+    assert code == 1 and info["n_runs"] == 8 and info["n_skipped"] == 4
+    assert {r: (out / "runs" / f"{r}.json").read_bytes() for r in done} == before
+    assert len(load_table(out)) == 8  # the failed runs were re-run in place, not duplicated
+
+
+def test_run_identity():
+    cfg = DemoConfig().to_dict()
+    base = run_id("demo", cfg, 1, "1.0")
+    assert base == run_id("demo", dict(reversed(list(cfg.items()))), 1, "1.0")  # key order
+    assert base != run_id("demo", cfg, 2, "1.0")
+    assert base != run_id("demo", cfg, 1, "1.1")
+    assert base != run_id("demo", dict(cfg, delay=0.002), 1, "1.0")
+    assert base != run_id("simulate", cfg, 1, "1.0")
+
+
+def test_new_package_version_reruns(tmp_path, monkeypatch):
+    import fastscc_ctrl.sweep.engine as engine
+
+    grid = ["delay=0.001", "iwa_lod=1", "n_actuators=8", "n_open=256", "n_closed=256"]
+    first = run_sweep(plan_sweep("demo", grid=grid), tmp_path, workers=0)
+    again = run_sweep(plan_sweep("demo", grid=grid), tmp_path, workers=0)
+    assert (first.n_executed, again.n_skipped, again.n_executed) == (1, 1, 0)
+    monkeypatch.setattr(engine, "__version__", "999")
+    newer = run_sweep(plan_sweep("demo", grid=grid), tmp_path, workers=0)
+    assert newer.n_skipped == 0 and newer.n_executed == 1
+    assert sorted(load_table(tmp_path)["version"]) == sorted([first.table["version"][0], "999"])
+
+
+def test_force_reruns_everything(tmp_path):
+    grid = ["delay=0.001", "iwa_lod=1", "n_actuators=8", "n_open=256", "n_closed=256"]
+    run_sweep(plan_sweep("demo", grid=grid), tmp_path, workers=0)
+    forced = run_sweep(plan_sweep("demo", grid=grid), tmp_path, workers=0, force=True)
+    assert forced.n_skipped == 0 and forced.n_executed == 1
+
+
+@pytest.mark.parametrize("grid, word", [
+    (["--grid", "dleay=0.001"], "dleay"),            # unknown key
+    (["--grid", "delay=abc"], "delay=abc"),          # not a number
+    (["--grid", "delay=-0.001"], "delay"),           # out of the field's range
+    (["--grid", "n_open=100"], "n_open"),            # below one Welch segment
+    (["--grid", "n_actuators=2.5"], "n_actuators"),  # not an integer
+    (["--grid", "model=exact"], "model"),            # not a loop model
+    (["--grid", "delay=0.001", "--grid", "delay=0.002"], "delay"),  # key twice
+    (["--grid", "delay=0.001,0.001"], "delay"),      # value twice
+    (["--grid", "delay"], "delay"),                  # no values
+    (["--seeds", "2", "--grid", "seed=1,2"], "seed"),  # seeds given twice
+])
+def test_bad_grid_is_one_line_exit_2_before_any_task(tmp_path, grid, word):
+    out = tmp_path / "s"
+    code, stdout, err = _run(["sweep", "demo", *grid, "--workers", "0", "--out", str(out)])
+    assert code == 2 and stdout == ""
+    assert err.count("\n") == 1 and word in err
+    assert not out.exists()
+
+
+def test_bad_command_lines(tmp_path):
+    out = tmp_path / "s"
+    for argv, word in ((["sweep", "nosuch"], "nosuch"),
+                       (["sweep", "demo", "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"],
+                        "--scheduler"),
+                       (["sweep", "missing.toml"], "missing.toml")):
+        code, _, err = _run([*argv, "--out", str(out)])
+        assert code == 2 and err.count("\n") == 1 and word in err, argv
+        assert not out.exists()
+
+
+def test_folder_of_something_else_is_refused(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    code, _, err = _run(["sweep", "demo", *SMALL, "--workers", "0", "--out", str(tmp_path)])
+    assert code == 2 and "--force" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+def test_grid_values_take_the_field_types():
+    base = DemoConfig().to_dict()
+    grid, seeds = parse_grid(["n_sub=2,8", "constant_gains=0.1/0.5,1/2", "model=discrete",
+                              "seed=3,4"], base)
+    assert grid == {"n_sub": (2, 8), "constant_gains": ((0.1, 0.5), (1.0, 2.0)),
+                    "model": ("discrete",)}
+    assert seeds == (3, 4)
+    plan = plan_sweep("demo", grid=["n_sub=2,8", "delay=0.001,0.002,0.003"], n_seeds=2)
+    assert len(plan.points) == 2 * 3 * 2 and plan.seeds == (1, 2)
+    assert len({p.run_id for p in plan.points}) == len(plan.points)
+    assert [p.config.delay for p in plan.points[:6:2]] == [0.001, 0.002, 0.003]  # last key fastest
+
+
+def test_existing_scheduler(tmp_path):
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        code, stdout, _ = _run(["sweep", "demo", "--grid", "delay=0.0015", "--grid", "iwa_lod=1", *SMALL,
+                                "--scheduler", cluster.scheduler_address, "--out",
+                                str(tmp_path), "--json"])
+    assert code == 0 and json.loads(stdout)["n_failed"] == 0
+    row = load_table(tmp_path).iloc[0]
+    serial = run_point("demo", _config({"delay": 0.0015, "iwa_lod": 1}), 1)
+    assert np.array_equal([row[f] for f in FIGURES], [serial["figures"][f] for f in FIGURES])
+
+
+def test_package_import_does_not_import_dask_or_pandas():
+    code = ("import sys, fastscc_ctrl, fastscc_ctrl.sweep, fastscc_ctrl.cli; "
+            "fastscc_ctrl.cli.build_parser(); "
+            "print(sorted(m for m in ('dask', 'distributed', 'pandas', 'pyarrow') if m in sys.modules))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip() == "[]"
