@@ -50,11 +50,122 @@ def test_formats_give_the_same_gains(files, tmp_path, capsys):
 
 
 def test_pairs_and_report(files, tmp_path, capsys):
+    # --combine amplitude optimises on the PSD of sqrt(cos^2 + sin^2) (paper sec. 3.2.1
+    # step 2): the same map as for a single series holding that amplitude
     out, rep = tmp_path / "g.fits", tmp_path / "rep"
     assert main(["gains", str(files / "pair.npz"), "--out", str(out), "--report", str(rep),
                  "--combine", "amplitude"]) == 0
     assert fits.getheader(out)["COMBINE"] == "amplitude"
     assert {p.name for p in rep.iterdir()} >= {"gains.md", "gain_map.png", "cost_curves.png"}
+    with np.load(files / "pair.npz") as z:
+        np.save(tmp_path / "amp.npy", np.hypot(z["cos"], z["sin"]))
+    amp = tmp_path / "amp.fits"
+    assert main(["gains", str(tmp_path / "amp.npy"), "--ts", str(TS), "--delay", str(TAU),
+                 "--out", str(amp)]) == 0
+    np.testing.assert_allclose(GainMap.read(out).gains, GainMap.read(amp).gains, rtol=1e-12)
+    # and --combine sum (the default) is another map: the option is not ignored
+    assert main(["gains", str(files / "pair.npz"), "--out", str(tmp_path / "s.fits")]) == 0
+    assert not np.allclose(GainMap.read(tmp_path / "s.fits").gains, GainMap.read(out).gains)
+
+
+def _sampled_loop(n=2048, n_modes=12, gain=0.5, seed=3):
+    """Open- and closed-loop records of the same AR(1) turbulence and noise, and the commands.
+
+    An independent few-line simulation of the exact sampled loop (DESIGN.md, discrete model)
+    at tau = T/4 (m = 0, a = 1/4): y_k = phi_k + n_k - d_k, d_k = (1 - a) u_{k-1} + a u_{k-2},
+    u_k = u_{k-1} + g y_k; open loop: y_k = phi_k + n_k.
+    """
+    rng = np.random.default_rng(seed)
+    poles = np.linspace(0.9, 0.995, n_modes)
+    w = rng.standard_normal((n, n_modes)) * np.sqrt(1 - poles**2)
+    phi = np.stack([scipy.signal.lfilter([1.0], [1.0, -p], w[:, j]) for j, p in enumerate(poles)], axis=1)
+    ol = phi + np.linspace(0.02, 1.0, n_modes) * rng.standard_normal((n, n_modes))
+    a = TAU / TS
+    y, u = np.zeros_like(ol), np.zeros_like(ol)
+    for k in range(n):
+        d = (1 - a) * (u[k - 1] if k >= 1 else 0) + a * (u[k - 2] if k >= 2 else 0)
+        y[k] = ol[k] - d
+        u[k] = (u[k - 1] if k >= 1 else 0) + gain * y[k]
+    return ol, y, u
+
+
+def _gains_json(*argv):
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["gains", *argv, "--ts", str(TS), "--delay", str(TAU), "--json"]) == 0
+    return json.loads(buf.getvalue())
+
+
+@pytest.fixture(scope="module")
+def loop_files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("loop")
+    ol, y, u = _sampled_loop()
+    np.save(d / "ol.npy", ol)
+    np.save(d / "ol_from2.npy", ol[2:])
+    np.save(d / "cl.npy", y)
+    np.save(d / "u.npy", u)
+    return d
+
+
+def test_closed_loop_paths_against_the_open_loop_truth(loop_files, tmp_path):
+    # Time-domain pseudo open loop: y_k + (DM average over frame k) is exactly phi_k + n_k,
+    # the open-loop record of the same turbulence and noise, so the gain map equals the one
+    # optimised on the open-loop record (recorded commands: frames from m + 2 = 2 on).
+    d = loop_files
+    truth = np.array(_gains_json(str(d / "ol.npy"), "--out", str(tmp_path / "t.json"))["gains"])
+    truth2 = np.array(_gains_json(str(d / "ol_from2.npy"), "--out", str(tmp_path / "t2.json"))["gains"])
+    cmd = _gains_json(str(d / "cl.npy"), "--closed-loop-gain", "0.5", "--commands", str(d / "u.npy"),
+                      "--out", str(tmp_path / "c.json"))
+    assert cmd["path"] == "pseudo-open-loop (time domain, recorded DM commands)"
+    np.testing.assert_allclose(cmd["gains"], truth2, rtol=1e-9)
+    rebuilt = _gains_json(str(d / "cl.npy"), "--closed-loop-gain", "0.5", "--out", str(tmp_path / "r.json"))
+    assert rebuilt["path"].startswith("pseudo-open-loop (time domain, DM commands rebuilt")
+    np.testing.assert_allclose(rebuilt["gains"], truth, rtol=1e-9)
+    # a wrong closed-loop gain rebuilds the wrong commands: another map
+    wrong = _gains_json(str(d / "cl.npy"), "--closed-loop-gain", "0.3", "--out", str(tmp_path / "w.json"))
+    assert np.max(np.abs(np.array(wrong["gains"]) / truth - 1)) > 0.05
+
+
+def test_psd_pseudo_open_loop_is_the_library_estimate(loop_files, tmp_path):
+    # --pol-method psd: PSD_CL / max(|H_rej|^2, floor), the library's estimate, then the
+    # same minimiser; a different map from the (exact) time-domain route
+    from fastscc_ctrl.optimize import optimize_gains
+
+    d = loop_files
+    got = _gains_json(str(d / "cl.npy"), "--closed-loop-gain", "0.5", "--pol-method", "psd",
+                      "--out", str(tmp_path / "p.json"))
+    assert got["path"] == "pseudo-open-loop (PSD_CL / |H_rej|^2, floored)"
+    ref = optimize_gains(np.load(d / "cl.npy"), TS, TAU, closed_loop_gain=0.5, pol_method="psd")
+    np.testing.assert_allclose(got["gains"], ref.gains, rtol=1e-12)
+    truth = optimize_gains(np.load(d / "ol.npy"), TS, TAU)
+    assert not np.allclose(got["gains"], truth.gains, rtol=1e-3)
+
+
+def test_leaky_controller_map(loop_files, tmp_path):
+    # --controller leaky: a (gain, leak) pair per mode, leaks on the grid, the FITS map holds
+    # both, every pair meets the required margins (gain margin 2, phase margin 30 deg) in both
+    # loop models (recomputed here with fastscc_ctrl.margins), and it is the library's optimum
+    import fastscc_ctrl as fc
+    from fastscc_ctrl.optimize import DEFAULT_LEAKS, optimize_gains
+
+    d = loop_files
+    out = tmp_path / "leaky.fits"
+    got = _gains_json(str(d / "ol.npy"), "--controller", "leaky", "--out", str(out))
+    gm = GainMap.read(out)
+    np.testing.assert_array_equal(gm.gains, got["gains"])
+    np.testing.assert_array_equal(gm.leaks, got["leaks"])
+    assert set(np.round(gm.leaks, 10)) <= set(DEFAULT_LEAKS) and np.any(gm.leaks < 1)
+    for model in ("hybrid", "discrete"):
+        m = fc.margins(fc.LoopModel(TS, TAU, fc.LeakyIntegrator(gm.gains, gm.leaks), model))
+        assert np.all(m.stable)
+        assert np.all(m.gain_margin >= 2.0 * (1 - 1e-6))
+        assert np.all(m.phase_margin_deg >= 30.0 - 1e-6)
+    ref = optimize_gains(np.load(d / "ol.npy"), TS, TAU, controller="leaky")
+    np.testing.assert_allclose(gm.gains, ref.gains, rtol=1e-12)
+    np.testing.assert_allclose(gm.leaks, ref.leaks, rtol=1e-12)
 
 
 def _run(*argv):
