@@ -6,23 +6,26 @@ simulators to verify them (:mod:`fastscc_ctrl.modal`, :mod:`fastscc_ctrl.scc`).
 """
 
 from ._version import __version__
-from .controllers import Integrator, LeakyIntegrator
+from .controllers import FilterController, Integrator, LeakyIntegrator
 from .gainmap import GainMap
 from .gains import GainSearch
 from .loop import LoopModel
-from .margins import Margins, margins, max_stable_gain
+from .margins import Margins, is_stable, margins, max_stable_gain, max_stable_scale
 from .optimize import optimize_gains
 from .rejection import empirical_rejection, fit_rejection
 from .telemetry import load_telemetry
 
 __all__ = [
     "__version__",
+    "FilterController",
     "Integrator",
     "LeakyIntegrator",
     "LoopModel",
     "Margins",
     "margins",
     "max_stable_gain",
+    "max_stable_scale",
+    "is_stable",
     "GainMap",
     "GainSearch",
     "optimize_gains",

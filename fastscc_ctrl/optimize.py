@@ -8,12 +8,12 @@ stability margins, checks every mode's loop, and returns a :class:`~fastscc_ctrl
 import numpy as np
 
 from ._version import __version__
-from .controllers import LeakyIntegrator
+from .controllers import LeakyIntegrator, LinearController
 from .gainmap import FLAG_LOW_SNR, FLAG_MASKED, FLAG_NO_SIGNAL, GainMap, now_utc
 from .gains import GainSearch, minimize_cost, rejection_coefficients
 from .loop import LoopModel
 from .margins import crossover_margins, is_stable, margin_limited_gain
-from .pol import check_closed_loop_gain, pseudo_open_loop, pseudo_open_loop_psd
+from .pol import check_closed_loop_controller, pseudo_open_loop, pseudo_open_loop_psd
 from .psd import mode_psd
 
 __all__ = ["optimize_gains", "DEFAULT_LEAKS", "POL_METHODS"]
@@ -55,9 +55,10 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
         PSD of a cos/sin pair (:func:`~fastscc_ctrl.psd.mode_psd`).
     search : GainSearch, optional
         Gain bounds and margins (default: GainSearch()).
-    closed_loop_gain : float or ndarray, optional
-        The telemetry is closed-loop, taken with this gain (map); it is turned into pseudo
-        open-loop data first.
+    closed_loop_gain : float or ndarray or LinearController, optional
+        The telemetry is closed-loop, taken with this integrator gain (map), or with this
+        controller (any :class:`~fastscc_ctrl.controllers.LinearController`, one per mode);
+        it is turned into pseudo open-loop data first.
     closed_loop_leak : float or ndarray
         Leak of that closed loop.
     commands : ndarray or tuple, optional
@@ -101,9 +102,12 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
 
     path = "open-loop"
     if closed_loop_gain is not None:
-        g_cl = _mode_array(closed_loop_gain, mode_shape, "closed-loop gain")
-        l_cl = _mode_array(closed_loop_leak, mode_shape, "closed-loop leak")
-        check_closed_loop_gain(ts, delay, g_cl, l_cl, "discrete")  # the real sampled loop
+        if isinstance(closed_loop_gain, LinearController):  # any controller per mode
+            ctrl_cl = closed_loop_gain
+        else:
+            ctrl_cl = LeakyIntegrator(_mode_array(closed_loop_gain, mode_shape, "closed-loop gain"),
+                                      _mode_array(closed_loop_leak, mode_shape, "closed-loop leak"))
+        check_closed_loop_controller(ts, delay, ctrl_cl, "discrete")  # the real sampled loop
         if commands is not None:
             cmd = _split(commands)
             if len(cmd) != len(parts):
@@ -111,12 +115,12 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
             parts = tuple(pseudo_open_loop(y, ts, delay, commands=c) for y, c in zip(parts, cmd))
             path = "pseudo-open-loop (time domain, recorded DM commands)"
         elif pol_method == "time":
-            parts = tuple(pseudo_open_loop(y, ts, delay, g_cl, l_cl) for y in parts)
+            parts = tuple(pseudo_open_loop(y, ts, delay, ctrl_cl) for y in parts)
             path = "pseudo-open-loop (time domain, DM commands rebuilt from the measurements)"
     series = parts if len(parts) == 2 else parts[0]
     f, psd = mode_psd(series, ts, nperseg, combine)
     if closed_loop_gain is not None and commands is None and pol_method == "psd":
-        psd = pseudo_open_loop_psd(f, psd, ts, delay, g_cl, l_cl)
+        psd = pseudo_open_loop_psd(f, psd, ts, delay, ctrl_cl)
         path = "pseudo-open-loop (PSD_CL / |H_rej|^2, floored)"
     psd2 = psd.reshape(f.size, -1)
     n_modes = psd2.shape[1]

@@ -59,7 +59,8 @@ def test_margin_limited_gain_meets_both_margins(model, leak):
     assert ok.tolist() == [True, False]  # the bound is tight: 0.2 % more breaks a margin
     # the hybrid paper case is gain-margin limited: g = g_crit / 2
     if model == "hybrid" and leak == 1.0:
-        assert_allclose(g, 2.532541670117357 / 2, rtol=1e-9)
+        # the hybrid g_max at tau = T/4 is 2 (pi/3)^2 / sin(pi/3) (tests/test_margins.py)
+        assert_allclose(g, (2 * (np.pi / 3) ** 2 / np.sin(np.pi / 3)) / 2, rtol=1e-9)
 
 
 def _true_variance_discrete(gains, a, turb_sigma, noise_sigma, n_f=4000):
@@ -160,7 +161,7 @@ def test_pseudo_open_loop_inverts_a_discrete_closed_loop_exactly():
         dm = (1 - a) * (u[k - 1 - m] if k >= 1 + m else 0) + a * (u[k - 2 - m] if k >= 2 + m else 0)
         y[k] = phi[k] - dm
         u[k] = l * (u[k - 1] if k else 0) + g * y[k]
-    assert_allclose(pseudo_open_loop(y, TS, delay, g, l), phi, atol=1e-9)
+    assert_allclose(pseudo_open_loop(y, TS, delay, LeakyIntegrator(g, l)), phi, atol=1e-9)
     assert_allclose(pseudo_open_loop(y, TS, delay, commands=u), phi[m + 2:], atol=1e-9)
 
 

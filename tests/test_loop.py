@@ -58,22 +58,39 @@ def test_outer_broadcast_over_gains_and_frequencies():
 
 
 @pytest.mark.parametrize("delay", [0.0, 0.001, 0.004, 0.006, 0.0113])
-def test_discrete_to_control_matches_frequency_response(delay):
-    loop = LoopModel(TS, delay, LeakyIntegrator(0.8, 0.97), "discrete")
-    sys = loop.to_control()
-    assert sys.dt == TS
-    f = F[1:]
-    assert_allclose(sys(np.exp(2j * np.pi * f * TS)), loop.h_ol(f), rtol=1e-10)
-
-
-def test_hybrid_to_control_is_frd_to_nyquist():
+def test_discrete_to_control_matches_an_independent_python_control_system(delay):
     import control
 
-    loop = LoopModel(TS, TAU, Integrator(1.1))
+    g, l = 0.8, 0.97
+    loop = LoopModel(TS, delay, LeakyIntegrator(g, l), "discrete")
+    sys = loop.to_control()
+    assert sys.dt == TS
+    # built here from the model's definition: tau = (m + a) T,
+    # H_OL = g ((1 - a) z + a) / ((z - l) z^(m+1)), evaluated by python-control
+    m = int(np.floor(delay / TS + 1e-9))
+    a = delay / TS - m
+    a = 0.0 if abs(a) < 1e-9 else a
+    ref = control.tf([g * (1 - a), g * a], np.polymul([1, -l], np.r_[1.0, np.zeros(m + 1)]), TS)
+    z = np.exp(2j * np.pi * F[1:] * TS)
+    assert_allclose(sys(z), ref(z), rtol=1e-10)
+    assert_allclose(loop.h_ol(F[1:]), ref(z), rtol=1e-10)
+
+
+def test_hybrid_to_control_is_the_frd_of_an_independent_evaluation():
+    import control
+
+    g = 1.1
+    loop = LoopModel(TS, TAU, Integrator(g))
     frd = loop.to_control(n=1000)
     assert isinstance(frd, control.FrequencyResponseData)
     assert_allclose(frd.omega[-1], 2 * np.pi * 125.0)
-    assert_allclose(frd.frdata[0, 0], loop.h_ol(frd.omega / (2 * np.pi)))
+    # controller by python-control, times the hybrid plant written from its definition:
+    # e^{-i w tau} [(1 - e^{-i w T}) / (i w T)]^2 (WFS box and zero-order hold)
+    w = frd.omega
+    c = control.tf([g, 0.0], [1.0, -1.0], TS)(np.exp(1j * w * TS))
+    plant = np.exp(-1j * w * TAU) * ((1 - np.exp(-1j * w * TS)) / (1j * w * TS)) ** 2
+    assert_allclose(frd.frdata[0, 0], c * plant, rtol=1e-9)
+    assert_allclose(frd(1j * w[::97]), (c * plant)[::97], rtol=1e-9)  # python-control evaluates at s = i w
 
 
 def test_discrete_delay_convention_is_dm_average_over_frame():

@@ -6,6 +6,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
+import scipy.optimize
 from scipy.signal import lfilter
 
 from fastscc_ctrl.controllers import Integrator, LeakyIntegrator
@@ -16,9 +17,18 @@ TS, TAU = 0.004, 0.001
 
 
 def test_paper_phase_margin_45_deg():
-    # Gerard et al. 2018 sec. 3.2.1: T_s = 4 ms, tau = 1 ms, g = 1.1 -> 45 deg phase margin.
-    m = margins(LoopModel(TS, TAU, Integrator(1.1), "hybrid"))
-    assert abs(float(m.phase_margin_deg) - 45.0) < 0.5
+    # Gerard et al. 2018 sec. 3.2.1: T_s = 4 ms, tau = 1 ms, g = 1.1 -> "45 deg" phase margin.
+    # Independently of the package: the hybrid integrator loop has
+    # |H_OL| = g sinc^2(fT) / (2 sin(pi f T)) and arg H_OL = -90 deg - 360 f (tau + T/2) deg;
+    # solve |H_OL| = 1 with brentq and read PM = 180 deg + arg H_OL there.
+    g = 1.1
+    f_c = scipy.optimize.brentq(lambda f: g * np.sinc(f * TS) ** 2 / (2 * np.sin(np.pi * f * TS)) - 1,
+                                1e-3, 0.5 / TS, xtol=1e-14)
+    pm_ref = 90.0 - 360.0 * f_c * (TAU + TS / 2)
+    m = margins(LoopModel(TS, TAU, Integrator(g), "hybrid"))
+    assert abs(float(m.phase_margin_deg) - pm_ref) < 1e-9
+    assert abs(float(m.crossover_hz) - f_c) < 1e-9
+    assert round(float(m.phase_margin_deg)) == 45  # the paper's figure, to its precision
     assert bool(m.stable)
 
 
@@ -83,16 +93,26 @@ def test_stability_changes_at_max_stable_gain(model, delay, leak):
     crit = LoopModel(TS, delay, LeakyIntegrator(gmax, leak), model)
     assert abs(complex(crit.h_ol(float(margins(crit).phase_crossover_hz))) + 1) < 1e-9
     assert float(margins(crit).modulus_margin) < 1e-6
-    loop = LoopModel(TS, delay, LeakyIntegrator(gmax * np.array([0.999, 1.001]), leak), model)
-    assert is_stable(loop).tolist() == [True, False]
-    if model == "discrete":  # the poles agree: the largest modulus crosses 1 there
-        r = np.max(np.abs(closed_loop_poles(loop)), axis=-1)
-        assert r[0] < 1 < r[1]
+    # on either side of it, judged without is_stable: in the discrete model by python-control's
+    # closed-loop poles of the sampled loop; in the hybrid one (no poles) by python-control's
+    # gain margin of the frequency response, > 1 below the limit and < 1 above it
+    for factor, stable in ((0.999, True), (1.001, False)):
+        one = LoopModel(TS, delay, LeakyIntegrator(gmax * factor, leak), model)
+        if model == "discrete":
+            r = np.max(np.abs(control.poles(control.feedback(one.to_control(), 1))))
+            assert (r < 1) == stable
+        else:
+            gm = control.stability_margins(one.to_control(n=20000))[0]
+            assert (gm > 1) == stable
+        assert bool(is_stable(one)) == stable
 
 
 def test_paper_case_max_stable_gains_of_design_note():
     assert_allclose(max_stable_gain(TS, TAU, model="discrete"), 4.0, rtol=1e-12)
-    assert abs(max_stable_gain(TS, TAU, model="hybrid") - 2.53) < 0.01
+    # hybrid, tau = T/4: arg H_OL = -90 - 360 f (tau + T/2) = -180 deg at f T = 1/3, where
+    # |P / (1 - z^-1)| = sinc^2(1/3) / (2 sin(pi/3)), so g_max = 2 (pi/3)^2 / sin(pi/3)
+    assert_allclose(max_stable_gain(TS, TAU, model="hybrid"),
+                    2 * (np.pi / 3) ** 2 / np.sin(np.pi / 3), rtol=1e-10)
 
 
 def test_phase_crossing_exactly_at_nyquist():

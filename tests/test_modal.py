@@ -88,7 +88,7 @@ def test_frame_residual_variance_matches_discrete_model(delay, g, l, turb, sigma
     burn = _burn_in(TS, delay, g, l)
     ctrl = LeakyIntegrator(g, l) if l < 1 else Integrator(g)
     loop = LoopModel(TS, delay, ctrl, model="discrete")
-    run = ModalLoop(TS, delay, np.full(n_modes, g), l, n_sub).simulate(
+    run = ModalLoop(TS, delay, LeakyIntegrator(np.full(n_modes, g), l), n_sub).simulate(
         turb, sigma, n_frames, rng=np.random.default_rng(11)
     )
     measured = np.mean(run.residual[burn:] ** 2)
@@ -154,7 +154,7 @@ def _deterministic_inputs(n_frames, n_sub):
 def test_deterministic_residual_equals_lfilter_of_discrete_model(delay, g, l):
     n_frames, n_sub = 300, 5
     x = _deterministic_inputs(n_frames, n_sub)
-    run = ModalLoop(TS, delay, g, l, n_sub).simulate(TimeSeriesTurbulence(x))
+    run = ModalLoop(TS, delay, LeakyIntegrator(g, l), n_sub).simulate(TimeSeriesTurbulence(x))
     phibar = x.reshape(n_frames, n_sub, 2).mean(axis=1)
     b, a = _rejection_filter(TS, delay, g, l)
     expected = scipy.signal.lfilter(b, a, phibar, axis=0)
@@ -171,7 +171,7 @@ def test_deterministic_residual_equals_python_control_response(delay, g, l):
 
     n_frames, n_sub = 200, 4
     x = _deterministic_inputs(n_frames, n_sub)
-    run = ModalLoop(TS, delay, g, l, n_sub).simulate(TimeSeriesTurbulence(x))
+    run = ModalLoop(TS, delay, LeakyIntegrator(g, l), n_sub).simulate(TimeSeriesTurbulence(x))
     ctrl = LeakyIntegrator(g, l) if l < 1 else Integrator(g)
     rejection = control.feedback(1, LoopModel(TS, delay, ctrl, "discrete").to_control())
     phibar = x.reshape(n_frames, n_sub, 2).mean(axis=1)
@@ -219,7 +219,7 @@ def test_zero_gain_residual_is_the_turbulence():
 def test_constant_turbulence_rejection(delay):
     phi0, l, g = 0.7, 0.9, 0.5
     turb = TimeSeriesTurbulence(np.full((4 * 3000, 2), phi0))
-    run = ModalLoop(TS, delay, [g, g], [1.0, l]).simulate(turb)
+    run = ModalLoop(TS, delay, LeakyIntegrator([g, g], [1.0, l])).simulate(turb)
     # Integrator: rejected to 0. Leaky: u = l u + g (phi0 - u) in steady state, so the
     # residual is phi0 (1 - l) / (1 - l + g).
     assert run.residual[-1, 0] == pytest.approx(0.0, abs=1e-12)
@@ -236,7 +236,7 @@ def test_open_loop_telemetry():
     np.testing.assert_array_equal(run.residual, run.turbulence)
     assert np.std(run.noise) == pytest.approx(0.2, rel=0.3)  # 400 samples: SE 7 %
     # With gains the would-be commands integrate the open-loop measurements (DM flat).
-    run = ModalLoop(TS, 0.001, 0.5, 0.9).simulate(turb, 0.2, 400, open_loop=True, rng=rng)
+    run = ModalLoop(TS, 0.001, LeakyIntegrator(0.5, 0.9)).simulate(turb, 0.2, 400, open_loop=True, rng=rng)
     expected = scipy.signal.lfilter([0.5], [1, -0.9], run.measurements, axis=0)
     np.testing.assert_allclose(run.commands, expected, atol=1e-12)
     np.testing.assert_array_equal(run.residual, run.turbulence)
@@ -365,7 +365,7 @@ def test_to_dict_round_trip():
                 AR2Turbulence(1.0, 5.0, 0.2)]:
         back = type(obj).from_dict(obj.to_dict())
         assert back.to_dict() == obj.to_dict()
-    loop = ModalLoop(TS, 0.001, [0.1, 0.2], 0.9, 3)
+    loop = ModalLoop(TS, 0.001, LeakyIntegrator([0.1, 0.2], 0.9), 3)
     assert ModalLoop.from_dict(loop.to_dict()).to_dict() == loop.to_dict()
     with pytest.raises(ValueError, match="type"):
         AR1Turbulence.from_dict(AR2Turbulence(1.0, 5.0).to_dict())
@@ -384,17 +384,17 @@ def test_from_loop_model():
     loop = LoopModel(TS, 0.002, LeakyIntegrator(np.array([0.2, 0.4]), 0.95))
     sim = ModalLoop.from_loop_model(loop, n_sub=3)
     assert (sim.ts, sim.delay, sim.n_sub) == (TS, 0.002, 3)
-    np.testing.assert_array_equal(sim.gains, [0.2, 0.4])
-    np.testing.assert_array_equal(sim.leaks, [0.95])
+    np.testing.assert_array_equal(sim.controller.gain, [0.2, 0.4])
+    np.testing.assert_array_equal(sim.controller.leak, [0.95])
 
 
 @pytest.mark.parametrize("kwargs, name", [
     (dict(ts=0.0, delay=0.001), "ts"),
     (dict(ts=TS, delay=-1.0), "delay"),
     (dict(ts=TS, delay=0.0, n_sub=0), "n_sub"),
-    (dict(ts=TS, delay=0.0, gains=[-0.1]), "gains"),
-    (dict(ts=TS, delay=0.0, gains=[0.1], leaks=[1.5]), "leaks"),
-    (dict(ts=TS, delay=0.0, gains=[0.1, 0.2], leaks=[0.9, 0.9, 0.9]), "leaks"),
+    (dict(ts=TS, delay=0.0, controller=[-0.1]), "gains"),
+    (dict(ts=TS, delay=0.0, controller=_GainMap([0.1], [1.5])), "leaks"),
+    (dict(ts=TS, delay=0.0, controller=_GainMap([0.1, 0.2], [0.9, 0.9, 0.9])), "leaks"),
 ])
 def test_modal_loop_validation(kwargs, name):
     with pytest.raises(ValueError, match=name):
@@ -417,7 +417,7 @@ def test_simulate_validation():
         loop.simulate(FrozenFlowTurbulence(np.ones(4), 1.0), 0.1, 10, rng=rng)
     with pytest.raises(ValueError, match="values"):
         loop.simulate(TimeSeriesTurbulence(np.ones((10, 3))))  # not whole frames of 4
-    with pytest.raises(ValueError, match="gains"):
+    with pytest.raises(ValueError, match="controller"):
         ModalLoop(TS, 0.0).simulate(turb, 0.1, 10, rng=rng)
 
 

@@ -1,11 +1,13 @@
-"""Time-domain simulator of many independent modal integrator loops at once.
+"""Time-domain simulator of many independent modal control loops at once, any controller.
 
 Sampling (the exact sampled-data loop of ``DESIGN.md``, "The loop model"): frame k integrates
 over [kT, (k+1)T) and measures
 
     y_k = (1/T) integral_{kT}^{(k+1)T} (phi(t) - dm(t)) dt + n_k,
 
-the controller computes u_k = l u_{k-1} + g y_k, and u_k is applied (zero-order hold) at
+the controller computes u_k from sum_j a_j u_{k-j} = sum_j b_j y_{k-j} (C(z) = B(z^-1)/A(z^-1),
+:mod:`fastscc_ctrl.controllers`; u_k = l u_{k-1} + g y_k for a leaky integrator), and u_k is
+applied (zero-order hold) at
 (k+1)T + tau. With tau = (m + a) T (:func:`fastscc_ctrl.loop.split_delay`) the DM holds
 u_{k-2-m} on [kT, kT + aT) and u_{k-1-m} on [kT + aT, (k+1)T), so its frame average is
 (1 - a) u_{k-1-m} + a u_{k-2-m}: H_OL(z) = C(z) z^-(1+m) ((1 - a) + a z^-1), the
@@ -36,11 +38,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..controllers import Integrator, LeakyIntegrator
+from ..controllers import (FilterController, Integrator, LeakyIntegrator, LinearController,
+                           controller_from_dict)
 from ..loop import LoopModel, split_delay
 from .turbulence import TimeSeriesTurbulence
 
-__all__ = ["ModalLoop", "ModalRun", "as_gain_arrays"]
+__all__ = ["ModalLoop", "ModalRun", "as_gain_arrays", "as_mode_controller"]
 
 
 def as_gain_arrays(gains, leaks=None):
@@ -78,6 +81,29 @@ def as_gain_arrays(gains, leaks=None):
     if l.size not in (1, g.size) and g.size != 1:
         raise ValueError(f"leaks must have 1 or {g.size} elements (one per mode), got {l.size}")
     return g, l
+
+
+def as_mode_controller(controller):
+    """One controller per mode, flattened in C order, from any accepted description.
+
+    Parameters
+    ----------
+    controller : LinearController, float, array_like or object with ``.gains``
+        A controller of :mod:`fastscc_ctrl.controllers` (its mode axes are flattened), or
+        integrator gains (an array, or a gain-map-like object with ``.gains`` and optional
+        ``.leaks``, see :func:`as_gain_arrays`).
+
+    Returns
+    -------
+    LinearController
+        With a 1-d (or scalar) mode shape.
+    """
+    if isinstance(controller, (Integrator, LeakyIntegrator)) or not isinstance(
+            controller, LinearController):
+        g, l = as_gain_arrays(controller)
+        return Integrator(g) if np.all(l == 1.0) else LeakyIntegrator(g, l)
+    b, a = controller.coefficients()
+    return FilterController(b.reshape(-1, b.shape[-1]), a.reshape(-1, a.shape[-1]))
 
 
 @dataclass(frozen=True)
@@ -221,7 +247,7 @@ def _closed_loop_outputs(u, phibar, var_within, a_dev, measured, a):
 
 @dataclass(frozen=True)
 class ModalLoop:
-    """Many independent modal loops with per-mode integrator or leaky-integrator gains.
+    """Many independent modal loops, one linear controller per mode.
 
     Parameters
     ----------
@@ -229,11 +255,11 @@ class ModalLoop:
         Frame period T (s), > 0.
     delay : float
         Delay tau (s) from the end of a frame to the DM update, >= 0 (any length).
-    gains : float, array_like, gain-map-like object or controller, optional
-        Per-mode gains (see :func:`as_gain_arrays`); None only for open-loop runs without
-        would-be commands.
-    leaks : float or array_like, optional
-        Per-mode leaks in (0, 1]; default 1 (pure integrator) or the gains object's own.
+    controller : LinearController, float, array_like or gain-map-like object, optional
+        One controller per mode (:func:`as_mode_controller`): any controller of
+        :mod:`fastscc_ctrl.controllers`, or integrator gains (an array, or an object with
+        ``.gains`` and optional ``.leaks``). None only for open-loop runs without would-be
+        commands.
     n_sub : int
         Fine turbulence samples per frame, >= 1 (default 4). Choose ``n_sub`` so that the
         turbulence hardly changes over T / n_sub; with a * n_sub an integer the DM switch is
@@ -243,7 +269,7 @@ class ModalLoop:
     --------
     >>> import numpy as np
     >>> from fastscc_ctrl.modal import FrozenFlowTurbulence
-    >>> loop = ModalLoop(0.004, 0.001, gains=np.full(3, 0.5))
+    >>> loop = ModalLoop(0.004, 0.001, np.full(3, 0.5))
     >>> run = loop.simulate(FrozenFlowTurbulence(1.0, 2.0), 0.1, 500, rng=np.random.default_rng(1))
     >>> run.residual.shape
     (500, 3)
@@ -251,8 +277,7 @@ class ModalLoop:
 
     ts: float
     delay: float
-    gains: object = None
-    leaks: object = None
+    controller: object = None
     n_sub: int = 4
 
     def __post_init__(self):
@@ -263,13 +288,8 @@ class ModalLoop:
         if int(self.n_sub) != self.n_sub or self.n_sub < 1:
             raise ValueError(f"n_sub must be an integer >= 1, got {self.n_sub!r}")
         object.__setattr__(self, "n_sub", int(self.n_sub))
-        if self.gains is None:
-            if self.leaks is not None:
-                raise ValueError("leaks needs gains")
-            return
-        g, l = as_gain_arrays(self.gains, self.leaks)
-        object.__setattr__(self, "gains", g)
-        object.__setattr__(self, "leaks", l)
+        if self.controller is not None:
+            object.__setattr__(self, "controller", as_mode_controller(self.controller))
 
     @classmethod
     def from_loop_model(cls, loop, n_sub=4):
@@ -286,13 +306,17 @@ class ModalLoop:
         -------
         ModalLoop
         """
-        return cls(loop.ts, loop.delay, loop.controller, None, n_sub)
+        return cls(loop.ts, loop.delay, loop.controller, n_sub)
 
     def to_dict(self):
-        """Parameters as a plain dict (arrays as lists)."""
-        arr = (lambda v: None if v is None else np.asarray(v).tolist())
-        return {"ts": self.ts, "delay": self.delay, "gains": arr(self.gains),
-                "leaks": arr(self.leaks), "n_sub": self.n_sub}
+        """Parameters as a plain dict (arrays as lists).
+
+        Returns
+        -------
+        dict
+        """
+        return {"ts": self.ts, "delay": self.delay, "n_sub": self.n_sub,
+                "controller": None if self.controller is None else self.controller.to_dict()}
 
     @classmethod
     def from_dict(cls, d):
@@ -307,7 +331,9 @@ class ModalLoop:
         -------
         ModalLoop
         """
-        return cls(d["ts"], d["delay"], d.get("gains"), d.get("leaks"), d.get("n_sub", 4))
+        c = d.get("controller")
+        return cls(d["ts"], d["delay"], None if c is None else controller_from_dict(c),
+                   d.get("n_sub", 4))
 
     def _n_modes(self, turbulence, sigma, n_modes):
         shapes = [turbulence.shape, sigma.shape]
@@ -315,13 +341,13 @@ class ModalLoop:
             if int(n_modes) != n_modes or n_modes < 1:
                 raise ValueError(f"n_modes must be an integer >= 1, got {n_modes!r}")
             shapes.append((int(n_modes),))
-        if self.gains is not None:
-            shapes += [self.gains.shape, self.leaks.shape]
+        if self.controller is not None:
+            shapes.append(self.controller.shape)
         try:
             shape = np.broadcast_shapes(*shapes)
         except ValueError:
             raise ValueError(
-                "gains, leaks, noise_sigma and the turbulence parameters must have one "
+                "the controllers, noise_sigma and the turbulence parameters must have one "
                 f"element or one per mode; got shapes {shapes}"
             ) from None
         return int(np.prod(shape))
@@ -341,10 +367,10 @@ class ModalLoop:
             Generated turbulence is periodic with period ``n_frames * ts``.
         open_loop : bool
             If True the DM stays flat; commands are then the would-be commands of the
-            gains (None without gains).
+            controller (None without one).
         n_modes : int, optional
-            Number of modes; default the common length of gains, leaks, noise_sigma and the
-            turbulence parameters (1 if all are scalars).
+            Number of modes; default the common length of the controllers, noise_sigma and
+            the turbulence parameters (1 if all are scalars).
         rng : numpy.random.Generator, optional
             Needed when the turbulence is random or any noise_sigma > 0.
 
@@ -355,8 +381,8 @@ class ModalLoop:
         sigma = np.asarray(noise_sigma, dtype=float).ravel()
         if sigma.size == 0 or not np.all(np.isfinite(sigma)) or np.any(sigma < 0):
             raise ValueError(f"noise_sigma must be finite and >= 0, got {noise_sigma!r}")
-        if self.gains is None and not open_loop:
-            raise ValueError("gains must be given for a closed-loop run (open_loop=False)")
+        if self.controller is None and not open_loop:
+            raise ValueError("controller must be given for a closed-loop run (open_loop=False)")
         deterministic = isinstance(turbulence, TimeSeriesTurbulence)
         if n_frames is None:
             if not deterministic:
@@ -373,15 +399,8 @@ class ModalLoop:
         phibar, residual_ms, a_dev, measured = _inputs(turbulence, sigma, n_frames, self.ts,
                                                        self.n_sub, n_modes, a, rng)
         commands = None
-        if self.gains is not None:
-            g = np.broadcast_to(self.gains, (n_modes,))
-            taps = {1: np.broadcast_to(self.leaks, (n_modes,))}
-            if not open_loop:
-                # u_k = l u_{k-1} + g (phibar_k + n_k) - g (1-a) u_{k-1-m} - g a u_{k-2-m}
-                taps[1 + m] = taps.get(1 + m, 0.0) - g * (1.0 - a)
-                if a > 0:
-                    taps[2 + m] = -g * a
-            u = _recursion(measured, g, taps, m + 2)
+        if self.controller is not None:
+            u = _commands(self.controller, measured, n_modes, m, a, open_loop)
             commands = u[m + 2:]
         if open_loop:
             residual_ms += np.square(phibar)
@@ -390,6 +409,35 @@ class ModalLoop:
         residual = _closed_loop_outputs(u, phibar, residual_ms, a_dev, measured, a)
         return ModalRun(measured, commands, residual, residual_ms, phibar,
                         self.ts, self.delay, self.n_sub, False)
+
+
+def _commands(controller, measured, n_modes, m, a, open_loop):
+    """Commands of every mode, u[m + 2 + k] = u_k and zeros before (the DM starts flat).
+
+    With the frame-averaged DM D(q^-1) u, D = q^-(1+m) ((1 - a) + a q^-1), the closed loop
+    A u = B (measured - D u) is (A + B D) u = B measured (measured = phibar + n); open loop
+    A u = B measured. Solved as u_k = v_k + sum_j taps_j u_{k-j}, v = B measured / a_0.
+    """
+    b, a_coef = controller.coefficients()
+    b = np.broadcast_to(b, (n_modes, b.shape[-1]))
+    a_coef = np.broadcast_to(a_coef, (n_modes, a_coef.shape[-1]))
+    poly = np.zeros((n_modes, max(a_coef.shape[1], b.shape[1] + m + 2)))
+    poly[:, :a_coef.shape[1]] = a_coef
+    if not open_loop:
+        poly[:, 1 + m:1 + m + b.shape[1]] += (1.0 - a) * b
+        if a > 0:
+            poly[:, 2 + m:2 + m + b.shape[1]] += a * b
+    a0 = poly[:, 0]
+    taps = {j: -poly[:, j] / a0 for j in range(1, poly.shape[1])}
+    pad = max(m + 2, poly.shape[1] - 1)  # zero history for the longest tap
+    if b.shape[1] == 1:  # integrators: B measured is a scaling, done inside the recursion
+        u = _recursion(measured, b[:, 0] / a0, taps, pad)
+    else:
+        v = np.zeros(measured.shape)
+        for j in range(b.shape[1]):
+            v[j:] += (b[:, j] / a0) * measured[:measured.shape[0] - j]
+        u = _recursion(v, 1.0, taps, pad)
+    return u[pad - (m + 2):]
 
 
 def _recursion(measured, g, taps, pad):
