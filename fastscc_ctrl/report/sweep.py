@@ -62,7 +62,7 @@ def report_names(grid, seeds):
 def _members(table, group):
     """Columns of a figure group (``prefix.NAME``), in table order."""
     return [c for c in table.columns if c.startswith(group.prefix + ".")
-            and table[c].dtype.kind in "fiu"]
+            and c != group.reference and table[c].dtype.kind in "fiu"]
 
 
 def _ok(table):

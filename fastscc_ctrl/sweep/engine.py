@@ -244,7 +244,9 @@ def run_sweep(plan, out, scheduler=None, workers=None, force=False, progress=Fal
     finally:
         bar.close()
         records = _read_records(runs_dir)
-        table_path = write_table(records, out / RESULTS_FILE)
+        mine = [p.run_id for p in plan.points if p.run_id in records]  # this sweep first
+        ordered = {r: records[r] for r in mine + sorted(set(records) - set(mine))}
+        table_path = write_table(ordered, out / RESULTS_FILE)
     rows = [records[p.run_id] for p in plan.points]
     table = _table(rows)
     return SweepResult(table_path, table, len(rows), sum(r["error"] is not None for r in rows),

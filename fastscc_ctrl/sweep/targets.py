@@ -19,8 +19,9 @@ Targets:
     :class:`~fastscc_ctrl.demo.DemoConfig` (``delay``, ``wind_speed``, ``snr_at_1``, ...).
 ``simulate``
     The SCC closed loop (:func:`fastscc_ctrl.scc.closed_loop.run_simulation`) on a CONFIG.toml:
-    keys are the configuration's keys (``section.key`` for a key inside a TOML table). Listed
-    only where :mod:`fastscc_ctrl.scc.closed_loop` can be imported.
+    keys are those of :class:`~fastscc_ctrl.scc.closed_loop.SimulationConfig` (the SCC and
+    loop keys, without their ``[scc]``/``[loop]`` table). Listed only where
+    :mod:`fastscc_ctrl.scc.closed_loop` exists.
 """
 
 import importlib
@@ -43,7 +44,8 @@ class PlotGroup:
     label : str
         Y-axis label, with units.
     reference : str, optional
-        A single column drawn as a dotted black reference line (e.g. the open loop).
+        A single column drawn as a dotted black reference line (e.g. the open loop); not a
+        member even when it carries the prefix.
     """
 
     prefix: str
@@ -73,8 +75,6 @@ class Target:
         Seed of a sweep given neither ``--seeds`` nor a ``seed`` grid.
     plots : tuple of PlotGroup
         Figure groups of the report.
-    needs_spec : bool
-        Whether ``load`` needs a file argument.
     """
 
     name: str
@@ -84,7 +84,6 @@ class Target:
     run: Callable
     default_seed: int = 1
     plots: tuple = ()
-    needs_spec: bool = False
 
     def __post_init__(self):
         if not self.name.isidentifier():
@@ -166,27 +165,25 @@ def _closed_loop():
     return importlib.import_module(_SIMULATE_MODULE)
 
 
-def _config_class():
-    mod = _closed_loop()
-    return getattr(mod, "ClosedLoopConfig", None) or next(
-        getattr(mod, n) for n in getattr(mod, "__all__", ()) if n.endswith("Config"))
-
-
 def _simulate_load(spec):
     """The base configuration read from the CONFIG.toml ``spec``."""
     if spec is None:
         raise ValueError("target simulate needs a CONFIG.toml file")
-    return _config_class().from_toml(spec)
+    return _closed_loop().SimulationConfig.from_toml(spec)
 
 
 def _simulate_to_dict(config):
-    """Closed-loop configuration -> dict."""
+    """SimulationConfig -> flat dict (SCC and loop keys)."""
     return config.to_dict()
 
 
 def _simulate_from_dict(data):
-    """dict -> validated closed-loop configuration."""
-    return _config_class().from_dict(data)
+    """flat dict -> validated SimulationConfig."""
+    return _closed_loop().SimulationConfig.from_dict(data)
+
+
+#: Entries of the simulation's JSON that the table already holds in its own columns.
+_SIMULATE_BOOKKEEPING = ("config", "seed", "wall_s")
 
 
 def _simulate_run(config, seed):
@@ -194,23 +191,29 @@ def _simulate_run(config, seed):
 
     Parameters
     ----------
-    config : closed-loop configuration
+    config : SimulationConfig
     seed : int
 
     Returns
     -------
     dict
         The dict of :func:`fastscc_ctrl.scc.closed_loop.run_simulation` (``contrast_dh``,
-        ``photon_noise_limit``, ...).
+        ``photon_noise_limit``, ``contrast_inner``, ...) less its configuration, seed and
+        wall time, which the sweep records itself.
     """
-    return _closed_loop().run_simulation(config, seed=seed, out=None, progress=False)
+    result = _closed_loop().run_simulation(config, seed=seed, out=None, progress=False)
+    return {k: v for k, v in result.items() if k not in _SIMULATE_BOOKKEEPING}
 
 
 _SIMULATE = Target(
     name="simulate", load=_simulate_load, to_dict=_simulate_to_dict,
-    from_dict=_simulate_from_dict, run=_simulate_run, default_seed=1, needs_spec=True,
-    plots=(PlotGroup("contrast_dh", "5σ contrast over the dark hole after the run"),
-           PlotGroup("photon_noise_limit", "photon-noise limit of the 5σ contrast")))
+    from_dict=_simulate_from_dict, run=_simulate_run, default_seed=1,
+    plots=(PlotGroup("contrast_dh", "5σ contrast, full dark hole",
+                     reference="contrast_dh.open_loop"),
+           PlotGroup("contrast_inner", "5σ contrast, inner dark hole",
+                     reference="contrast_inner.open_loop"),
+           PlotGroup("contrast_outer", "5σ contrast, outer dark hole",
+                     reference="contrast_outer.open_loop")))
 
 
 #: Every target the package defines, by name (see :func:`available_targets`).
