@@ -15,12 +15,15 @@ from .loop import LoopModel
 from .margins import crossover_margins, is_stable, margin_limited_gain
 from .pol import check_closed_loop_controller, pseudo_open_loop, pseudo_open_loop_psd
 from .psd import mode_psd
+from .science import ScienceSpectra, minimize_science_cost
 
-__all__ = ["optimize_gains", "DEFAULT_LEAKS", "POL_METHODS"]
+__all__ = ["optimize_gains", "DEFAULT_LEAKS", "POL_METHODS", "OBJECTIVES"]
 
 #: Leak grid of the leaky controller's joint optimisation.
 DEFAULT_LEAKS = tuple(np.round(np.linspace(0.9, 1.0, 11), 10))
 POL_METHODS = ("time", "psd")
+#: What the gains minimise: the frame-averaged residual (paper eq. 2) or the science image's.
+OBJECTIVES = ("frame", "science")
 
 
 def _mode_array(value, shape, name):
@@ -36,7 +39,8 @@ def _split(series):
 
 def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", nperseg=256,
                    combine="sum", search=None, leaks=DEFAULT_LEAKS, closed_loop_gain=None,
-                   closed_loop_leak=1.0, commands=None, pol_method="time", mask=None):
+                   closed_loop_leak=1.0, commands=None, pol_method="time", mask=None,
+                   objective="frame"):
     """Optimise a gain (and leak) per mode from telemetry.
 
     Parameters
@@ -68,6 +72,10 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
         (:mod:`fastscc_ctrl.gains`).
     mask : ndarray of bool, optional
         Mode layout; True = not controlled (gain 0).
+    objective : {"frame", "science"}
+        ``frame`` minimises paper eq. 2 in ``model`` (the telemetry's frame-averaged
+        residual); ``science`` the within-frame residual a science exposure integrates, exact
+        in the sampled loop (:mod:`fastscc_ctrl.science`, power-law model above f_n).
 
     Returns
     -------
@@ -92,6 +100,8 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
         raise ValueError(f"controller must be 'integrator' or 'leaky', got {controller!r}")
     if pol_method not in POL_METHODS:
         raise ValueError(f"pol_method must be one of {POL_METHODS}, got {pol_method!r}")
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     parts = _split(coeffs)
     mode_shape = np.shape(parts[0])[1:]
     n_frames = np.shape(parts[0])[0]
@@ -141,6 +151,7 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
     leaks_a = np.ones(active.sum())
     low_a = np.zeros(active.sum(), bool)
     highs = []
+    spectra = ScienceSpectra.from_measured(f, psd2[:, active], ts, delay) if objective == "science" else None
     for lk in leak_grid:  # a loop over candidate leaks, each vectorised over all modes
         g_hi = search.gain_max or min(margin_limited_gain(
             ts, delay, lk, mdl, search.min_gain_margin, search.min_phase_margin) for mdl in check_models)
@@ -148,8 +159,11 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
             raise ValueError(f"gain bound {g_hi:.4g} (from the margins at leak {lk}) is not above "
                              f"gain_min = {search.gain_min}")
         highs.append(g_hi)
-        g, j, low = minimize_cost(f, psd2[:, active], rejection_coefficients(f, ts, delay, model, lk),
-                                  search.gain_min, g_hi, search.n_grid)
+        if spectra is None:
+            g, j, low = minimize_cost(f, psd2[:, active], rejection_coefficients(f, ts, delay, model, lk),
+                                      search.gain_min, g_hi, search.n_grid)
+        else:
+            g, j, low = minimize_science_cost(spectra, lk, search.gain_min, g_hi, search.n_grid)
         better = j < best_j
         best_j[better], gains_a[better], leaks_a[better], low_a[better] = j[better], g[better], lk, low[better]
 
@@ -168,7 +182,7 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
             "nperseg": int(nperseg), "window": "hann", "combine": combine if len(parts) == 2 else "none",
             "gain_max": float(max(highs)), "min_gain_margin": float(search.min_gain_margin),
             "min_phase_margin": float(search.min_phase_margin), "path": path,
-            "n_frames": int(n_frames), "date": now_utc(), "version": __version__}
+            "objective": objective, "n_frames": int(n_frames), "date": now_utc(), "version": __version__}
     diag = {"f": f, "psd": psd2, "gain_min": search.gain_min, "gain_max_by_leak": dict(zip(leak_grid, highs)),
             "cost": best_j, "active": active}
     return GainMap(gains.reshape(mode_shape), lks.reshape(mode_shape) if controller == "leaky" else None,

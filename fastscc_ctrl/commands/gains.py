@@ -9,7 +9,7 @@ import numpy as np
 from .._atomic import check_writable
 from ..gains import GainSearch
 from ..gainmap import read_gains
-from ..optimize import DEFAULT_LEAKS, optimize_gains
+from ..optimize import DEFAULT_LEAKS, OBJECTIVES, optimize_gains
 from ..rejection import empirical_rejection, fit_rejection
 from ..telemetry import FITS_SUFFIXES, load_mode_array, load_telemetry
 from ._common import (add_common_options, command_line, float_in, nonnegative_float,
@@ -19,7 +19,18 @@ __all__ = ["add_parser", "run", "gain_or_file", "delay_or_auto"]
 
 
 def gain_or_file(text):
-    """A closed-loop gain: a number >= 0 or the path of a gain-map file (argparse type)."""
+    """A closed-loop gain: a number >= 0 or the path of a gain-map file (argparse type).
+
+    Parameters
+    ----------
+    text : str
+        The command-line text.
+
+    Returns
+    -------
+    float or str
+        The gain, or the path of the gain-map file.
+    """
     try:
         value = float(text)
     except ValueError:
@@ -32,12 +43,29 @@ def gain_or_file(text):
 
 
 def delay_or_auto(text):
-    """A delay >= 0 (s) or ``auto`` (argparse type)."""
+    """A delay >= 0 (s) or ``auto`` (argparse type).
+
+    Parameters
+    ----------
+    text : str
+        The command-line text.
+
+    Returns
+    -------
+    float or str
+        The delay (s), or ``"auto"``.
+    """
     return "auto" if text == "auto" else nonnegative_float(text)
 
 
 def add_parser(subparsers):
-    """Add the ``gains`` sub-command."""
+    """Add the ``gains`` sub-command.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        From the top-level parser (:func:`fastscc_ctrl.cli.build_parser`).
+    """
     p = subparsers.add_parser(
         "gains", help="optimise a gain per mode from telemetry and write a gain map",
         description="Gerard et al. 2018 sec. 3.2.1: per-mode PSD (linear detrend, Welch/Hann, "
@@ -53,6 +81,10 @@ def add_parser(subparsers):
     p.add_argument("--controller", choices=("integrator", "leaky"), default="integrator",
                    help="integrator g/(1 - z^-1) (default), or leaky g/(1 - l z^-1) with the leak "
                    "chosen per mode")
+    p.add_argument("--objective", choices=OBJECTIVES, default="frame",
+                   help="what the gains minimise: the frame-averaged residual the telemetry sees "
+                   "(default, paper eq. 2) or the within-frame residual the science camera "
+                   "integrates (exact sampled loop, power-law PSD model above Nyquist)")
     p.add_argument("--nperseg", type=positive_int, default=256, help="Welch segment length (frames)")
     p.add_argument("--combine", choices=("sum", "amplitude"), default="sum",
                    help="PSD of a cos/sin pair: PSD(cos)+PSD(sin), or PSD of the amplitude")
@@ -90,7 +122,18 @@ def _fit_delay(args, ts):
 
 
 def run(args):
-    """Run the gain optimisation; nothing is written unless every check passes."""
+    """Run the gain optimisation; nothing is written unless every check passes.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed arguments (with ``argv``, set by :func:`fastscc_ctrl.cli.main`).
+
+    Returns
+    -------
+    int
+        Exit code, 0 on success.
+    """
     if not args.out.lower().endswith(FITS_SUFFIXES + (".npy", ".json")):
         raise ValueError(f"--out must end in .fits, .npy or .json, got {args.out!r}")
     check_writable(args.out, args.force)
@@ -129,7 +172,7 @@ def run(args):
     search = GainSearch(args.gain_max, args.gain_min, args.min_gain_margin, args.min_phase_margin)
     gm = optimize_gains(tel.series, ts, delay, args.model, args.controller, args.nperseg,
                         args.combine, search, DEFAULT_LEAKS, g_cl, l_cl, commands,
-                        args.pol_method, mask)
+                        args.pol_method, mask, objective=args.objective)
     if args.report:  # the report first: a failure there leaves no gain map behind
         from ..report.gains import write_gains_report
 
@@ -139,7 +182,7 @@ def run(args):
     if args.json:
         d = gm.to_dict()
         print_json({"n_modes": int(np.size(gm.gains)), "n_frames": gm.meta["n_frames"],
-                    "path": gm.meta["path"], "out": str(args.out), "model": gm.meta["model"],
+                    "path": gm.meta["path"], "objective": args.objective, "out": str(args.out), "model": gm.meta["model"],
                     "controller": gm.meta["controller"], "ts": ts, "delay": delay,
                     "delay_fit_s": delay_fit, "gain_max": gm.meta["gain_max"],
                     "n_low_snr": int(gm.low_snr.sum()), "n_masked": int(gm.masked.sum()),
