@@ -44,9 +44,10 @@ __all__ = [
     "commands_response",
     "TailModel",
     "fit_tail",
+    "QuadraticCost",
     "ScienceSpectra",
     "science_residual",
-    "science_cost_curves",
+    "integrator_cost_curves",
     "minimize_science_cost",
 ]
 
@@ -204,6 +205,98 @@ def fit_tail(f, psd, ts, tail=TailModel(), noise_psd=None):
 
 
 @dataclass(frozen=True)
+class QuadraticCost:
+    """A per-mode cost quadratic in the commands response H_u, on a grid of the frame band.
+
+    J(H_u) = constant - 2 sum_j w_j Re(H_u(f_j) cross_j) + sum_j w_j |H_u(f_j)|^2 s_uu_j.
+    Both objectives have this form (:meth:`ScienceSpectra.science_cost`,
+    :meth:`ScienceSpectra.frame_cost`); it is convex in H_u (s_uu >= 0), and H_u is affine
+    in the taps of a Youla parameter (:mod:`fastscc_ctrl.synthesis`).
+
+    Parameters
+    ----------
+    ts, delay : float
+        Frame period T and delay tau (s).
+    f : ndarray (K,)
+        Grid on [0, f_n] (Hz).
+    weights : ndarray (K,)
+        Quadrature weights (Hz).
+    s_uu : ndarray (..., K)
+        Weight of |H_u|^2, >= 0.
+    cross : ndarray of complex (..., K)
+        Weight of -2 Re(H_u .).
+    constant : ndarray (...)
+        The cost of H_u = 0 (the open loop).
+    """
+
+    ts: float
+    delay: float
+    f: np.ndarray
+    weights: np.ndarray
+    s_uu: np.ndarray
+    cross: np.ndarray
+    constant: np.ndarray
+
+    def __post_init__(self):
+        for name in ("ts", "delay"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v) or v < 0 or (name == "ts" and v == 0):
+                raise ValueError(f"{name} must be {'> 0' if name == 'ts' else '>= 0'} (s), got {v}")
+            object.__setattr__(self, name, v)
+        f = np.asarray(self.f, dtype=float)
+        if f.ndim != 1 or np.shape(self.weights) != f.shape:
+            raise ValueError("f and weights must be 1-d arrays of one length")
+        for name in ("s_uu", "cross"):
+            if np.shape(getattr(self, name))[-1:] != f.shape:
+                raise ValueError(f"{name} must have the grid's length {f.size} on its last axis")
+        if np.any(np.asarray(self.s_uu) < 0) or not np.all(np.isfinite(self.s_uu)):
+            raise ValueError("s_uu must be finite and >= 0")
+
+    @property
+    def shape(self):
+        """Mode shape (the leading axes of ``s_uu``)."""
+        return np.shape(self.s_uu)[:-1]
+
+    def plant(self):
+        """Discrete plant P(f) on the grid, z^-(1+m) ((1 - a) + a z^-1)."""
+        return plant_discrete(self.f, self.ts, self.delay)
+
+    def commands(self, controller):
+        """H_u of ``controller`` on the grid (:func:`commands_response`)."""
+        return commands_response(self.f, self.ts, self.delay, controller)
+
+    def of_response(self, h_u):
+        """J for a given commands response.
+
+        Parameters
+        ----------
+        h_u : ndarray of complex (..., K)
+            H_u(f_j), broadcast against the modes.
+
+        Returns
+        -------
+        ndarray
+            constant - 2 sum w Re(H_u cross) + sum w |H_u|^2 s_uu.
+        """
+        w = self.weights
+        return (self.constant - 2.0 * np.sum(w * (h_u * self.cross).real, axis=-1)
+                + np.sum(w * (h_u.real ** 2 + h_u.imag ** 2) * self.s_uu, axis=-1))
+
+    def of(self, controller):
+        """J of a controller (its shape broadcasts against the modes).
+
+        Parameters
+        ----------
+        controller : LinearController or tuple (b, a)
+
+        Returns
+        -------
+        ndarray
+        """
+        return self.of_response(self.commands(controller))
+
+
+@dataclass(frozen=True)
 class ScienceSpectra:
     """Per-mode spectra of the within-frame residual on a grid of the frame band [0, f_n].
 
@@ -270,22 +363,49 @@ class ScienceSpectra:
         """H_u of ``controller`` on the grid (:func:`commands_response`)."""
         return commands_response(self.f, self.ts, self.delay, controller)
 
-    def cost_of_response(self, h_u):
-        """E[e^2] for a given commands response H_u on the grid.
-
-        Parameters
-        ----------
-        h_u : ndarray of complex (..., K)
-            H_u(f_j), broadcast against the modes.
+    def science_cost(self):
+        """The within-frame residual as a :class:`QuadraticCost` in H_u (module docstring).
 
         Returns
         -------
-        ndarray
-            variance - 2 sum w Re(H_u X) + sum w |H_u|^2 S_y (module docstring).
+        QuadraticCost
+            s_uu = S_y, cross = X, constant = E[phi^2].
         """
-        w = self.weights
-        return (self.variance - 2.0 * np.sum(w * (h_u * self.cross).real, axis=-1)
-                + np.sum(w * (h_u.real ** 2 + h_u.imag ** 2) * self.s_y, axis=-1))
+        return QuadraticCost(self.ts, self.delay, self.f, self.weights, self.s_y, self.cross,
+                             self.variance)
+
+    def frame_cost(self):
+        """Paper eq. 2 on the measured PSD, sum w S_y |1 - P H_u|^2, as a :class:`QuadraticCost`.
+
+        With |1 - P H_u|^2 = 1 - 2 Re(P H_u) + |P|^2 |H_u|^2. For white noise it differs
+        from the frame-averaged residual by a constant for any causal controller
+        (Gendron & Léna 1994, A&A 291, 337; the integral of Re(H_rej) over the band is f_n
+        because H_rej's impulse response starts with 1).
+
+        Returns
+        -------
+        QuadraticCost
+            s_uu = S_y |P|^2, cross = S_y P, constant = sum w S_y.
+        """
+        p = self.plant()
+        return QuadraticCost(self.ts, self.delay, self.f, self.weights,
+                             self.s_y * np.abs(p) ** 2, self.s_y * p,
+                             np.sum(self.weights * self.s_y, axis=-1))
+
+    def cost(self, objective):
+        """:meth:`science_cost` or :meth:`frame_cost` by name.
+
+        Parameters
+        ----------
+        objective : {"science", "frame"}
+
+        Returns
+        -------
+        QuadraticCost
+        """
+        if objective not in ("science", "frame"):
+            raise ValueError(f"objective must be 'frame' or 'science', got {objective!r}")
+        return self.science_cost() if objective == "science" else self.frame_cost()
 
     def residual(self, controller):
         """Within-frame mean square of the residual (what a science exposure integrates).
@@ -300,7 +420,7 @@ class ScienceSpectra:
         ndarray
             E[e^2] (units^2), broadcast shape of the controller and the modes.
         """
-        return self.cost_of_response(self.commands(controller))
+        return self.science_cost().of(controller)
 
     def frame_residual(self, controller):
         """Variance of the frame-averaged residual (what the telemetry sees), discrete model.
@@ -457,34 +577,34 @@ def science_residual(ts, delay, controller, psd, noise_psd=0.0, variance=None, n
     return spectra.residual(controller)[()]
 
 
-def _integrator_terms(spectra, leak):
-    """Per-frequency pieces of J(g) for C = g / (1 - l z^-1) (see :func:`science_cost_curves`).
+def _integrator_terms(cost, leak):
+    """Per-frequency pieces of J(g) for C = g / (1 - l z^-1) (see :func:`integrator_cost_curves`).
 
     Returns ``(dd, bb, cc, u, r1)``: D(g) = dd + 2 g bb + g^2 cc (shape (K,)), and the
     per-mode numerator N(g) = g^2 u - 2 g r1 (shape (..., K)), so that
-    J(g) = variance + sum_j w_j N_j(g) / D_j(g).
+    J(g) = constant + sum_j w_j N_j(g) / D_j(g).
     """
-    d = 1.0 - leak * np.exp(-2j * np.pi * spectra.f * spectra.ts)
-    p = spectra.plant()
+    d = 1.0 - leak * np.exp(-2j * np.pi * cost.f * cost.ts)
+    p = cost.plant()
     dd, bb, cc = np.abs(d) ** 2, (np.conj(d) * p).real, np.abs(p) ** 2
-    x = spectra.cross
+    x = cost.cross
     r1 = (x * np.conj(d)).real
     r2 = (x * np.conj(p)).real
-    return dd, bb, cc, spectra.s_y - 2.0 * r2, r1
+    return dd, bb, cc, cost.s_uu - 2.0 * r2, r1
 
 
-def science_cost_curves(spectra, gains, leak=1.0):
-    """E[e^2] of every mode on a grid of gains of C = g / (1 - l z^-1).
+def integrator_cost_curves(cost, gains, leak=1.0):
+    """J of every mode on a grid of gains of C = g / (1 - l z^-1).
 
     With H_u = g / (d + g P), d = 1 - l z^-1: |H_u|^2 = g^2 / D and
     Re(H_u X) = (g Re(X d*) + g^2 Re(X P*)) / D, D = |d|^2 + 2 g Re(d* P) + g^2 |P|^2, so
-    J(g) = variance + sum_j w_j [g^2 (S_y - 2 Re(X P*)) - 2 g Re(X d*)]_j / D_j(g):
-    two matrix products (modes x frequencies) @ (frequencies x gains).
+    J(g) = constant + sum_j w_j [g^2 (s_uu - 2 Re(X P*)) - 2 g Re(X d*)]_j / D_j(g) (X: the
+    cost's ``cross``): two matrix products (modes x frequencies) @ (frequencies x gains).
 
     Parameters
     ----------
-    spectra : ScienceSpectra
-        Modes of shape (M,) (or scalar).
+    cost : QuadraticCost or ScienceSpectra
+        Modes of shape (M,) (or scalar); a ScienceSpectra stands for its science cost.
     gains : array_like (G,)
     leak : float
         Leak l in (0, 1].
@@ -493,11 +613,17 @@ def science_cost_curves(spectra, gains, leak=1.0):
     -------
     ndarray (M, G)
     """
-    dd, bb, cc, u, r1 = _integrator_terms(spectra, leak)
+    cost = _as_cost(cost)
+    dd, bb, cc, u, r1 = _integrator_terms(cost, leak)
     g = np.asarray(gains, dtype=float)[None, :]
-    inv = spectra.weights[:, None] / (dd[:, None] + 2 * g * bb[:, None] + g * g * cc[:, None])
+    inv = cost.weights[:, None] / (dd[:, None] + 2 * g * bb[:, None] + g * g * cc[:, None])
     u2, r2 = np.atleast_2d(u), np.atleast_2d(r1)
-    return (np.atleast_1d(spectra.variance)[:, None] + u2 @ (g * g * inv) - 2.0 * r2 @ (g * inv))
+    return (np.atleast_1d(cost.constant)[:, None] + u2 @ (g * g * inv) - 2.0 * r2 @ (g * inv))
+
+
+def _as_cost(cost):
+    """A QuadraticCost; a ScienceSpectra stands for its science cost."""
+    return cost.science_cost() if isinstance(cost, ScienceSpectra) else cost
 
 
 def _cost_and_derivatives(terms, w, g):
@@ -516,18 +642,19 @@ def _cost_and_derivatives(terms, w, g):
     return j0, j1, j2
 
 
-def minimize_science_cost(spectra, leak, g_lo, g_hi, n_grid=64, n_newton=8, tol=1e-7):
-    """Gain of least within-frame residual for each mode, g in [g_lo, g_hi].
+def minimize_science_cost(cost, leak, g_lo, g_hi, n_grid=64, n_newton=8, tol=1e-7):
+    """Gain of least cost (by default the within-frame residual) per mode, g in [g_lo, g_hi].
 
     A grid of ``n_grid`` gains (geometric below, linear above, like the frame objective's
     search) brackets each mode's minimum; a bracketed Newton iteration on J'(g) = 0 with
-    the analytic derivatives of :func:`science_cost_curves` polishes it (bisection where a
-    Newton step leaves the bracket).
+    the analytic derivatives of :func:`integrator_cost_curves` polishes it (bisection where
+    a Newton step leaves the bracket).
 
     Parameters
     ----------
-    spectra : ScienceSpectra
-        Modes of shape (M,).
+    cost : ScienceSpectra or QuadraticCost
+        Modes of shape (M,); a ScienceSpectra stands for its science cost (use
+        ``spectra.frame_cost()`` for paper eq. 2).
     leak : float
         Leak of the controller family (1: integrator).
     g_lo, g_hi : float
@@ -542,7 +669,7 @@ def minimize_science_cost(spectra, leak, g_lo, g_hi, n_grid=64, n_newton=8, tol=
     Returns
     -------
     gains, cost : ndarray (M,)
-        Minimiser and E[e^2] there.
+        Minimiser and J there.
     at_lower : ndarray of bool (M,)
         The optimum is the lower bound (a mode the loop cannot improve: low SNR).
     """
@@ -550,13 +677,15 @@ def minimize_science_cost(spectra, leak, g_lo, g_hi, n_grid=64, n_newton=8, tol=
         raise ValueError(f"need 0 < g_lo < g_hi, got {g_lo}, {g_hi}")
     grid = np.unique(np.concatenate([np.geomspace(g_lo, g_hi, n_grid // 3),
                                      np.linspace(g_lo, g_hi, n_grid - n_grid // 3)]))
-    jg = science_cost_curves(spectra, grid, leak)
+    cost = _as_cost(cost)
+    jg = integrator_cost_curves(cost, grid, leak)
     i = np.argmin(jg, axis=1)
     lo = grid[np.maximum(i - 1, 0)]
     hi = grid[np.minimum(i + 1, grid.size - 1)]
     g = grid[i].astype(float)
-    terms = tuple(np.atleast_2d(t) if t.ndim else t for t in _integrator_terms(spectra, leak))
-    w = spectra.weights
+    terms = _integrator_terms(cost, leak)
+    terms = terms[:3] + tuple(np.atleast_2d(t) for t in terms[3:])
+    w = cost.weights
     for _ in range(n_newton):
         _, j1, j2 = _cost_and_derivatives(terms, w, g)
         hi = np.where(j1 > 0, g, hi)
@@ -570,8 +699,8 @@ def minimize_science_cost(spectra, leak, g_lo, g_hi, n_grid=64, n_newton=8, tol=
         if done:
             break
     j_best = _cost_and_derivatives(terms, w, g)[0]
-    j_grid = jg[np.arange(jg.shape[0]), i] - np.atleast_1d(spectra.variance)
+    j_grid = jg[np.arange(jg.shape[0]), i] - np.atleast_1d(cost.constant)
     take_grid = j_grid < j_best  # never worse than the grid (a Newton step at a kink)
     g = np.where(take_grid, grid[i], g)
-    cost = np.atleast_1d(spectra.variance) + np.where(take_grid, j_grid, j_best)
-    return g, cost, g <= g_lo * (1 + 1e-12)
+    j = np.atleast_1d(cost.constant) + np.where(take_grid, j_grid, j_best)
+    return g, j, g <= g_lo * (1 + 1e-12)

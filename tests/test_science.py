@@ -14,7 +14,7 @@ from fastscc_ctrl.science import (
     commands_response,
     fit_tail,
     minimize_science_cost,
-    science_cost_curves,
+    integrator_cost_curves,
     science_residual,
 )
 
@@ -204,14 +204,14 @@ def test_integer_delay_telemetry_is_independent_of_the_tail_model():
 
 
 def test_cost_curves_minimiser_and_frame_objective_at_integer_delay():
-    # science_cost_curves (ratio of quadratics in g) equals the direct evaluation of H_u;
+    # integrator_cost_curves (ratio of quadratics in g) equals the direct evaluation of H_u;
     # the minimiser is the dense-grid minimum (to the grid's resolution) and a stationary
     # point; for a = 0 it coincides with the frame objective's gain (discrete model, eq. 2)
     f = np.arange(1, 257) / (512 * TS)
     s_y = 1e-2 / (1 + (f[:, None] / np.array([2.0, 8.0, 30.0])) ** 2) + np.array([1e-3, 1e-5, 1e-4])
     sp = ScienceSpectra.from_measured(f, s_y, TS, DELAY)
     grid = np.linspace(0.01, 2.0, 2000)
-    curves = science_cost_curves(sp, grid)
+    curves = integrator_cost_curves(sp, grid)
     assert_allclose(curves[:, ::400], sp.residual(Integrator(grid[::400][:, None])).T, rtol=1e-12)
     g, cost, _ = minimize_science_cost(sp, 1.0, 0.01, 2.0)
     assert np.all(cost <= curves.min(axis=1) * (1 + 1e-12))
@@ -222,3 +222,18 @@ def test_cost_curves_minimiser_and_frame_objective_at_integer_delay():
     g_sci = minimize_science_cost(sp0, 1.0, 0.01, 1.0)[0]
     g_frame = minimize_cost(f, s_y, rejection_coefficients(f, TS, 2 * TS, "discrete"), 0.01, 1.0)[0]
     assert_allclose(g_sci, g_frame, rtol=1e-4)
+
+
+def test_frame_cost_is_paper_eq2():
+    # frame_cost() in the quadratic form of H_u is eq. 2 in the discrete model: the same
+    # values as gains.cost_curves and the same minimiser as gains.minimize_cost
+    from fastscc_ctrl.gains import cost_curves
+
+    f = np.arange(1, 257) / (512 * TS)
+    s_y = 1e-2 / (1 + (f[:, None] / np.array([2.0, 8.0, 30.0])) ** 2) + np.array([1e-3, 1e-5, 1e-4])
+    cost = ScienceSpectra.from_measured(f, s_y, TS, DELAY).frame_cost()
+    coeffs = rejection_coefficients(f, TS, DELAY, "discrete")
+    grid = np.linspace(0.05, 2.0, 9)
+    assert_allclose(integrator_cost_curves(cost, grid), cost_curves(f, s_y, grid, coeffs), rtol=1e-12)
+    assert_allclose(minimize_science_cost(cost, 1.0, 0.01, 2.0)[0],
+                    minimize_cost(f, s_y, coeffs, 0.01, 2.0)[0], rtol=1e-5)
