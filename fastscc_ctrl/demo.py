@@ -92,12 +92,23 @@ class DemoConfig:
             raise ValueError(f"n_open must be >= 256 frames (one Welch segment), got {self.n_open}")
 
     def to_dict(self):
-        """Parameters as a plain dict."""
+        """Parameters as a plain dict.
+
+        Returns
+        -------
+        dict
+            Field name -> value (JSON-compatible).
+        """
         return asdict(self)
 
 
 def half_dark_hole(n_actuators):
     """Fourier-mode layout of the half dark hole (paper sec. 3.1).
+
+    Parameters
+    ----------
+    n_actuators : int
+        DM actuators across (even); the DM controls spatial frequencies up to n/2 lambda/D.
 
     Returns
     -------
@@ -113,7 +124,34 @@ def half_dark_hole(n_actuators):
 
 @dataclass(frozen=True)
 class DemoResult:
-    """Everything the demo computed (see :func:`run_demo`)."""
+    """Everything the demo computed (see :func:`run_demo`).
+
+    Parameters
+    ----------
+    config : DemoConfig
+        The parameters of the run.
+    separation : ndarray (n, n/2)
+        Separation |k| (lambda/D) of each mode, in the mode layout.
+    controlled : ndarray of bool (n, n/2)
+        Modes outside the effective inner working angle.
+    snr : ndarray (n, n/2)
+        Per-frame SNR of each mode.
+    margin_records : list of dict
+        Margins of the constant gains in both models (:meth:`Margins.to_records`).
+    gain_map : GainMap
+        The optimised map.
+    residual, residual_ms : dict of str -> ndarray (n, n/2)
+        Residual variance per mode (nm^2, cosine + sine) for ``"g0.2"``, ``"g1.1"`` and
+        ``"optimised"``: frame-averaged (what the SCC measures) and within-frame (what the
+        science camera integrates).
+    open_loop_variance : ndarray (n, n/2)
+        Open-loop variance per mode (nm^2).
+    rejection : dict
+        Empirical rejection of the g = 1.1 loop: ``gain``, ``f`` (Hz), ``ratio``, ``median``
+        and ``fit`` (:class:`~fastscc_ctrl.rejection.RejectionFit`).
+    seed : int
+        Seed of the run.
+    """
 
     config: DemoConfig
     separation: np.ndarray
@@ -128,7 +166,18 @@ class DemoResult:
     seed: int
 
     def dark_hole_mean(self, per_mode):
-        """Mean over the controlled modes of a per-mode array (mode layout)."""
+        """Mean over the controlled modes of a per-mode array (mode layout).
+
+        Parameters
+        ----------
+        per_mode : array_like (n, n/2)
+            One value per mode.
+
+        Returns
+        -------
+        float
+            The mean over :attr:`controlled`.
+        """
         return float(np.mean(np.asarray(per_mode)[self.controlled]))
 
 
@@ -138,6 +187,7 @@ def run_demo(config=None, seed=1, progress=None):
     Parameters
     ----------
     config : DemoConfig, optional
+        Parameters; default the paper's case.
     seed : int
         Seed of the numpy Generator behind every random draw.
     progress : callable, optional
@@ -146,6 +196,7 @@ def run_demo(config=None, seed=1, progress=None):
     Returns
     -------
     DemoResult
+        Every array the report shows.
     """
     cfg = config or DemoConfig()
     step = progress or (lambda label: None)

@@ -76,7 +76,23 @@ def command_line(args):
 
 
 def finite_float(text):
-    """Parse a finite float (argparse type)."""
+    """Parse a finite float (argparse type).
+
+    Parameters
+    ----------
+    text : str
+        The command-line text.
+
+    Returns
+    -------
+    float
+        The parsed value.
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        If ``text`` is not a number or not finite.
+    """
     try:
         value = float(text)
     except ValueError:
@@ -97,6 +113,11 @@ def float_in(low=-math.inf, high=math.inf, low_open=False, high_open=False, unit
         Whether a bound itself is excluded.
     unit : str
         Appended to the range in the message (e.g. " deg").
+
+    Returns
+    -------
+    callable
+        ``parse(text) -> float``, raising ``argparse.ArgumentTypeError`` outside the interval.
     """
     lo_txt = "" if low == -math.inf else ("> " if low_open else ">= ") + f"{low:g}"
     hi_txt = "" if high == math.inf else ("< " if high_open else "<= ") + f"{high:g}"
@@ -116,13 +137,72 @@ def float_in(low=-math.inf, high=math.inf, low_open=False, high_open=False, unit
     return parse
 
 
-positive_float = float_in(0.0, low_open=True)
-nonnegative_float = float_in(0.0)
-unit_interval_leak = float_in(0.0, 1.0, low_open=True)
+def positive_float(text):
+    """Parse a finite float > 0 (argparse type).
+
+    Parameters
+    ----------
+    text : str
+        The command-line text.
+
+    Returns
+    -------
+    float
+        The parsed value.
+    """
+    return _POSITIVE(text)
+
+
+def nonnegative_float(text):
+    """Parse a finite float >= 0 (argparse type).
+
+    Parameters
+    ----------
+    text : str
+        The command-line text.
+
+    Returns
+    -------
+    float
+        The parsed value.
+    """
+    return _NONNEGATIVE(text)
+
+
+def unit_interval_leak(text):
+    """Parse a leak factor in (0, 1] (argparse type).
+
+    Parameters
+    ----------
+    text : str
+        The command-line text.
+
+    Returns
+    -------
+    float
+        The parsed value.
+    """
+    return _LEAK(text)
+
+
+_POSITIVE = float_in(0.0, low_open=True)
+_NONNEGATIVE = float_in(0.0)
+_LEAK = float_in(0.0, 1.0, low_open=True)
 
 
 def positive_int(text):
-    """Parse an integer >= 1 (argparse type)."""
+    """Parse an integer >= 1 (argparse type).
+
+    Parameters
+    ----------
+    text : str
+        The command-line text.
+
+    Returns
+    -------
+    int
+        The parsed value.
+    """
     try:
         value = int(text)
     except ValueError:
@@ -173,6 +253,14 @@ def _jsonable(value):
 
 
 def print_json(obj, stream=None):
-    """Print ``obj`` as JSON; NaN/inf and numpy scalars become null/plain numbers."""
+    """Print ``obj`` as JSON; NaN/inf and numpy scalars become null/plain numbers.
+
+    Parameters
+    ----------
+    obj : dict, list or scalar
+        What to print (numpy arrays become lists).
+    stream : file-like, optional
+        Where to print; default ``sys.stdout``.
+    """
     json.dump(_jsonable(obj), stream or sys.stdout, indent=2)
     (stream or sys.stdout).write("\n")

@@ -25,7 +25,13 @@ JSON_KEYS = (
 
 
 def add_parser(subparsers):
-    """Add the ``calibrate`` sub-command."""
+    """Add the ``calibrate`` sub-command.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        From the top-level parser (:func:`fastscc_ctrl.cli.build_parser`).
+    """
     p = subparsers.add_parser(
         "calibrate",
         help="SCC daytime calibration and one static correction (paper figure 4)",
@@ -46,7 +52,18 @@ def add_parser(subparsers):
 
 
 def run(args):
-    """Run the experiment, print the results, optionally write the report; returns 0."""
+    """Run the experiment, print the results, optionally write the report.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed arguments (with ``argv``, set by :func:`fastscc_ctrl.cli.main`).
+
+    Returns
+    -------
+    int
+        Exit code, 0 on success.
+    """
     from ..scc.config import SCCConfig, load_config
     from ..scc.experiment import figure4_experiment
 

@@ -12,7 +12,13 @@ _STEPS = ("margins", "open-loop telemetry", "gain map", "closed loop", "closed l
 
 
 def add_parser(subparsers):
-    """Add the ``demo`` sub-command."""
+    """Add the ``demo`` sub-command.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        From the top-level parser (:func:`fastscc_ctrl.cli.build_parser`).
+    """
     p = subparsers.add_parser(
         "demo", help="run the whole FAST gain-optimisation job on built-in defaults",
         description="Margins -> open-loop telemetry -> gain map (FITS) -> closed loops with "
@@ -25,7 +31,18 @@ def add_parser(subparsers):
 
 
 def run(args):
-    """Run the demo with a progress bar on stderr and write the report."""
+    """Run the demo with a progress bar on stderr and write the report.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed arguments (with ``argv``, set by :func:`fastscc_ctrl.cli.main`).
+
+    Returns
+    -------
+    int
+        Exit code, 0 on success.
+    """
     from tqdm import tqdm
 
     from ..demo import run_demo

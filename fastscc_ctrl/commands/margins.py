@@ -14,7 +14,13 @@ __all__ = ["add_parser", "run", "build_loops"]
 
 
 def add_parser(subparsers):
-    """Add the ``margins`` sub-command."""
+    """Add the ``margins`` sub-command.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        From the top-level parser (:func:`fastscc_ctrl.cli.build_parser`).
+    """
     p = subparsers.add_parser(
         "margins", help="stability margins of integrator or leaky-integrator loops",
         description="Phase, gain, delay and modulus margins, maximum stable gain, correction "
@@ -36,7 +42,18 @@ def add_parser(subparsers):
 
 
 def build_loops(args):
-    """One LoopModel (holding all gains) per requested model."""
+    """One LoopModel (holding all gains) per requested model.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed ``margins`` arguments (``ts``, ``delay``, ``gain``, ``leak``, ``model``).
+
+    Returns
+    -------
+    list of LoopModel
+        One loop per model, each holding the vector of gains.
+    """
     models = ("hybrid", "discrete") if args.model == "both" else (args.model,)
     ctrl = as_controller(np.asarray(args.gain, dtype=float), args.leak)
     return [LoopModel(args.ts, args.delay, ctrl, model) for model in models]
@@ -54,7 +71,18 @@ def _print_table(records, stream):
 
 
 def run(args):
-    """Compute and print (or write) the margins; exit code 0 even for unstable loops."""
+    """Compute and print (or write) the margins; exit code 0 even for unstable loops.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed arguments (with ``argv``, set by :func:`fastscc_ctrl.cli.main`).
+
+    Returns
+    -------
+    int
+        Exit code, 0 on success.
+    """
     loops = build_loops(args)
     if args.report:
         from ..report.margins import write_margins_report

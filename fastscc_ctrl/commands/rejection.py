@@ -15,7 +15,13 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(subparsers):
-    """Add the ``rejection`` sub-command."""
+    """Add the ``rejection`` sub-command.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        From the top-level parser (:func:`fastscc_ctrl.cli.build_parser`).
+    """
     p = subparsers.add_parser(
         "rejection", help="empirical rejection PSD_CL/PSD_OL and a fit of the loop delay",
         description="Gerard et al. 2018 eq. 3: |H_rej|^2 = PSD_CL/PSD_OL per mode and its median; "
@@ -42,7 +48,18 @@ def add_parser(subparsers):
 
 
 def run(args):
-    """Estimate, fit, print (and report)."""
+    """Estimate, fit, print (and report).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed arguments (with ``argv``, set by :func:`fastscc_ctrl.cli.main`).
+
+    Returns
+    -------
+    int
+        Exit code, 0 on success.
+    """
     ol, cl = load_telemetry(args.open_loop), load_telemetry(args.closed_loop)
     ts = args.ts or ol.ts or cl.ts
     if ts is None:

@@ -28,6 +28,11 @@ def staged_dir(out_dir, names, force=False):
         Files the report will hold; checked before any work is done.
     force : bool
         Replace existing files of the same names.
+
+    Yields
+    ------
+    Path
+        The staging folder to write ``names`` into.
     """
     out_dir = Path(out_dir)
     names = list(names)
@@ -54,6 +59,22 @@ def check_report_dir(out_dir, names, force=False):
     """Raise if ``out_dir`` is not a folder or (without ``force``) already holds one of ``names``.
 
     Creates nothing: call it before expensive work to fail early.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The report folder (it need not exist).
+    names : iterable of str
+        Files the report will hold.
+    force : bool
+        Existing files of those names may be replaced.
+
+    Raises
+    ------
+    ValueError
+        If ``out_dir`` exists and is not a folder.
+    FileExistsError
+        If one of ``names`` exists and ``force`` is false.
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
@@ -65,5 +86,13 @@ def check_report_dir(out_dir, names, force=False):
 
 
 def save_figure(fig, path):
-    """Save a figure as PNG with a tight bounding box (nothing clipped)."""
+    """Save a figure as PNG with a tight bounding box (nothing clipped).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str or Path
+        Output file (``.png``).
+    """
     fig.savefig(path, dpi=120, bbox_inches="tight")

@@ -21,7 +21,20 @@ DEMO_FILES = ("README.md", "gain_map.fits", "psd_rejection.png", "cost_curves.pn
 
 
 def summary(result, gain_map_path):
-    """The demo's JSON summary (mean residual variances over the dark hole, delay fit)."""
+    """The demo's JSON summary (mean residual variances over the dark hole, delay fit).
+
+    Parameters
+    ----------
+    result : DemoResult
+        From :func:`fastscc_ctrl.demo.run_demo`.
+    gain_map_path : str or Path
+        Where the gain map was written (quoted in the summary).
+
+    Returns
+    -------
+    dict
+        The ``fastscc-ctrl demo --json`` object (``docs/formats.rst`` lists its keys).
+    """
     fit = result.rejection["fit"]
     return {
         "residual_variance": {k: result.dark_hole_mean(v) for k, v in result.residual.items()},
@@ -90,7 +103,24 @@ def _residual_maps(result):
 
 
 def write_demo_report(result, out_dir, force=False, command=None):
-    """Write the demo report (``DEMO_FILES``) into ``out_dir``; returns the JSON summary."""
+    """Write the demo report (``DEMO_FILES``) into ``out_dir``, all files or none.
+
+    Parameters
+    ----------
+    result : DemoResult
+        From :func:`fastscc_ctrl.demo.run_demo`.
+    out_dir : str or Path
+        Report folder (created if missing).
+    force : bool
+        Replace existing report files.
+    command : str, optional
+        The command that made the report, quoted in it.
+
+    Returns
+    -------
+    dict
+        The JSON summary (:func:`summary`), with the gain map's final path.
+    """
     gm, cfg, rej = result.gain_map, result.config, result.rejection
     with staged_dir(out_dir, DEMO_FILES, force) as tmp:
         gm.write(tmp / "gain_map.fits")

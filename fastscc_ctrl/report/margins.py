@@ -20,7 +20,18 @@ def _fmt(v, spec):
 
 
 def margins_table(records):
-    """Markdown table of margin records (as from :meth:`Margins.to_records`)."""
+    """Markdown table of margin records (as from :meth:`Margins.to_records`).
+
+    Parameters
+    ----------
+    records : list of dict
+        One record per (model, gain); ``None`` where a margin does not exist.
+
+    Returns
+    -------
+    str
+        The table, one row per record ("—" for an absent margin).
+    """
     head = ("| model | gain | leak | stable | PM (deg) | f_c (Hz) | GM | GM (dB) | f_180 (Hz) "
             "| delay margin (ms) | modulus margin | max stable gain | bandwidth (Hz) "
             "| noise gain |\n|" + "---|" * 14 + "\n")

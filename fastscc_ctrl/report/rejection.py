@@ -10,7 +10,28 @@ __all__ = ["write_rejection_report", "rejection_figure"]
 
 
 def rejection_figure(f, ratio, fit, ts, gain, leak, delay_nominal=None):
-    """Figure: median and quartiles of PSD_CL/PSD_OL in dB, fitted and nominal model."""
+    """Figure: median and quartiles of PSD_CL/PSD_OL in dB, fitted and nominal model.
+
+    Parameters
+    ----------
+    f : ndarray (K,)
+        Frequencies (Hz) of the estimate.
+    ratio : ndarray (K, n_modes)
+        PSD_CL / PSD_OL per mode (:func:`~fastscc_ctrl.rejection.empirical_rejection`).
+    fit : RejectionFit
+        The fitted delay and gain scale (:func:`~fastscc_ctrl.rejection.fit_rejection`).
+    ts : float
+        Frame period (s).
+    gain, leak : float or ndarray
+        Closed-loop gain and leak (their medians are drawn).
+    delay_nominal : float, optional
+        Nominal delay (s), drawn beside the fit.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure (paper eq. 3 and figure 5a).
+    """
     db = 10 * np.log10(ratio)
     q1, med, q3 = np.nanpercentile(db, [25, 50, 75], axis=1)
     gm = float(np.median(gain))
@@ -36,7 +57,29 @@ def rejection_figure(f, ratio, fit, ts, gain, leak, delay_nominal=None):
 
 def write_rejection_report(f, ratio, fit, ts, gain, leak, out_dir, delay_nominal=None,
                            force=False, command=None):
-    """Write ``out_dir/rejection.md`` and ``rejection.png``."""
+    """Write ``out_dir/rejection.md`` and ``rejection.png`` (both or none).
+
+    Parameters
+    ----------
+    f : ndarray (K,)
+        Frequencies (Hz) of the estimate.
+    ratio : ndarray (K, n_modes)
+        PSD_CL / PSD_OL per mode (:func:`~fastscc_ctrl.rejection.empirical_rejection`).
+    fit : RejectionFit
+        The fitted delay and gain scale (:func:`~fastscc_ctrl.rejection.fit_rejection`).
+    ts : float
+        Frame period (s).
+    gain, leak : float or ndarray
+        Closed-loop gain and leak (their medians are drawn).
+    out_dir : str or Path
+        Report folder.
+    delay_nominal : float, optional
+        Nominal delay (s), shown beside the fit.
+    force : bool
+        Replace existing report files.
+    command : str, optional
+        The command that made the report, quoted in it.
+    """
     with staged_dir(out_dir, ("rejection.md", "rejection.png"), force) as tmp:
         save_figure(rejection_figure(f, ratio, fit, ts, gain, leak, delay_nominal), tmp / "rejection.png")
         lines = ["# Empirical rejection", ""]
