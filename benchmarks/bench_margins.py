@@ -2,6 +2,11 @@
 
 Run from the repository root:  python benchmarks/bench_margins.py [--n-baseline 12]
 
+Also prints, on the same 1,000 loops, the general path (the integrators written as
+``FilterController([g], [1, -1])``, bracketed and bisected without the integrators' closed
+forms) against the integrators' fast path, and the general path on 1,000 second-order
+controllers (an integrator with an extra pole), whose margins have no fast path.
+
 The baseline calls ``control.stability_margins`` once per loop on the python-control object
 of the same loop (a 20,000-point FRD to Nyquist for the hybrid model, the exact discrete
 TransferFunction for the discrete one). The baseline is slow (about a second per hybrid
@@ -15,7 +20,7 @@ import time
 import control
 import numpy as np
 
-from fastscc_ctrl.controllers import Integrator
+from fastscc_ctrl.controllers import FilterController, Integrator
 from fastscc_ctrl.loop import LoopModel
 from fastscc_ctrl.margins import margins
 
@@ -48,6 +53,23 @@ def run(model, n_gains, n_baseline, repeats):
           f"{n_baseline}); ratio {base / ours:8.0f}x")
     print(f"          agreement on those loops: max |dPM| = {max(dpm):.2e} deg, "
           f"max |dGM|/GM = {max(dgm):.2e}, max |dMM|/MM = {max(dsm):.2e}")
+    general = LoopModel(ts, delay, FilterController(gains[:, None], [1.0, -1.0]), model)
+    t_gen = _median_time(lambda: margins(general), repeats) / n_gains
+    print(f"          general path on the same loops {t_gen * 1e6:9.1f} us/loop: the fast path "
+          f"is {t_gen / ours:.1f}x faster")
+    second = LoopModel(ts, delay, FilterController(
+        gains[:, None] * 0.5, np.convolve([1.0, -1.0], [1.0, -0.5])), model)
+    t_2 = _median_time(lambda: margins(second), repeats) / n_gains
+    print(f"          second-order controllers (general path) {t_2 * 1e6:9.1f} us/loop")
+
+
+def _median_time(func, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        func()
+        times.append(time.perf_counter() - t0)
+    return np.median(times)
 
 
 if __name__ == "__main__":

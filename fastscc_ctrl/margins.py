@@ -600,6 +600,22 @@ class _Rows:
         den = _rows_polyval(self.a[idx], zinv)
         return den, num * _PLANTS[self.model](x, self.ts, self.delay)
 
+    def grid_terms(self, f, idx):
+        """(A, B P) of rows ``idx`` on one frequency grid ``f`` (F,): shape (k, F), with
+        z^-1 and the plant evaluated once for all rows."""
+        zinv = np.exp(-2j * np.pi * f * self.ts)
+        num = _grid_polyval(self.b[idx], zinv)
+        den = _grid_polyval(self.a[idx], zinv)
+        return den, num * _PLANTS[self.model](f, self.ts, self.delay)
+
+
+def _grid_polyval(c, zinv):
+    """sum_k c[r, k] zinv^k for every row r on a shared grid zinv (F,): (rows, F)."""
+    if c.shape[1] == 1:
+        return np.broadcast_to(c[:, :1].astype(complex), (c.shape[0], zinv.size))
+    powers = zinv[None, :] ** np.arange(c.shape[1])[:, None]  # (K, F)
+    return c.astype(complex) @ powers
+
 
 def _rows_polyval(c, zinv):
     """sum_k c[r, k] zinv[r, ...]^k for every row r (Horner)."""
@@ -652,14 +668,16 @@ def _roots_batched(coeffs):
     return np.linalg.eigvals(comp)
 
 
-def _general_phase_crossings(rows, f, sel):
+def _general_phase_crossings(rows, f, sel, h=None):
     """Phase crossovers (B P / A real and negative) of rows ``sel`` on the grid ``f``.
 
-    Returns ``(|H| at the crossings, their frequencies, owner row)``; a crossing exactly at
-    Nyquist (z = -1 is real in the discrete model) is taken as such (python-control #87).
+    ``h``: H_OL of those rows on the grid, if already computed. Returns ``(|H| at the
+    crossings, their frequencies, owner row)``; a crossing exactly at Nyquist (z = -1 is real
+    in the discrete model) is taken as such (python-control #87).
     """
-    d, bp = rows.terms(np.broadcast_to(f, (sel.size, f.size)), sel)
-    h = bp / d
+    if h is None:
+        d, bp = rows.grid_terms(f, sel)
+        h = bp / d
     with np.errstate(invalid="ignore", divide="ignore"):
         im = h.imag / np.abs(h)
     neg = h.real < 0
@@ -678,11 +696,11 @@ def _general_phase_crossings(rows, f, sel):
     return np.abs(bb / dd), fx, owner
 
 
-def _general_gain_crossings(rows, f, sel):
-    """Gain crossovers |B P / A| = 1 of rows ``sel``: (frequencies, owner row)."""
-    d, bp = rows.terms(np.broadcast_to(f, (sel.size, f.size)), sel)
+def _general_gain_crossings(rows, f, sel, h):
+    """Gain crossovers |B P / A| = 1 of rows ``sel`` (H_OL ``h`` on the grid ``f``):
+    (frequencies, owner row)."""
     with np.errstate(divide="ignore"):
-        lm = np.log(np.abs(bp)) - np.log(np.abs(d))
+        lm = np.log(np.abs(h))
     i, j = np.nonzero(np.signbit(lm[:, :-1]) != np.signbit(lm[:, 1:]))
 
     def fun(x):
@@ -694,7 +712,7 @@ def _general_gain_crossings(rows, f, sel):
 
 
 def _critical_scales(loop, n_grid):
-    """All critical scalings k = 1/|L(f_180)| of every loop: (values, owner row), n rows."""
+    """All critical scalings k = 1/|L(f_180)| of every loop: (values, owner row)."""
     rows = _Rows(loop)
     f = _grid(loop.nyquist_hz, n_grid)
     parts = [_general_phase_crossings(rows, f, np.arange(s, min(s + _CHUNK, rows.n)))
@@ -702,7 +720,7 @@ def _critical_scales(loop, n_grid):
     mag = np.concatenate([p[0] for p in parts])
     owner = np.concatenate([p[2] for p in parts])
     with np.errstate(divide="ignore"):
-        return 1.0 / mag, owner, rows.n
+        return 1.0 / mag, owner
 
 
 def _stable_discrete_scaled(loop, k, owner):
@@ -750,8 +768,13 @@ def max_stable_scale(loop, n_grid=4096):
     Skogestad & Postlethwaite, *Multivariable Feedback Control*, 2nd ed., sec. 2.4 (gain
     margin); Franklin, Powell & Workman, *Digital Control of Dynamic Systems*, ch. 7.
     """
+    return _max_stable_scale(loop, *_critical_scales(loop, n_grid))
+
+
+def _max_stable_scale(loop, kc, owner):
+    """:func:`max_stable_scale` from the critical scalings ``kc`` of rows ``owner``."""
     shape = loop.controller.shape
-    kc, owner, n = _critical_scales(loop, n_grid)
+    n = int(np.prod(shape, dtype=int))
     order = np.lexsort((kc, owner))
     kc, owner = kc[order], owner[order]
     first = _reduce_min(kc, owner, n)
@@ -790,8 +813,9 @@ def max_stable_scale(loop, n_grid=4096):
     return out.reshape(shape)
 
 
-def _stable_general(loop):
-    """Stability of every loop of any controller (exact in the discrete model)."""
+def _stable_general(loop, scale=None):
+    """Stability of every loop of any controller (exact in the discrete model); ``scale``:
+    :func:`max_stable_scale`, if already computed (the hybrid verdict)."""
     shape = loop.controller.shape
     zero = np.asarray(loop.controller.is_zero()).reshape(shape)
     if loop.model == "discrete":
@@ -799,7 +823,8 @@ def _stable_general(loop):
         ch = ch.reshape(-1, ch.shape[-1])
         stable = np.max(np.abs(_roots_batched(ch)), axis=1, initial=0.0) < 1.0
         return stable.reshape(shape) | zero
-    return (max_stable_scale(loop) > 1.0) | zero
+    scale = max_stable_scale(loop) if scale is None else scale
+    return (np.asarray(scale).reshape(shape) > 1.0) | zero
 
 
 def _general_margins(loop, n_grid):
@@ -815,24 +840,30 @@ def _general_margins(loop, n_grid):
     dm = np.full(n, np.nan)
     gm = np.full(n, np.inf)
     f180 = np.full(n, np.nan)
+    crit, crit_owner = [], []
     for s in range(0, n, _CHUNK):
         sel = np.arange(s, min(s + _CHUNK, n))
-        fx, owner = _general_gain_crossings(rows, f, sel)
+        d_grid, bp_grid = rows.grid_terms(f, sel)
+        h_grid = bp_grid / d_grid
+        fx, owner = _general_gain_crossings(rows, f, sel, h_grid)
         d, bp = rows.terms(fx, owner)
         pms = np.remainder(np.angle(bp / d, deg=True), 360.0) - 180.0
         best, at = _pick_by_min(pms, owner, fx, n)
         pm[sel] = best[sel]
         fc[sel] = at[sel]
         dm[sel] = _reduce_min(np.remainder(pms, 360.0) / (360.0 * fx), owner, n)[sel]
-        mag, fx, owner = _general_phase_crossings(rows, f, sel)
+        mag, fx, owner = _general_phase_crossings(rows, f, sel, h_grid)
         with np.errstate(divide="ignore"):
             best, at = _pick_by_min(1.0 / mag, owner, fx, n)
+            crit.append(1.0 / mag)
+        crit_owner.append(owner)
         gm[sel] = best[sel]
         f180[sel] = at[sel]
-        _modulus_and_bandwidth_rows(cols, sel, f, rows)
+        _modulus_and_bandwidth_rows(cols, sel, f, rows, np.abs(d_grid + bp_grid) / np.abs(d_grid))
     pm[~np.isfinite(fc)] = np.nan
     dm[~np.isfinite(fc)] = np.nan
-    stable = np.asarray(_stable_general(loop)).ravel()
+    scale = _max_stable_scale(loop, np.concatenate(crit), np.concatenate(crit_owner))
+    stable = np.asarray(_stable_general(loop, scale)).ravel()
     dm[~stable] = np.nan
     ng = np.asarray(_noise_gain_general(loop, rows)).ravel()
     ng[~stable] = np.nan
@@ -841,15 +872,14 @@ def _general_margins(loop, n_grid):
     out = dict(cols, stable=stable, phase_margin_deg=pm, crossover_hz=fc, gain_margin=gm,
                gain_margin_db=gm_db, phase_crossover_hz=f180, delay_margin_s=dm,
                max_stable_gain=np.full(n, np.nan),
-               max_stable_scale=np.asarray(max_stable_scale(loop, n_grid)).ravel(),
+               max_stable_scale=np.asarray(scale).ravel(),
                noise_gain=ng)
     return Margins(**{k: v.reshape(shape) for k, v in out.items()})
 
 
-def _modulus_and_bandwidth_rows(cols, sel, f, rows):
-    """Modulus margin and correction bandwidth of rows ``sel`` of any controller."""
-    d, bp = rows.terms(np.broadcast_to(f, (sel.size, f.size)), sel)
-    ret = np.abs(d + bp) / np.abs(d)
+def _modulus_and_bandwidth_rows(cols, sel, f, rows, ret):
+    """Modulus margin and correction bandwidth of rows ``sel`` of any controller, from
+    |1 + H_OL| ``ret`` on the grid ``f``."""
     k = np.argmin(ret, axis=1)
     lo = f[np.maximum(k - 1, 0)]
     hi = f[np.minimum(k + 1, f.size - 1)]
@@ -882,6 +912,6 @@ def _noise_gain_general(loop, rows, n_panels=512, order=8):
     out = np.empty(rows.n)
     for s in range(0, rows.n, _CHUNK):
         sel = np.arange(s, min(s + _CHUNK, rows.n))
-        d, bp = rows.terms(np.broadcast_to(nodes, (sel.size, nodes.size)), sel)
+        d, bp = rows.grid_terms(nodes, sel)
         out[sel] = (np.abs(bp) ** 2 / np.abs(d + bp) ** 2) @ weights
     return out.reshape(loop.controller.shape) / loop.nyquist_hz
