@@ -24,6 +24,7 @@ COMMANDS = {
     "rejection": "rejection",
     "demo": "demo",
     "calibrate": "calibrate",
+    "simulate": "simulate",
     "sweep": "sweep",
 }
 

@@ -9,6 +9,8 @@ gain; they come as the ``cos`` and ``sin`` arrays of an ``.npz`` file.
   and ``sin`` of equal shape (same optional keys).
 - FITS (``.fits``, ``.fit``, ``.fts``, optionally ``.gz``): the first HDU holding an image;
   optional header keywords TS, DELAY, GAIN. Axis order as numpy reads it (NAXIS1 = x last).
+  Cosine/sine pairs: image extensions named COS and SIN of equal shape (TS, DELAY, GAIN in
+  the primary header).
 
 ``ts`` and ``delay`` are in seconds; ``gain`` is the loop gain while the record was taken
 (absent or 0: an open-loop record).
@@ -96,6 +98,19 @@ def _read_fits(path):
     raise ValueError(f"{path}: no image HDU found")
 
 
+def _read_fits_pair(path):
+    """(cos, sin, meta) from the COS and SIN extensions of a FITS file, or None without them."""
+    from astropy.io import fits
+
+    with fits.open(path, memmap=False) as hdul:
+        names = [h.name for h in hdul]
+        if "COS" not in names or "SIN" not in names:
+            return None
+        header = hdul[0].header
+        meta = {k: header.get(k.upper()) for k in ("ts", "delay", "gain")}
+        return np.array(hdul["COS"].data), np.array(hdul["SIN"].data), meta
+
+
 def _readable(reader):
     """Turn a failure to parse a file into one ValueError naming the file."""
 
@@ -149,7 +164,10 @@ def load_telemetry(path):
     if not path.is_file():
         raise FileNotFoundError(f"telemetry: no such file: {path}")
     meta = {}
-    if _is_fits(path):
+    pair = _read_fits_pair(path) if _is_fits(path) else None
+    if pair is not None:
+        arrays, meta = {"cos": pair[0], "sin": pair[1]}, pair[2]
+    elif _is_fits(path):
         data, meta = _read_fits(path)
         arrays = {"coeffs": data}
     elif path.suffix == ".npy":

@@ -99,7 +99,12 @@ class FrozenFlowScreen:
     rng : numpy.random.Generator
         Random source.
     screen_size : int
-        Size of the periodic screen in pupil diameters (>= 2). Default 4.
+        Size of the periodic screen in pupil diameters, in [2, 64]. Default 4.
+
+    Notes
+    -----
+    With the wind along x or y, half of the 2-D inverse FFT is the same at every time and
+    is computed once: one call then costs ``n_pupil`` 1-D FFTs of ``n_screen`` points.
     """
 
     def __init__(self, config, rng, screen_size=4):
@@ -113,6 +118,10 @@ class FrozenFlowScreen:
         self.pixel = config.diameter / n
         theta = np.deg2rad(config.wind_direction_deg)
         self.velocity = config.wind_speed * np.array([np.cos(theta), np.sin(theta)])
+        # cos(pi/2) is 6e-17, not 0: snap the wind to an axis within 1e-12 of it, so that
+        # the time-independent half of the 2-D inverse FFT is computed once (_window).
+        self.velocity[np.abs(self.velocity) < 1e-12 * max(config.wind_speed, 1e-300)] = 0.0
+        self._rows = self._cols = None
         spec = _power_law_spectrum(self.n_screen, config.atmosphere_exponent, rng)
         # Scale so that the rms over the pupil window at t = 0 equals atmosphere_rms.
         x = (np.arange(n) - (n - 1) / 2) / n
@@ -124,6 +133,7 @@ class FrozenFlowScreen:
         first = first - first[sel].mean()
         std = np.sqrt(np.mean(first[sel] ** 2))
         self._spec = spec * (config.atmosphere_rms / std if std > 0 else 0.0)
+        self._rows = self._cols = None
 
     @property
     def wrap_time(self):
@@ -136,6 +146,15 @@ class FrozenFlowScreen:
         ramp_y = np.exp(2j * np.pi * self._k * shift[1])
         ramp_x = np.exp(2j * np.pi * self._k * shift[0])
         n = self.n_pupil
+        if self.velocity[1] == 0:
+            # Wind along x: the inverse FFT along y (pupil rows kept) does not depend on t.
+            if self._rows is None:
+                self._rows = np.fft.ifft(self._spec, axis=0)[:n]
+            return np.fft.ifft(self._rows * ramp_x[None, :], axis=1)[:, :n].real
+        if self.velocity[0] == 0:
+            if self._cols is None:
+                self._cols = np.fft.ifft(self._spec, axis=1)[:, :n]
+            return np.fft.ifft(self._cols * ramp_y[:, None], axis=0)[:n].real
         # Inverse FFT along y, keep the pupil rows, then along x for those rows only.
         rows = np.fft.ifft(self._spec * ramp_y[:, None], axis=0)[:n]
         return np.fft.ifft(rows * ramp_x[None, :], axis=1)[:, :n].real

@@ -17,6 +17,7 @@ __all__ = ["SCCConfig", "load_config"]
 
 _FPM_KINDS = ("scc", "opaque")
 _DARK_HOLES = ("half", "full")
+_PROBE_NORMS = ("pupil", "actuators")
 
 
 def _check_range(name, value, low, high, low_open=False, high_open=False):
@@ -119,7 +120,12 @@ class SCCConfig:
     effective_iwa : float
         Probes with separation <= this (lambda_0/D) are set to zero, in [0, 64]. Default 5.
     probe_amplitude : float
-        Amplitude (m OPD at the actuators) of the sine/cosine probes, in (0, 1e-6].
+        Amplitude (m OPD) of the sine/cosine probes, in (0, 1e-6].
+    probe_normalisation : str
+        ``"pupil"`` (default): ``probe_amplitude`` is the probe's amplitude in the pupil (the
+        paper's "entrance pupil sine/cosine"; actuator patterns divided by the DM's response,
+        :func:`~fastscc_ctrl.scc.dm.fourier_modes`); ``"actuators"``: its amplitude on the
+        actuators (the Gaussian influence functions then pass 0.31 of it at 15.5 cycles/D).
     svd_cutoff : float
         Relative singular-value cutoff of the covariance pseudo-inverse, in [0, 1).
     sensing_sampling : int
@@ -160,6 +166,7 @@ class SCCConfig:
     dark_hole_size: float = 16.0
     effective_iwa: float = 5.0
     probe_amplitude: float = 5e-9
+    probe_normalisation: str = "pupil"
     svd_cutoff: float = 0.15
     sensing_sampling: int = 1
 
@@ -204,6 +211,8 @@ class SCCConfig:
         _check_range("dark_hole_size", self.dark_hole_size, 0, 64, low_open=True)
         _check_range("effective_iwa", self.effective_iwa, 0, 64)
         _check_range("probe_amplitude", self.probe_amplitude, 0, 1e-6, low_open=True)
+        if self.probe_normalisation not in _PROBE_NORMS:
+            raise ValueError(f"probe_normalisation must be one of {_PROBE_NORMS}, got {self.probe_normalisation!r}")
         _check_range("svd_cutoff", self.svd_cutoff, 0, 1, high_open=True)
         _check_int("sensing_sampling", self.sensing_sampling, 1, 8)
         if self.dark_hole_size > self.detector_radius:

@@ -8,7 +8,7 @@ the square dark hole, so beyond its half-width (16 lambda/D) only its corners co
 
 import numpy as np
 
-__all__ = ["dark_hole_mask", "contrast_5sigma", "contrast_curve"]
+__all__ = ["dark_hole_mask", "contrast_5sigma", "contrast_annular", "contrast_curve", "photon_noise_limit"]
 
 
 def dark_hole_mask(u, size, half=True, inner=0.0):
@@ -56,6 +56,76 @@ def contrast_5sigma(image, peak, mask):
     if not mask.any():
         raise ValueError("mask must select at least one pixel")
     return float(5 * np.std(image[mask]) / peak)
+
+
+def contrast_annular(image, u, peak, mask, width=1.0):
+    """5-sigma contrast over a region with the standard deviation taken in annuli (G18).
+
+    G18's contrast curves (section 3) take the standard deviation in annuli of ``width``
+    lambda/D; pooled over a region, that is ``5 sqrt(sum_a n_a var_a / sum_a n_a) / peak``
+    (n_a pixels and variance var_a of the region in annulus a): the rms about each
+    annulus's own mean. Unlike :func:`contrast_5sigma` it leaves out any radial profile,
+    e.g. the slope of the reference pinhole's PSF across the dark hole.
+
+    Parameters
+    ----------
+    image : ndarray, shape (..., n, n)
+        Intensity (leading axes: several images).
+    u : ndarray, shape (n,)
+        Pixel coordinates (lambda/D).
+    peak : float
+        Unocculted PSF peak.
+    mask : ndarray of bool, shape (n, n)
+        Region (e.g. :func:`dark_hole_mask`).
+    width : float
+        Annulus width (lambda/D), > 0.
+
+    Returns
+    -------
+    float or ndarray, shape (...)
+    """
+    if not mask.any():
+        raise ValueError("mask must select at least one pixel")
+    if not width > 0:
+        raise ValueError(f"width must be > 0 (lambda/D), got {width}")
+    r = np.hypot(u[None, :], u[:, None])[mask]
+    ring = np.floor(r / width).astype(np.intp)
+    ring = np.unique(ring, return_inverse=True)[1].ravel()
+    counts = np.bincount(ring)
+    x = np.asarray(image, dtype=float)[..., mask]
+    flat = x.reshape(-1, x.shape[-1])
+    means = np.stack([np.bincount(ring, row, counts.size) for row in flat]) / counts
+    resid = flat - means[:, ring]
+    out = 5 * np.sqrt(np.mean(resid**2, axis=-1)) / peak
+    return float(out[0]) if x.ndim == 1 else out.reshape(x.shape[:-1])
+
+
+def photon_noise_limit(mean_image, peak, mask, n_photons):
+    """5-sigma contrast of photon noise alone in a mean of frames (G18 section 4).
+
+    With ``n`` frames of ``n_photons`` photo-electrons each and a noiseless mean image
+    I (fraction of the flux per pixel), each pixel's mean has Poisson standard deviation
+    ``sqrt(I / n_photons_total)`` with ``n_photons_total = n n_photons``; over the region the
+    limit is ``5 sqrt(mean(I)) / sqrt(n_photons_total) / peak``.
+
+    Parameters
+    ----------
+    mean_image : ndarray, shape (n, n)
+        Noiseless mean image.
+    peak : float
+        Unocculted PSF peak (same units).
+    mask : ndarray of bool
+        Region.
+    n_photons : float
+        Photo-electrons in the whole exposure (all frames), > 0.
+
+    Returns
+    -------
+    float
+    """
+    if not mask.any():
+        raise ValueError("mask must select at least one pixel")
+    return float(5 * np.sqrt(max(float(np.mean(mean_image[mask])), 0.0) / n_photons) / peak)
 
 
 def contrast_curve(image, u, peak, size=16.0, half=True, r_max=22.0, width=1.0, inner=0.0):

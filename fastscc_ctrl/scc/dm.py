@@ -35,6 +35,8 @@ class DeformableMirror:
     ----------
     x_act : ndarray, shape (n_actuators,)
         Actuator positions (units of D), pitch D / n_actuators.
+    x : ndarray, shape (n_pupil,)
+        Pupil sample coordinates.
     influence : ndarray, shape (n_pupil, n_actuators)
         1-D influence matrix ``H``.
     """
@@ -50,7 +52,32 @@ class DeformableMirror:
         # products) underflow to subnormal numbers, on which the matrix products run ~10x slower.
         h[h < 1e-100 * h.max()] = 0.0
         self.influence = h
+        self.x = np.asarray(x, dtype=float)
         self._influence_t = np.ascontiguousarray(h.T)
+
+    def transfer(self, k):
+        """1-D amplitude response of the DM to a sampled cosine of k cycles per D.
+
+        The OPD of the command ``cos(2 pi k x_act)`` (one axis of the separable DM) is fitted
+        by least squares over the pupil samples with ``t cos(2 pi k x)``; ``t`` is the
+        fundamental's amplitude (the Gaussian influence function's low-pass: 0.30 at
+        15.5 cycles/D for 32 actuators and coupling 0.15, so a 2-D probe at (15.5, 0.5)
+        reaches the pupil at 0.30 of its actuator amplitude and one at (15.5, 15.5) at 0.09).
+
+        Parameters
+        ----------
+        k : array_like
+            Spatial frequencies (cycles per D).
+
+        Returns
+        -------
+        ndarray, same shape as ``k``
+        """
+        k = np.asarray(k, dtype=float)
+        arg_act = 2 * np.pi * k.reshape(-1, 1) * self.x_act[None, :]
+        response = np.cos(arg_act) @ self.influence.T  # (n_k, n_pupil)
+        ideal = np.cos(2 * np.pi * k.reshape(-1, 1) * self.x[None, :])
+        return (np.sum(response * ideal, axis=1) / np.sum(ideal * ideal, axis=1)).reshape(k.shape)
 
     def opd(self, command):
         """OPD (m) of the DM for actuator commands (m).
@@ -80,9 +107,12 @@ class FourierModes:
     active : ndarray of bool, shape (n_modes,)
         False for modes at separation <= effective_iwa (their probes are set to zero).
     patterns : ndarray, shape (n_modes, n_actuators, n_actuators)
-        Unit-amplitude actuator patterns.
+        Actuator patterns ``scale * cos`` or ``scale * sin``.
     x_act : ndarray, shape (n_actuators,)
         Actuator positions (units of D) the patterns are sampled at.
+    scale : ndarray, shape (n_modes,)
+        Amplitude of each pattern on the actuators: 1, or ``1 / (t(kx) t(ky))`` with the
+        DM's transfer t when the probes are normalised in the pupil.
     """
 
     kx: np.ndarray
@@ -91,6 +121,7 @@ class FourierModes:
     active: np.ndarray
     patterns: np.ndarray
     x_act: np.ndarray
+    scale: np.ndarray
 
     @property
     def n_modes(self):
@@ -155,12 +186,20 @@ class FourierModes:
         }
 
 
-def fourier_modes(config, x_act):
+def fourier_modes(config, x_act, transfer=None):
     """The N^2 sine and cosine modes of the paper's section 3.1.
 
     Spots at 0.5 lambda/D offsets: kx from 0.5 to N/2 - 0.5, ky from -(N/2 - 0.5) to
     N/2 - 0.5, in steps of 1; a cosine and a sine at each, so N^2 modes; those with
     ``hypot(kx, ky) <= effective_iwa`` are inactive (section 3.1, item 2).
+
+    The paper's probes are "entrance pupil sine/cosine phase shifts": with ``transfer``
+    (:meth:`DeformableMirror.transfer`) each actuator pattern is divided by the DM's
+    response ``t(|kx|) t(|ky|)``, so that the OPD in the pupil has unit amplitude at every
+    frequency (Gaussian influence functions alone pass 0.30 of it at (15.5, 0.5) cycles/D
+    and 0.09 in the corners; normalised, 0.97 and 0.96 over the pupil square, the rest
+    being the DM's aliased harmonics). The separable product is exact for the dominant term
+    of ``cos(a + b) = cos a cos b - sin a sin b``.
 
     Parameters
     ----------
@@ -168,6 +207,8 @@ def fourier_modes(config, x_act):
         ``n_actuators`` and ``effective_iwa``.
     x_act : ndarray, shape (n_actuators,)
         Actuator positions (units of D).
+    transfer : callable, optional
+        1-D DM amplitude response t(k); None keeps unit-amplitude actuator patterns.
 
     Returns
     -------
@@ -180,6 +221,8 @@ def fourier_modes(config, x_act):
     ky, kx, sine = np.meshgrid(ky1, kx1, [False, True], indexing="ij")
     kx, ky, sine = kx.ravel(), ky.ravel(), sine.ravel()
     arg = 2 * np.pi * (kx[:, None, None] * x_act[None, None, :] + ky[:, None, None] * x_act[None, :, None])
-    patterns = np.where(sine[:, None, None], np.sin(arg), np.cos(arg))
+    scale = np.ones(kx.size) if transfer is None else 1.0 / (transfer(np.abs(kx)) * transfer(np.abs(ky)))
+    patterns = scale[:, None, None] * np.where(sine[:, None, None], np.sin(arg), np.cos(arg))
     active = np.hypot(kx, ky) > config.effective_iwa
-    return FourierModes(kx=kx, ky=ky, is_sine=sine, active=active, patterns=patterns, x_act=np.asarray(x_act))
+    return FourierModes(kx=kx, ky=ky, is_sine=sine, active=active, patterns=patterns,
+                        x_act=np.asarray(x_act), scale=scale)

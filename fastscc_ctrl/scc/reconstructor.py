@@ -12,8 +12,9 @@ Per frame, everything precomputed (all exact evaluations of the float64 referenc
    Lafrenière et al. 2007, eq. 2-4), restricted to the active probes and with its columns
    permuted to the interleaved order;
 3. after the temporal controller (one per sine/cosine pair, applied by the caller), the DM
-   command ``-a sum_k c_k p_k`` (optical subtraction, probe amplitude a, probe patterns p_k)
-   by a separable Fourier synthesis: with ``Z[ky, kx] = c_cos - i c_sin``,
+   command ``-a sum_k c_k p_k`` (optical subtraction, probe amplitude a, probe patterns
+   p_k = s_k cos or s_k sin, scale s_k) by a separable Fourier synthesis: with
+   ``Z[ky, kx] = s (c_cos - i c_sin)``,
    ``sum_k c_k p_k = Re(E_y Z E_x^T)``, ``E[j, k] = exp(2 pi i k x_j)`` (x: actuator
    positions), since ``Re((a - i b) e^{i theta}) = a cos theta + b sin theta``. That is
    two small complex products instead of the N^2 x N^2 matrix of the probes.
@@ -73,6 +74,7 @@ class RealTimeReconstructor:
         self._ey = (-amp * np.exp(2j * np.pi * np.outer(x, ky_u))).astype(np.complex64)
         self._ext = np.exp(2j * np.pi * np.outer(kx_u, x)).astype(np.complex64)
         self._is_sine = np.asarray(modes.is_sine, bool)
+        self._scale = np.asarray(modes.scale, dtype=np.float32)
 
     def coefficients(self, image):
         """Least-squares probe coefficients of one frame (steps 1-2 of the module docstring).
@@ -103,7 +105,7 @@ class RealTimeReconstructor:
         ndarray, float32, shape (n_actuators, n_actuators)
             Actuator OPD (m).
         """
-        c = np.asarray(coefficients, dtype=np.float32)
+        c = np.asarray(coefficients, dtype=np.float32) * self._scale
         z = np.zeros(self._zshape[0] * self._zshape[1], dtype=np.complex64)
         z.real[self._z_index[~self._is_sine]] = c[~self._is_sine]
         z.imag[self._z_index[self._is_sine]] = -c[self._is_sine]

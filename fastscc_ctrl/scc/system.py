@@ -53,7 +53,8 @@ class SCCSystem:
         self.config = config
         self.optics = OpticalTrain(config, apodizer, fpm_surface_error, dtype)
         self.dm = DeformableMirror(config, self.optics.x)
-        self.modes = fourier_modes(config, self.dm.x_act)
+        transfer = self.dm.transfer if config.probe_normalisation == "pupil" else None
+        self.modes = fourier_modes(config, self.dm.x_act, transfer)
         self.static_opd = static_opd
         self.static_amplitude = static_amplitude
         self._fpm_surface_error = fpm_surface_error

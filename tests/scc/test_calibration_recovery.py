@@ -116,8 +116,9 @@ def test_coefficients_are_linear_in_probe_amplitude(cal):
         cm = recon.coefficients(system.image(-a * shape))
         odd[a], even[a] = (cp - cm) / 2, (cp + cm) / 2 - recon.coefficients(system.image())
         # Odd part = linear response (third-order error ~ (2 pi a sigma / lambda)^2 ~ 1e-4)
-        # plus the references' own second-order term (5 nm probes, < 1 %; measured 0.2 %).
-        assert _rel(odd[a], (a / A0) * proj @ c_true) < 0.01
+        # plus the references' own second-order term, of relative order the probes' phase
+        # 2 pi A0 / lambda = 0.019 (5 nm in the pupil at every frequency; measured 1.4 %).
+        assert _rel(odd[a], (a / A0) * proj @ c_true) < 0.03
     # Even part is the second-order response: doubling a multiplies its ratio to the odd
     # part by 2 (higher orders change that by ~ (2 pi a sigma / lambda)^2, << 10 %).
     ratio = [np.linalg.norm(even[a]) / np.linalg.norm(odd[a]) for a in (0.25e-9, 0.5e-9)]

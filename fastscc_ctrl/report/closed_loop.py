@@ -1,0 +1,335 @@
+"""Closed-loop SCC report (the paper's figures 5 and 6): Markdown, figures and the verdict table.
+
+Written through :func:`fastscc_ctrl.report._files.staged_dir` by ``fastscc-ctrl simulate
+--out DIR``: all files or none.
+"""
+
+import numpy as np
+from matplotlib.colors import LogNorm
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
+
+from ._files import save_figure
+
+__all__ = ["REPORT_FILES", "write_closed_loop_figures", "closed_loop_markdown"]
+
+REPORT_FILES = ("README.md", "contrast_vs_time.png", "contrast_curves.png", "images.png", "gains.png",
+                "rejection.png")
+
+_LABELS = {"open_loop": "open loop (g = 0)", "optimised": "optimised map", "optimised_discrete":
+           "optimised map (discrete model)", "optimised_hybrid": "optimised map (hybrid model)",
+           "gain_map": "gain-map file"}
+_COLORS = {"open_loop": "0.35", "optimised": "C2", "optimised_discrete": "C4", "optimised_hybrid": "C4",
+           "gain_map": "C5"}
+
+
+def _label(name):
+    return _LABELS.get(name, f"g = {name[1:]}" if name.startswith("g") else name)
+
+
+def _color(name, i):
+    return _COLORS.get(name, f"C{[0, 1, 3, 6, 7, 8, 9][i % 7]}")
+
+
+def _time_figure(summary, data):
+    fig = Figure(figsize=(7.5, 4.8), layout="constrained")
+    ax = fig.subplots()
+    t = data["times"]
+    for i, name in enumerate(data["contrast_t"]):
+        col = _color(name, i)
+        ax.loglog(t, data["contrast_t"][name], color=col, lw=2 if name == "optimised" else 1.4,
+                  label=_label(name))
+        if name != "open_loop":
+            ax.loglog(t, data["limit_t"][name], color=col, ls="--", lw=1)
+    ax.loglog(t, data["limit_t"]["open_loop"], color="hotpink", ls="--", lw=1.6,
+              label="algorithmic photon-noise limit (open loop, G18)")
+    ax.plot([], [], color="k", ls="--", lw=1, label="photon-noise limit of each loop")
+    ax.set_xlabel("exposure time (s)")
+    ax.set_ylabel("5σ contrast over the full dark hole")
+    ax.set_title("5σ contrast of the growing exposure (paper fig. 6, upper left)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
+    return fig
+
+
+def _curves_figure(summary, data, config):
+    fig = Figure(figsize=(7.5, 4.8), layout="constrained")
+    ax = fig.subplots()
+    for i, (name, (r, c)) in enumerate(data["curves"].items()):
+        col = _color(name, i)
+        ax.semilogy(r, c, color=col, lw=2 if name == "optimised" else 1.4, label=_label(name))
+        rl, cl = data["limit_curves"][name]
+        ax.semilogy(rl, cl, color="hotpink" if name == "open_loop" else col, ls="--", lw=1)
+    rf, cf = data["floor_curve"]
+    ax.semilogy(rf, cf, color="k", ls=":", lw=1.5, label="pinhole PSF alone (no aberration)")
+    ax.plot([], [], color="k", ls="--", lw=1, label="photon-noise limits (open loop: pink)")
+    ax.axvline(config.scc.dark_hole_size, color="0.6", lw=0.8)
+    ax.set_xlabel("separation (λ/D)")
+    ax.set_ylabel("5σ contrast (1 λ/D annuli)")
+    ax.set_title(f"contrast curves after {config.closed_loop_frames * config.ts:g} s (paper fig. 6, upper right)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right", ncol=2)
+    return fig
+
+
+def _images_figure(data, config):
+    sys_ = data["system"]
+    u = sys_.optics.u_det
+    c = config.scc
+    ext = [u[0], u[-1], u[0], u[-1]]
+    names = [n for n in ("open_loop", f"g{max(config.gains):g}", "optimised", f"g{min(config.gains):g}")
+             if n in data["images"]]
+    fig = Figure(figsize=(3.4 * len(names) + 1, 3.6), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(names)))
+    norm = LogNorm(1e-7, 1e-3)
+    for ax, name in zip(axes, names):
+        im = ax.imshow(np.clip(data["images"][name] / sys_.psf_peak, 1e-12, None), origin="lower", extent=ext,
+                       norm=norm, cmap="inferno")
+        s = c.dark_hole_size
+        ax.add_patch(Rectangle((-s, -s), 2 * s, 2 * s, fill=False, ec="cyan", lw=0.8))
+        ax.add_patch(Circle((0, 0), c.effective_iwa, fill=False, ec="cyan", lw=0.8, ls="--"))
+        ax.set_title(_label(name))
+        ax.set_xlabel("x (λ/D)")
+        ax.set_ylabel("y (λ/D)")
+    fig.colorbar(im, ax=axes, label="intensity / unocculted PSF peak")
+    return fig
+
+
+def _pair_index(modes, kx, ky):
+    kxu, kyu = np.unique(modes.kx), np.unique(modes.ky)
+    return int(np.argmin(np.abs(kyu - ky))), int(np.argmin(np.abs(kxu - kx)))
+
+
+def figure5_pairs(config):
+    """The near and far Fourier pairs of the figure-5 panels: (kx, ky) = (iwa + 0.5, 0.5) and
+    (dark_hole_size - 1.5, 0.5) cycles/D.
+
+    Parameters
+    ----------
+    config : SimulationConfig
+
+    Returns
+    -------
+    dict
+        ``{"near": (kx, ky), "far": (kx, ky)}``.
+    """
+    c = config.scc
+    near = np.floor(c.effective_iwa) + 0.5
+    return {"near": (float(near), 0.5), "far": (float(c.dark_hole_size - 1.5), 0.5)}
+
+
+def _gains_figure(summary, data, config):
+    from .. import Integrator, LoopModel
+    from ..scc.closed_loop import pair_psd
+
+    modes = data["system"].modes
+    f, psd = pair_psd(data["telemetry"], config.ts, config.nperseg)
+    gm = data["maps"]["optimised"]
+    model = config.gain_model
+    fig = Figure(figsize=(15, 4.2), layout="constrained")
+    ax_psd, ax_cost, ax_map = fig.subplots(1, 3)
+    g_grid = np.geomspace(1e-3, float(gm.meta.get("gain_max", 2.0)), 200)
+    lm = LoopModel(config.ts, config.delay, Integrator(g_grid), model)
+    rej2 = np.abs(lm.h_rej(f)) ** 2  # (n_g, n_f)
+    df = f[1] - f[0]
+    for i, (which, (kx, ky)) in enumerate(figure5_pairs(config).items()):
+        iy, ix = _pair_index(modes, kx, ky)
+        p = psd[:, iy, ix].astype(float)
+        g_opt = float(gm.gains[iy, ix])
+        h_opt = np.abs(LoopModel(config.ts, config.delay, Integrator(g_opt), model).h_rej(f)) ** 2
+        col = f"C{i}"
+        ax_psd.loglog(f, p, color=col, label=f"{which} pair ({kx:g}, {ky:g}) cycles/D: open-loop PSD")
+        ax_psd.loglog(f, p * h_opt, color=col, ls=":", label=f"× |H_rej|² at g = {g_opt:.2f}")
+        ax_psd.loglog(f, h_opt * p.max(), color=col, ls="--", lw=0.8,
+                      label=f"|H_rej|² (g = {g_opt:.2f}, scaled)")
+        cost = rej2 @ p * df
+        ax_cost.loglog(g_grid, cost, color=col, label=f"{which} ({kx:g}, {ky:g}): optimum g = {g_opt:.2f}")
+        ax_cost.annotate("", xy=(g_opt, np.interp(g_opt, g_grid, cost)),
+                         xytext=(g_opt, np.interp(g_opt, g_grid, cost) * 4),
+                         arrowprops={"arrowstyle": "->", "color": col})
+    ax_psd.set_xlabel("temporal frequency (Hz)")
+    ax_psd.set_ylabel("PSD of cos + sin coefficients (1/Hz)")
+    ax_psd.set_title("(a) open-loop SCC telemetry")
+    ax_psd.legend(fontsize=7)
+    ax_psd.grid(True, which="both", alpha=0.3)
+    ax_cost.set_xlabel("integrator gain g")
+    ax_cost.set_ylabel("∫ PSD |H_rej|² df (eq. 2)")
+    ax_cost.set_title(f"(b) gain curves ({model} model)")
+    ax_cost.legend(fontsize=8)
+    ax_cost.grid(True, which="both", alpha=0.3)
+    kxu, kyu = np.unique(modes.kx), np.unique(modes.ky)
+    im = ax_map.imshow(np.where(gm.masked, np.nan, gm.gains), origin="lower", cmap="viridis",
+                       extent=[kxu[0] - 0.5, kxu[-1] + 0.5, kyu[0] - 0.5, kyu[-1] + 0.5])
+    ax_map.set_xlabel("kx (cycles/D = λ/D)")
+    ax_map.set_ylabel("ky (cycles/D = λ/D)")
+    ax_map.set_title(f"(c) optimised gain map ({model}; blank: not controlled)")
+    fig.colorbar(im, ax=ax_map, label="gain")
+    return fig
+
+
+def _rejection_figure(summary, config):
+    fig = Figure(figsize=(7.5, 4.5), layout="constrained")
+    ax = fig.subplots()
+    for i, (name, r) in enumerate(summary["rejection"].items()):
+        f = np.asarray(r["f_hz"])
+        ax.semilogx(f, r["measured_db"], color=f"C{i}", label=f"{_label(name)}: measured PSD_CL / PSD_OL")
+        ax.semilogx(f, r["model_db"], color=f"C{i}", ls="--", label=f"{_label(name)}: discrete loop model")
+    ax.set_xlabel("temporal frequency (Hz)")
+    ax.set_ylabel("|H_rej|² (dB)")
+    n = next(iter(summary["rejection"].values()))["n_pairs"] if summary["rejection"] else 0
+    ax.set_title(f"rejection of the SCC coefficients ({n} brightest pairs)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def write_closed_loop_figures(folder, summary, data, config):
+    """Write the report's PNG figures into ``folder`` (a staging folder).
+
+    Parameters
+    ----------
+    folder : Path
+    summary, data : dict
+        From :func:`fastscc_ctrl.scc.closed_loop.simulate`.
+    config : SimulationConfig
+    """
+    from ..scc.contrast import contrast_curve
+
+    c = config.scc
+    sys_ = data["system"]
+    data = dict(data)
+    data["floor_curve"] = contrast_curve(data["floor_image"], sys_.optics.u_det, sys_.psf_peak, c.dark_hole_size,
+                                         c.dark_hole == "half", inner=c.effective_iwa)
+    save_figure(_time_figure(summary, data), folder / "contrast_vs_time.png")
+    save_figure(_curves_figure(summary, data, config), folder / "contrast_curves.png")
+    save_figure(_images_figure(data, config), folder / "images.png")
+    save_figure(_gains_figure(summary, data, config), folder / "gains.png")
+    save_figure(_rejection_figure(summary, config), folder / "rejection.png")
+
+
+def _e(x):
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.3g}"
+
+
+def closed_loop_markdown(summary, config, command=None):
+    """README.md of the closed-loop report.
+
+    Parameters
+    ----------
+    summary : dict
+        The ``simulate --json`` object.
+    config : SimulationConfig
+    command : str, optional
+        The command that produced the report (provenance line).
+
+    Returns
+    -------
+    str
+    """
+    from ..scc.closed_loop import split_radius
+
+    c = config.scc
+    cdh, ann, lim = summary["contrast_dh"], summary["contrast_dh_annular"], summary["photon_noise_limit"]
+    inner, outer = summary["contrast_inner"], summary["contrast_outer"]
+    names = list(cdh)
+    consts = [f"g{g:g}" for g in config.gains]
+    t_cl = config.closed_loop_frames * config.ts
+    split = split_radius(c)
+    best_const = min(consts, key=lambda n: cdh[n])
+    beats = all(cdh["optimised"] < cdh[n] for n in consts)
+    beats_ann = all(ann["optimised"] < ann[n] for n in consts)
+    hi, lo = f"g{max(config.gains):g}", f"g{min(config.gains):g}"
+    floor = summary["pinhole_floor"]
+    other = f"optimised_{config.other_model}"
+    lines = [
+        "# FAST closed loop on the SCC simulator (paper figures 5 and 6)",
+        "",
+        f"Made by `{command}`." if command else "",
+        "",
+        f"Set-up: {config.scc.n_actuators} x {c.n_actuators} actuators, {c.n_pupil}-px pupil, "
+        f"{c.detector_sampling} px per λ/D, {c.dark_hole} dark hole of half-width {c.dark_hole_size:g} λ/D, "
+        f"effective IWA {c.effective_iwa:g} λ/D, m_H = {c.star_magnitude:g} "
+        f"({summary['calibration'].get('photons_per_frame', float('nan')):.3g} photo-electrons per frame), "
+        f"T_s = {config.ts * 1e3:g} ms, τ = {config.delay * 1e3:g} ms, {summary['n_frames']['segments_per_frame']} "
+        f"segments per frame, SVD cutoff {c.svd_cutoff:g} ({summary['calibration']['n_singular_values_kept']} of "
+        f"{summary['calibration']['n_active_modes']} active modes kept), probes normalised in the "
+        f"{c.probe_normalisation}. Open loop {config.open_loop_frames} frames "
+        f"({config.open_loop_frames * config.ts:g} s) -> `telemetry.fits` -> gain maps -> closed loops of "
+        f"{config.closed_loop_frames} frames ({t_cl:g} s) beside the open loop over the same atmosphere. "
+        f"Seed {summary['seed']}; wall time {summary['wall_s']:.0f} s.",
+        "",
+        "The gain map is what `fastscc-ctrl gains telemetry.fits --model "
+        f"{config.gain_model} --nperseg {config.nperseg} --out gain_map_{config.gain_model}.fits` writes "
+        "(the telemetry file holds TS and DELAY).",
+        "",
+        f"## Contrast after {t_cl:g} s",
+        "",
+        "5σ contrast = 5 × standard deviation / unocculted PSF peak, over the full dark hole outside the "
+        "effective IWA (`contrast_dh`), and the same with the standard deviation taken in 1 λ/D annuli "
+        "(G18's definition, which leaves out the pinhole PSF's radial slope: `contrast_dh_annular`). "
+        f"Inner: r <= {split:g} λ/D, outer: {split:g} < r <= {c.dark_hole_size:g} λ/D. Photon-noise limit: "
+        "5 sqrt(mean intensity / photo-electrons of the exposure) / peak over the dark hole.",
+        "",
+        "| loop | full DH | full DH, annuli (G18) | inner | outer | photon-noise limit | contrast / limit |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n in names:
+        lines.append(f"| {_label(n)} | {_e(cdh[n])} | {_e(ann[n])} | {_e(inner[n])} | {_e(outer[n])} | "
+                     f"{_e(lim[n])} | {_e(cdh[n] / lim[n]) if lim[n] else 'n/a'} |")
+    lines += [
+        f"| pinhole PSF alone (no aberration, no noise) | {_e(floor['contrast_dh'])} | "
+        f"{_e(floor['contrast_dh_annular'])} | | | | |",
+        "",
+        "## Answers",
+        "",
+        f"- Does the optimised map beat both constant gains over the full dark hole? "
+        f"**{'yes' if beats else 'no'}**: {_e(cdh['optimised'])} against "
+        + ", ".join(f"{_e(cdh[n])} ({_label(n)})" for n in consts)
+        + f" (annular definition: {'yes' if beats_ann else 'no'}, {_e(ann['optimised'])} against "
+        + ", ".join(f"{_e(ann[n])}" for n in consts) + f"). Best constant gain: {_label(best_const)}.",
+        f"- Near the star (inner) the high gain {'wins' if inner[hi] < inner[lo] else 'does not win'} over the "
+        f"low one ({_e(inner[hi])} vs {_e(inner[lo])}); far from it (outer) the low gain "
+        f"{'wins' if outer[lo] < outer[hi] else 'does not win'} ({_e(outer[lo])} vs {_e(outer[hi])}). "
+        f"The optimised map: inner {_e(inner['optimised'])}, outer {_e(outer['optimised'])}.",
+        "- Distance to the photon-noise limit (contrast / limit): "
+        + ", ".join(f"{_label(n)} {_e(cdh[n] / lim[n])}" for n in names if lim[n]) + ".",
+    ]
+    if other in cdh:
+        better = config.gain_model if cdh["optimised"] < cdh[other] else config.other_model
+        lines.append(f"- Loop model of the map: {config.gain_model} {_e(cdh['optimised'])}, "
+                     f"{config.other_model} {_e(cdh[other])}: the **{better}** model's map gives the lower "
+                     "full-dark-hole contrast.")
+    share = (floor["contrast_dh"] / cdh["optimised"]) ** 2 if cdh["optimised"] else float("nan")
+    lines += [
+        f"- The pinhole PSF alone has a full-dark-hole 5σ contrast of {_e(floor['contrast_dh'])} "
+        f"(annular {_e(floor['contrast_dh_annular'])}): {100 * share:.0f} % of the optimised loop's variance "
+        f"over the dark hole ({_e(cdh['optimised'])}), "
+        f"{100 * (floor['contrast_dh_annular'] / ann['optimised']) ** 2:.0f} % with the annular definition.",
+        "",
+        "## Figures",
+        "",
+        "![contrast vs time](contrast_vs_time.png)",
+        "",
+        "![contrast curves](contrast_curves.png)",
+        "",
+        "![images](images.png)",
+        "",
+        "Images: mean of the frames of each loop (photon noise included), log scale; cyan: the dark hole "
+        "(square) and the effective IWA (dashed circle).",
+        "",
+        "![gain optimisation](gains.png)",
+        "",
+        "![rejection](rejection.png)",
+        "",
+        "Rejection: PSD of the closed-loop coefficients over the PSD of the open-loop coefficients over the "
+        "same 2 s, averaged over the brightest quarter of the controlled pairs, against |H_rej|² of the "
+        "exact discrete loop model.",
+        "",
+        "## Where the time goes",
+        "",
+        "| step | s |",
+        "|---|---|",
+    ]
+    lines += [f"| {k.replace('_', ' ')} | {v:.1f} |" for k, v in summary["profile_s"].items()]
+    lines += [f"| total (wall) | {summary['wall_s']:.1f} |", ""]
+    return "\n".join(lines)

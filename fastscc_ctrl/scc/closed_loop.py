@@ -1,0 +1,836 @@
+"""The FAST closed loop on the SCC simulator: this paper's sections 3.2.1-3.2.2 end to end.
+
+Pipeline (:func:`simulate`): daytime calibration (no photon noise) -> open loop (the DM
+flat; by default 2,000 frames, 8 s) recording the SCC coefficients -> a telemetry FITS file
+(COS and SIN extensions, header TS, DELAY, GAIN = 0) -> the gain map that
+``fastscc-ctrl gains TELEMETRY --model M --out MAP.fits`` writes (the same library calls:
+:func:`~fastscc_ctrl.telemetry.load_telemetry`, :func:`~fastscc_ctrl.optimize_gains` with the
+command's defaults, :meth:`GainMap.write`, :meth:`GainMap.read`) -> closed loops of 2 s
+(500 frames) with each constant gain, the optimised map (and the map of the other loop
+model), beside the open loop over the same 2 s of atmosphere -> 5-sigma contrasts, photon-noise
+limits, contrast curves, images and the measured rejection.
+
+Frame timing (DESIGN.md, the loop model): frame k integrates the evolving atmosphere over
+``[k T, (k+1) T)``; its coefficients give the command u_k, which reaches the DM at
+``(k+1) T + tau`` and stays until the next one. Each frame is split into ``substeps``
+equal sub-steps, and once more at the DM update instant, so every segment has one DM
+shape; the atmosphere is taken at each segment's midpoint and the image is the
+duration-weighted sum of the segments' images. At T = 4 ms, tau = 1 ms and 4 sub-steps
+a frame sees u_{k-2} for 1 ms and u_{k-1} for 3 ms: the exact discrete model
+``z^-(1+m) ((1 - a) + a z^-1)`` with m = 0, a = 1/4.
+
+Per frame and per run the float32 real-time path runs (:class:`RealTimeReconstructor`):
+image -> least-squares coefficients -> one controller per sine/cosine pair (the same
+controller for the cosine and the sine, a ``make_state().step()`` per frame:
+:class:`~fastscc_ctrl.controllers.FilterState`) -> DM command. Photon noise: Poisson
+counts for the star's photo-electrons per frame (:func:`photons_per_frame`, m_H = 0 by
+default). The residual atmosphere is a frozen-flow screen long enough not to repeat
+during the run.
+"""
+
+import contextlib
+import dataclasses
+import json
+import math
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .aberrations import FrozenFlowScreen, static_aberrations
+from .calibration import calibrate
+from .config import SCCConfig
+from .contrast import contrast_annular, contrast_curve, photon_noise_limit
+from .optics import pupil_support
+from .system import SCCSystem
+
+__all__ = ["SimulationConfig", "simulate", "run_simulation", "write_outputs", "cutoff_scan", "frame_segments",
+           "split_radius", "pair_psd", "jsonable", "JSON_KEYS", "OUTPUT_FILES"]
+
+_MODELS = ("hybrid", "discrete")
+
+#: Keys of the ``simulate --json`` object, in order (the first four are the interface).
+JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular",
+             "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "pinhole_floor",
+             "rejection", "gain_map", "calibration", "profile_s", "seed", "config")
+
+#: Files :func:`run_simulation` writes into ``out``.
+OUTPUT_FILES = ("results.json", "telemetry.fits", "gain_map_hybrid.fits", "gain_map_discrete.fits", "images.npz")
+
+
+def _check_number(name, value, low, high, integer=False, low_open=False):
+    bad_type = isinstance(value, bool) or not isinstance(value, (int, float))
+    if integer and not bad_type and not isinstance(value, int):
+        bad_type = not float(value).is_integer()
+    lo_ok = not bad_type and math.isfinite(value) and (value > low if low_open else value >= low)
+    if bad_type or not lo_ok or not value <= high:
+        kind = "an integer" if integer else "a number"
+        lb = "(" if low_open else "["
+        raise ValueError(f"{name} must be {kind} in {lb}{low}, {high}], got {value!r}")
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """Parameters of a closed-loop SCC simulation (:func:`simulate`).
+
+    The SCC parameters (optics, aberrations, star, frame time T = ``scc.frame_time``) are an
+    :class:`SCCConfig`; here its default dark hole is the full one (atmospheric speckles,
+    this paper's section 3.1). In a dict or TOML file every key sits at the top level, or
+    in a ``[scc]`` table (SCC keys) and a ``[loop]`` table (the keys below).
+
+    Parameters
+    ----------
+    scc : SCCConfig
+        Instrument, aberrations, star and frame time.
+    delay : float
+        Loop delay tau (s) from the end of a frame to the DM update, in [0, 10 T].
+        Default 0.001.
+    substeps : int
+        Equal sub-steps per frame, in [1, 64] (the DM update instant splits one more).
+        Default 4.
+    open_loop_frames : int
+        Open-loop telemetry frames, in [64, 100000], >= 2 ``nperseg``. Default 2000 (8 s).
+    closed_loop_frames : int
+        Frames of each closed loop (and of the open loop beside them), in [2, 100000].
+        Default 500 (2 s).
+    gains : tuple of float
+        Constant integrator gains, each in (0, 4], at most 8. Default (0.2, 1.1).
+    gain_model : str
+        Loop model of the optimised map: ``"hybrid"`` (the paper's) or ``"discrete"``.
+    compare_models : bool
+        Also run the map optimised in the other model. Default True.
+    gain_map : str
+        A gain-map file (FITS, JSON or ``.npy`` in the pair layout ``(n_ky, n_kx)``) run as
+        one more loop, ``"gain_map"``; empty for none. Relative paths are relative to the
+        TOML file.
+    nperseg : int
+        Welch segment length of the gain optimisation, in [16, 4096]. Default 256.
+    photon_noise : bool
+        Poisson noise in every frame. Default True.
+    static_aberrations : bool
+        Include the static phase and amplitude screens of ``scc``. Default True.
+    screen_size : int
+        Frozen-flow screen size in pupil diameters, in [0, 64]; 0 picks the smallest power
+        of two that does not repeat during the run. Default 0.
+    time_samples : int
+        Times at which the contrast of the growing exposure is evaluated, in [2, 1000].
+    """
+
+    scc: SCCConfig = dataclasses.field(default_factory=lambda: SCCConfig(dark_hole="full"))
+    delay: float = 0.001
+    substeps: int = 4
+    open_loop_frames: int = 2000
+    closed_loop_frames: int = 500
+    gains: tuple = (0.2, 1.1)
+    gain_model: str = "hybrid"
+    compare_models: bool = True
+    gain_map: str = ""
+    nperseg: int = 256
+    photon_noise: bool = True
+    static_aberrations: bool = True
+    screen_size: int = 0
+    time_samples: int = 40
+
+    def __post_init__(self):
+        if not isinstance(self.scc, SCCConfig):
+            raise ValueError(f"scc must be an SCCConfig, got {type(self.scc).__name__}")
+        ts = self.scc.frame_time
+        _check_number("delay", self.delay, 0.0, 10 * ts)
+        _check_number("substeps", self.substeps, 1, 64, integer=True)
+        _check_number("nperseg", self.nperseg, 16, 4096, integer=True)
+        _check_number("open_loop_frames", self.open_loop_frames, max(64, 2 * self.nperseg), 100000, integer=True)
+        _check_number("closed_loop_frames", self.closed_loop_frames, 2, 100000, integer=True)
+        if isinstance(self.gains, (str, bytes)) or not hasattr(self.gains, "__len__") or len(self.gains) > 8:
+            raise ValueError(f"gains must be a list of at most 8 numbers in (0, 4], got {self.gains!r}")
+        for g in self.gains:
+            _check_number("gains", g, 0.0, 4.0, low_open=True)
+        object.__setattr__(self, "gains", tuple(float(g) for g in self.gains))
+        if len(set(self.gains)) != len(self.gains):
+            raise ValueError(f"gains must be distinct, got {list(self.gains)}")
+        if self.gain_model not in _MODELS:
+            raise ValueError(f"gain_model must be one of {_MODELS}, got {self.gain_model!r}")
+        for name in ("compare_models", "photon_noise", "static_aberrations"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if not isinstance(self.gain_map, str):
+            raise ValueError(f"gain_map must be a file name (string), got {self.gain_map!r}")
+        if self.gain_map and not Path(self.gain_map).is_file():
+            raise ValueError(f"gain_map: no such file: {self.gain_map}")
+        _check_number("screen_size", self.screen_size, 0, 64, integer=True)
+        _check_number("time_samples", self.time_samples, 2, 1000, integer=True)
+        for name in ("substeps", "nperseg", "open_loop_frames", "closed_loop_frames", "screen_size", "time_samples"):
+            object.__setattr__(self, name, int(getattr(self, name)))
+
+    @property
+    def ts(self):
+        """Frame period T (s): the SCC frame time."""
+        return self.scc.frame_time
+
+    @property
+    def run_names(self):
+        """Names of the runs: ``open_loop``, ``g<gain>`` for each gain, ``optimised`` (and
+        ``optimised_<other model>``, ``gain_map``)."""
+        names = ["open_loop"] + [f"g{g:g}" for g in self.gains] + ["optimised"]
+        if self.compare_models:
+            names.append(f"optimised_{self.other_model}")
+        if self.gain_map:
+            names.append("gain_map")
+        return tuple(names)
+
+    @property
+    def other_model(self):
+        """The loop model that is not :attr:`gain_model`."""
+        return _MODELS[1 - _MODELS.index(self.gain_model)]
+
+    def to_dict(self):
+        """All parameters as one flat ``dict`` (SCC keys and loop keys; TOML/JSON-ready).
+
+        Returns
+        -------
+        dict
+        """
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "scc"}
+        d["gains"] = list(self.gains)
+        return {**d, **self.scc.to_dict()}
+
+    @classmethod
+    def from_dict(cls, data):
+        """Build from a flat mapping or from ``{"scc": {...}, "loop": {...}}`` tables.
+
+        Parameters
+        ----------
+        data : mapping
+            SCC keys (:class:`SCCConfig`) and loop keys (this class), flat or in tables.
+
+        Returns
+        -------
+        SimulationConfig
+
+        Raises
+        ------
+        ValueError
+            One line naming an unknown key (with the accepted ones) or a bad value and its range.
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"configuration must be a table of keys, got {type(data).__name__}")
+        flat = {}
+        for key, value in data.items():
+            if key in ("scc", "loop"):
+                if not isinstance(value, dict):
+                    raise ValueError(f"[{key}] must be a table, got {value!r}")
+                for k, v in value.items():
+                    if k in flat:
+                        raise ValueError(f"key {k!r} given twice")
+                    flat[k] = v
+            elif key in flat:
+                raise ValueError(f"key {key!r} given twice")
+            else:
+                flat[key] = value
+        loop_names = {f.name for f in dataclasses.fields(cls)} - {"scc"}
+        scc_names = {f.name for f in dataclasses.fields(SCCConfig)}
+        unknown = sorted(set(flat) - loop_names - scc_names)
+        if unknown:
+            raise ValueError(f"unknown key {unknown[0]!r}; loop keys: {', '.join(sorted(loop_names))}; "
+                             "SCC keys: see SCCConfig")
+        scc = SCCConfig.from_dict({"dark_hole": "full", **{k: v for k, v in flat.items() if k in scc_names}})
+        return cls(scc=scc, **{k: v for k, v in flat.items() if k in loop_names})
+
+    @classmethod
+    def from_toml(cls, path):
+        """Read a TOML file (top-level keys, or ``[scc]`` and ``[loop]`` tables).
+
+        Parameters
+        ----------
+        path : str or Path
+
+        Returns
+        -------
+        SimulationConfig
+
+        Raises
+        ------
+        ValueError
+            One line naming the file: not found, not TOML, or a bad key or value.
+        """
+        path = Path(path)
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ValueError(f"CONFIG {path}: no such file") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"CONFIG {path}: not valid TOML ({exc})") from None
+        except OSError as exc:
+            raise ValueError(f"CONFIG {path}: cannot read it ({exc.strerror})") from None
+        table = data.get("loop", data) if isinstance(data.get("loop"), dict) else data
+        gm = table.get("gain_map")
+        if isinstance(gm, str) and gm and not Path(gm).is_absolute():
+            table["gain_map"] = str(path.parent / gm)
+        try:
+            return cls.from_dict(data)
+        except ValueError as exc:
+            raise ValueError(f"CONFIG {path}: {exc}") from None
+
+
+def frame_segments(ts, delay, substeps):
+    """Segments of one frame with one DM shape each (module docstring).
+
+    Parameters
+    ----------
+    ts : float
+        Frame period T (s).
+    delay : float
+        Loop delay tau (s), >= 0.
+    substeps : int
+        Equal sub-steps per frame.
+
+    Returns
+    -------
+    mid : ndarray
+        Segment midpoints from the frame start (s).
+    weight : ndarray
+        Durations / T (sum 1).
+    lag : ndarray of int
+        The DM holds u_{k - lag} during that segment of frame k:
+        ``lag = 1 - floor((mid - tau) / T)`` (the latest u_j with (j + 1) T + tau <= t).
+    """
+    edges = np.linspace(0.0, ts, substeps + 1)
+    cut = math.fmod(delay, ts)
+    if cut > 1e-12 * ts and np.min(np.abs(edges - cut)) > 1e-12 * ts:
+        edges = np.sort(np.r_[edges, cut])
+    mid = 0.5 * (edges[1:] + edges[:-1])
+    lag = 1 - np.floor((mid - delay) / ts).astype(int)
+    return mid, np.diff(edges) / ts, lag
+
+
+def _controllers(config, modes, maps):
+    """One controller per run (None for the open loop), shaped as the pair layout."""
+    from ..controllers import FilterController, Integrator, LeakyIntegrator
+
+    shape = modes.pair_shape
+    out = {"open_loop": None}
+    for g in config.gains:
+        out[f"g{g:g}"] = Integrator(np.full(shape, g))
+    for name, gm in maps.items():
+        gains = np.asarray(gm.gains, float)
+        if gains.shape != shape:
+            raise ValueError(f"gain map {name}: shape {gains.shape}, expected the pair layout {shape}")
+        out[name] = Integrator(gains) if gm.leaks is None else LeakyIntegrator(gains, np.asarray(gm.leaks, float))
+    # A FilterController of the pair shape (b, a broadcast): its state steps all pairs at once.
+    return {k: None if c is None else FilterController(*c.coefficients()) for k, c in out.items()}
+
+
+class _Run:
+    """State of one loop: controller states (cosine and sine), DM history, accumulators."""
+
+    def __init__(self, name, controller, system, rt, n_lag, n_det, record):
+        self.name = name
+        self.rt = rt
+        self.cos_state = None if controller is None else controller.make_state()
+        self.sin_state = None if controller is None else controller.make_state()
+        self.controller = controller
+        n = system.config.n_pupil
+        # DM OPD of u_{k-1}, u_{k-2}, ...: index j holds the command of lag j + 1.
+        self.dm_opd = [np.zeros((n, n)) for _ in range(n_lag)]
+        self.sum_noisy = np.zeros((n_det, n_det))
+        self.sum_clean = np.zeros((n_det, n_det))
+        self.coeffs = np.zeros((record, rt.n_modes), np.float32)
+        self.contrast_t = []
+        self.annular_t = []
+        self.limit_t = []
+
+
+def _atmosphere(config, rng):
+    c = config.scc
+    duration = (config.open_loop_frames + config.closed_loop_frames + 1) * c.frame_time
+    size = config.screen_size
+    if size == 0:
+        crossing = c.wind_speed * duration / c.diameter
+        size = 2
+        while size < 64 and size <= crossing + 1:
+            size *= 2
+    return FrozenFlowScreen(c, rng, screen_size=size)
+
+
+def _gain_map(telemetry_path, config, model, path):
+    """What ``fastscc-ctrl gains TELEMETRY --model MODEL --nperseg N --out PATH`` does."""
+    from .. import GainMap, optimize_gains
+    from ..gains import GainSearch
+    from ..optimize import DEFAULT_LEAKS
+    from ..telemetry import load_telemetry
+
+    tel = load_telemetry(telemetry_path)
+    gm = optimize_gains(tel.series, tel.ts, tel.delay, model, "integrator", config.nperseg, "sum",
+                        GainSearch(), DEFAULT_LEAKS)
+    gm.write(path, force=True)
+    return GainMap.read(path)
+
+
+def _write_telemetry(path, cos, sin, ts, delay):
+    """Open-loop SCC coefficients as a FITS telemetry file (COS and SIN extensions)."""
+    from astropy.io import fits
+
+    from .._atomic import atomic_path
+
+    primary = fits.PrimaryHDU()
+    primary.header["TS"] = (ts, "frame period (s)")
+    primary.header["DELAY"] = (delay, "loop delay (s)")
+    primary.header["GAIN"] = (0.0, "open loop")
+    hdus = fits.HDUList([primary, fits.ImageHDU(cos, name="COS"), fits.ImageHDU(sin, name="SIN")])
+    with atomic_path(path, force=True) as tmp:
+        hdus.writeto(tmp)
+
+
+def _bar(progress, total, desc):
+    if not progress:
+        return contextlib.nullcontext(None)
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, leave=False, mininterval=0.5, disable=None)
+
+
+def simulate(config, seed=1, workdir=None, progress=False):
+    """Run the pipeline of the module docstring.
+
+    Parameters
+    ----------
+    config : SimulationConfig
+    seed : int
+        Seed (>= 0) of the static aberrations, the atmosphere and the photon noise.
+    workdir : str or Path, optional
+        Folder for the telemetry FITS file and the gain maps (a temporary one when omitted).
+    progress : bool
+        Progress bars on stderr.
+
+    Returns
+    -------
+    summary : dict
+        The ``simulate --json`` object (:data:`JSON_KEYS`).
+    data : dict
+        Images, time series, telemetry and maps, for the report.
+    """
+    import tempfile
+
+    from threadpoolctl import threadpool_limits
+
+    if not isinstance(config, SimulationConfig):
+        raise ValueError(f"config must be a SimulationConfig, got {type(config).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if workdir is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            return simulate(config, seed, tmp, progress)
+    # Matrices of a frame are small (<= 352 x 128): BLAS threads only spin, and on a busy
+    # machine they slow a frame down ~20x (measured in benchmarks/bench_scc.py).
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _simulate(config, int(seed), Path(workdir), progress)
+
+
+class _Engine:
+    """The instrument, its calibration, the atmosphere and the frame loop shared by all runs."""
+
+    def __init__(self, config, seed):
+        self.prof = dict.fromkeys(("calibration", "atmosphere", "optics", "photon_noise", "real_time",
+                                   "contrast", "gain_maps", "other"), 0.0)
+        c = config.scc
+        self.config = config
+        self.ts = c.frame_time
+        ss = np.random.SeedSequence(seed)
+        rng_static, rng_atm, self.rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
+        t0 = time.perf_counter()
+        if config.static_aberrations:
+            opd0, amp0 = static_aberrations(c, pupil_support(c), rng_static)
+            self.system = SCCSystem(c, opd0, amp0)
+        else:
+            self.system = SCCSystem(c)
+        self.recon = calibrate(self.system)
+        self.prof["calibration"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        self.atm = _atmosphere(config, rng_atm)
+        self.prof["atmosphere"] += time.perf_counter() - t0
+        self.mid, self.weight, self.lag = frame_segments(self.ts, config.delay, config.substeps)
+        self.n_lag = int(self.lag.max())
+        sys_ = self.system
+        self.static = sys_.static_opd if sys_.static_opd is not None else np.zeros((c.n_pupil,) * 2)
+        self.modes = sys_.modes
+        self.n_det = sys_.optics.n_det
+
+    def new_run(self, name, controller, rt, record):
+        """A run starting from a flat DM."""
+        return _Run(name, controller, self.system, rt, self.n_lag, self.n_det, record)
+
+    def frame(self, runs, k):
+        """Advance every run by frame k: image, noise, real-time path, controller, DM.
+
+        Returns the noiseless and noisy frames (n_runs, n_det, n_det) and the coefficients.
+        """
+        system, modes, prof = self.system, self.modes, self.prof
+        n_seg, lag = self.mid.size, self.lag
+        t1 = time.perf_counter()
+        screens = np.stack([self.atm.opd(k * self.ts + m) for m in self.mid]) + self.static
+        t2 = time.perf_counter()
+        opd = np.stack([screens[j] + r.dm_opd[lag[j] - 1] for r in runs for j in range(n_seg)])
+        imgs = system.optics.image(opd, system.static_amplitude).reshape(len(runs), n_seg, self.n_det, self.n_det)
+        clean = np.tensordot(self.weight, imgs, axes=([0], [1]))
+        t3 = time.perf_counter()
+        if self.config.photon_noise:
+            n_ph = system.n_photons
+            noisy = self.rng_noise.poisson(np.clip(clean, 0, None) * n_ph) / n_ph
+        else:
+            noisy = clean
+        t4 = time.perf_counter()
+        out = []
+        for i, r in enumerate(runs):
+            y = r.rt.coefficients(noisy[i].astype(np.float32))
+            out.append(y)
+            if r.controller is not None:
+                yc, ys = modes.split_pairs(y)
+                cmd = r.rt.command(modes.join_pairs(r.cos_state.step(yc), r.sin_state.step(ys)))
+                r.dm_opd.insert(0, system.dm.opd(cmd))
+                r.dm_opd.pop()
+        t5 = time.perf_counter()
+        prof["atmosphere"] += t2 - t1
+        prof["optics"] += t3 - t2
+        prof["photon_noise"] += t4 - t3
+        prof["real_time"] += t5 - t4
+        return clean, noisy, out
+
+    def accumulate(self, runs, i, clean, noisy, ys, sample):
+        """Add frame i of the closed-loop window to each run's exposure (and sample it)."""
+        t0 = time.perf_counter()
+        system = self.system
+        dh, peak, u_det = system.dark_hole(), system.psf_peak, system.optics.u_det
+        for j, r in enumerate(runs):
+            r.sum_clean += clean[j]
+            r.sum_noisy += noisy[j]
+            r.coeffs[i] = ys[j]
+            if sample:
+                img = r.sum_noisy / (i + 1)
+                r.contrast_t.append(system.contrast(img))
+                r.annular_t.append(contrast_annular(img, u_det, peak, dh))
+                r.limit_t.append(photon_noise_limit(r.sum_clean / (i + 1), peak, dh, (i + 1) * system.n_photons))
+        self.prof["contrast"] += time.perf_counter() - t0
+
+
+def _simulate(config, seed, workdir, progress):
+    t_start = time.perf_counter()
+    eng = _Engine(config, seed)
+    prof, system, recon, modes = eng.prof, eng.system, eng.recon, eng.modes
+    c = config.scc
+    ts = c.frame_time
+    rt = recon.real_time()
+    dh = system.dark_hole()
+    peak = system.psf_peak
+    u_det = system.optics.u_det
+    floor_img = SCCSystem(c, apodizer=system.optics.apodizer).image()
+    n_ol, n_cl = config.open_loop_frames, config.closed_loop_frames
+    frame = eng.frame
+
+    # Open loop: the telemetry.
+    ol = eng.new_run("open_loop", None, rt, n_ol)
+    with _bar(progress, n_ol, "open loop (telemetry)") as bar:
+        for k in range(n_ol):
+            _, _, (y,) = frame([ol], k)
+            ol.coeffs[k] = y
+            if bar is not None:
+                bar.update(1)
+    t0 = time.perf_counter()
+    cos, sin = modes.split_pairs(ol.coeffs)
+    tel_path = workdir / "telemetry.fits"
+    _write_telemetry(tel_path, cos, sin, ts, config.delay)
+    maps = {"optimised": _gain_map(tel_path, config, config.gain_model, workdir / f"gain_map_{config.gain_model}.fits")}
+    if config.compare_models:
+        other = config.other_model
+        maps[f"optimised_{other}"] = _gain_map(tel_path, config, other, workdir / f"gain_map_{other}.fits")
+    if config.gain_map:
+        from ..gainmap import GainMap
+
+        maps["gain_map"] = GainMap.read(config.gain_map)
+    controllers = _controllers(config, modes, maps)
+    prof["gain_maps"] += time.perf_counter() - t0
+
+    # Closed loops, with the open loop beside them over the same atmosphere.
+    runs = [eng.new_run(name, controllers[name], rt, n_cl) for name in config.run_names]
+    samples = set(np.unique(np.geomspace(1, n_cl, config.time_samples).round().astype(int)).tolist())
+    with _bar(progress, n_cl, f"closed loops ({len(runs)} runs)") as bar:
+        for i in range(n_cl):
+            clean, noisy, ys = frame(runs, n_ol + i)
+            eng.accumulate(runs, i, clean, noisy, ys, i + 1 in samples)
+            if bar is not None:
+                bar.update(1)
+
+    t0 = time.perf_counter()
+    times = np.array(sorted(samples)) * ts
+    images = {r.name: r.sum_noisy / n_cl for r in runs}
+    clean_images = {r.name: r.sum_clean / n_cl for r in runs}
+    half = c.dark_hole == "half"
+    curves = {k: contrast_curve(im, u_det, peak, c.dark_hole_size, half, inner=c.effective_iwa)
+              for k, im in images.items()}
+    limit_curves = {k: _limit_curve(im, u_det, peak, c, n_cl * system.n_photons) for k, im in clean_images.items()}
+    r_grid = np.hypot(u_det[None, :], u_det[:, None])
+    split = split_radius(c)
+    inner = dh & (r_grid <= split)
+    outer = dh & (r_grid > split) & (r_grid <= c.dark_hole_size)
+    rejection = _rejection(runs, modes, config)
+    summary = {
+        "contrast_dh": {r.name: r.contrast_t[-1] for r in runs},
+        "photon_noise_limit": {r.name: r.limit_t[-1] for r in runs},
+        "n_frames": {"open_loop_telemetry": n_ol, "closed_loop": n_cl, "segments_per_frame": eng.mid.size,
+                     "images_computed": (n_ol + n_cl * len(runs)) * eng.mid.size},
+        "wall_s": None,
+        "contrast_dh_annular": {r.name: r.annular_t[-1] for r in runs},
+        "algorithmic_photon_noise_limit": runs[0].limit_t[-1],
+        "contrast_inner": {k: _c5(im, inner, peak) for k, im in images.items()},
+        "contrast_outer": {k: _c5(im, outer, peak) for k, im in images.items()},
+        "pinhole_floor": {"contrast_dh": system.contrast(floor_img),
+                          "contrast_dh_annular": contrast_annular(floor_img, u_det, peak, dh)},
+        "rejection": rejection,
+        "gain_map": {name: {"min": float(np.min(gm.gains[~gm.masked])), "max": float(np.max(gm.gains[~gm.masked])),
+                            "n_controlled": int((~gm.masked).sum()), "n_low_snr": int(gm.low_snr.sum())}
+                     for name, gm in maps.items() if gm.flags is not None},
+        "calibration": {"svd_cutoff": c.svd_cutoff, "n_singular_values_kept": recon.n_kept,
+                        "n_active_modes": int(modes.active.sum()), "calibration_s": recon.calibration_s,
+                        "photons_per_frame": system.n_photons},
+        "profile_s": prof,
+        "seed": seed,
+        "config": config.to_dict(),
+    }
+    data = {"system": system, "images": images, "clean_images": clean_images, "curves": curves,
+            "limit_curves": limit_curves, "times": times,
+            "contrast_t": {r.name: np.array(r.contrast_t) for r in runs},
+            "annular_t": {r.name: np.array(r.annular_t) for r in runs},
+            "limit_t": {r.name: np.array(r.limit_t) for r in runs},
+            "telemetry": (cos, sin), "closed_loop_coeffs": {r.name: modes.split_pairs(r.coeffs) for r in runs},
+            "maps": maps, "floor_image": floor_img, "dark_hole": dh}
+    prof["other"] += time.perf_counter() - t0
+    summary["wall_s"] = time.perf_counter() - t_start
+    return summary, data
+
+
+def cutoff_scan(config, cutoffs, seed=1, progress=False):
+    """2 s contrast of the constant-gain closed loops for several SVD cutoffs (photon noise on).
+
+    One instrument and calibration (the references do not depend on the cutoff); for each
+    cutoff the reconstructor ``pinv(C, cutoff) R`` and, for each gain of ``config.gains``,
+    a closed loop of ``config.closed_loop_frames`` frames from a flat DM, all in lockstep
+    over the same atmosphere and with the same frame timing as :func:`simulate`.
+
+    Parameters
+    ----------
+    config : SimulationConfig
+    cutoffs : sequence of float
+        Relative cutoffs on the covariance's singular values, each in [0, 1).
+    seed : int
+        Random seed, >= 0.
+    progress : bool
+        Progress bar on stderr.
+
+    Returns
+    -------
+    list of dict
+        Per cutoff: ``svd_cutoff``, ``n_kept``, ``interaction_cutoff`` (sqrt of the cutoff:
+        the same threshold on the singular values of R), and per gain name the 5-sigma
+        full-dark-hole contrast ``contrast_dh`` and ``contrast_dh_annular`` after the run.
+    """
+    from threadpoolctl import threadpool_limits
+
+    from .calibration import Reconstructor
+
+    cutoffs = [float(x) for x in cutoffs]
+    for x in cutoffs:
+        _check_number("cutoff", x, 0.0, 1.0)
+        if x >= 1:
+            raise ValueError(f"cutoff must be in [0, 1), got {x}")
+    with threadpool_limits(limits=1, user_api="blas"):
+        eng = _Engine(config, int(seed))
+        base = eng.recon
+        runs, meta = [], []
+        for x in cutoffs:
+            r = Reconstructor(eng.system.optics, eng.modes, base.references, base.probe_amplitude, x)
+            rt = r.real_time()
+            meta.append({"svd_cutoff": x, "interaction_cutoff": math.sqrt(x), "n_kept": r.n_kept})
+            controllers = _controllers(config, eng.modes, {})
+            for g in config.gains:
+                runs.append(eng.new_run(f"{x:g}|g{g:g}", controllers[f"g{g:g}"], rt, config.closed_loop_frames))
+        n = config.closed_loop_frames
+        with _bar(progress, n, f"SVD cutoff scan ({len(runs)} loops)") as bar:
+            for i in range(n):
+                clean, noisy, ys = eng.frame(runs, i)
+                eng.accumulate(runs, i, clean, noisy, ys, i == n - 1)
+                if bar is not None:
+                    bar.update(1)
+    it = iter(runs)
+    for m in meta:
+        for g in config.gains:
+            r = next(it)
+            m[f"g{g:g}"] = {"contrast_dh": r.contrast_t[-1], "contrast_dh_annular": r.annular_t[-1]}
+    return meta
+
+
+def _c5(image, mask, peak):
+    return float(5 * np.std(image[mask]) / peak) if mask.sum() >= 2 else float("nan")
+
+
+def split_radius(config):
+    """Radius (lambda/D) between the inner and outer halves of the dark hole:
+    ``(effective_iwa + dark_hole_size) / 2`` (10.5 for the paper's 5 and 16).
+
+    Parameters
+    ----------
+    config : SCCConfig
+
+    Returns
+    -------
+    float
+    """
+    return 0.5 * (config.effective_iwa + config.dark_hole_size)
+
+
+def _limit_curve(mean_image, u, peak, c, n_photons):
+    """Photon-noise limit in the contrast curve's annuli."""
+    edges = np.arange(c.effective_iwa, 22.0 + 1e-9, 1.0)
+    from .contrast import dark_hole_mask
+
+    dh = dark_hole_mask(u, c.dark_hole_size, c.dark_hole == "half")
+    r = np.hypot(u[None, :], u[:, None])
+    out = np.full(edges.size - 1, np.nan)
+    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        sel = dh & (r > lo) & (r <= hi)
+        if sel.sum() >= 2:
+            out[i] = photon_noise_limit(mean_image, peak, sel, n_photons)
+    return (edges[:-1] + edges[1:]) / 2, out
+
+
+def _rejection(runs, modes, config):
+    """Measured |H_rej|^2 of each constant-gain loop against the discrete loop model.
+
+    ``sum_m PSD_CL,m(f) / sum_m PSD_OL,m(f)`` over the same frames (the open loop beside the
+    closed loops), summed over the pairs with the most open-loop power (the top quarter of
+    the active ones), after the first ``settle`` frames (a quarter of the run, at most 64:
+    the integrators converge on the static aberration there). PSDs as the gain optimiser's
+    (Welch, :func:`~fastscc_ctrl.psd.welch_psd`, of the cosine plus that of the sine).
+    """
+    from .. import Integrator, LoopModel
+
+    ts = config.ts
+    by_name = {r.name: r for r in runs}
+    n = config.closed_loop_frames
+    settle = min(64, n // 4)
+    nperseg = min(config.nperseg, (n - settle) // 2)
+    nperseg -= nperseg % 2
+    if nperseg < 16:
+        return {}
+    ol = modes.split_pairs(by_name["open_loop"].coeffs[settle:])
+    active = modes.split_pairs(modes.active)[0].ravel()
+    power = (np.var(ol[0], axis=0) + np.var(ol[1], axis=0)).ravel()
+    order = np.argsort(np.where(active, power, -np.inf))[::-1]
+    bright = order[: max(1, int(active.sum()) // 4)]
+    f, p_ol = pair_psd(ol, ts, nperseg)
+    p_ol = p_ol.reshape(f.size, -1)[:, bright].astype(float).sum(axis=1)
+    out = {}
+    for g in config.gains:
+        name = f"g{g:g}"
+        _, p_cl = pair_psd(modes.split_pairs(by_name[name].coeffs[settle:]), ts, nperseg)
+        p_cl = p_cl.reshape(f.size, -1)[:, bright].astype(float).sum(axis=1)
+        model = 20 * np.log10(np.abs(LoopModel(ts, config.delay, Integrator(g), "discrete").h_rej(f)))
+        out[name] = {"f_hz": f.tolist(), "measured_db": (10 * np.log10(p_cl / p_ol)).tolist(),
+                     "model_db": model.tolist(), "n_pairs": int(bright.size), "nperseg": nperseg,
+                     "settle_frames": settle}
+    return out
+
+
+def pair_psd(pairs, ts, nperseg):
+    """Welch PSD of the cosine plus that of the sine of each pair (the paper's section 3.2.1).
+
+    Parameters
+    ----------
+    pairs : (ndarray, ndarray)
+        Cosine and sine series, (n_frames, ...) each.
+    ts : float
+        Frame period (s).
+    nperseg : int
+        Welch segment length.
+
+    Returns
+    -------
+    f : ndarray (K,)
+    psd : ndarray (K, ...)
+    """
+    from ..psd import welch_psd
+
+    f, p = welch_psd(np.asarray(pairs[0]), ts, nperseg, name="cos")
+    return f, p + welch_psd(np.asarray(pairs[1]), ts, nperseg, name="sin")[1]
+
+
+def run_simulation(config, seed=1, out=None, progress=False):
+    """Run :func:`simulate`; with ``out``, write its files there (:data:`OUTPUT_FILES`).
+
+    Parameters
+    ----------
+    config : SimulationConfig
+    seed : int
+        Random seed, >= 0.
+    out : str or Path, optional
+        Output folder: ``results.json`` (the returned object), ``telemetry.fits``, the gain
+        maps and ``images.npz`` (the 2 s images). Existing files are replaced.
+    progress : bool
+        Progress bars on stderr.
+
+    Returns
+    -------
+    dict
+        Exactly the JSON object ``fastscc-ctrl simulate --json`` prints.
+    """
+    summary, data = simulate(config, seed, out, progress)
+    if out is not None:
+        write_outputs(out, summary, data)
+    return json.loads(json.dumps(jsonable(summary)))
+
+
+def write_outputs(out, summary, data):
+    """Write ``results.json`` and ``images.npz`` (the telemetry and maps are already there).
+
+    Parameters
+    ----------
+    out : str or Path
+        Folder (the :func:`simulate` ``workdir``).
+    summary, data : dict
+        From :func:`simulate`.
+    """
+    from .._atomic import atomic_path
+
+    out = Path(out)
+    with atomic_path(out / "results.json", force=True) as tmp:
+        tmp.write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+    with atomic_path(out / "images.npz", force=True) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **{k: v.astype(np.float32) for k, v in data["images"].items()},
+                                u_det=data["system"].optics.u_det)
+
+
+def jsonable(value):
+    """``value`` with numpy arrays and scalars as lists and numbers, NaN/inf as None (JSON-ready).
+
+    Parameters
+    ----------
+    value : object
+
+    Returns
+    -------
+    object
+    """
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return jsonable(value.item())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
