@@ -134,6 +134,28 @@ def test_new_package_version_reruns(tmp_path, monkeypatch):
     assert sorted(load_table(tmp_path)["version"]) == sorted([first.table["version"][0], "999"])
 
 
+def test_interrupted_sweep_keeps_its_finished_runs(tmp_path, monkeypatch):
+    import fastscc_ctrl.sweep.engine as engine
+
+    plan = plan_sweep("demo", grid=["delay=0.001,0.002", "iwa_lod=1", "n_actuators=8",
+                                    "n_open=256", "n_closed=256"])
+    real, calls = engine.run_point, []
+
+    def ctrl_c_on_second_run(*args, **kwargs):
+        calls.append(args)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(engine, "run_point", ctrl_c_on_second_run)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(plan, tmp_path, workers=0)
+    assert list(load_table(tmp_path)["run_id"]) == [plan.points[0].run_id]
+    monkeypatch.setattr(engine, "run_point", real)
+    resumed = run_sweep(plan, tmp_path, workers=0)
+    assert (resumed.n_skipped, resumed.n_executed, resumed.n_failed) == (1, 1, 0)
+
+
 def test_force_reruns_everything(tmp_path):
     grid = ["delay=0.001", "iwa_lod=1", "n_actuators=8", "n_open=256", "n_closed=256"]
     run_sweep(plan_sweep("demo", grid=grid), tmp_path, workers=0)

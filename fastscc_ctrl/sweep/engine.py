@@ -220,7 +220,6 @@ def run_sweep(plan, out, scheduler=None, workers=None, force=False, progress=Fal
     done = {} if force else _read_records(runs_dir)
     todo = [p for p in plan.points if not _is_done(done.get(p.run_id))]
     n_skipped = len(plan.points) - len(todo)
-    runs_dir.mkdir(parents=True, exist_ok=True)
 
     bar = _progress_bar(len(todo), progress)
     n_failed_now = 0
@@ -228,6 +227,7 @@ def run_sweep(plan, out, scheduler=None, workers=None, force=False, progress=Fal
     def record(rec, point):
         nonlocal n_failed_now
         rec["config"] = point.config_dict
+        runs_dir.mkdir(parents=True, exist_ok=True)  # only now: a failed start leaves no folder
         with atomic_path(runs_dir / f"{rec['run_id']}.json", force=True) as tmp:
             tmp.write_text(json.dumps(rec, indent=1))
         bar.update(1)
@@ -244,9 +244,11 @@ def run_sweep(plan, out, scheduler=None, workers=None, force=False, progress=Fal
     finally:
         bar.close()
         records = _read_records(runs_dir)
-        mine = [p.run_id for p in plan.points if p.run_id in records]  # this sweep first
-        ordered = {r: records[r] for r in mine + sorted(set(records) - set(mine))}
-        table_path = write_table(ordered, out / RESULTS_FILE)
+        if records:  # every finished run, also when the sweep was stopped halfway
+            mine = [p.run_id for p in plan.points if p.run_id in records]  # this sweep first
+            write_table({r: records[r] for r in mine + sorted(set(records) - set(mine))},
+                        out / RESULTS_FILE)
+    table_path = out / RESULTS_FILE
     rows = [records[p.run_id] for p in plan.points]
     table = _table(rows)
     return SweepResult(table_path, table, len(rows), sum(r["error"] is not None for r in rows),
