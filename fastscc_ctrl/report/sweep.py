@@ -95,7 +95,7 @@ def figure_tradeoff(table, key, grid, plots):
     groups = [g for g in plots if _members(table, g)]
     if not groups:
         raise ValueError("figure_tradeoff: no figure group of the target is in the table")
-    xs = list(grid[key]) if key in grid else sorted(ok[key].unique())
+    xs = list(grid[key]) if key in grid else sorted(table[key].unique())
     others = [k for k in _swept(grid) if k != key]
     combos = list(itertools.product(*(grid[k] for k in others)))[:MAX_PANELS]
     numeric = _numeric(xs)
@@ -105,9 +105,10 @@ def figure_tradeoff(table, key, grid, plots):
     axes = np.atleast_2d(fig.subplots(len(groups), len(combos), squeeze=False))
     for (r, group), (c, combo) in itertools.product(enumerate(groups), enumerate(combos)):
         ax = axes[r, c]
-        sel = ok
+        sel_all = table
         for k, v in zip(others, combo):
-            sel = sel[sel[k] == v]
+            sel_all = sel_all[sel_all[k] == v]
+        sel = _ok(sel_all)
         cols = _members(table, group) + ([group.reference] if group.reference in table else [])
         curves = {col: [np.array([_stat(sel, key, x, col, f) for x in xs])
                         for f in ("mean", "std", "count")] for col in cols}
@@ -124,16 +125,27 @@ def figure_tradeoff(table, key, grid, plots):
                 any_off = True
                 ax.plot(pos[off], np.full(off.sum(), top), ls="", marker="^", ms=9, color=color,
                         clip_on=False)
+        for x, px in zip(xs, pos):  # grid values where every run failed
+            if len(sel_all[sel_all[key] == x]) and not len(sel[sel[key] == x]):
+                ax.axvline(px, color="red", ls="--", lw=1.2, label="every run failed here")
         finite = np.concatenate([m[np.isfinite(m)] for m, _, _ in curves.values()])
         if finite.size and np.all(finite > 0):
             ax.set_yscale("log")
+        if not finite.size:
+            ax.set_yticks([])
+            ax.text(0.5, 0.5, "no successful run", ha="center", va="center",
+                    transform=ax.transAxes, color="red")
         if np.isfinite(top):
             ax.set_ylim(top=top)
+        span = np.ptp(pos) or 1.0
         ax.set_xlabel(_axis_label(key))
         if not numeric:
             ax.set_xticks(pos, [str(x) for x in xs])
+            ax.set_xlim(pos.min() - 0.1 * span, pos.max() + 0.1 * span)
         elif len(xs) > 2 and min(xs) > 0 and max(xs) / min(xs) > 20:
             ax.set_xscale("log")
+        else:
+            ax.set_xlim(pos.min() - 0.05 * span, pos.max() + 0.05 * span)
         if c == 0:
             ax.set_ylabel(group.label)
         ax.grid(True, which="both", alpha=0.3)
@@ -146,9 +158,13 @@ def figure_tradeoff(table, key, grid, plots):
                  + (f"\n▲: above {_OFF_SCALE:g} x the reference, off scale (e.g. an unstable loop)"
                     if any_off else ""),
                  fontsize=11)
-    handles, labels = axes[0, 0].get_legend_handles_labels()
+    legend = {}
+    for ax in axes.flat:  # one entry per label, from whichever panel has it
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(lab, h)
+    handles, labels = list(legend.values()), list(legend)
     fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0),
-               ncol=min(len(labels), 4), fontsize=9, frameon=False)
+               ncol=min(len(labels), 5), fontsize=9, frameon=False)
     fig.tight_layout(rect=(0, 0.02, 1, 0.97))
     return fig
 
