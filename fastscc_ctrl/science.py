@@ -493,7 +493,7 @@ class ScienceSpectra:
                    np.asarray(var, dtype=float), np.asarray(sn, dtype=float))
 
     @classmethod
-    def from_measured(cls, f, psd, ts, delay, noise_psd=None, tail=TailModel()):
+    def from_measured(cls, f, psd, ts, delay, noise_psd=None, tail=TailModel(), weights=None):
         """Spectra from measured (pseudo) open-loop PSDs and a power-law model above f_n.
 
         Parameters
@@ -509,6 +509,10 @@ class ScienceSpectra:
             Known white noise PSD per mode; fitted with the tail if not given (:func:`fit_tail`).
         tail : TailModel
             The model of the continuous PSD above the fitted band.
+        weights : ndarray (K,), optional
+            Quadrature weights of the PSD's frequencies (Hz), e.g. a multitaper estimate's
+            band widths; default the trapezoid rule of Welch bins,
+            :func:`~fastscc_ctrl.gains.psd_weights`.
 
         Returns
         -------
@@ -517,8 +521,7 @@ class ScienceSpectra:
             sum_{k != 0} A |f + k/T|^-p sinc^2((f + k/T) T) (e^{-2 pi i k a} - 1)], with
             theta = 2 pi f T, kappa = e^{-i theta a} - (1 - a) - a e^{-i theta}; the variance
             integrates S = (S_y - S_n - tail aliases) / sinc^2(f T) below f_n and A f^-p above
-            (``docs/science_residual.rst``, "From telemetry"). Weights: the trapezoid rule of
-            :func:`~fastscc_ctrl.gains.psd_weights`.
+            (``docs/science_residual.rst``, "From telemetry").
         """
         f = np.asarray(f, dtype=float)
         s_y = np.moveaxis(np.asarray(psd, dtype=float), 0, -1)
@@ -535,7 +538,7 @@ class ScienceSpectra:
         if a > 0:
             alias = _aliased_power_law(f, ts, tail.slope, skip_zero=True, phase_a=a)
             cross = cross + zm * np.exp(-1j * theta * a) * amp[..., None] * alias
-        w = psd_weights(f)
+        w = psd_weights(f) if weights is None else np.asarray(weights, dtype=float)
         folded = _aliased_power_law(f, ts, tail.slope, skip_zero=True)
         s_low = np.maximum(s_turb - amp[..., None] * folded, 0.0) / np.sinc(f * ts) ** 2
         f_n = 0.5 / ts

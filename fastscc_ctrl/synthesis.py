@@ -1,0 +1,470 @@
+"""Per-mode controllers beyond the integrator: Youla parametrisation and convex optimisation.
+
+The discrete plant P(z) = z^-(1+m) ((1 - a) + a z^-1) (tau = (m + a) T, ``DESIGN.md``, "The
+loop model") is stable, so every controller that stabilises the loop is
+C = Q / (1 - P Q) with Q stable (the Youla-Kucera parametrisation for a stable plant;
+Zhou, Doyle & Glover, *Robust and Optimal Control*, sec. 12.1; Boyd & Barratt, *Linear
+Controller Design: Limits of Performance*, ch. 7). Q is the commands response H_u of the loop,
+H_rej = 1 - P Q and H_n = P Q. Here
+
+    Q = Q_0 + sum_{j=0}^{n-1} theta_j z^-j,    Q_0 = g_0 / (1 - z^-1 + g_0 P),
+
+where Q_0 belongs to the mode's optimal integrator g_0 (under the same robustness
+constraint), so theta = 0 is feasible and the synthesised controller is never worse than
+that integrator. Both objectives of :mod:`fastscc_ctrl.science` are quadratic in H_u
+(:class:`~fastscc_ctrl.science.QuadraticCost`), hence convex quadratics in theta:
+
+    J(theta) = J(Q_0) - 2 c^T theta + theta^T H theta,
+    H_jl = sum_k w_k s_uu,k cos((j - l) 2 pi f_k T)        (Toeplitz),
+    c_j  = Re sum_k w_k (X_k - s_uu,k conj(Q_0,k)) e^{-2 pi i j f_k T},
+
+minimised subject to |H_rej(f)| <= 1 / m_min (modulus margin >= m_min, which implies gain
+margin >= 1 / (1 - m_min) and phase margin >= 2 arcsin(m_min / 2); Skogestad & Postlethwaite,
+*Multivariable Feedback Control*, sec. 2.4) and optionally |H_n(f)| <= h_n,max on a grid, a
+second-order cone program solved by Clarabel through cvxpy. One DPP-parametrised problem
+(cvxpy Parameters: the Cholesky factor of H, the linear term, and H_rej of Q_0 on the grid)
+is compiled once and re-solved per mode.
+
+With Q_0 = N_0 / D_0, N_0 = g_0, D_0 = 1 - z^-1 + g_0 P and F = sum theta_j z^-j,
+
+    C(z) = (g_0 + D_0 F) / ((1 - z^-1) - P D_0 F),
+
+whose loop has the characteristic polynomial A + P B = D_0: the closed-loop poles are those of
+the integrator's loop, whatever theta.
+
+cvxpy is imported only here (the layer rule of ``DESIGN.md``).
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .controllers import FilterController
+from .loop import LoopModel, plant_discrete, split_delay
+from .margins import margins
+from .science import QuadraticCost, minimize_science_cost
+
+__all__ = [
+    "SynthesisSpec",
+    "SynthesisResult",
+    "modulus_limited_gain",
+    "best_integrators",
+    "plant_coefficients",
+    "youla_controller",
+    "YoulaProblem",
+    "synthesize",
+    "DEFAULT_LEAKS",
+]
+
+#: Leak grid of the leaky-integrator comparison (the gains pipeline's).
+DEFAULT_LEAKS = tuple(np.round(np.linspace(0.9, 1.0, 11), 10))
+
+
+@dataclass(frozen=True)
+class SynthesisSpec:
+    """What to synthesise: FIR order, robustness constraints, objective, grids.
+
+    Parameters
+    ----------
+    order : int
+        Number n of FIR taps of the Youla parameter, in [1, 256].
+    min_modulus_margin : float
+        Required modulus margin m_min = min |1 + H_OL|, in (0, 1) (default 0.5: gain margin
+        >= 2, phase margin >= 29 deg).
+    max_noise_gain : float or None
+        Optional bound on |H_n(f)| on the grid (> 0).
+    objective : {"frame", "science"}
+        Paper eq. 2 on the measured PSD, or the within-frame residual.
+    n_constraint : int
+        Grid points of the constraints on [0, f_n], >= 16.
+    gain_min : float
+        Lower bound of the integrator gains (> 0).
+    """
+
+    order: int = 8
+    min_modulus_margin: float = 0.5
+    max_noise_gain: float = None
+    objective: str = "frame"
+    n_constraint: int = 256
+    gain_min: float = 1e-3
+
+    def __post_init__(self):
+        if int(self.order) != self.order or not 1 <= self.order <= 256:
+            raise ValueError(f"order must be an integer in [1, 256], got {self.order!r}")
+        object.__setattr__(self, "order", int(self.order))
+        if not 0 < self.min_modulus_margin < 1:
+            raise ValueError(f"min_modulus_margin must be in (0, 1), got {self.min_modulus_margin}")
+        if self.max_noise_gain is not None and not self.max_noise_gain > 0:
+            raise ValueError(f"max_noise_gain must be > 0, got {self.max_noise_gain}")
+        if self.objective not in ("frame", "science"):
+            raise ValueError(f"objective must be 'frame' or 'science', got {self.objective!r}")
+        if int(self.n_constraint) != self.n_constraint or self.n_constraint < 16:
+            raise ValueError(f"n_constraint must be an integer >= 16, got {self.n_constraint!r}")
+        if not self.gain_min > 0:
+            raise ValueError(f"gain_min must be > 0, got {self.gain_min}")
+
+    def to_dict(self):
+        """Parameters as a plain dict."""
+        return {"order": self.order, "min_modulus_margin": self.min_modulus_margin,
+                "max_noise_gain": self.max_noise_gain, "objective": self.objective,
+                "n_constraint": self.n_constraint, "gain_min": self.gain_min}
+
+
+def modulus_limited_gain(ts, delay, min_modulus_margin, leak=1.0, n_grid=16384):
+    """Largest gain of C = g / (1 - l z^-1) with modulus margin >= m (discrete model).
+
+    |1 + g P / d| >= m at f  <=>  q(g) = |P|^2 g^2 + 2 Re(d* P) g + (1 - m^2) |d|^2 >= 0
+    (d = 1 - l z^-1). q(0) > 0, so the admissible gains from 0 end at the smallest positive
+    root of q over f, min_f (-B - sqrt(B^2 - |P|^2 (1 - m^2) |d|^2)) / |P|^2 where
+    B = Re(d* P) < 0 and the discriminant is >= 0. Gains below it are stable (the loop is
+    stable at g -> 0 and a pole reaches the unit circle only where 1 + H_OL = 0).
+
+    Parameters
+    ----------
+    ts, delay : float
+        Frame period and delay (s).
+    min_modulus_margin : float
+        m in (0, 1).
+    leak : float
+        Leak l in (0, 1].
+    n_grid : int
+        Frequencies on (0, f_n]; the grid minimum overestimates the bound by a relative
+        ~ (df / feature width)^2, so the result is lowered by 1e-6 relative.
+
+    Returns
+    -------
+    float
+    """
+    f = (0.5 / ts) * np.arange(1, n_grid + 1) / n_grid
+    d = 1.0 - leak * np.exp(-2j * np.pi * f * ts)
+    p = plant_discrete(f, ts, delay)
+    cc, bb, aa = np.abs(p) ** 2, (np.conj(d) * p).real, (1 - min_modulus_margin**2) * np.abs(d) ** 2
+    disc = bb * bb - cc * aa
+    ok = (bb < 0) & (disc >= 0)
+    roots = np.where(ok, (-bb - np.sqrt(np.where(ok, disc, 0.0))) / cc, np.inf)
+    return float(np.min(roots)) * (1 - 1e-6)
+
+
+def best_integrators(cost, spec, leaks=(1.0,)):
+    """Per-mode optimal (leaky) integrator with modulus margin >= m_min, vectorised over modes.
+
+    Parameters
+    ----------
+    cost : QuadraticCost
+        The objective, modes of shape (M,).
+    spec : SynthesisSpec
+        Supplies m_min and the lower gain bound.
+    leaks : sequence of float
+        Candidate leaks; each mode keeps its best.
+
+    Returns
+    -------
+    gains, leaks, costs : ndarray (M,)
+    """
+    best = np.full(cost.shape, np.inf)
+    g_best, l_best = np.zeros(cost.shape), np.ones(cost.shape)
+    for lk in leaks:  # a loop over candidate leaks, each vectorised over all modes
+        g_hi = modulus_limited_gain(cost.ts, cost.delay, spec.min_modulus_margin, lk)
+        if not g_hi > spec.gain_min:
+            raise ValueError(f"the modulus margin {spec.min_modulus_margin} allows no gain above "
+                             f"gain_min = {spec.gain_min} at leak {lk}")
+        g, j, _ = minimize_science_cost(cost, lk, spec.gain_min, g_hi)
+        better = j < best
+        best[better], g_best[better], l_best[better] = j[better], g[better], lk
+    return g_best, l_best, best
+
+
+def plant_coefficients(ts, delay):
+    """Coefficients of P(z^-1) = z^-(1+m) ((1 - a) + a z^-1) in ascending powers of z^-1.
+
+    Parameters
+    ----------
+    ts, delay : float
+        Frame period and delay (s).
+
+    Returns
+    -------
+    ndarray
+        ``m + 1`` zeros, then 1 - a (and a if a > 0) (DESIGN.md, "The loop model").
+    """
+    m, a = split_delay(ts, delay)
+    return np.r_[np.zeros(m + 1), 1.0 - a, [a] if a > 0 else []]
+
+
+def _conv_rows(x, y):
+    """Row-wise polynomial product of x (M, p) and y (M, q) or (q,): shape (M, p + q - 1)."""
+    y = np.broadcast_to(y, (x.shape[0], np.shape(y)[-1]))
+    out = np.zeros((x.shape[0], x.shape[1] + y.shape[1] - 1))
+    for j in range(y.shape[1]):  # a loop over coefficients, vectorised over modes
+        out[:, j:j + x.shape[1]] += x * y[:, j:j + 1]
+    return out
+
+
+def youla_controller(ts, delay, g0, taps):
+    """C(z) = (g_0 + D_0 F) / ((1 - z^-1) - P D_0 F) of each mode (module docstring).
+
+    Parameters
+    ----------
+    ts, delay : float
+        Frame period and delay (s).
+    g0 : ndarray (M,)
+        Integrator gains of Q_0.
+    taps : ndarray (M, n)
+        FIR taps theta of F(z) = sum theta_j z^-j.
+
+    Returns
+    -------
+    FilterController
+        b of shape (M, n + len(D_0) - 1), a of shape (M, n + len(D_0) + len(P) - 2).
+    """
+    g0 = np.atleast_1d(np.asarray(g0, dtype=float))
+    taps = np.atleast_2d(np.asarray(taps, dtype=float))
+    p = plant_coefficients(ts, delay)
+    d0 = g0[:, None] * p[None, :]
+    d0[:, 0] += 1.0
+    d0[:, 1] -= 1.0
+    d0f = _conv_rows(d0, taps)
+    b = d0f.copy()
+    b[:, 0] += g0
+    a = -_conv_rows(d0f, p)
+    a[:, 0] += 1.0
+    a[:, 1] -= 1.0
+    return FilterController(b, a)
+
+
+def _toeplitz_terms(cost, q0, n):
+    """H (M, n, n) and c (M, n) of J(theta) (module docstring), vectorised over modes."""
+    theta = 2 * np.pi * cost.f * cost.ts
+    lags = np.arange(n)
+    w = cost.weights
+    r = np.atleast_2d(cost.s_uu) @ (w[:, None] * np.cos(theta[:, None] * lags))  # (M, n)
+    hmat = r[:, np.abs(lags[:, None] - lags[None, :])]
+    lin = (np.atleast_2d(cost.cross) - np.atleast_2d(cost.s_uu) * np.conj(q0)) * w
+    c = (lin @ np.exp(-1j * theta[:, None] * lags)).real
+    return hmat, c
+
+
+class YoulaProblem:
+    """The DPP-parametrised convex problem of one mode, compiled once, re-solved per mode.
+
+    Parameters
+    ----------
+    ts, delay : float
+        Frame period and delay (s).
+    spec : SynthesisSpec
+        Order, constraints and grid.
+
+    Notes
+    -----
+    Variables theta (n,). Parameters: ``chol`` (n, n), the upper Cholesky factor of the
+    scaled H; ``lin`` (n,), chol^-T c; ``r0`` (2, K), real and imaginary parts of H_rej of
+    Q_0 on the constraint grid. Objective ||chol theta - lin||^2 (= J(theta) - J(Q_0) +
+    c^T H^-1 c, scaled). Constraints: || H_rej(f_k) ||_2 <= 1 / m_min and, if set,
+    || H_n(f_k) ||_2 <= h_n,max, with H_rej = r0 - P Phi theta, H_n = 1 - H_rej.
+    """
+
+    def __init__(self, ts, delay, spec):
+        import cvxpy as cp
+
+        self.ts, self.delay, self.spec = float(ts), float(delay), spec
+        n = spec.order
+        f = (0.5 / ts) * np.arange(spec.n_constraint + 1) / spec.n_constraint  # 0 .. f_n
+        self.f_constraint = f
+        pa = plant_discrete(f, ts, delay)[:, None] * np.exp(-2j * np.pi * f[:, None] * ts * np.arange(n))
+        self.theta = cp.Variable(n)
+        self.chol = cp.Parameter((n, n))
+        self.lin = cp.Parameter(n)
+        self.r0 = cp.Parameter((2, f.size))
+        rej = cp.vstack([self.r0[0] - pa.real @ self.theta, self.r0[1] - pa.imag @ self.theta])
+        cons = [cp.norm(rej, 2, axis=0) <= 1.0 / spec.min_modulus_margin]
+        if spec.max_noise_gain is not None:
+            hn = cp.vstack([1.0 - self.r0[0] + pa.real @ self.theta,
+                            -self.r0[1] + pa.imag @ self.theta])
+            cons.append(cp.norm(hn, 2, axis=0) <= spec.max_noise_gain)
+        self.problem = cp.Problem(cp.Minimize(cp.sum_squares(self.chol @ self.theta - self.lin)),
+                                  cons)
+        if not self.problem.is_dpp():
+            raise RuntimeError("the Youla problem must be DPP (parametrised)")
+
+    def solve_one(self, chol, lin, r0):
+        """Solve for one mode's parameter values; None if the solver fails.
+
+        Parameters
+        ----------
+        chol : ndarray (n, n)
+        lin : ndarray (n,)
+        r0 : ndarray of complex (K,)
+            H_rej of Q_0 on :attr:`f_constraint`.
+
+        Returns
+        -------
+        ndarray (n,) or None
+        """
+        import cvxpy as cp
+
+        self.chol.value, self.lin.value = chol, lin
+        self.r0.value = np.stack([r0.real, r0.imag])
+        try:
+            self.problem.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError:
+            return None
+        ok = self.problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+        return np.asarray(self.theta.value, dtype=float) if ok else None
+
+
+@dataclass(frozen=True)
+class SynthesisResult:
+    """Synthesised controllers of every mode and their comparison with integrators.
+
+    Attributes
+    ----------
+    controller : FilterController
+        C(z) = B(z^-1)/A(z^-1) per mode, b (M, nb), a (M, na).
+    predicted_cost : ndarray (M,)
+        The objective of the written (b, a), evaluated from them.
+    integrator_gain, integrator_cost : ndarray (M,)
+        The optimal integrator under the same modulus margin (Q_0's), and its cost.
+    leaky_gain, leaky_leak, leaky_cost : ndarray (M,)
+        The optimal leaky integrator (leaks :data:`DEFAULT_LEAKS`) under the same margin.
+    modulus_margin : ndarray (M,)
+        Of the written (b, a), discrete model (:func:`fastscc_ctrl.margins.margins`).
+    fallback : ndarray of bool (M,)
+        The solver failed or its controller did not pass the checks: the mode keeps its
+        integrator (b = [g_0], a = [1, -1], padded).
+    taps : ndarray (M, n)
+        Youla FIR taps (0 where ``fallback``).
+    ts, delay : float
+    spec : SynthesisSpec
+    timing : dict
+        ``setup_s``, ``solve_s_per_mode``.
+    """
+
+    controller: FilterController
+    predicted_cost: np.ndarray
+    integrator_gain: np.ndarray
+    integrator_cost: np.ndarray
+    leaky_gain: np.ndarray
+    leaky_leak: np.ndarray
+    leaky_cost: np.ndarray
+    modulus_margin: np.ndarray
+    fallback: np.ndarray
+    taps: np.ndarray
+    ts: float
+    delay: float
+    spec: SynthesisSpec
+    timing: dict = field(default_factory=dict)
+
+    @property
+    def n_modes(self):
+        """Number of modes."""
+        return int(self.predicted_cost.size)
+
+    def to_dict(self):
+        """Everything as plain lists (JSON), one object per mode under ``modes``.
+
+        Returns
+        -------
+        dict
+            ``n_modes``, ``order``, ``ts``, ``delay``, ``spec`` and ``modes`` (each with ``b``,
+            ``a``, ``predicted_cost``, ``integrator_cost``, ``integrator_gain``,
+            ``leaky_cost``, ``leaky_gain``, ``leaky_leak``, ``modulus_margin``, ``fallback``).
+        """
+        b, a = self.controller.coefficients()
+        modes = [{"b": b[i].tolist(), "a": a[i].tolist(),
+                  "predicted_cost": float(self.predicted_cost[i]),
+                  "integrator_cost": float(self.integrator_cost[i]),
+                  "integrator_gain": float(self.integrator_gain[i]),
+                  "leaky_cost": float(self.leaky_cost[i]), "leaky_gain": float(self.leaky_gain[i]),
+                  "leaky_leak": float(self.leaky_leak[i]),
+                  "modulus_margin": float(self.modulus_margin[i]), "fallback": bool(self.fallback[i])}
+                 for i in range(self.n_modes)]
+        return {"n_modes": self.n_modes, "order": self.spec.order, "ts": self.ts,
+                "delay": self.delay, "spec": self.spec.to_dict(), "modes": modes}
+
+
+def _scaled_factors(hmat, c, scale):
+    """Upper Cholesky factors L (L^T L = H / scale, ridge 1e-12 tr) and L^-T c / scale."""
+    n = hmat.shape[-1]
+    hs = hmat / scale[:, None, None]
+    ridge = 1e-12 * np.trace(hs, axis1=1, axis2=2)[:, None, None] * np.eye(n)
+    low = np.linalg.cholesky(hs + ridge)  # lower, H = low low^T
+    lin = np.linalg.solve(low, (c / scale[:, None])[..., None])[..., 0]
+    return np.swapaxes(low, 1, 2), lin
+
+
+def synthesize(spectra, spec=SynthesisSpec(), leaks=DEFAULT_LEAKS):
+    """Synthesise a controller per mode (module docstring) and check it.
+
+    Parameters
+    ----------
+    spectra : fastscc_ctrl.science.ScienceSpectra
+        The modes' spectra (modes of shape (M,)), from telemetry
+        (:meth:`~fastscc_ctrl.science.ScienceSpectra.from_measured`) or a known PSD.
+    spec : SynthesisSpec
+    leaks : sequence of float
+        Leak grid of the leaky-integrator comparison.
+
+    Returns
+    -------
+    SynthesisResult
+
+    Notes
+    -----
+    Checks on the written (b, a) of every mode: its cost, evaluated from (b, a), is at most
+    the integrator's, and its modulus margin, from :func:`fastscc_ctrl.margins.margins` on a
+    dense grid with refinement, is >= m_min (1 - 1e-9). A mode failing either is re-solved
+    with the bound tightened by 2 %, then falls back to its integrator.
+    """
+    cost = spectra.cost(spec.objective)
+    if len(cost.shape) != 1:
+        raise ValueError(f"spectra must hold a 1-d array of modes, got shape {cost.shape}")
+    t0 = time.perf_counter()
+    g0, _, j0 = best_integrators(cost, spec)
+    gl, ll, jl = best_integrators(cost, spec, leaks)
+    q0 = g0[:, None] / (1.0 - np.exp(-2j * np.pi * cost.f * cost.ts) + g0[:, None] * cost.plant())
+    hmat, c = _toeplitz_terms(cost, q0, spec.order)
+    scale = np.where(np.abs(j0) > 0, np.abs(j0), 1.0)
+    chol, lin = _scaled_factors(hmat, c, scale)
+    setup = time.perf_counter() - t0
+    taps, solve_s = _solve_all(cost.ts, cost.delay, spec, g0, chol, lin)
+    ctrl, pred, mm, bad = _check(cost, spec, g0, j0, taps)
+    if bad.any():  # re-solve the failing modes with a 2 % tighter modulus bound
+        tight = SynthesisSpec(spec.order, min(0.999, spec.min_modulus_margin * 1.02),
+                              spec.max_noise_gain, spec.objective, spec.n_constraint, spec.gain_min)
+        idx = np.nonzero(bad)[0]
+        retry, _ = _solve_all(cost.ts, cost.delay, tight, g0[idx], chol[idx], lin[idx])
+        taps[idx] = retry
+        ctrl, pred, mm, bad = _check(cost, spec, g0, j0, taps)
+        taps[bad] = 0.0
+        ctrl, pred, mm, _ = _check(cost, spec, g0, j0, taps)
+    return SynthesisResult(ctrl, pred, g0, j0, gl, ll, jl, mm, ~np.any(taps != 0, axis=1), taps,
+                           cost.ts, cost.delay, spec,
+                           {"setup_s": setup, "solve_s_per_mode": solve_s})
+
+
+def _solve_all(ts, delay, spec, g0, chol, lin):
+    """Taps of every mode by re-solving one parametrised problem; time per solve (s)."""
+    prob = YoulaProblem(ts, delay, spec)
+    f = prob.f_constraint
+    pf = plant_discrete(f, ts, delay)
+    r0 = (1.0 - np.exp(-2j * np.pi * f * ts)) / (1.0 - np.exp(-2j * np.pi * f * ts) + g0[:, None] * pf)
+    taps = np.zeros((g0.size, spec.order))
+    t0 = time.perf_counter()
+    for i in range(g0.size):  # one small conic solve per mode (the solver is the hot path)
+        theta = prob.solve_one(chol[i], lin[i], r0[i])
+        if theta is not None and np.all(np.isfinite(theta)):
+            taps[i] = theta
+    return taps, (time.perf_counter() - t0) / max(g0.size, 1)
+
+
+def _check(cost, spec, g0, j0, taps):
+    """Controllers from taps, their cost and modulus margin, and which modes fail the checks."""
+    ctrl = youla_controller(cost.ts, cost.delay, g0, taps)
+    pred = cost.of(ctrl)
+    mar = margins(LoopModel(cost.ts, cost.delay, ctrl, "discrete"))
+    mm = np.asarray(mar.modulus_margin, dtype=float)
+    stable = np.asarray(mar.stable, dtype=bool)
+    has_taps = np.any(taps != 0, axis=1)
+    bad = has_taps & ((pred > j0) | ~(mm >= spec.min_modulus_margin * (1 - 1e-9)) | ~stable)
+    return ctrl, pred, mm, bad
