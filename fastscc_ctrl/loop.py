@@ -44,6 +44,18 @@ def split_delay(ts, delay):
 
     A ratio within 1e-9 of an integer is taken as that integer, so that tau = 2 T gives
     (2, 0.0) and not (1, 0.9999999999999998).
+
+    Parameters
+    ----------
+    ts, delay : float
+        Frame period T and delay tau (s).
+
+    Returns
+    -------
+    m : int
+        Whole frames of delay, >= 0.
+    a : float
+        Fraction of a frame, in [0, 1).
     """
     ratio = delay / ts
     m = int(np.floor(ratio + 1e-9))
@@ -57,6 +69,17 @@ def plant_hybrid(f, ts, delay):
     P(f) = exp(-2 pi i f tau) [(1 - z^-1) / (2 pi i f T)]^2
          = exp(-2 pi i f (tau + T)) sinc^2(f T),
     using (1 - exp(-i w T)) / (i w T) = exp(-i w T / 2) sinc(f T), finite at f = 0.
+
+    Parameters
+    ----------
+    f : array_like
+        Frequencies (Hz).
+    ts, delay : float
+        Frame period and delay (s).
+
+    Returns
+    -------
+    ndarray of complex, shape of ``f``
 
     References
     ----------
@@ -73,6 +96,17 @@ def plant_discrete(f, ts, delay):
     P(z) = z^-(1+m) ((1 - a) + a z^-1) with tau = (m + a) T: a frame measures the average of
     the DM over its integration window, and the DM command computed from frame k is applied
     tau after the end of that frame (DESIGN.md, "The loop model").
+
+    Parameters
+    ----------
+    f : array_like
+        Frequencies (Hz).
+    ts, delay : float
+        Frame period and delay (s).
+
+    Returns
+    -------
+    ndarray of complex, shape of ``f``
     """
     f = np.asarray(f, dtype=float)
     m, a = split_delay(ts, delay)
@@ -86,8 +120,23 @@ _PLANTS = {"hybrid": plant_hybrid, "discrete": plant_discrete}
 def loop_terms(f, ts, delay, model, gain, leak):
     """Elementwise (broadcast, not outer) pieces of the loop.
 
-    Returns ``(d, gp)`` with d = 1 - l z^-1 (the controller's denominator) and g P(f), so
-    that H_OL = gP/d, H_rej = d/(d + gP) and H_n = gP/(d + gP).
+    The integrators' closed form of :func:`controller_terms`.
+
+    Parameters
+    ----------
+    f : array_like
+        Frequencies (Hz).
+    ts, delay : float
+        Frame period and delay (s).
+    model : {"hybrid", "discrete"}
+    gain, leak : float or ndarray
+        Integrator gain and leak, broadcast elementwise against ``f``.
+
+    Returns
+    -------
+    d, gp : ndarray of complex
+        d = 1 - l z^-1 (the controller's denominator) and g P(f), so that H_OL = gP/d,
+        H_rej = d/(d + gP) and H_n = gP/(d + gP).
     """
     f = np.asarray(f, dtype=float)
     d = 1.0 - leak * np.exp(-2j * np.pi * f * ts)
@@ -196,37 +245,95 @@ class LoopModel:
         return getattr(self.controller, name)
 
     def with_controller(self, controller):
-        """A copy with another controller."""
+        """A copy with another controller.
+
+        Parameters
+        ----------
+        controller : LinearController
+
+        Returns
+        -------
+        LoopModel
+        """
         return LoopModel(self.ts, self.delay, controller, self.model)
 
     def plant(self, f):
-        """Everything but the controller, P(f), shape of ``f``."""
+        """Everything but the controller, P(f).
+
+        Parameters
+        ----------
+        f : array_like
+            Frequencies (Hz).
+
+        Returns
+        -------
+        ndarray of complex, shape of ``f``
+        """
         return _PLANTS[self.model](f, self.ts, self.delay)
 
     def _terms(self, f):
         return controller_terms(self.controller, f, self.ts, self.delay, self.model)
 
     def h_ol(self, f):
-        """Open-loop transfer function H_OL(f), shape ``controller.shape + f.shape``.
+        """Open-loop transfer function H_OL(f) = C(z) P(f).
 
-        Infinite at f = 0 for the pure integrator.
+        Parameters
+        ----------
+        f : array_like
+            Frequencies (Hz).
+
+        Returns
+        -------
+        ndarray of complex, shape ``controller.shape + f.shape``
+            Infinite at a pole of the controller (f = 0 for the integrator).
         """
         d, gp = self._terms(f)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(d == 0, np.inf + 0j, gp / np.where(d == 0, 1, d))
 
     def h_rej(self, f):
-        """Rejection transfer function H_rej = 1 / (1 + H_OL)."""
+        """Rejection transfer function H_rej = 1 / (1 + H_OL).
+
+        Parameters
+        ----------
+        f : array_like
+            Frequencies (Hz).
+
+        Returns
+        -------
+        ndarray of complex, shape ``controller.shape + f.shape``
+        """
         d, gp = self._terms(f)
         return d / (d + gp)
 
     def h_n(self, f):
-        """Noise transfer function H_n = H_OL / (1 + H_OL) = 1 - H_rej."""
+        """Noise transfer function H_n = H_OL / (1 + H_OL) = 1 - H_rej.
+
+        Parameters
+        ----------
+        f : array_like
+            Frequencies (Hz).
+
+        Returns
+        -------
+        ndarray of complex, shape ``controller.shape + f.shape``
+        """
         d, gp = self._terms(f)
         return gp / (d + gp)
 
     def frequencies(self, n=4096):
-        """A grid of ``n`` frequencies (Hz), uniform in (0, f_n], ending at Nyquist."""
+        """A grid of frequencies uniform in (0, f_n], ending at Nyquist.
+
+        Parameters
+        ----------
+        n : int
+            Number of frequencies.
+
+        Returns
+        -------
+        ndarray (n,)
+            Frequencies (Hz).
+        """
         return self.nyquist_hz * np.arange(1, n + 1) / n
 
     def to_control(self, n=20000):
@@ -259,7 +366,12 @@ class LoopModel:
         return control.FrequencyResponseData(self.h_ol(f), 2 * np.pi * f)
 
     def to_dict(self):
-        """Parameters as a plain dict."""
+        """Parameters as a plain dict.
+
+        Returns
+        -------
+        dict
+        """
         return {
             "ts": self.ts,
             "delay": self.delay,
@@ -269,5 +381,14 @@ class LoopModel:
 
     @classmethod
     def from_dict(cls, d):
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        d : dict
+
+        Returns
+        -------
+        LoopModel
+        """
         return cls(d["ts"], d["delay"], controller_from_dict(d["controller"]), d["model"])

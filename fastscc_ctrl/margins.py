@@ -122,7 +122,7 @@ def _pick_by_min(values, owner, payload, n):
 class Margins:
     """Stability margins of a set of loops; every field has the controller's shape.
 
-    Attributes
+    Parameters
     ----------
     stable : ndarray of bool
     phase_margin_deg, crossover_hz : ndarray
@@ -160,7 +160,17 @@ class Margins:
     noise_gain: np.ndarray
 
     def __getitem__(self, index):
-        """The margins of a subset of the loops (numpy indexing on every field)."""
+        """The margins of a subset of the loops (numpy indexing on every field).
+
+        Parameters
+        ----------
+        index : int, slice, array or tuple
+            A numpy index of the loops' shape.
+
+        Returns
+        -------
+        Margins
+        """
         return Margins(**{f.name: np.asarray(getattr(self, f.name))[index] for f in fields(self)})
 
     def to_records(self, loop):
@@ -400,6 +410,13 @@ def crossover_margins(loop, n_grid=4096):
     bisection in log f without a grid. The phase of H_OL does not depend on the gain, so
     the phase crossovers are found once per distinct leak on the grid.
 
+    Parameters
+    ----------
+    loop : LoopModel
+        With an integrator or leaky integrator (any other controller: :func:`margins`).
+    n_grid : int
+        Bracketing grid size over (0, f_n] for the phase crossovers.
+
     Returns
     -------
     dict of ndarray, each of the controller's shape
@@ -538,6 +555,25 @@ def margin_limited_gain(ts, delay, leak=1.0, model="hybrid", min_gain_margin=2.0
     frequency f* where 180 + arg L1(f) drops below ``min_phase_margin`` (arg unwrapped from
     -90 deg at f -> 0), i.e. g <= 1 / |L1(f*)|; f* is bracketed on a grid and bisected.
     Vectorised over ``leak``.
+
+    Parameters
+    ----------
+    ts, delay : float
+        Frame period and delay (s).
+    leak : float or array_like
+        Leak factor(s) in (0, 1].
+    model : {"hybrid", "discrete"}
+    min_gain_margin : float
+        Required gain margin (linear, >= 1).
+    min_phase_margin : float
+        Required phase margin (deg).
+    n_grid : int
+        Grid size over (0, f_n] that brackets f*.
+
+    Returns
+    -------
+    float or ndarray
+        The largest admissible gain, shape of ``leak``.
 
     References
     ----------

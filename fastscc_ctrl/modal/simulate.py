@@ -113,7 +113,7 @@ class ModalRun:
     Arrays derived from generated turbulence (float32 samples) are float32 (commands stay
     float64); with a :class:`TimeSeriesTurbulence` they are float64.
 
-    Attributes
+    Parameters
     ----------
     measurements : ndarray
         y_k, what the RTC records: frame-averaged residual plus noise in closed loop,
