@@ -21,7 +21,7 @@ from fastscc_ctrl.report.calibration import BUMP_FILE, REPORT_FILES, check_repor
 from fastscc_ctrl.scc import SCCConfig, SCCSystem
 from fastscc_ctrl.scc.calibration import Reconstructor
 from fastscc_ctrl.scc.experiment import figure4_experiment
-from fastscc_ctrl.scc.fpm_design import optimise_bump
+from fastscc_ctrl.scc.fpm_design import optimize_bump
 
 
 def main(argv=None):
@@ -32,7 +32,7 @@ def main(argv=None):
     check_report_dir(args.out, list(REPORT_FILES) + [BUMP_FILE], args.force)
     config = SCCConfig()
     system = SCCSystem.with_static_aberrations(config, np.random.default_rng(1))
-    bump = optimise_bump(system, np.linspace(0.5, 5.0, 10), np.linspace(0, 4e-6, 17))
+    bump = optimize_bump(system, np.linspace(0.5, 5.0, 10), np.linspace(0, 4e-6, 17))
     summary, data = figure4_experiment(config, np.random.default_rng(1))
     scc, recon = data["system"], data["reconstructor"]
     before = data["images"]["before"]

@@ -13,12 +13,12 @@ from scipy.optimize import minimize
 
 from .sensing import fringe_visibility
 
-__all__ = ["BumpOptimum", "optimise_bump"]
+__all__ = ["BumpOptimum", "optimize_bump"]
 
 
 @dataclass(frozen=True)
 class BumpOptimum:
-    """Result of :func:`optimise_bump`.
+    """Result of :func:`optimize_bump`.
 
     Attributes
     ----------
@@ -51,7 +51,7 @@ class BumpOptimum:
         }
 
 
-def optimise_bump(system, fwhm, amplitude, refine=True):
+def optimize_bump(system, fwhm, amplitude, refine=True):
     """Map fringe visibility over bump FWHM and amplitude, then refine the best point.
 
     Parameters
