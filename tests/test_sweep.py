@@ -11,13 +11,14 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from fastscc_ctrl.cli import main
 from fastscc_ctrl.demo import DemoConfig
-from fastscc_ctrl.sweep import load_table, plan_sweep, run_point, run_sweep
+from fastscc_ctrl.sweep import available_targets, load_table, plan_sweep, run_point, run_sweep
 from fastscc_ctrl.sweep.grid import parse_grid, run_id
 
 pytest.importorskip("distributed")
@@ -214,18 +215,56 @@ def test_grid_values_take_the_field_types():
     assert [p.config.delay for p in plan.points[:6:2]] == [0.001, 0.002, 0.003]  # last key fastest
 
 
-def test_existing_scheduler(tmp_path):
+@pytest.fixture(scope="module")
+def cluster():
+    """An existing 2-worker cluster on the loopback address (what ``dask scheduler`` and
+    ``dask worker`` would start)."""
     from distributed import LocalCluster
 
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster:
-        code, stdout, _ = _run(["sweep", "demo", "--grid", "delay=0.0015", "--grid", "iwa_lod=1", *SMALL,
-                                "--scheduler", cluster.scheduler_address, "--out",
-                                str(tmp_path), "--json"])
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as lc:
+        yield lc.scheduler_address
+
+
+def test_existing_scheduler(tmp_path, cluster):
+    code, stdout, _ = _run(["sweep", "demo", "--grid", "delay=0.0015", "--grid", "iwa_lod=1",
+                            *SMALL, "--scheduler", cluster, "--out", str(tmp_path), "--json"])
     assert code == 0 and json.loads(stdout)["n_failed"] == 0
     row = load_table(tmp_path).iloc[0]
     serial = run_point("demo", _config({"delay": 0.0015, "iwa_lod": 1}), 1)
     assert np.array_equal([row[f] for f in FIGURES], [serial["figures"][f] for f in FIGURES])
+
+
+#: A tiny SCC closed loop: the quick configuration with 64 open-loop and 16 closed-loop frames.
+SIM_SMALL = ["--grid", "open_loop_frames=64", "--grid", "nperseg=32", "--grid",
+             "closed_loop_frames=16", "--grid", "compare_models=false", "--grid", "time_samples=2"]
+SIM_FIGURES = ("contrast_dh.open_loop", "contrast_dh.g0.2", "contrast_dh.g1.1",
+               "contrast_dh.optimised", "photon_noise_limit.optimised", "contrast_inner.g1.1",
+               "contrast_outer.g0.2", "gain_map.optimised.max")
+
+
+QUICK = str(Path(__file__).resolve().parents[1] / "sims" / "configs" / "quick.toml")
+
+
+@pytest.mark.skipif(not os.path.exists(QUICK) or "simulate" not in available_targets(),
+                    reason="the SCC closed loop and its quick configuration are not in this tree")
+def test_simulate_target_rows_equal_serial_runs(tmp_path, cluster):
+    code, stdout, _ = _run(["sweep", "simulate", QUICK, *SIM_SMALL,
+                            "--grid", "delay=0.001,0.003", "--scheduler", cluster,
+                            "--out", str(tmp_path), "--json"])
+    assert code == 0 and json.loads(stdout)["n_runs"] == 2
+    table = load_table(tmp_path)
+    assert table["error"].isna().all()
+    plan = plan_sweep("simulate", QUICK,
+                      [a for a in SIM_SMALL if a != "--grid"] + ["delay=0.003"])
+    serial = run_point("simulate", plan.points[0].config, 1)
+    row = table[table["delay"] == 0.003].iloc[0]
+    assert row["run_id"] == plan.points[0].run_id
+    for name in SIM_FIGURES:  # same configuration and seed: the same numbers (see above)
+        assert serial["figures"][name] == row[name], name
+    # the delay reaches the simulation: the g = 1.1 loop differs between the two points
+    assert table["contrast_dh.g1.1"].nunique() == 2
+    assert (tmp_path / "tradeoff_delay.png").exists()
 
 
 def test_package_import_does_not_import_dask_or_pandas():

@@ -100,7 +100,7 @@ def figure_tradeoff(table, key, grid, plots):
     combos = list(itertools.product(*(grid[k] for k in others)))[:MAX_PANELS]
     numeric = _numeric(xs)
     pos = np.asarray(xs, float) if numeric else np.arange(len(xs), dtype=float)
-    fig = Figure(figsize=(4.6 * len(combos) + 1.0, 4.0 * len(groups) + 0.8))
+    fig = Figure(figsize=(max(4.6 * len(combos) + 1.0, 8.0), 4.0 * len(groups) + 0.8))
     any_off = False
     axes = np.atleast_2d(fig.subplots(len(groups), len(combos), squeeze=False))
     for (r, group), (c, combo) in itertools.product(enumerate(groups), enumerate(combos)):
@@ -115,11 +115,11 @@ def figure_tradeoff(table, key, grid, plots):
         top = _top(curves, group.reference)
         for i, (col, (mean, std, n)) in enumerate(curves.items()):
             is_ref = col == group.reference
-            name = "reference: " + col if is_ref else col[len(group.prefix) + 1:]
+            name = group.reference_label if is_ref else _label(col[len(group.prefix) + 1:])
             color = "k" if is_ref else f"C{i}"
             ax.errorbar(pos, mean, yerr=np.where(n > 1, std, np.nan), capsize=3, ms=4,
                         color=color, ls=":" if is_ref else "-", marker="" if is_ref else "o",
-                        label=_label(name))
+                        label=name)
             off = mean > top
             if np.any(off):  # e.g. an unstable loop: drawn at the top edge, not to scale
                 any_off = True
@@ -170,12 +170,19 @@ def figure_tradeoff(table, key, grid, plots):
 
 
 def _top(curves, reference):
-    """Upper y limit: ``_OFF_SCALE`` times the reference's largest value (inf without one)."""
+    """Upper y limit: ``_OFF_SCALE`` times the reference's largest value when some value is
+    above that (those are drawn at the edge), else a margin above the largest value; inf
+    without a reference."""
     if reference not in curves:
         return math.inf
     ref = curves[reference][0]
     ref = ref[np.isfinite(ref)]
-    return _OFF_SCALE * float(ref.max()) if ref.size else math.inf
+    if not ref.size:
+        return math.inf
+    limit = _OFF_SCALE * float(ref.max())
+    tops = np.concatenate([m + np.nan_to_num(sd) for m, sd, _ in curves.values()])
+    tops = tops[np.isfinite(tops)]
+    return limit if np.any(tops > limit) else min(limit, 1.6 * float(tops.max()))
 
 
 def _stat(sel, key, x, col, how):

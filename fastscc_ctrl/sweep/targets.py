@@ -46,11 +46,14 @@ class PlotGroup:
     reference : str, optional
         A single column drawn as a dotted black reference line (e.g. the open loop); not a
         member even when it carries the prefix.
+    reference_label : str
+        Legend text of the reference.
     """
 
     prefix: str
     label: str
     reference: str | None = None
+    reference_label: str = "reference"
 
     def __post_init__(self):
         if not self.prefix or not self.label:
@@ -150,10 +153,10 @@ _DEMO = Target(
     name="demo", load=_demo_load, to_dict=_demo_to_dict, from_dict=_demo_from_dict,
     run=_demo_run, default_seed=1,
     plots=(PlotGroup("residual_variance", "frame-averaged residual (nm² per mode)",
-                     reference="open_loop_variance"),
+                     reference="open_loop_variance", reference_label="open loop"),
            PlotGroup("residual_variance_within_frame",
                      "within-frame residual (nm² per mode)",
-                     reference="open_loop_variance")))
+                     reference="open_loop_variance", reference_label="open loop")))
 
 
 # --- simulate ----------------------------------------------------------------------------
@@ -209,11 +212,11 @@ _SIMULATE = Target(
     name="simulate", load=_simulate_load, to_dict=_simulate_to_dict,
     from_dict=_simulate_from_dict, run=_simulate_run, default_seed=1,
     plots=(PlotGroup("contrast_dh", "5σ contrast, full dark hole",
-                     reference="contrast_dh.open_loop"),
+                     reference="contrast_dh.open_loop", reference_label="open loop"),
            PlotGroup("contrast_inner", "5σ contrast, inner dark hole",
-                     reference="contrast_inner.open_loop"),
+                     reference="contrast_inner.open_loop", reference_label="open loop"),
            PlotGroup("contrast_outer", "5σ contrast, outer dark hole",
-                     reference="contrast_outer.open_loop")))
+                     reference="contrast_outer.open_loop", reference_label="open loop")))
 
 
 #: Every target the package defines, by name (see :func:`available_targets`).
