@@ -10,15 +10,19 @@ frame of each and the ratio. Both sides run their matrix products through the sa
 OpenBLAS: on a loaded machine its spinning threads can inflate both times by ~100x;
 ``OPENBLAS_NUM_THREADS=1`` then gives stable numbers for both.
 
-Then the real-time reconstruction (image -> DM command, float32) on the default sensing
-grid (8 px per lambda/D, 352^2 detector, half dark hole, cutoff 0.15): median of
+Then the real-time reconstruction (image -> coefficients -> integrator -> DM command, float32)
+on the default sensing grid (8 px per lambda/D, 352^2 detector, half dark hole, the tuned
+SVD cutoff of ``SCCConfig``, full rank): median of
 ``--rt-frames`` calls against the paper's estimate (two FFTs 350 us + matrix-vector
 product < 500 us, section 3.2.1) and the 300 us goal, beside the float64 reference route
 (:meth:`Reconstructor.coefficients` then :meth:`Reconstructor.dm_command`).
 
 Usage::
 
-    python benchmarks/bench_scc.py [--frames 50] [--sampling 2] [--rt-frames 1000]
+    python benchmarks/bench_scc.py [--frames 50] [--sampling 2] [--rt-frames 1000] [--threads N]
+
+``--threads`` limits the BLAS threads (threadpoolctl) for the whole run; the real-time path
+is also printed with one thread.
 """
 
 import argparse
@@ -26,6 +30,7 @@ import time
 
 import hcipy
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from fastscc_ctrl.scc import SCCConfig, SCCSystem, calibrate
 
@@ -94,7 +99,10 @@ def main():
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--sampling", type=int, default=2, help="detector px per lambda/D (imaging only below 4)")
     p.add_argument("--rt-frames", type=int, default=1000, help="frames for the real-time latency median")
+    p.add_argument("--threads", type=int, default=None, help="BLAS threads for the whole run (default: all)")
     args = p.parse_args()
+    if args.threads is not None:
+        threadpool_limits(limits=args.threads, user_api="blas")
     cfg = SCCConfig(detector_sampling=args.sampling)
     rng = np.random.default_rng(1)
     system = SCCSystem.with_static_aberrations(cfg, rng)
@@ -129,6 +137,8 @@ def main():
     t_sense = 1e3 * median_ms(lambda: rt.sensor.interleaved_vector(img32), args.rt_frames)
     t_coef = 1e3 * median_ms(lambda: rt.coefficients(img32), args.rt_frames)
     t_rt = 1e3 * median_ms(rtc_frame, args.rt_frames)
+    with threadpool_limits(limits=1, user_api="blas"):
+        t_rt1 = 1e3 * median_ms(rtc_frame, args.rt_frames)
     t_ref = 1e3 * median_ms(lambda: recon.dm_command(recon.coefficients(img)), max(args.rt_frames // 10, 1))
     print(f"real-time reconstruction ({sensing.optics.n_det}^2 image -> {recon.modes.patterns.shape[-1]}^2 "
           f"command, SVD cutoff {sensing.config.svd_cutoff:g}: {recon.n_kept} of {int(recon.modes.active.sum())} "
@@ -137,6 +147,7 @@ def main():
     print(f"  + coefficients     : {t_coef:8.1f} us")
     print(f"  whole frame float32: {t_rt:8.1f} us (median of {args.rt_frames}; with the integrator step and the "
           f"DM synthesis); max |diff| / max |ref| {err:.1e}")
+    print(f"  same, 1 BLAS thread: {t_rt1:8.1f} us")
     print(f"  reference float64  : {t_ref:8.1f} us   ratio {t_ref / t_rt:.2f} x")
     print("  paper's estimate   :    850.0 us (two FFTs 350 us + matrix-vector product < 500 us); goal <= 300 us")
 

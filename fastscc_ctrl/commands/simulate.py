@@ -78,7 +78,8 @@ def run(args):
             summary, data = simulate(config, args.seed, tmp, progress=True)
             write_outputs(tmp, summary, data)
             write_closed_loop_figures(tmp, summary, data, config)
-            (tmp / "README.md").write_text(closed_loop_markdown(summary, config, command_line(args)))
+            (tmp / "README.md").write_text(closed_loop_markdown(summary, config, command_line(args),
+                                                               data["load_average"]))
     else:
         summary, _ = simulate(config, args.seed, None, progress=True)
     summary = jsonable(summary)

@@ -11,10 +11,11 @@ from matplotlib.figure import Figure
 
 from ._files import check_report_dir, save_figure, staged_dir
 
-__all__ = ["REPORT_FILES", "check_report_dir", "write_calibration_report", "PAPER"]
+__all__ = ["REPORT_FILES", "BUMP_FILE", "CUTOFF_FILE", "check_report_dir", "write_calibration_report", "PAPER"]
 
 REPORT_FILES = ("calibration.md", "images.png", "contrast_curves.png")
 BUMP_FILE = "bump_visibility.png"
+CUTOFF_FILE = "svd_cutoff.png"
 
 #: The paper's figure 4 numbers (section 3.1).
 PAPER = {
@@ -27,22 +28,34 @@ PAPER = {
 }
 
 
+def _outline(ax, config):
+    """Dark hole (square or half square) and effective IWA on an image in lambda/D."""
+    from matplotlib.patches import Circle, Rectangle
+
+    h = config.dark_hole_size
+    x0 = 0.0 if config.dark_hole == "half" else -h
+    ax.add_patch(Rectangle((x0, -h), h - x0, 2 * h, fill=False, ec="cyan", lw=0.8))
+    ax.add_patch(Circle((0, 0), config.effective_iwa, fill=False, ec="cyan", lw=0.8, ls="--"))
+
+
 def _images_figure(data):
     sys_ = data["system"]
     u = sys_.optics.u_det
     ext = [u[0], u[-1], u[0], u[-1]]
     titles = {
         "before": "before calibration",
+        "before_pinhole_blocked": "before, pinhole blocked",
         "after": "after correction",
         "after_pinhole_blocked": "after, pinhole blocked",
         "after_amplitude_fpm": "after, opaque mask",
     }
-    fig = Figure(figsize=(13, 3.6), layout="constrained")
-    axes = fig.subplots(1, 4)
+    fig = Figure(figsize=(16, 3.6), layout="constrained")
+    axes = fig.subplots(1, len(titles))
     norm = LogNorm(1e-8, 1e-3)
     for ax, (key, title) in zip(axes, titles.items()):
         im = ax.imshow(np.clip(data["images"][key] / sys_.psf_peak, 1e-12, None), origin="lower",
                        extent=ext, norm=norm, cmap="inferno")
+        _outline(ax, sys_.config)
         ax.set_title(title)
         ax.set_xlabel("x (λ/D)")
         ax.set_ylabel("y (λ/D)")
@@ -53,6 +66,7 @@ def _images_figure(data):
 def _curves_figure(data, config):
     labels = {
         "before": "before calibration (pinhole open)",
+        "before_pinhole_blocked": "before, pinhole blocked",
         "after": "after FAST correction (pinhole open)",
         "after_pinhole_blocked": "same command, pinhole blocked",
         "after_amplitude_fpm": "opaque mask, calibrated and corrected",
@@ -61,13 +75,45 @@ def _curves_figure(data, config):
     ax = fig.subplots()
     for key, label in labels.items():
         r, c = data["curves"][key]
-        ax.semilogy(r, c, marker="o", ms=3, label=label)
+        ax.semilogy(r, c, marker="o", ms=3, label=label, ls="--" if "blocked" in key and "before" in key else "-")
     ax.axvline(config.effective_iwa, color="0.5", ls=":", label=f"effective IWA {config.effective_iwa:g} λ/D")
     ax.axvline(config.dark_hole_size, color="0.5", ls="--", label="dark-hole edge (corners beyond)")
     ax.set_xlabel("separation (λ/D)")
-    ax.set_ylabel("5σ contrast")
+    ax.set_ylabel("5σ contrast (1 λ/D annuli)")
     ax.set_title(f"{config.dark_hole} dark hole, {config.fpm_iwa:g} λ/D IWA, no photon noise")
     ax.legend(fontsize=8)
+    return fig
+
+
+def _cutoff_figure(scan):
+    fig = Figure(figsize=(11, 4.2), layout="constrained")
+    ax_s, ax_c = fig.subplots(1, 2)
+    st = scan["static"]
+    cut = [r["svd_cutoff"] for r in st]
+    ax_s.loglog(cut, [r["after"] for r in st], "o-", label="after, pinhole open (whole dark hole)")
+    ax_s.loglog(cut, [r["after_annular"] for r in st], "o--", label="after, pinhole open (annuli, G18)")
+    ax_s.loglog(cut, [r["after_blocked"] for r in st], "s-", label="after, pinhole blocked")
+    ax_s.set_xlabel("SVD cutoff on C = R Rᵀ (relative)")
+    ax_s.set_ylabel("5σ contrast, half dark hole")
+    ax_s.set_title("one static correction, no noise")
+    ax_s.invert_xaxis()
+    ax_s.grid(True, which="both", alpha=0.3)
+    ax_s.legend(fontsize=8)
+    cl = scan["closed_loop"]
+    cut = [r["svd_cutoff"] for r in cl]
+    gains = [k for k in cl[0] if k.startswith("g")]
+    for i, g in enumerate(gains):
+        ax_c.loglog(cut, [r[g]["contrast_dh"] for r in cl], "o-", color=f"C{i}", label=f"g = {g[1:]}, whole dark hole")
+        ax_c.loglog(cut, [r[g]["contrast_dh_annular"] for r in cl], "o--", color=f"C{i}",
+                    label=f"g = {g[1:]}, annuli (G18)")
+    ax_c.axvline(scan["tuned"], color="k", ls=":", label=f"tuned default {scan['tuned']:g}")
+    ax_c.axvline(0.15, color="0.5", ls=":", label="paper's 0.15")
+    ax_c.set_xlabel("SVD cutoff on C = R Rᵀ (relative)")
+    ax_c.set_ylabel("5σ contrast, full dark hole, after the loop")
+    ax_c.set_title(f"closed loop with photon noise ({scan['closed_loop_s']:g} s, paper config)")
+    ax_c.invert_xaxis()
+    ax_c.grid(True, which="both", alpha=0.3)
+    ax_c.legend(fontsize=7)
     return fig
 
 
@@ -110,8 +156,11 @@ def write_calibration_report(out_dir, config, summary, data, force=False, comman
         Command line that produced the report.
     bump : BumpOptimum, optional
         Adds the fringe-visibility map of the bump and its discussion.
-    cutoff_scan : list of (cutoff, n_kept, contrast_after, contrast_blocked), optional
-        Adds a table of contrast against the SVD cutoff.
+    cutoff_scan : dict, optional
+        Adds the SVD-cutoff trade-off (table and :data:`CUTOFF_FILE`): ``static`` (list of dicts
+        ``svd_cutoff, n_kept, after, after_annular, after_blocked`` for one static correction),
+        ``closed_loop`` (from :func:`fastscc_ctrl.scc.closed_loop.cutoff_scan`),
+        ``closed_loop_s`` (loop duration) and ``tuned`` (the chosen cutoff).
 
     Returns
     -------
@@ -121,15 +170,23 @@ def write_calibration_report(out_dir, config, summary, data, force=False, comman
     s = summary
     factors = {
         "improvement_pinhole": _factor(s["contrast_before"], s["contrast_after"]),
-        "improvement_pinhole_blocked": _factor(s["contrast_before"], s["contrast_after_pinhole_blocked"]),
+        "improvement_pinhole_blocked": _factor(s["contrast_before_pinhole_blocked"],
+                                               s["contrast_after_pinhole_blocked"]),
+        "improvement_pinhole_blocked_paper_ratio": _factor(s["contrast_before"], s["contrast_after_pinhole_blocked"]),
+        "improvement_pinhole_annular": _factor(s["contrast_before_annular"], s["contrast_after_annular"]),
+        "improvement_pinhole_blocked_annular": _factor(s["contrast_before_pinhole_blocked_annular"],
+                                                       s["contrast_after_pinhole_blocked_annular"]),
         "improvement_amplitude_fpm": _factor(s["contrast_after_pinhole_blocked"], s["contrast_after_amplitude_fpm"]),
     }
-    names = list(REPORT_FILES) + ([BUMP_FILE] if bump is not None else [])
+    names = (list(REPORT_FILES) + ([BUMP_FILE] if bump is not None else [])
+             + ([CUTOFF_FILE] if cutoff_scan else []))
     with staged_dir(out_dir, names, force) as tmp:
         save_figure(_images_figure(data), tmp / "images.png")
         save_figure(_curves_figure(data, config), tmp / "contrast_curves.png")
         if bump is not None:
             save_figure(_bump_figure(bump), tmp / BUMP_FILE)
+        if cutoff_scan:
+            save_figure(_cutoff_figure(cutoff_scan), tmp / CUTOFF_FILE)
         (tmp / "calibration.md").write_text(_markdown(config, s, factors, command, bump, cutoff_scan))
     return factors
 
@@ -153,30 +210,51 @@ def _markdown(config, s, factors, command, bump, cutoff_scan):
         "",
         "Contrast: 5 × standard deviation of the intensity over the dark hole (x > 0 for the half dark "
         f"hole, |x|, |y| ≤ {config.dark_hole_size:g} λ/D, radius > {config.effective_iwa:g} λ/D), divided by the "
-        "peak of the unocculted PSF (apodizer and Lyot stop, no mask, pinhole blocked).",
+        "peak of the unocculted PSF (apodizer and Lyot stop, no mask, pinhole blocked): over the whole dark hole, "
+        "and with the standard deviation taken in 1 λ/D annuli and pooled (G18's definition, the one its contrast "
+        "curves use). The whole-dark-hole value includes the pinhole PSF's radial slope, which caps the "
+        "pinhole-open improvement whatever the correction; the annular one leaves it out. Improvements compare "
+        "like with like (pinhole open before and after, or blocked before and after).",
         "",
-        "| quantity | this simulator | paper |",
-        "|---|---|---|",
-        f"| fringe visibility | {s['fringe_visibility']:.3f} | — |",
-        f"| pinhole / pupil intensity | {s['pinhole_to_pupil_intensity']:.2f} | ≈ 9 |",
-        f"| contrast before | {s['contrast_before']:.2e} | — |",
-        f"| contrast after (pinhole open) | {s['contrast_after']:.2e} | 7e-5 |",
-        f"| contrast after, pinhole blocked | {s['contrast_after_pinhole_blocked']:.2e} | — |",
-        f"| contrast after, opaque mask (pinhole open) | {s['contrast_after_amplitude_fpm']:.2e} | — |",
-        f"| improvement with the pinhole (before / after) | {factors['improvement_pinhole']:.2f} | 3 |",
-        f"| improvement with it blocked (before / after blocked) | {factors['improvement_pinhole_blocked']:.2f} | 16 |",
-        f"| opaque mask vs SCC mask (after blocked / after opaque) | {factors['improvement_amplitude_fpm']:.2f} | 1.8 |",
+        "| quantity | whole dark hole | annuli (G18) | paper |",
+        "|---|---|---|---|",
+        f"| fringe visibility | {s['fringe_visibility']:.3f} | | — |",
+        f"| pinhole / pupil intensity | {s['pinhole_to_pupil_intensity']:.2f} | | ≈ 9 |",
+        f"| contrast before | {s['contrast_before']:.2e} | {s['contrast_before_annular']:.2e} | — |",
+        f"| contrast before, pinhole blocked | {s['contrast_before_pinhole_blocked']:.2e} | "
+        f"{s['contrast_before_pinhole_blocked_annular']:.2e} | — |",
+        f"| contrast after (pinhole open) | {s['contrast_after']:.2e} | {s['contrast_after_annular']:.2e} | 7e-5 |",
+        f"| contrast after, pinhole blocked | {s['contrast_after_pinhole_blocked']:.2e} | "
+        f"{s['contrast_after_pinhole_blocked_annular']:.2e} | — |",
+        f"| contrast after, opaque mask (pinhole open) | {s['contrast_after_amplitude_fpm']:.2e} | "
+        f"{s['contrast_after_amplitude_fpm_annular']:.2e} | — |",
+        f"| improvement, pinhole open (before / after) | {factors['improvement_pinhole']:.2f} | "
+        f"{factors['improvement_pinhole_annular']:.2f} | 3 |",
+        f"| improvement, pinhole blocked (before blocked / after blocked) | "
+        f"{factors['improvement_pinhole_blocked']:.2f} | {factors['improvement_pinhole_blocked_annular']:.2f} | — |",
+        f"| paper's ratio (before, pinhole open / after, blocked) | "
+        f"{factors['improvement_pinhole_blocked_paper_ratio']:.2f} | | 16 |",
+        f"| opaque mask vs SCC mask (after blocked / after opaque) | {factors['improvement_amplitude_fpm']:.2f} | | 1.8 |",
+        "",
+        f"Probes: {config.probe_amplitude * 1e9:g} nm sine/cosine "
+        + ("in the entrance pupil (the paper's 'entrance pupil sine/cosine'): each actuator pattern is divided by "
+           "the DM's response, which for Gaussian influence functions (coupling "
+           f"{config.actuator_coupling:g}) is 0.30 per axis at 15.5 cycles/D, so without it a probe reaches the "
+           "pupil at 0.30 of its amplitude at (15.5, 0.5) and 0.09 in the corners."
+           if config.probe_normalisation == "pupil" else "on the actuators (not normalised in the pupil)."),
         "",
         f"Also: contrast before with the pinhole blocked {s['contrast_before_pinhole_blocked']:.2e}; opaque mask "
         f"before {s['contrast_before_amplitude_fpm']:.2e}, after with its pinhole blocked "
         f"{s['contrast_after_amplitude_fpm_pinhole_blocked']:.2e}, its fringe visibility "
         f"{s['fringe_visibility_amplitude_fpm']:.2e}. Modes: {s['n_modes']} ({s['n_active_modes']} outside the "
-        f"effective IWA), {s['n_singular_values_kept']} singular values kept. Calibration {s['calibration_s']:.1f} s, "
+        f"effective IWA), {s['n_singular_values_kept']} singular values kept (cutoff {config.svd_cutoff:g} on the "
+        f"covariance, {config.svd_cutoff ** 0.5:.3g} on the interaction matrix). Calibration {s['calibration_s']:.1f} s, "
         f"one frame {s['frame_ms']:.2f} ms, real-time reconstruction {s['reconstruct_us']:.0f} µs per frame "
         "(median; the paper estimates 350 µs for two FFTs + < 500 µs for the matrix product). The real-time path "
         "is a float32 partial DFT over the side lobe's bounding box (one real and one complex matrix product), the "
-        "side-lobe mask, two tiny inverse DFTs to I_- at one point per λ/D, and the reconstructor stored as a "
-        "rank-n_kept product; it equals the float64 reference route to float32 precision "
+        "side-lobe mask, two tiny inverse DFTs to I_- at one point per λ/D, the least-squares matrix of the "
+        "active probes, and a separable Fourier synthesis of the DM command; it equals the float64 reference "
+        "route to float32 precision "
         "(`python benchmarks/bench_scc.py` prints both).",
         "",
         f"Apodizer check: the throughput {s['apodizer_throughput']:.4f} and eigenvalue Λ of the 2-D pixel "
@@ -199,8 +277,11 @@ def _markdown(config, s, factors, command, bump, cutoff_scan):
         "not nine times.",
         "* With the pinhole open, the corrected image is limited by the pinhole PSF |A_R|², as in the paper, "
         "so the improvement with the pinhole open is small; blocking it shows the speckle correction itself.",
-        "* The paper's SVD cutoff of 0.15 was tuned for its system; here the reference vectors span a wide range, "
-        "so 0.15 keeps few modes and limits the correction (table below when present). The main reason is that "
+        "* The paper's SVD cutoff of 0.15 (on the covariance C = R Rᵀ; 0.387 on the singular values of the "
+        "interaction matrix R) was tuned for its system on one correction; here the reference vectors span a wide "
+        "range, so 0.15 keeps few modes and limits the correction. The default here is tuned as the paper did, "
+        "but on what matters for the closed loop (the photon-noise closed loop, section below). The main "
+        "reason for the range is that "
         "the focal-plane signal of a DM shape φ is the Fourier transform of A φ (A: apodizer amplitude): the DM's "
         "Fourier modes cover the square actuator grid, but its corners (21 % of the area) lie outside the circular "
         "pupil and the prolate apodizer is below 0.1 in amplitude over the outer rim. Combinations of probes "
@@ -209,20 +290,39 @@ def _markdown(config, s, factors, command, bump, cutoff_scan):
         "< 1e-3 of their energy through the apodized pupil, the strongest ~0.45; `tests/scc/"
         "test_calibration_recovery.py`). Least squares then returns each probe's projection on the well-seen "
         "directions — the same wavefront where the light is, spread over neighbouring modes elsewhere — and a "
-        "near-zero cutoff amplifies the images' second-order terms (and the coronagraph's own residual) along the "
-        "unseen directions. The pinhole PSF's fall towards its first null at 24 λ/D and the Gaussian influence "
-        "functions' attenuation of high spatial frequencies add to the spread.",
+        "near-zero cutoff amplifies the images' second-order terms (and the coronagraph's own residual, and in "
+        "closed loop the photon noise) along the unseen directions. The pinhole PSF's fall towards its first null "
+        "at 24 λ/D and (without the pupil normalisation of the probes) the Gaussian influence "
+"functions' attenuation of high spatial frequencies add to the spread.",
         "* The opaque mask's pinhole sees only the light the mask diffracts outside the pupil, which the prolate "
         "apodizer makes very faint; without noise the fringes are still measurable, and its corrected contrast "
         "is comparable to the SCC mask's with the pinhole blocked rather than 1.8 times better.",
         "",
     ]
     if cutoff_scan:
-        lines += ["## Contrast against the SVD cutoff (same calibration)", "",
-                  "| cutoff | singular values kept | after (pinhole open) | after, pinhole blocked |",
-                  "|---|---|---|---|"]
-        lines += [f"| {c:g} | {k} | {a:.2e} | {b:.2e} |" for c, k, a, b in cutoff_scan]
-        lines += [""]
+        lines += ["## The SVD cutoff: one static correction and the photon-noise closed loop", "",
+                  "A cutoff c on the covariance's singular values is sqrt(c) on those of R (0.15 -> 0.387).", "",
+                  "One static correction of this report's system (half dark hole, no noise; same calibration):", "",
+                  "| cutoff on C | on R | singular values kept | after, pinhole open | after, open (annuli) | "
+                  "after, pinhole blocked |", "|---|---|---|---|---|---|"]
+        lines += [f"| {r['svd_cutoff']:g} | {r['svd_cutoff'] ** 0.5:.3g} | {r['n_kept']} | {r['after']:.2e} | "
+                  f"{r['after_annular']:.2e} | {r['after_blocked']:.2e} |" for r in cutoff_scan["static"]]
+        cl = cutoff_scan["closed_loop"]
+        gains = [k for k in cl[0] if k.startswith("g")]
+        lines += ["", f"Closed loop with photon noise ({cutoff_scan['closed_loop_s']:g} s from a flat DM, "
+                  "`sims/configs/paper.toml`: full dark hole, m_H = 0, T_s = 4 ms, τ = 1 ms, the float32 real-time "
+                  "path; 5σ contrast over the full dark hole after the loop, whole / annuli):", "",
+                  "| cutoff on C | on R | kept | " + " | ".join(f"g = {g[1:]}" for g in gains) + " |",
+                  "|---|---|---|" + "---|" * len(gains)]
+        lines += [f"| {r['svd_cutoff']:g} | {r['interaction_cutoff']:.3g} | {r['n_kept']} | "
+                  + " | ".join(f"{r[g]['contrast_dh']:.3e} / {r[g]['contrast_dh_annular']:.3e}" for g in gains)
+                  + " |" for r in cl]
+        lines += ["", f"The scan's optimum is {cutoff_scan['tuned']:g} (the lowest full-dark-hole contrast of the "
+                  f"g = {gains[-1][1:]} loop, the constant gain that does best); the default `svd_cutoff` is "
+                  f"{config.svd_cutoff:g}. "
+                  "Smaller cutoffs let photon noise through the weakly seen directions; larger ones leave modes "
+                  "uncorrected. Without noise, one static correction keeps improving to smaller cutoffs.", "",
+                  f"![SVD cutoff]({CUTOFF_FILE})", ""]
     if bump is not None:
         lines += [
             "## Bump design: fringe visibility against FWHM and amplitude",

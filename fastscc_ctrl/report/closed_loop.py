@@ -211,7 +211,7 @@ def _e(x):
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.3g}"
 
 
-def closed_loop_markdown(summary, config, command=None):
+def closed_loop_markdown(summary, config, command=None, load=None):
     """README.md of the closed-loop report.
 
     Parameters
@@ -221,6 +221,8 @@ def closed_loop_markdown(summary, config, command=None):
     config : SimulationConfig
     command : str, optional
         The command that produced the report (provenance line).
+    load : dict, optional
+        ``start``, ``end`` (load averages) and ``cpus`` of the machine during the run.
 
     Returns
     -------
@@ -322,10 +324,17 @@ def closed_loop_markdown(summary, config, command=None):
         "![rejection](rejection.png)",
         "",
         "Rejection: PSD of the closed-loop coefficients over the PSD of the open-loop coefficients over the "
-        "same 2 s, averaged over the brightest quarter of the controlled pairs, against |H_rej|² of the "
+        "same frames, summed over the brightest quarter of the controlled pairs, against |H_rej|² of the "
         "exact discrete loop model.",
         "",
         "## Where the time goes",
+        "",
+        "Measured in this run (one BLAS thread"
+        + (f"; load average {load['start']:.1f} at the start and {load['end']:.1f} at the end on "
+           f"{load['cpus']} CPUs" if load else "") + "). "
+        "Optics: the images of every segment of every loop (pupil -> mask -> Lyot -> detector MFTs); photon "
+        "noise: the Poisson draws; real time: the float32 reconstruction, the controllers and the DM; "
+        "calibration: the probe images and the pseudo-inverse.",
         "",
         "| step | s |",
         "|---|---|",

@@ -17,7 +17,8 @@ Typical use::
 from .aberrations import FrozenFlowScreen, power_law_screen, static_aberrations
 from .calibration import Reconstructor, calibrate
 from .config import SCCConfig, load_config
-from .contrast import contrast_5sigma, contrast_curve, dark_hole_mask
+from .closed_loop import SimulationConfig, run_simulation, simulate
+from .contrast import contrast_5sigma, contrast_annular, contrast_curve, dark_hole_mask, photon_noise_limit
 from .dm import DeformableMirror, FourierModes, fourier_modes
 from .reconstructor import RealTimeReconstructor
 from .optics import OpticalTrain, prolate_apodizer
@@ -46,6 +47,11 @@ __all__ = [
     "Reconstructor",
     "RealTimeReconstructor",
     "contrast_5sigma",
+    "contrast_annular",
+    "photon_noise_limit",
+    "SimulationConfig",
+    "simulate",
+    "run_simulation",
     "contrast_curve",
     "dark_hole_mask",
 ]

@@ -32,6 +32,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import os
 import time
 import tomllib
 from dataclasses import dataclass
@@ -516,8 +517,17 @@ class _Engine:
         self.prof["contrast"] += time.perf_counter() - t0
 
 
+def _load():
+    """1-minute load average of the machine (NaN where the OS has none)."""
+    try:
+        return os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return float("nan")
+
+
 def _simulate(config, seed, workdir, progress):
     t_start = time.perf_counter()
+    load_start = _load()
     eng = _Engine(config, seed)
     prof, system, recon, modes = eng.prof, eng.system, eng.recon, eng.modes
     c = config.scc
@@ -605,7 +615,8 @@ def _simulate(config, seed, workdir, progress):
             "annular_t": {r.name: np.array(r.annular_t) for r in runs},
             "limit_t": {r.name: np.array(r.limit_t) for r in runs},
             "telemetry": (cos, sin), "closed_loop_coeffs": {r.name: modes.split_pairs(r.coeffs) for r in runs},
-            "maps": maps, "floor_image": floor_img, "dark_hole": dh}
+            "maps": maps, "floor_image": floor_img, "dark_hole": dh,
+            "load_average": {"start": load_start, "end": _load(), "cpus": os.cpu_count()}}
     prof["other"] += time.perf_counter() - t0
     summary["wall_s"] = time.perf_counter() - t_start
     return summary, data
@@ -788,7 +799,7 @@ def run_simulation(config, seed=1, out=None, progress=False):
     summary, data = simulate(config, seed, out, progress)
     if out is not None:
         write_outputs(out, summary, data)
-    return json.loads(json.dumps(jsonable(summary)))
+    return json.loads(json.dumps(jsonable({k: summary[k] for k in JSON_KEYS})))
 
 
 def write_outputs(out, summary, data):
@@ -805,7 +816,7 @@ def write_outputs(out, summary, data):
 
     out = Path(out)
     with atomic_path(out / "results.json", force=True) as tmp:
-        tmp.write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+        tmp.write_text(json.dumps(jsonable({k: summary[k] for k in JSON_KEYS}), indent=2) + "\n")
     with atomic_path(out / "images.npz", force=True) as tmp:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **{k: v.astype(np.float32) for k, v in data["images"].items()},

@@ -125,9 +125,14 @@ class SCCConfig:
         ``"pupil"`` (default): ``probe_amplitude`` is the probe's amplitude in the pupil (the
         paper's "entrance pupil sine/cosine"; actuator patterns divided by the DM's response,
         :func:`~fastscc_ctrl.scc.dm.fourier_modes`); ``"actuators"``: its amplitude on the
-        actuators (the Gaussian influence functions then pass 0.31 of it at 15.5 cycles/D).
+        actuators (the Gaussian influence functions then pass 0.30 of it at 15.5 cycles/D).
     svd_cutoff : float
-        Relative singular-value cutoff of the covariance pseudo-inverse, in [0, 1).
+        Relative singular-value cutoff of the covariance pseudo-inverse, in [0, 1). Default
+        1e-3, tuned on the photon-noise closed loop of ``sims/configs/paper.toml``
+        (``reports/calibration/``: the full-dark-hole contrast after the loop with g = 1.1 is
+        lowest there). The paper's 0.15, tuned on one static correction of its system, keeps
+        only 117 of 944 modes here; a cutoff c on C = R R^T is sqrt(c) on the singular values
+        of R (0.15 -> 0.387, 1e-3 -> 0.032).
     sensing_sampling : int
         Samples per lambda_0/D of the I_- vector used by the reconstructor, in [1, 8].
     """
@@ -167,7 +172,7 @@ class SCCConfig:
     effective_iwa: float = 5.0
     probe_amplitude: float = 5e-9
     probe_normalisation: str = "pupil"
-    svd_cutoff: float = 0.15
+    svd_cutoff: float = 1e-3
     sensing_sampling: int = 1
 
     def __post_init__(self):
@@ -222,12 +227,27 @@ class SCCConfig:
             )
 
     def to_dict(self):
-        """Return the parameters as a plain ``dict`` (TOML/JSON-ready)."""
+        """Return the parameters as a plain ``dict`` (TOML/JSON-ready).
+
+        Returns
+        -------
+        dict
+        """
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, data):
-        """Build from a mapping; unknown keys raise ``ValueError`` naming them."""
+        """Build from a mapping; unknown keys raise ``ValueError`` naming them.
+
+        Parameters
+        ----------
+        data : mapping
+            Field names and values.
+
+        Returns
+        -------
+        SCCConfig
+        """
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - names)
         if unknown:

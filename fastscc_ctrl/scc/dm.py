@@ -98,7 +98,7 @@ class DeformableMirror:
 class FourierModes:
     """Sine/cosine control modes and which (kx, ky) each coefficient is.
 
-    Attributes
+    Parameters
     ----------
     kx, ky : ndarray, shape (n_modes,)
         Spatial frequency (cycles per pupil = spot position in lambda/D).
@@ -177,7 +177,13 @@ class FourierModes:
         return self.join_pairs(per_pair, per_pair)
 
     def to_dict(self):
-        """Mode layout (without the patterns) as lists, e.g. for JSON."""
+        """Mode layout (without the patterns) as lists, e.g. for JSON.
+
+        Returns
+        -------
+        dict
+            ``kx``, ``ky``, ``is_sine``, ``active``.
+        """
         return {
             "kx": self.kx.tolist(),
             "ky": self.ky.tolist(),

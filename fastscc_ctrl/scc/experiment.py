@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from .calibration import calibrate
-from .contrast import contrast_curve
+from .contrast import contrast_annular, contrast_curve
 from .sensing import fringe_visibility
 from .system import SCCSystem
 
@@ -82,6 +82,11 @@ def figure4_experiment(config, rng, n_timing=1000):
     reconstruct_s = median_time(lambda: rt(img32), n_timing)
 
     c = scc.contrast
+    dh, u, peak = scc.dark_hole(), scc.optics.u_det, scc.psf_peak
+
+    def ca(image):
+        return contrast_annular(image, u, peak, dh)
+
     summary = {
         "fringe_visibility": fringe_visibility(before, scc.optics),
         "pinhole_to_pupil_intensity": ph / pu,
@@ -101,11 +106,19 @@ def figure4_experiment(config, rng, n_timing=1000):
         "n_singular_values_kept": recon.n_kept,
         "apodizer_throughput": float((scc.optics.apodizer**2).sum() / scc.optics.pupil.sum()),
         "apodizer_eigenvalue": base.optics.apodizer_eigenvalue,
+        "svd_cutoff": config.svd_cutoff,
+        "probe_normalisation": config.probe_normalisation,
+        "contrast_before_annular": ca(before),
+        "contrast_after_annular": ca(after),
+        "contrast_before_pinhole_blocked_annular": ca(before_blocked),
+        "contrast_after_pinhole_blocked_annular": ca(after_blocked),
+        "contrast_after_amplitude_fpm_annular": contrast_annular(after_op, u, opaque.psf_peak, opaque.dark_hole()),
     }
     half = config.dark_hole == "half"
     curves = {}
     images = {
         "before": before,
+        "before_pinhole_blocked": before_blocked,
         "after": after,
         "after_pinhole_blocked": after_blocked,
         "after_amplitude_fpm": after_op,

@@ -214,9 +214,11 @@ class SideLobeSensor:
     ``lobe = A_y @ image @ A_x.T`` (partial DFT over the side lobe's bounding box, with the
     detector window folded into ``A_x`` and ``A_y``), then
     ``I_- = B_y @ (m1 lobe) @ B_x.T`` at the points of :func:`dark_hole_points`; both steps
-    are exact evaluations of the FFT route of :func:`i_minus`. The image is real, so the
-    first product is a real matrix product whose output columns interleave the real and
-    imaginary parts of ``image @ A_x.T``; it is then read as complex without a copy.
+    are exact evaluations of the FFT route of :func:`i_minus`. The lobe's rows are the
+    frequencies ``-f_y .. f_y`` about 0 and the image is real, so ``A_y @ image`` is computed
+    for f_y >= 0 only, as one real matrix product with ``[Re A_y; Im A_y]``, and its rows at
+    -f_y are the complex conjugates of those at +f_y: half the work of the first, largest
+    product (n_det^2 x rows).
 
     Parameters
     ----------
@@ -240,12 +242,15 @@ class SideLobeSensor:
         w = detector_window(optics)
         n = optics.n_det
         cdt = np.result_type(dtype, np.complex64)
-        ax = np.exp(-2j * np.pi * np.outer(f[cols], ud)) * w  # (nlx, n), window folded in
-        self._ax_ri = np.empty((n, 2 * cols.size), dtype=dtype)  # columns: Re, Im, Re, Im, ...
-        self._ax_ri[:, 0::2] = ax.real.T
-        self._ax_ri[:, 1::2] = ax.imag.T
+        # rows of the lobe: frequency indices n/2 - r + 1 .. n/2 + r - 1 (symmetric about f = 0)
+        r = rows.size // 2 + 1
+        if rows.size % 2 == 0 or not np.array_equal(rows, n // 2 + np.arange(1 - r, r)):
+            raise ValueError("the side lobe's rows must be symmetric about f_y = 0")
+        self._r = r
+        ay_pos = np.exp(-2j * np.pi * np.outer(f[n // 2: n // 2 + r], ud)) * w  # (r, n), f_y >= 0
+        self._ay_ri = np.ascontiguousarray(np.vstack([ay_pos.real, ay_pos.imag]), dtype=dtype)  # (2r, n)
         self._cdtype = cdt
-        self._ay = (np.exp(-2j * np.pi * np.outer(f[rows], ud)) * w).astype(cdt)  # (nly, n)
+        self._axt = np.ascontiguousarray((np.exp(-2j * np.pi * np.outer(f[cols], ud)) * w).T, dtype=cdt)
         self._m1 = m1[np.ix_(rows, cols)].astype(dtype)
         sep = optics.pinhole_separation
         self._by = (np.exp(2j * np.pi * np.outer(self.v, f[rows])) / n).astype(cdt)
@@ -268,8 +273,14 @@ class SideLobeSensor:
         -------
         ndarray, complex
         """
-        t = np.asarray(image, dtype=self.dtype) @ self._ax_ri
-        return (self._ay @ t.view(self._cdtype)) * self._m1
+        r = self._r
+        p = self._ay_ri @ np.asarray(image, dtype=self.dtype)  # (..., 2r, n): Re, Im of A_y+ @ image
+        t = np.empty(p.shape[:-2] + (2 * r - 1, p.shape[-1]), dtype=self._cdtype)
+        t.real[..., r - 1:, :] = p[..., :r, :]
+        t.imag[..., r - 1:, :] = p[..., r:, :]
+        t.real[..., : r - 1, :] = p[..., r - 1:0:-1, :]
+        np.negative(p[..., 2 * r - 1:r:-1, :], out=t.imag[..., : r - 1, :])
+        return (t @ self._axt) * self._m1
 
     def __call__(self, image):
         """I_- at the dark-hole grid (all grid points; use :attr:`inside` to select).
