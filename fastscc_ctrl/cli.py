@@ -26,6 +26,7 @@ COMMANDS = {
     "calibrate": "calibrate",
     "simulate": "simulate",
     "sweep": "sweep",
+    "synthesize": "synthesize",
 }
 
 

@@ -204,8 +204,35 @@ def fit_tail(f, psd, ts, tail=TailModel(), noise_psd=None):
     return np.where(no_data, 0.0, amp), np.where(no_data, 0.0, noise)
 
 
+class _OnGrid:
+    """Loop pieces on the frame-band grid ``f`` of a cost or spectra (``ts``, ``delay``)."""
+
+    def plant(self):
+        """Discrete plant P on the grid.
+
+        Returns
+        -------
+        ndarray of complex (K,)
+            z^-(1+m) ((1 - a) + a z^-1) at z = exp(2 pi i f T).
+        """
+        return plant_discrete(self.f, self.ts, self.delay)
+
+    def commands(self, controller):
+        """H_u of a controller on the grid (:func:`commands_response`).
+
+        Parameters
+        ----------
+        controller : LinearController or tuple (b, a)
+
+        Returns
+        -------
+        ndarray of complex, shape ``controller.shape + (K,)``
+        """
+        return commands_response(self.f, self.ts, self.delay, controller)
+
+
 @dataclass(frozen=True)
-class QuadraticCost:
+class QuadraticCost(_OnGrid):
     """A per-mode cost quadratic in the commands response H_u, on a grid of the frame band.
 
     J(H_u) = constant - 2 sum_j w_j Re(H_u(f_j) cross_j) + sum_j w_j |H_u(f_j)|^2 s_uu_j.
@@ -257,13 +284,6 @@ class QuadraticCost:
         """Mode shape (the leading axes of ``s_uu``)."""
         return np.shape(self.s_uu)[:-1]
 
-    def plant(self):
-        """Discrete plant P(f) on the grid, z^-(1+m) ((1 - a) + a z^-1)."""
-        return plant_discrete(self.f, self.ts, self.delay)
-
-    def commands(self, controller):
-        """H_u of ``controller`` on the grid (:func:`commands_response`)."""
-        return commands_response(self.f, self.ts, self.delay, controller)
 
     def of_response(self, h_u):
         """J for a given commands response.
@@ -297,7 +317,7 @@ class QuadraticCost:
 
 
 @dataclass(frozen=True)
-class ScienceSpectra:
+class ScienceSpectra(_OnGrid):
     """Per-mode spectra of the within-frame residual on a grid of the frame band [0, f_n].
 
     E[e^2] = variance - 2 sum_j w_j Re(H_u(f_j) cross_j) + sum_j w_j |H_u(f_j)|^2 s_y_j
@@ -355,13 +375,6 @@ class ScienceSpectra:
         """Frame Nyquist frequency f_n = 1/(2T) (Hz)."""
         return 0.5 / self.ts
 
-    def plant(self):
-        """Discrete plant P(f) on the grid, z^-(1+m) ((1 - a) + a z^-1)."""
-        return plant_discrete(self.f, self.ts, self.delay)
-
-    def commands(self, controller):
-        """H_u of ``controller`` on the grid (:func:`commands_response`)."""
-        return commands_response(self.f, self.ts, self.delay, controller)
 
     def science_cost(self):
         """The within-frame residual as a :class:`QuadraticCost` in H_u (module docstring).

@@ -40,6 +40,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._atomic import atomic_path
+from ._version import __version__
 from .controllers import FilterController
 from .loop import LoopModel, plant_discrete, split_delay
 from .margins import margins
@@ -54,8 +56,21 @@ __all__ = [
     "youla_controller",
     "YoulaProblem",
     "synthesize",
+    "read_controllers",
     "DEFAULT_LEAKS",
+    "TABLE_COLUMNS",
 ]
+
+#: FITS table columns (per mode) and the result attribute or meaning of each.
+TABLE_COLUMNS = {"B": "numerator b of C(z), ascending powers of z^-1",
+                 "A": "denominator a of C(z), ascending powers of z^-1",
+                 "PRED_COST": "predicted cost of the written (b, a)",
+                 "INT_GAIN": "optimal integrator gain (same modulus margin)",
+                 "INT_COST": "its predicted cost",
+                 "LEAKY_GAIN": "optimal leaky integrator gain", "LEAKY_LEAK": "its leak",
+                 "LEAKY_COST": "its predicted cost",
+                 "MOD_MARGIN": "modulus margin of the written (b, a), discrete model",
+                 "FALLBACK": "true: the mode keeps its integrator (or C = 0 without signal)"}
 
 #: Leak grid of the leaky-integrator comparison (the gains pipeline's).
 DEFAULT_LEAKS = tuple(np.round(np.linspace(0.9, 1.0, 11), 10))
@@ -80,6 +95,10 @@ class SynthesisSpec:
         Grid points of the constraints on [0, f_n], >= 16.
     gain_min : float
         Lower bound of the integrator gains (> 0).
+    integral_action : bool
+        Keep the integrator's pole at z = 1 (H_rej(0) = 0: static and slow aberrations are
+        corrected whatever the PSD says below its first frequency): the linear constraint
+        F(1) = sum theta_j = 0, since H_rej(1) = 1 - P(1) Q(1) = -F(1).
     """
 
     order: int = 8
@@ -88,6 +107,7 @@ class SynthesisSpec:
     objective: str = "frame"
     n_constraint: int = 256
     gain_min: float = 1e-3
+    integral_action: bool = True
 
     def __post_init__(self):
         if int(self.order) != self.order or not 1 <= self.order <= 256:
@@ -105,10 +125,16 @@ class SynthesisSpec:
             raise ValueError(f"gain_min must be > 0, got {self.gain_min}")
 
     def to_dict(self):
-        """Parameters as a plain dict."""
+        """Parameters as a plain dict.
+
+        Returns
+        -------
+        dict
+        """
         return {"order": self.order, "min_modulus_margin": self.min_modulus_margin,
                 "max_noise_gain": self.max_noise_gain, "objective": self.objective,
-                "n_constraint": self.n_constraint, "gain_min": self.gain_min}
+                "n_constraint": self.n_constraint, "gain_min": self.gain_min,
+                "integral_action": self.integral_action}
 
 
 def modulus_limited_gain(ts, delay, min_modulus_margin, leak=1.0, n_grid=16384):
@@ -261,7 +287,8 @@ class YoulaProblem:
     scaled H; ``lin`` (n,), chol^-T c; ``r0`` (2, K), real and imaginary parts of H_rej of
     Q_0 on the constraint grid. Objective ||chol theta - lin||^2 (= J(theta) - J(Q_0) +
     c^T H^-1 c, scaled). Constraints: || H_rej(f_k) ||_2 <= 1 / m_min and, if set,
-    || H_n(f_k) ||_2 <= h_n,max, with H_rej = r0 - P Phi theta, H_n = 1 - H_rej.
+    || H_n(f_k) ||_2 <= h_n,max, with H_rej = r0 - P Phi theta, H_n = 1 - H_rej; with
+    integral action sum theta = 0.
     """
 
     def __init__(self, ts, delay, spec):
@@ -282,6 +309,8 @@ class YoulaProblem:
             hn = cp.vstack([1.0 - self.r0[0] + pa.real @ self.theta,
                             -self.r0[1] + pa.imag @ self.theta])
             cons.append(cp.norm(hn, 2, axis=0) <= spec.max_noise_gain)
+        if spec.integral_action:
+            cons.append(cp.sum(self.theta) == 0)
         self.problem = cp.Problem(cp.Minimize(cp.sum_squares(self.chol @ self.theta - self.lin)),
                                   cons)
         if not self.problem.is_dpp():
@@ -317,7 +346,7 @@ class YoulaProblem:
 class SynthesisResult:
     """Synthesised controllers of every mode and their comparison with integrators.
 
-    Attributes
+    Parameters
     ----------
     controller : FilterController
         C(z) = B(z^-1)/A(z^-1) per mode, b (M, nb), a (M, na).
@@ -331,13 +360,17 @@ class SynthesisResult:
         Of the written (b, a), discrete model (:func:`fastscc_ctrl.margins.margins`).
     fallback : ndarray of bool (M,)
         The solver failed or its controller did not pass the checks: the mode keeps its
-        integrator (b = [g_0], a = [1, -1], padded).
+        integrator (b = [g_0], a = [1, -1], padded); also a mode without signal, whose
+        controller is C = 0 (b = 0, a = 1).
     taps : ndarray (M, n)
         Youla FIR taps (0 where ``fallback``).
     ts, delay : float
+        Frame period and delay (s).
     spec : SynthesisSpec
+        What was synthesised.
     timing : dict
-        ``setup_s``, ``solve_s_per_mode``.
+        ``setup_s`` (integrators and quadratic forms, all modes), ``solve_s_per_mode`` (the
+        conic solves) and ``n_active`` (modes with signal).
     """
 
     controller: FilterController
@@ -354,6 +387,12 @@ class SynthesisResult:
     delay: float
     spec: SynthesisSpec
     timing: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        n = np.size(self.predicted_cost)
+        if self.controller.shape != (n,):
+            raise ValueError(f"controller must hold one controller per mode ({n}), got shape "
+                             f"{self.controller.shape}")
 
     @property
     def n_modes(self):
@@ -381,6 +420,63 @@ class SynthesisResult:
                  for i in range(self.n_modes)]
         return {"n_modes": self.n_modes, "order": self.spec.order, "ts": self.ts,
                 "delay": self.delay, "spec": self.spec.to_dict(), "modes": modes}
+
+    def write(self, path, force=False, mode_shape=None):
+        """Write the controllers for an RTC: a FITS table (``.fits``) or JSON (``.json``).
+
+        FITS: one binary-table row per mode (C order of the mode layout), columns
+        :data:`TABLE_COLUMNS`; header TS, DELAY (s), ORDER, OBJECTIV, MINMM, MAXHN, NCONSTR,
+        MSHAPE (the mode layout), VERSION. JSON: :meth:`to_dict` plus ``mode_shape``.
+        Written atomically; an existing file only with ``force``.
+
+        Parameters
+        ----------
+        path : str or Path
+            Output file, ``.fits`` / ``.fit`` / ``.fts`` or ``.json``.
+        force : bool
+            Replace an existing file.
+        mode_shape : tuple of int, optional
+            The telemetry's mode layout (default ``(n_modes,)``).
+        """
+        shape = tuple(mode_shape) if mode_shape is not None else (self.n_modes,)
+        if int(np.prod(shape)) != self.n_modes:
+            raise ValueError(f"mode_shape {shape} does not hold {self.n_modes} modes")
+        suffix = str(path).lower().rsplit(".", 1)[-1]
+        if suffix not in ("fits", "fit", "fts", "json"):
+            raise ValueError(f"output must end in .fits or .json, got {path}")
+        with atomic_path(path, force) as tmp:
+            if suffix == "json":
+                import json
+
+                tmp.write_text(json.dumps({**self.to_dict(), "mode_shape": list(shape),
+                                           "version": __version__}, indent=1))
+                return
+            from astropy.io import fits
+
+            b, a = self.controller.coefficients()
+            nb, na = b.shape[1], a.shape[1]
+            cols = [fits.Column("B", f"{nb}D", array=b), fits.Column("A", f"{na}D", array=a)]
+            for name, v in (("PRED_COST", self.predicted_cost), ("INT_GAIN", self.integrator_gain),
+                            ("INT_COST", self.integrator_cost), ("LEAKY_GAIN", self.leaky_gain),
+                            ("LEAKY_LEAK", self.leaky_leak), ("LEAKY_COST", self.leaky_cost),
+                            ("MOD_MARGIN", self.modulus_margin)):
+                cols.append(fits.Column(name, "D", array=np.asarray(v, dtype=float)))
+            cols.append(fits.Column("FALLBACK", "L", array=np.asarray(self.fallback, bool)))
+            hdu = fits.BinTableHDU.from_columns(cols, name="CONTROLLERS")
+            hdr = hdu.header
+            hdr["TS"] = (self.ts, "frame period (s)")
+            hdr["DELAY"] = (self.delay, "loop delay (s)")
+            hdr["ORDER"] = (self.spec.order, "Youla FIR taps")
+            hdr["OBJECTIV"] = (self.spec.objective, "frame (paper eq. 2) or science")
+            hdr["MINMM"] = (self.spec.min_modulus_margin, "required modulus margin")
+            hdr["MAXHN"] = (self.spec.max_noise_gain if self.spec.max_noise_gain else 0.0,
+                            "bound on |H_n| (0: none)")
+            hdr["NCONSTR"] = (self.spec.n_constraint, "constraint grid points on [0, f_n]")
+            hdr["MSHAPE"] = (",".join(str(k) for k in shape), "mode layout (C order)")
+            hdr["VERSION"] = (__version__, "fastscc_ctrl version")
+            for i, (name, text) in enumerate(TABLE_COLUMNS.items(), start=1):
+                hdr[f"TCOMM{i}"] = text[:68]
+            fits.HDUList([fits.PrimaryHDU(), hdu]).writeto(tmp, overwrite=True)
 
 
 def _scaled_factors(hmat, c, scale):
@@ -416,9 +512,14 @@ def synthesize(spectra, spec=SynthesisSpec(), leaks=DEFAULT_LEAKS):
     dense grid with refinement, is >= m_min (1 - 1e-9). A mode failing either is re-solved
     with the bound tightened by 2 %, then falls back to its integrator.
     """
-    cost = spectra.cost(spec.objective)
-    if len(cost.shape) != 1:
-        raise ValueError(f"spectra must hold a 1-d array of modes, got shape {cost.shape}")
+    full = spectra.cost(spec.objective)
+    if len(full.shape) != 1:
+        raise ValueError(f"spectra must hold a 1-d array of modes, got shape {full.shape}")
+    active = np.sum(full.s_uu, axis=-1) > 0  # a mode without signal gets no controller
+    if not active.any():
+        raise ValueError("no mode has a non-zero PSD: nothing to control")
+    cost = QuadraticCost(full.ts, full.delay, full.f, full.weights, full.s_uu[active],
+                         full.cross[active], np.broadcast_to(full.constant, full.shape)[active])
     t0 = time.perf_counter()
     g0, _, j0 = best_integrators(cost, spec)
     gl, ll, jl = best_integrators(cost, spec, leaks)
@@ -428,19 +529,30 @@ def synthesize(spectra, spec=SynthesisSpec(), leaks=DEFAULT_LEAKS):
     chol, lin = _scaled_factors(hmat, c, scale)
     setup = time.perf_counter() - t0
     taps, solve_s = _solve_all(cost.ts, cost.delay, spec, g0, chol, lin)
-    ctrl, pred, mm, bad = _check(cost, spec, g0, j0, taps)
+    _, _, _, bad = _check(cost, spec, g0, j0, taps)
     if bad.any():  # re-solve the failing modes with a 2 % tighter modulus bound
         tight = SynthesisSpec(spec.order, min(0.999, spec.min_modulus_margin * 1.02),
-                              spec.max_noise_gain, spec.objective, spec.n_constraint, spec.gain_min)
+                              spec.max_noise_gain, spec.objective, spec.n_constraint, spec.gain_min,
+                              spec.integral_action)
         idx = np.nonzero(bad)[0]
-        retry, _ = _solve_all(cost.ts, cost.delay, tight, g0[idx], chol[idx], lin[idx])
-        taps[idx] = retry
-        ctrl, pred, mm, bad = _check(cost, spec, g0, j0, taps)
-        taps[bad] = 0.0
-        ctrl, pred, mm, _ = _check(cost, spec, g0, j0, taps)
-    return SynthesisResult(ctrl, pred, g0, j0, gl, ll, jl, mm, ~np.any(taps != 0, axis=1), taps,
-                           cost.ts, cost.delay, spec,
-                           {"setup_s": setup, "solve_s_per_mode": solve_s})
+        taps[idx] = _solve_all(cost.ts, cost.delay, tight, g0[idx], chol[idx], lin[idx])[0]
+        taps[_check(cost, spec, g0, j0, taps)[3]] = 0.0  # still failing: the integrator
+    # every mode in the output; one without signal gets C = 0 (b = 0, a = 1: the open loop)
+    n = full.shape[0]
+    const = np.broadcast_to(full.constant, (n,)).astype(float)
+    g_all, gl_all, ll_all = np.zeros(n), np.zeros(n), np.ones(n)
+    j0_all, jl_all, taps_all = const.copy(), const.copy(), np.zeros((n, spec.order))
+    g_all[active], gl_all[active], ll_all[active] = g0, gl, ll
+    j0_all[active], jl_all[active], taps_all[active] = j0, jl, taps
+    b, a = youla_controller(full.ts, full.delay, g_all, taps_all).coefficients()
+    a = a.copy()
+    a[~active] = 0.0
+    a[~active, 0] = 1.0
+    ctrl = FilterController(b, a)
+    pred, mm, _ = _evaluate(full, ctrl)
+    return SynthesisResult(ctrl, pred, g_all, j0_all, gl_all, ll_all, jl_all, mm,
+                           ~np.any(taps_all != 0, axis=1), taps_all, full.ts, full.delay, spec,
+                           {"setup_s": setup, "solve_s_per_mode": solve_s, "n_active": int(active.sum())})
 
 
 def _solve_all(ts, delay, spec, g0, chol, lin):
@@ -458,13 +570,56 @@ def _solve_all(ts, delay, spec, g0, chol, lin):
     return taps, (time.perf_counter() - t0) / max(g0.size, 1)
 
 
+def _evaluate(cost, ctrl):
+    """Cost, modulus margin and stability of controllers, from their (b, a)."""
+    mar = margins(LoopModel(cost.ts, cost.delay, ctrl, "discrete"))
+    return (cost.of(ctrl), np.asarray(mar.modulus_margin, dtype=float),
+            np.asarray(mar.stable, dtype=bool))
+
+
 def _check(cost, spec, g0, j0, taps):
     """Controllers from taps, their cost and modulus margin, and which modes fail the checks."""
     ctrl = youla_controller(cost.ts, cost.delay, g0, taps)
-    pred = cost.of(ctrl)
-    mar = margins(LoopModel(cost.ts, cost.delay, ctrl, "discrete"))
-    mm = np.asarray(mar.modulus_margin, dtype=float)
-    stable = np.asarray(mar.stable, dtype=bool)
+    pred, mm, stable = _evaluate(cost, ctrl)
     has_taps = np.any(taps != 0, axis=1)
     bad = has_taps & ((pred > j0) | ~(mm >= spec.min_modulus_margin * (1 - 1e-9)) | ~stable)
     return ctrl, pred, mm, bad
+
+
+def read_controllers(path):
+    """Read the controllers written by :meth:`SynthesisResult.write`.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.fits`` or ``.json`` file.
+
+    Returns
+    -------
+    controller : FilterController
+        One controller per mode (b, a of shape (M, nb), (M, na)).
+    meta : dict
+        ``ts``, ``delay``, ``order``, ``objective``, ``min_modulus_margin``, ``mode_shape``.
+    """
+    if str(path).lower().endswith(".json"):
+        import json
+        from pathlib import Path
+
+        d = json.loads(Path(path).read_text())
+        b = np.array([m["b"] for m in d["modes"]], dtype=float)
+        a = np.array([m["a"] for m in d["modes"]], dtype=float)
+        meta = {"ts": d["ts"], "delay": d["delay"], "order": d["order"],
+                "objective": d["spec"]["objective"],
+                "min_modulus_margin": d["spec"]["min_modulus_margin"],
+                "mode_shape": tuple(d["mode_shape"])}
+        return FilterController(b, a), meta
+    from astropy.io import fits
+
+    with fits.open(path) as hdul:
+        t = hdul["CONTROLLERS"]
+        h = t.header
+        b, a = np.array(t.data["B"], dtype=float), np.array(t.data["A"], dtype=float)
+        meta = {"ts": float(h["TS"]), "delay": float(h["DELAY"]), "order": int(h["ORDER"]),
+                "objective": str(h["OBJECTIV"]), "min_modulus_margin": float(h["MINMM"]),
+                "mode_shape": tuple(int(k) for k in str(h["MSHAPE"]).split(","))}
+    return FilterController(b.reshape(len(b), -1), a.reshape(len(a), -1)), meta

@@ -1,0 +1,178 @@
+"""``fastscc-ctrl synthesize``: per-mode controllers beyond the integrator, from telemetry."""
+
+import argparse
+import sys
+
+import numpy as np
+
+from .._atomic import check_writable
+from ..controllers import Integrator
+from ..pol import pseudo_open_loop
+from ..psd import welch_psd
+from ..science import ScienceSpectra, TailModel
+from ..synthesis import SynthesisSpec, synthesize
+from ..telemetry import FITS_SUFFIXES, load_telemetry
+from ._common import (add_common_options, command_line, float_in, nonnegative_float,
+                      positive_float, positive_int, print_json)
+
+__all__ = ["add_parser", "run", "telemetry_spectra", "order_type"]
+
+
+def order_type(text):
+    """Parse the FIR order, an integer in [1, 256] (argparse type).
+
+    Parameters
+    ----------
+    text : str
+        The command-line text.
+
+    Returns
+    -------
+    int
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer in [1, 256], got {text!r}") from None
+    if not 1 <= value <= 256:
+        raise argparse.ArgumentTypeError(f"must be an integer in [1, 256], got {text}")
+    return value
+
+
+def add_parser(subparsers):
+    """Add the ``synthesize`` sub-command.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        From the top-level parser (:func:`fastscc_ctrl.cli.build_parser`).
+    """
+    p = subparsers.add_parser(
+        "synthesize", help="synthesise a controller per mode (Youla + FIR, cvxpy) from telemetry",
+        description="Per mode: C = Q / (1 - P Q), Q = Q_0 + FIR(order), Q_0 from the optimal "
+        "integrator; minimises paper eq. 2 or the within-frame (science) residual on the "
+        "measured PSD subject to a modulus margin; writes b, a of C(z) in powers of z^-1, "
+        "each loop checked stable with its margins first.")
+    p.add_argument("telemetry", help="open-loop (or closed-loop, GAIN > 0) telemetry: .npy, .npz, FITS")
+    p.add_argument("--ts", type=positive_float, help="frame period (s), > 0 (or TS in the file)")
+    p.add_argument("--delay", type=nonnegative_float, help="loop delay (s), >= 0 (or DELAY in the file)")
+    p.add_argument("--order", type=order_type, default=8,
+                   help="FIR taps of the Youla parameter, an integer in [1, 256] (default 8)")
+    p.add_argument("--min-modulus-margin", type=float_in(0.0, 1.0, low_open=True, high_open=True),
+                   default=0.5, help="required modulus margin min|1 + H_OL|, in (0, 1) (default "
+                   "0.5: gain margin >= 2, phase margin >= 29 deg)")
+    p.add_argument("--max-noise-gain", type=positive_float,
+                   help="optional bound on |H_n(f)| on the grid, > 0")
+    p.add_argument("--no-integral-action", action="store_true",
+                   help="let the optimum drop the integrator's pole at z = 1 (by default "
+                   "H_rej(0) = 0 is kept: static aberrations are always corrected)")
+    p.add_argument("--objective", choices=("frame", "science"), default="frame",
+                   help="frame-averaged residual (paper eq. 2, default) or within-frame residual "
+                   "(science image)")
+    p.add_argument("--nperseg", type=positive_int, default=1024,
+                   help="Welch segment length (frames, even, >= 8; default 1024)")
+    p.add_argument("--closed-loop-gain", type=nonnegative_float,
+                   help="the telemetry is closed-loop with this integrator gain (default: the "
+                   "file's GAIN if > 0, else open loop); rebuilt into pseudo open loop")
+    p.add_argument("--out", help="controllers: .fits (table) or .json")
+    add_common_options(p, json_help="print a JSON object: n_modes, order, modes (b, a, "
+                       "predicted_cost, integrator_cost, modulus_margin, ...)",
+                       report_help="write DIR/synthesis.md with figures",
+                       force_help="overwrite existing output files")
+    p.set_defaults(func=run)
+
+
+def telemetry_spectra(tel, ts, delay, nperseg, closed_loop_gain=None):
+    """Science spectra of every mode of a telemetry record (pairs: summed PSDs).
+
+    Parameters
+    ----------
+    tel : fastscc_ctrl.telemetry.Telemetry
+        The record.
+    ts, delay : float
+        Frame period and delay (s).
+    nperseg : int
+        Welch segment length.
+    closed_loop_gain : float, optional
+        Integrator gain of a closed-loop record (pseudo open loop in the time domain).
+
+    Returns
+    -------
+    ScienceSpectra
+        Modes flattened in C order of ``tel.mode_shape``.
+    """
+    parts = tel.series if tel.is_pair else (tel.series,)
+    if closed_loop_gain:
+        parts = tuple(pseudo_open_loop(y, ts, delay, Integrator(closed_loop_gain)) for y in parts)
+    psd = 0.0
+    for part in parts:  # the two halves of a Fourier pair share one controller
+        f, p = welch_psd(part, ts, nperseg)
+        psd = psd + np.asarray(p, dtype=float).reshape(f.size, -1)
+    return ScienceSpectra.from_measured(f, psd, ts, delay, tail=TailModel())
+
+
+def run(args):
+    """Synthesise, check and write the controllers; nothing is written unless all pass.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed arguments (with ``argv``, set by :func:`fastscc_ctrl.cli.main`).
+
+    Returns
+    -------
+    int
+        Exit code, 0 on success.
+    """
+    if args.out is not None:
+        if not args.out.lower().endswith(FITS_SUFFIXES[:3] + (".json",)):
+            raise ValueError(f"--out must end in .fits or .json, got {args.out!r}")
+        check_writable(args.out, args.force)
+    if args.report:
+        from ..report._files import check_report_dir
+        from ..report.synthesis import REPORT_FILES
+
+        check_report_dir(args.report, REPORT_FILES, args.force)
+    tel = load_telemetry(args.telemetry)
+    ts = args.ts if args.ts is not None else tel.ts
+    if ts is None or not ts > 0:
+        raise ValueError("--ts: the frame period is required (> 0 s) and the file has none")
+    delay = args.delay if args.delay is not None else tel.delay
+    if delay is None or not delay >= 0:
+        raise ValueError("--delay: the loop delay is required (>= 0 s) and the file has none")
+    if args.nperseg % 2 or args.nperseg < 8 or args.nperseg > tel.n_frames:
+        raise ValueError(f"--nperseg must be an even number in [8, {tel.n_frames}] (the record's "
+                         f"frames), got {args.nperseg}")
+    g_cl = args.closed_loop_gain if args.closed_loop_gain is not None else (tel.gain or None)
+    spectra = telemetry_spectra(tel, ts, delay, args.nperseg, g_cl)
+    spec = SynthesisSpec(args.order, args.min_modulus_margin, args.max_noise_gain,
+                         args.objective, integral_action=not args.no_integral_action)
+    result = synthesize(spectra, spec)
+    # every loop checked before anything is written (synthesize falls back to the integrator
+    # for a mode that fails, so a failure here is a bug, never a silent bad file)
+    active = np.any(result.controller.b != 0, axis=1)
+    bad = active & ~(result.modulus_margin >= spec.min_modulus_margin * (1 - 1e-9))
+    if bad.any():
+        raise ValueError(f"{int(bad.sum())} synthesised loops fail the modulus margin "
+                         f"{spec.min_modulus_margin} (e.g. mode {int(np.argmax(bad))})")
+    if args.report:
+        from ..report.synthesis import write_synthesis_report
+
+        write_synthesis_report(result, spectra, args.report, force=args.force,
+                               command=command_line(args))
+    if args.out is not None:
+        result.write(args.out, force=args.force, mode_shape=tel.mode_shape)
+    if args.json:
+        d = result.to_dict()
+        d.update(mode_shape=list(tel.mode_shape), out=args.out,
+                 solve_s_per_mode=result.timing["solve_s_per_mode"])
+        print_json(d)
+    else:
+        gain = 1 - np.sum(result.predicted_cost) / np.sum(result.integrator_cost)
+        sys.stdout.write(
+            f"{result.n_modes} modes, order {spec.order}, objective {spec.objective}: summed "
+            f"predicted cost {np.sum(result.predicted_cost):.4g} against {np.sum(result.integrator_cost):.4g} "
+            f"for the optimal integrators ({100 * gain:.1f} % lower); {int(result.fallback.sum())} "
+            f"modes keep their integrator; min modulus margin {np.min(result.modulus_margin):.3f}"
+            + (f"; wrote {args.out}" if args.out else "") + "\n")
+    return 0

@@ -1,0 +1,153 @@
+"""Synthesis report: per-mode cost against the optimal integrators, and loop shapes.
+
+Figures: (a) the predicted cost of each mode's synthesised controller and of its optimal
+leaky integrator relative to its optimal integrator (same modulus margin); (b) |H_rej|^2 and
+|H_n|^2 of a bright and a faint mode, synthesised against integrator, over the measured PSD
+(Gerard et al. 2018, figure 5a presentation). Table: the summed costs and the modes.
+"""
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ..controllers import Integrator
+from ..loop import LoopModel
+from ._files import save_figure, staged_dir
+
+__all__ = ["write_synthesis_report", "REPORT_FILES", "figure_cost_ratio", "figure_loop_shapes"]
+
+REPORT_FILES = ("synthesis.md", "cost_ratio.png", "loop_shapes.png")
+
+_LABEL = {"frame": "frame-averaged residual (paper eq. 2)",
+          "science": "within-frame (science) residual"}
+
+
+def figure_cost_ratio(result):
+    """(a) Per-mode cost ratios to the optimal integrator.
+
+    Parameters
+    ----------
+    result : fastscc_ctrl.synthesis.SynthesisResult
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig = Figure(figsize=(8, 4.5))
+    ax = fig.subplots()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_syn = result.predicted_cost / result.integrator_cost
+        r_leak = result.leaky_cost / result.integrator_cost
+    k = np.arange(result.n_modes)
+    ax.plot(k, r_leak, "s", ms=4, mfc="none", color="tab:orange", label="optimal leaky integrator")
+    ax.plot(k, r_syn, "o", ms=4, color="tab:blue", label=f"synthesised (order {result.spec.order})")
+    ax.axhline(1.0, color="0.4", lw=1, ls="--", label="optimal integrator")
+    ax.set_xlabel("mode index")
+    ax.set_ylabel("predicted cost / optimal integrator's")
+    ax.set_title(f"{_LABEL[result.spec.objective]}, modulus margin >= {result.spec.min_modulus_margin}")
+    ax.legend(loc="lower right", fontsize=9)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def _bright_faint(result):
+    """The controlled modes of largest and smallest integrator gain (SNR proxy)."""
+    on = np.nonzero(result.integrator_gain > 0)[0]
+    g = result.integrator_gain[on]
+    return int(on[np.argmax(g)]), int(on[np.argmin(g)])
+
+
+def figure_loop_shapes(result, spectra):
+    """(b) |H_rej|^2, |H_n|^2 of a bright and a faint mode, synthesised against integrator.
+
+    Parameters
+    ----------
+    result : fastscc_ctrl.synthesis.SynthesisResult
+    spectra : fastscc_ctrl.science.ScienceSpectra
+        The spectra it was synthesised from (its PSD is drawn, normalised).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    f = np.geomspace(spectra.f[0], 0.5 / result.ts, 600)
+    fig = Figure(figsize=(11, 4.5))
+    axes = fig.subplots(1, 2, sharey=True)
+    for ax, k, name in zip(axes, _bright_faint(result), ("bright", "faint")):
+        for ctrl, lab, ls in ((result.controller[k], "synthesised", "-"),
+                              (Integrator(result.integrator_gain[k]), "integrator", "--")):
+            loop = LoopModel(result.ts, result.delay, ctrl, "discrete")
+            ax.loglog(f, np.abs(loop.h_rej(f)) ** 2, ls, color="tab:blue", label=f"|H_rej|^2 {lab}")
+            ax.loglog(f, np.abs(loop.h_n(f)) ** 2, ls, color="tab:red", label=f"|H_n|^2 {lab}")
+        s = spectra.s_y[k]
+        ax.loglog(spectra.f, s / s.max(), color="0.6", lw=1, label="measured PSD / max")
+        ax.axhline(1 / result.spec.min_modulus_margin ** 2, color="k", lw=0.8, ls=":",
+                   label="1 / m_min^2")
+        ax.set_xlabel("frequency (Hz)")
+        ax.set_title(f"{name} mode {k} (integrator gain {result.integrator_gain[k]:.3g})")
+        ax.set_ylim(1e-4, 10)
+        ax.grid(alpha=0.3, which="both")
+    axes[0].set_ylabel("squared modulus")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=9, bbox_to_anchor=(0.5, -0.12))
+    return fig
+
+
+def _table(result, max_rows=64):
+    head = ("| mode | integrator g | integrator cost | leaky (g, l) | leaky cost | synthesised cost "
+            "| ratio | modulus margin | fallback |\n|" + "---|" * 9 + "\n")
+    rows = []
+    n = result.n_modes
+    for i in range(min(n, max_rows)):
+        ratio = result.predicted_cost[i] / result.integrator_cost[i] if result.integrator_cost[i] else 1.0
+        rows.append(f"| {i} | {result.integrator_gain[i]:.4g} | {result.integrator_cost[i]:.4g} "
+                    f"| {result.leaky_gain[i]:.3g}, {result.leaky_leak[i]:.2f} | {result.leaky_cost[i]:.4g} "
+                    f"| {result.predicted_cost[i]:.4g} | {ratio:.3f} | {result.modulus_margin[i]:.3f} "
+                    f"| {'yes' if result.fallback[i] else 'no'} |")
+    more = f"\n({n - max_rows} more modes in the output file.)\n" if n > max_rows else "\n"
+    return head + "\n".join(rows) + more
+
+
+def write_synthesis_report(result, spectra, out_dir, force=False, command=None):
+    """Write ``synthesis.md`` and its figures into ``out_dir`` (all or nothing).
+
+    Parameters
+    ----------
+    result : fastscc_ctrl.synthesis.SynthesisResult
+    spectra : fastscc_ctrl.science.ScienceSpectra
+        The spectra of the synthesis.
+    out_dir : str or Path
+        Report folder.
+    force : bool
+        Replace existing report files.
+    command : str, optional
+        The command line that made the report (quoted as its provenance).
+
+    Returns
+    -------
+    pathlib.Path
+        The Markdown file.
+    """
+    with staged_dir(out_dir, REPORT_FILES, force) as tmp:
+        save_figure(figure_cost_ratio(result), tmp / "cost_ratio.png")
+        save_figure(figure_loop_shapes(result, spectra), tmp / "loop_shapes.png")
+        tot_s, tot_i, tot_l = (float(np.sum(v)) for v in
+                               (result.predicted_cost, result.integrator_cost, result.leaky_cost))
+        lines = [
+            "# Synthesised controllers", "",
+            (f"Made by `{command}`." if command else ""), "",
+            f"Frame period {1e3 * result.ts:g} ms, delay {1e3 * result.delay:g} ms; Youla "
+            f"parameter Q = Q_0 + FIR of {result.spec.order} taps (Q_0: the optimal integrator), "
+            f"objective: {_LABEL[result.spec.objective]}; every loop has modulus margin >= "
+            f"{result.spec.min_modulus_margin} (checked on the written b, a)"
+            + (f", |H_n| <= {result.spec.max_noise_gain}" if result.spec.max_noise_gain else "") + ".",
+            "",
+            f"Summed predicted cost: synthesised {tot_s:.5g}, optimal integrators {tot_i:.5g} "
+            f"({100 * (1 - tot_s / tot_i):.1f} % lower), optimal leaky integrators {tot_l:.5g}. "
+            f"{int(result.fallback.sum())} of {result.n_modes} modes keep their integrator. "
+            f"Solve time {1e3 * result.timing['solve_s_per_mode']:.1f} ms per mode.", "",
+            "![cost ratio](cost_ratio.png)", "", "![loop shapes](loop_shapes.png)", "",
+            _table(result)]
+        (tmp / "synthesis.md").write_text("\n".join(lines) + "\n")
+    return Path(out_dir) / "synthesis.md"

@@ -1,0 +1,73 @@
+"""The ``fastscc-ctrl synthesize`` command: JSON contract, written files, bad input."""
+
+import json
+import subprocess
+import sys
+
+import control
+import numpy as np
+import pytest
+
+from fastscc_ctrl.cli import main
+from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
+from fastscc_ctrl.synthesis import read_controllers
+
+TS, DELAY = 0.004, 0.001
+KEYS = {"b", "a", "predicted_cost", "integrator_cost", "modulus_margin"}
+
+
+@pytest.fixture(scope="module")
+def telemetry(tmp_path_factory):
+    m = 6
+    turb = FrozenFlowTurbulence(np.geomspace(1.0, 0.05, m), np.linspace(3.0, 25.0, m))
+    run = ModalLoop(TS, DELAY, n_sub=4).simulate(turb, 0.1, 4096, open_loop=True,
+                                                 rng=np.random.default_rng(5))
+    path = tmp_path_factory.mktemp("tel") / "ol.npy"
+    np.save(path, run.measurements)
+    return path
+
+
+def test_json_and_files_agree_and_pass_independent_checks(telemetry, tmp_path, capsys):
+    out = tmp_path / "c.fits"
+    argv = ["synthesize", str(telemetry), "--ts", str(TS), "--delay", str(DELAY), "--order", "6",
+            "--out", str(out), "--json", "--report", str(tmp_path / "rep")]
+    assert main(argv) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["n_modes"] == 6 and d["order"] == 6 and len(d["modes"]) == 6
+    assert all(KEYS <= set(m) for m in d["modes"])
+    assert all(m["predicted_cost"] <= m["integrator_cost"] for m in d["modes"])
+    ctrl, meta = read_controllers(out)
+    assert meta["ts"] == TS and meta["delay"] == DELAY and meta["mode_shape"] == (6,)
+    np.testing.assert_array_equal(ctrl.b, [m["b"] for m in d["modes"]])
+    np.testing.assert_array_equal(ctrl.a, [m["a"] for m in d["modes"]])
+    # from the written file: the loop's modulus margin by python-control, and its poles
+    plant = control.TransferFunction([0.75, 0.25], [1, 0, 0], dt=TS)
+    for i in range(6):
+        loop = ctrl[i].to_control(TS) * plant
+        assert control.stability_margins(loop)[2] >= 0.5 * (1 - 1e-6)
+        assert np.max(np.abs(control.feedback(1, loop).poles())) < 1
+        # integral action (the default): A(1) = 0, a pole of C at z = 1
+        assert abs(np.sum(ctrl.a[i])) < 1e-9
+    assert {p.name for p in (tmp_path / "rep").iterdir()} == {"synthesis.md", "cost_ratio.png",
+                                                             "loop_shapes.png"}
+    # no overwrite without --force, and the file is untouched
+    before = out.read_bytes()
+    assert main(argv[:-3]) == 2
+    assert out.read_bytes() == before
+
+
+@pytest.mark.parametrize("extra, name", [
+    (["--order", "0"], "--order"), (["--order", "2.5"], "--order"),
+    (["--min-modulus-margin", "1"], "--min-modulus-margin"), (["--ts", "-1"], "--ts"),
+    (["--objective", "contrast"], "--objective"), (["--nperseg", "7"], "--nperseg"),
+    (["--out", "c.txt"], "--out")])
+def test_bad_input_is_one_line_exit_2_and_no_file(telemetry, tmp_path, extra, name):
+    args = ["synthesize", str(telemetry), "--ts", str(TS), "--delay", str(DELAY)]
+    if "--out" not in extra:
+        extra = extra + ["--out", str(tmp_path / "c.json")]
+    r = subprocess.run([sys.executable, "-m", "fastscc_ctrl.cli", *args, *extra],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and name in lines[0] and "Traceback" not in r.stderr
+    assert not (tmp_path / "c.json").exists() and not (tmp_path / "c.txt").exists()
