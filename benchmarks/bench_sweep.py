@@ -5,15 +5,19 @@ otherwise (32 x 32 DM, 2,000 + 3 x 2,000 frames), one seed. Baseline, run in the
 the same runs one after the other in this process (``workers=0``, no dask). Then the same
 sweep on an embedded ``LocalCluster`` with ``--workers`` single-threaded processes, timed twice:
 the whole call (cluster start-up included, what ``fastscc-ctrl sweep`` costs) and the tasks
-alone (a second sweep on the warm cluster through ``--scheduler``). Every cluster row is
+alone (a second sweep through ``--scheduler`` on a cluster whose workers have imported the
+package already). Every cluster row is
 checked to equal its serial row before the timings are printed.
 
-Usage: ``python benchmarks/bench_sweep.py [--points 8] [--workers 2]``. Prints wall times (s)
-and the speed-ups over the serial baseline.
+Usage: ``python benchmarks/bench_sweep.py [--points 8] [--workers 2]``. Prints wall times (s),
+the speed-ups over the serial baseline, and the machine's CPUs and load average (other jobs
+on the CPUs take the workers' share: on a busy machine the speed-up falls below 1).
 """
 
 import argparse
+import importlib
 import logging
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -43,8 +47,9 @@ def main():
     ap.add_argument("--points", type=int, default=8, help="grid points (default 8)")
     ap.add_argument("--workers", type=int, default=2, help="cluster workers (default 2)")
     args = ap.parse_args()
-    from distributed import LocalCluster
+    from distributed import Client, LocalCluster
 
+    load_before = os.getloadavg()[0]
     delays = ",".join(f"{d:.6g}" for d in np.linspace(0.001, 0.002, args.points))
     plan = plan_sweep("demo", grid=[f"delay={delays}"])
     with tempfile.TemporaryDirectory() as tmp:
@@ -55,16 +60,22 @@ def main():
         with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
                           host="127.0.0.1", dashboard_address=None,
                           silence_logs=logging.ERROR) as lc:
+            with Client(lc, set_as_default=False) as client:  # workers import the package now
+                client.run(importlib.import_module, "fastscc_ctrl.sweep.targets")
+                client.run(importlib.import_module, "fastscc_ctrl.demo")
             t_warm, warm = _timed(plan, tmp / "warm", scheduler=lc.scheduler_address)
         _check(serial, warm)
     print(f"demo sweep, {args.points} points (default demo configuration), "
-          f"{args.workers} workers")
+          f"{args.workers} workers; {len(os.sched_getaffinity(0))} CPUs, 1-min load average "
+          f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after")
     print(f"  serial in this process (baseline):       {t_serial:7.2f} s "
           f"({t_serial / args.points:.2f} s/run)")
     print(f"  LocalCluster, start-up included:         {t_cluster:7.2f} s  "
           f"speed-up {t_serial / t_cluster:.2f}x")
     print(f"  warm cluster (--scheduler), tasks only:  {t_warm:7.2f} s  "
           f"speed-up {t_serial / t_warm:.2f}x")
+    print(f"  median wall time of one run: serial {serial.table['wall_s'].median():.2f} s, "
+          f"on a worker {warm.table['wall_s'].median():.2f} s")
     print("  rows equal to the serial ones: yes")
 
 

@@ -198,11 +198,12 @@ def _check_margins(gains, cm, stable, search, model):
                 | (pm < search.min_phase_margin - 1e-6))
     if bad.any():
         k = int(np.argmax(bad))
+        why = (f"the loop is unstable (gain margin {gm[k]:.3g} < 1)" if not stable[k] else
+               f"gain margin {gm[k]:.3g} < {search.min_gain_margin} or phase margin {pm[k]:.3g} < "
+               f"{search.min_phase_margin} deg")
         raise ValueError(
             f"{int(bad.sum())} modes would violate the margins of the {model} model (e.g. mode {k}: "
-            f"gain {gains[k]:.4g}, "
-            f"gain margin {gm[k]:.3g} < {search.min_gain_margin} or phase margin {pm[k]:.3g} < "
-            f"{search.min_phase_margin} deg); lower --gain-max or relax --min-gain-margin / "
+            f"gain {gains[k]:.4g}, {why}); lower --gain-max or relax --min-gain-margin / "
             "--min-phase-margin")
 
 

@@ -135,6 +135,8 @@ def load_mode_array(path, name="file"):
     An ``.npz`` must hold exactly one array or a key named like ``name``.
     """
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{name}: {path} is a folder, not a file")
     if not path.is_file():
         raise FileNotFoundError(f"{name}: no such file: {path}")
     if _is_fits(path):
@@ -161,6 +163,8 @@ def load_telemetry(path):
         For an unknown format, missing keys, or cos/sin of different shapes.
     """
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"telemetry: {path} is a folder, not a telemetry file")
     if not path.is_file():
         raise FileNotFoundError(f"telemetry: no such file: {path}")
     meta = {}
@@ -183,6 +187,11 @@ def load_telemetry(path):
         raise ValueError(f"telemetry: unsupported file type {path.suffix!r} "
                          "(use .npy, .npz or .fits)")
     meta = {k: _scalar(meta.get(k), k, path) for k in ("ts", "delay", "gain")}
+    for key, value in meta.items():
+        if value is not None and not (np.isfinite(value) and value >= 0):
+            where = f"header keyword {key.upper()}" if _is_fits(path) else f"key {key!r}"
+            raise ValueError(f"{path}: {where} = {value:g} must be a finite number >= 0"
+                             + (" (0 or absent: an open-loop record)" if key == "gain" else ""))
     if "coeffs" in arrays:
         return Telemetry(coeffs=arrays["coeffs"], source=str(path), **meta)
     cos, sin = arrays["cos"], arrays["sin"]

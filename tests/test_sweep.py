@@ -122,6 +122,11 @@ def test_run_identity():
     assert base != run_id("simulate", cfg, 1, "1.0")
 
 
+def test_worker_of_another_version_records_an_error():
+    rec = run_point("demo", DemoConfig(), 1, version="0.0.0-other")
+    assert rec["figures"] == {} and "worker has fastscc_ctrl" in rec["error"]
+
+
 def test_new_package_version_reruns(tmp_path, monkeypatch):
     import fastscc_ctrl.sweep.engine as engine
 
@@ -131,7 +136,7 @@ def test_new_package_version_reruns(tmp_path, monkeypatch):
     assert (first.n_executed, again.n_skipped, again.n_executed) == (1, 1, 0)
     monkeypatch.setattr(engine, "__version__", "999")
     newer = run_sweep(plan_sweep("demo", grid=grid), tmp_path, workers=0)
-    assert newer.n_skipped == 0 and newer.n_executed == 1
+    assert (newer.n_skipped, newer.n_executed, newer.n_failed) == (0, 1, 0)
     assert sorted(load_table(tmp_path)["version"]) == sorted([first.table["version"][0], "999"])
 
 

@@ -116,7 +116,8 @@ class SCCConfig:
         ``"half"`` (x > 0; static aberrations: phase and amplitude) or ``"full"``
         (atmosphere, ~no amplitude error), paper section 3.1.
     dark_hole_size : float
-        Half-width of the square dark hole (lambda_0/D), in (0, 64]. Default 16 (N/2).
+        Half-width of the square dark hole (lambda_0/D), in (0, 64], at most
+        ``detector_radius`` and ``n_actuators / 2`` (the DM's reach). Default 16 (N/2).
     effective_iwa : float
         Probes with separation <= this (lambda_0/D) are set to zero, in [0, 64]. Default 5.
     probe_amplitude : float
@@ -225,6 +226,12 @@ class SCCConfig:
                 f"dark_hole_size must be <= detector_radius ({self.detector_radius}), "
                 f"got {self.dark_hole_size}"
             )
+        if self.dark_hole_size > self.n_actuators / 2:
+            raise ValueError(
+                f"dark_hole_size must be <= n_actuators / 2 = {self.n_actuators / 2:g} lambda_0/D "
+                f"(the highest spatial frequency the DM controls), got {self.dark_hole_size:g}; "
+                "set dark_hole_size with n_actuators"
+            )
 
     def to_dict(self):
         """Return the parameters as a plain ``dict`` (TOML/JSON-ready).
@@ -281,8 +288,13 @@ def load_config(path):
             data = tomllib.load(fh)
         except tomllib.TOMLDecodeError as exc:
             raise ValueError(f"CONFIG {path}: not valid TOML ({exc})") from None
+        except UnicodeDecodeError:
+            raise ValueError(f"CONFIG {path}: not a TOML file (not UTF-8 text)") from None
     if "scc" in data:
         if set(data) != {"scc"}:
             raise ValueError(f"CONFIG {path}: put every key in the [scc] table or none")
         data = data["scc"]
-    return SCCConfig.from_dict(data)
+    try:
+        return SCCConfig.from_dict(data)
+    except ValueError as exc:
+        raise ValueError(f"CONFIG {path}: {exc}") from None

@@ -133,7 +133,7 @@ def plan_sweep(target_name, spec=None, grid=(), n_seeds=None):
                      tuple(points))
 
 
-def run_point(target_name, config, seed, run_id="", params=None, version=__version__):
+def run_point(target_name, config, seed, run_id="", params=None, version=None):
     """Run one point and return its record; an exception becomes the record's error.
 
     This is the task a worker runs; called in-process it is the serial run of the point.
@@ -149,8 +149,9 @@ def run_point(target_name, config, seed, run_id="", params=None, version=__versi
     params : dict, optional
         The swept keys at the point (copied into the record).
     version : str, optional
-        The package version the plan was made with; a worker running another version
-        records an error instead of figures that would be filed under the wrong identity.
+        The package version the plan was made with (default: this process's); a worker
+        running another version records an error instead of figures that would be filed
+        under the wrong identity.
 
     Returns
     -------
@@ -164,7 +165,7 @@ def run_point(target_name, config, seed, run_id="", params=None, version=__versi
               "worker": f"{socket.gethostname()}:{os.getpid()}", "version": __version__}
     t0 = time.perf_counter()
     try:
-        if version != __version__:
+        if version is not None and version != __version__:
             raise RuntimeError(f"worker has fastscc_ctrl {__version__}, the sweep {version}")
         figures = get_target(target_name).run(config, int(seed))
         record["figures"] = {k: _cell(v) for k, v in flatten(figures).items()}
