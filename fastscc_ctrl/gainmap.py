@@ -2,10 +2,22 @@
 
 FITS layout: the primary HDU holds the gain map in the telemetry's mode layout, with the
 loop and estimation parameters in its header (TS, DELAY, MODEL, CONTROL, NPERSEG, WINDOW,
-COMBINE, GMAX, MINGM, MINPM, POLPATH, NFRAMES, DATE, VERSION); image extensions LEAK (leaky
-controller only), PHASE_MARGIN (deg), GAIN_MARGIN (linear) and FLAGS (bit 0: masked, bit 1:
-optimum on the lower gain bound, i.e. low SNR; bit 2: no signal). ``.npy`` holds the gain
-map alone; JSON holds everything as flat lists in C order plus the mode shape.
+COMBINE, GMAX, GMIN, MINGM, MINPM, MINIMPR, PSDMETH, NTAPERS, OPTGAIN, NFILLED, OBJECTIV,
+POLPATH, NFRAMES, DATE, VERSION); image extensions LEAK (leaky controller only), OPTICAL_GAIN (a
+per-mode optical gain only; OPTGAIN is then its median), PHASE_MARGIN (deg) and GAIN_MARGIN
+(linear) of the loop (optical gain x controller gain), and FLAGS, a bit field per mode:
+
+- bit 0 (1), masked: not controlled by request (``--mask``), gain 0;
+- bit 1 (2), low SNR: the optimum of J(g) is the lower gain bound (GMIN);
+- bit 2 (4), no signal: a constant or zero series, gain 0;
+- bit 3 (8), switched off: control does not lower the measured variance by the fraction
+  MINIMPR of its open-loop value, so the gain is 0 (open loop) rather than a tiny floor;
+- bit 4 (16), margin-bounded: the optimum is the upper gain bound (GMAX, set by the required
+  stability margins or by ``--gain-max``); more gain would reject more, the margins forbid it.
+
+``.npy`` holds the gain map alone (integrator maps only: a leaky map needs its leaks, so
+:meth:`GainMap.write` refuses ``.npy`` for it); JSON holds everything as flat lists in C
+order plus the mode shape.
 """
 
 import datetime
@@ -18,19 +30,27 @@ import numpy as np
 from ._atomic import atomic_path
 from .telemetry import FITS_SUFFIXES, load_mode_array
 
-__all__ = ["GainMap", "read_gains", "now_utc", "FLAG_MASKED", "FLAG_LOW_SNR", "FLAG_NO_SIGNAL"]
+__all__ = ["GainMap", "read_gains", "now_utc", "FLAG_MASKED", "FLAG_LOW_SNR", "FLAG_NO_SIGNAL",
+           "FLAG_SWITCHED_OFF", "FLAG_MARGIN_BOUND"]
 
-FLAG_MASKED, FLAG_LOW_SNR, FLAG_NO_SIGNAL = 1, 2, 4
+FLAG_MASKED, FLAG_LOW_SNR, FLAG_NO_SIGNAL, FLAG_SWITCHED_OFF, FLAG_MARGIN_BOUND = 1, 2, 4, 8, 16
 
 _HEADER = {"ts": "TS", "delay": "DELAY", "model": "MODEL", "controller": "CONTROL",
            "nperseg": "NPERSEG", "window": "WINDOW", "combine": "COMBINE", "gain_max": "GMAX",
-           "min_gain_margin": "MINGM", "min_phase_margin": "MINPM", "path": "POLPATH",
+           "gain_min": "GMIN", "min_gain_margin": "MINGM", "min_phase_margin": "MINPM",
+           "min_improvement": "MINIMPR", "psd_method": "PSDMETH", "n_tapers": "NTAPERS",
+           "optical_gain": "OPTGAIN", "n_filled": "NFILLED", "objective": "OBJECTIV", "path": "POLPATH",
            "n_frames": "NFRAMES", "date": "DATE", "version": "VERSION"}
 _COMMENTS = {"TS": "frame period (s)", "DELAY": "loop delay (s)", "MODEL": "loop model",
              "CONTROL": "controller", "NPERSEG": "Welch segment length (frames)",
              "WINDOW": "Welch window", "COMBINE": "cos/sin pair PSD combination",
-             "GMAX": "upper gain bound", "MINGM": "required gain margin",
-             "MINPM": "required phase margin (deg)", "POLPATH": "telemetry path used",
+             "GMAX": "upper loop-gain bound", "GMIN": "lower loop-gain bound",
+             "MINGM": "required gain margin", "MINPM": "required phase margin (deg)",
+             "MINIMPR": "least variance cut for a mode to be on",
+             "PSDMETH": "PSD estimator", "NTAPERS": "multitaper: sine tapers",
+             "OPTGAIN": "optical gain (median if per mode)",
+             "NFILLED": "telemetry samples filled (dropouts)", "OBJECTIV": "what the gains minimise",
+             "POLPATH": "telemetry path used",
              "NFRAMES": "telemetry frames", "DATE": "UTC creation time",
              "VERSION": "fastscc_ctrl version"}
 
@@ -42,18 +62,22 @@ class GainMap:
     Attributes
     ----------
     gains : ndarray
-        Gains in the telemetry's mode layout (0 for masked modes).
+        Controller gains in the telemetry's mode layout (0 for masked, silent and switched-off
+        modes); the loop gain is ``optical_gain`` x gain.
     leaks : ndarray or None
         Leaks (leaky controller), same layout.
     phase_margin_deg, gain_margin : ndarray
         Margins of each mode's loop (NaN / inf for a zero gain).
     flags : ndarray of uint8
-        Bit field: FLAG_MASKED, FLAG_LOW_SNR, FLAG_NO_SIGNAL.
+        Bit field (module docstring): FLAG_MASKED, FLAG_LOW_SNR, FLAG_NO_SIGNAL,
+        FLAG_SWITCHED_OFF, FLAG_MARGIN_BOUND.
     meta : dict
         ts, delay, model, controller, nperseg, window, combine, gain_max, min_gain_margin,
         min_phase_margin, path, n_frames, date, version.
     diagnostics : dict
         Not written: the PSDs, frequencies and cost data a report draws (may be empty).
+    optical_gain : ndarray or None
+        Per-mode optical gain (mode layout) when it is not one number (that is in ``meta``).
     """
 
     gains: np.ndarray
@@ -63,6 +87,7 @@ class GainMap:
     flags: np.ndarray = None
     meta: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict, compare=False, repr=False)
+    optical_gain: np.ndarray = None
 
     @property
     def low_snr(self):
@@ -74,6 +99,21 @@ class GainMap:
         """Modes not controlled (masked or without signal)."""
         return (self.flags & (FLAG_MASKED | FLAG_NO_SIGNAL)).astype(bool)
 
+    @property
+    def switched_off(self):
+        """Modes left in open loop because control would not beat it by the margin."""
+        return (self.flags & FLAG_SWITCHED_OFF).astype(bool)
+
+    @property
+    def margin_bounded(self):
+        """Modes whose gain is held by the upper bound (the stability margins)."""
+        return (self.flags & FLAG_MARGIN_BOUND).astype(bool)
+
+    @property
+    def controlled(self):
+        """Modes with a non-zero gain."""
+        return np.asarray(self.gains) > 0
+
     def write(self, path, force=False):
         """Write to ``.fits`` (see module docstring), ``.npy`` or ``.json``, atomically.
 
@@ -84,6 +124,9 @@ class GainMap:
         if name.endswith(FITS_SUFFIXES):
             writer = self._write_fits
         elif name.endswith(".npy"):
+            if self.leaks is not None:
+                raise ValueError(f"--out {path.name!r}: a .npy file holds the gains alone and would "
+                                 "drop the leaks of this leaky-integrator map; use .fits or .json")
             writer = self._write_npy
         elif name.endswith(".json"):
             writer = self._write_json
@@ -111,6 +154,8 @@ class GainMap:
         hdus = [prim]
         if self.leaks is not None:
             hdus.append(fits.ImageHDU(np.asarray(self.leaks, dtype=np.float64), name="LEAK"))
+        if self.optical_gain is not None:
+            hdus.append(fits.ImageHDU(np.asarray(self.optical_gain, dtype=np.float64), name="OPTICAL_GAIN"))
         hdus.append(fits.ImageHDU(np.asarray(self.phase_margin_deg, dtype=np.float64), name="PHASE_MARGIN"))
         hdus.append(fits.ImageHDU(np.asarray(self.gain_margin, dtype=np.float64), name="GAIN_MARGIN"))
         hdus.append(fits.ImageHDU(np.asarray(self.flags, dtype=np.uint8), name="FLAGS"))
@@ -128,6 +173,7 @@ class GainMap:
                 "gains": flat(self.gains), "leaks": flat(self.leaks),
                 "phase_margin_deg": flat(self.phase_margin_deg),
                 "gain_margin": flat(self.gain_margin),
+                "optical_gain_map": flat(self.optical_gain),
                 "flags": np.asarray(self.flags).ravel().astype(int).tolist()}
 
     @classmethod
@@ -144,7 +190,7 @@ class GainMap:
                 ext = {h.name: np.array(h.data) for h in hdul[1:]}
                 gains = np.array(hdul[0].data)
             return cls(gains, ext.get("LEAK"), ext.get("PHASE_MARGIN"), ext.get("GAIN_MARGIN"),
-                       ext.get("FLAGS"), meta)
+                       ext.get("FLAGS"), meta, optical_gain=ext.get("OPTICAL_GAIN"))
         if name.endswith(".json"):
             d = json.loads(path.read_text())
             shape = tuple(d.pop("mode_shape"))
@@ -156,7 +202,8 @@ class GainMap:
 
             gains, leaks, pm, gm = (arr(k) for k in ("gains", "leaks", "phase_margin_deg", "gain_margin"))
             flags = arr("flags", np.uint8)
-            return cls(gains, leaks, pm, np.where(np.isnan(gm), np.inf, gm), flags, d)
+            og = arr("optical_gain_map") if "optical_gain_map" in d else None
+            return cls(gains, leaks, pm, np.where(np.isnan(gm), np.inf, gm), flags, d, optical_gain=og)
         gains = load_mode_array(path, "gains")
         return cls(gains, flags=np.zeros(gains.shape, np.uint8))
 

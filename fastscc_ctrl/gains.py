@@ -7,8 +7,10 @@ For every mode, minimise the discretised
 over g in [g_min, g_max], where PSD is the measured open-loop (or reconstructed pseudo
 open-loop) PSD of the mode, noise included. For white measurement noise this is the true
 residual variance (paper eq. 1) plus a constant (Gendron & Léna 1994, A&A 291, 337), so its
-minimiser is the gain of least residual. The weights w_k are the Welch bin width, halved
-at the Nyquist bin (the trapezoid rule with the dropped DC bin).
+minimiser is the gain of least residual; exactly so in the discrete model, where the
+integral of |H_rej|^2 - |H_n|^2 over the band is f_n for every gain. The weights w_k are the
+quadrature weights of the PSD's bands (:attr:`fastscc_ctrl.psd.Spectrum.weights`; for Welch
+bins the bin width, halved at the Nyquist bin: the trapezoid rule with the dropped DC bin).
 
 Vectorised over all modes: |H_rej(f; g)|^2 = A / (A + 2 g B + g^2 C) with A = |d|^2,
 B = Re(conj(d) P), C = |P|^2 (d = 1 - l z^-1, P the loop's plant), so J on a gain grid is one
@@ -26,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .loop import loop_terms
+from .psd import psd_weights
 
 __all__ = [
     "GainSearch",
@@ -44,7 +47,8 @@ class GainSearch:
     Parameters
     ----------
     gain_max : float or None
-        Upper bound; None: the largest gain meeting both margins below.
+        Upper bound of the loop gain; None: the largest gain meeting both margins below. A
+        mode whose optimum sits on it is flagged margin-bounded.
     gain_min : float
         Lower bound (> 0); a mode whose optimum sits on it is flagged low-SNR.
     min_gain_margin : float
@@ -53,13 +57,17 @@ class GainSearch:
         Required phase margin (deg, in [0, 90)).
     n_grid : int
         Coarse grid size before the Newton polish.
+    min_improvement : float
+        A mode is switched off (gain 0) unless its optimum lowers the measured variance
+        J(0) by at least this fraction of J(0), in [0, 1).
     """
 
     gain_max: float = None
-    gain_min: float = 1e-3
+    gain_min: float = 1e-4
     min_gain_margin: float = 2.0
     min_phase_margin: float = 30.0
     n_grid: int = 64
+    min_improvement: float = 1e-4
 
     def __post_init__(self):
         if self.gain_max is not None and not self.gain_max > 0:
@@ -72,33 +80,52 @@ class GainSearch:
             raise ValueError(f"min_phase_margin must be in [0, 90) deg, got {self.min_phase_margin}")
         if self.n_grid < 8:
             raise ValueError(f"n_grid must be >= 8, got {self.n_grid}")
+        if not 0 <= self.min_improvement < 1:
+            raise ValueError(f"min_improvement must be in [0, 1), got {self.min_improvement}")
 
 
 def rejection_coefficients(f, ts, delay, model, leak=1.0):
-    """A, B, C with |H_rej(f; g)|^2 = A / (A + 2 g B + g^2 C) (module docstring)."""
+    """A, B, C with |H_rej(f; g)|^2 = A / (A + 2 g B + g^2 C) (module docstring).
+
+    Parameters
+    ----------
+    f : ndarray (K,)
+        Frequencies (Hz).
+    ts, delay : float
+        Frame period and loop delay (s).
+    model : {"discrete", "hybrid"}
+        Loop model (:mod:`fastscc_ctrl.loop`).
+    leak : float
+        Leak of C(z) = g / (1 - l z^-1).
+
+    Returns
+    -------
+    a, b, c : ndarray (K,)
+        |d|^2, Re(conj(d) P), |P|^2 with d = 1 - l z^-1 and P the plant.
+    """
     d, p = loop_terms(f, ts, delay, model, 1.0, leak)
     return np.abs(d) ** 2, (np.conj(d) * p).real, np.abs(p) ** 2
 
 
-def psd_weights(f):
-    """Quadrature weights of the Welch bins f_k = k df, k = 1..K (half weight at Nyquist)."""
-    w = np.full(f.size, f[0])
-    w[-1] *= 0.5
-    return w
+def _weights(f, weights):
+    return psd_weights(f) if weights is None else np.asarray(weights, dtype=float)
 
 
-def cost_curves(f, psd, gains, coeffs):
+def cost_curves(f, psd, gains, coeffs, weights=None):
     """J(g) of every mode on a gain grid.
 
     Parameters
     ----------
     f : ndarray (K,)
-        Welch frequencies.
+        Frequencies of the PSD bands (Hz).
     psd : ndarray (K, M)
         PSD of each of M modes.
     gains : ndarray (G,)
     coeffs : tuple of ndarray (K,)
         From :func:`rejection_coefficients`.
+    weights : ndarray (K,), optional
+        Quadrature weights (Hz) of the bands (:attr:`fastscc_ctrl.psd.Spectrum.weights`);
+        default :func:`~fastscc_ctrl.psd.psd_weights` (uniform Welch bins).
 
     Returns
     -------
@@ -107,7 +134,7 @@ def cost_curves(f, psd, gains, coeffs):
     a, b, c = coeffs
     g = np.asarray(gains, dtype=float)[None, :]
     rej = a[:, None] / (a[:, None] + 2 * g * b[:, None] + g * g * c[:, None])  # (K, G)
-    return np.asarray(psd, dtype=float).T @ (psd_weights(f)[:, None] * rej)
+    return np.asarray(psd, dtype=float).T @ (_weights(f, weights)[:, None] * rej)
 
 
 def _gain_grid(lo, hi, n):
@@ -115,11 +142,22 @@ def _gain_grid(lo, hi, n):
     return np.unique(np.concatenate([np.geomspace(lo, hi, n // 3), np.linspace(lo, hi, n - n // 3)]))
 
 
-def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6):
+def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6, weights=None):
     """Minimiser of each mode's J(g) on [g_lo, g_hi] (module docstring).
 
     Newton steps (at most ``n_newton``) stop once no gain moves by more than ``tol``; from
     the parabolic vertex of the grid minimum that takes two or three.
+
+    Parameters
+    ----------
+    f, psd, coeffs, weights
+        As for :func:`cost_curves`.
+    g_lo, g_hi : float
+        Gain bounds.
+    n_grid, n_newton : int
+        Coarse grid size; most Newton steps.
+    tol : float
+        Gain step below which the Newton polish stops.
 
     Returns
     -------
@@ -130,7 +168,8 @@ def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6):
     """
     psd = np.asarray(psd, dtype=float)
     grid = _gain_grid(g_lo, g_hi, n_grid)
-    jg = cost_curves(f, psd, grid, coeffs)
+    w = _weights(f, weights)
+    jg = cost_curves(f, psd, grid, coeffs, w)
     i = np.argmin(jg, axis=1)
     lo = grid[np.maximum(i - 1, 0)]
     hi = grid[np.minimum(i + 1, grid.size - 1)]
@@ -146,7 +185,7 @@ def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6):
         g = np.where(aa * den > 0, -bb / (2 * aa), grid[i])
     g = np.clip(np.where(np.isfinite(g), g, grid[i]), lo, hi)
     a, b, c = (v[:, None] for v in coeffs)
-    pw = psd * psd_weights(f)[:, None] * a
+    pw = psd * w[:, None] * a
     for _ in range(n_newton):
         # J' = -2 sum pw q / D^2 and J'' = sum pw (8 q^2 / D - 2 c) / D^2, with
         # q = b + g c and D = a + 2 g b + g^2 c = a + g (b + q)
@@ -167,17 +206,29 @@ def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6):
             break
     # the bounds themselves when J is monotone over the bracket that touches them
     for bound, first in ((g_lo, i == 0), (g_hi, i == grid.size - 1)):
-        jb = cost_curves(f, psd[:, first], [bound], coeffs)[:, 0]
-        jg_now = cost_curves_diag(f, psd[:, first], g[first], coeffs)
+        jb = cost_curves(f, psd[:, first], [bound], coeffs, w)[:, 0]
+        jg_now = cost_curves_diag(f, psd[:, first], g[first], coeffs, w)
         take = jb <= jg_now
         g[np.nonzero(first)[0][take]] = bound
-    cost = cost_curves_diag(f, psd, g, coeffs)
+    cost = cost_curves_diag(f, psd, g, coeffs, w)
     return g, cost, g <= g_lo * (1 + 1e-12)
 
 
-def cost_curves_diag(f, psd, gains, coeffs):
-    """J(g_m) of each mode m at its own gain g_m (the diagonal of :func:`cost_curves`)."""
+def cost_curves_diag(f, psd, gains, coeffs, weights=None):
+    """J(g_m) of each mode m at its own gain g_m (the diagonal of :func:`cost_curves`).
+
+    Parameters
+    ----------
+    f, psd, coeffs, weights
+        As for :func:`cost_curves`.
+    gains : ndarray (M,)
+        One gain per mode.
+
+    Returns
+    -------
+    ndarray (M,)
+    """
     a, b, c = (v[:, None] for v in coeffs)
     g = np.asarray(gains, dtype=float)[None, :]
     rej = a / (a + 2 * g * b + g * g * c)
-    return np.sum(np.asarray(psd, dtype=float) * psd_weights(f)[:, None] * rej, axis=0)
+    return np.sum(np.asarray(psd, dtype=float) * _weights(f, weights)[:, None] * rej, axis=0)

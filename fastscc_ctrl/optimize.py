@@ -3,18 +3,53 @@
 :func:`optimize_gains` takes open- or closed-loop modal telemetry, estimates each mode's
 (pseudo) open-loop PSD, chooses the gain (and leak) minimising paper eq. 2 within the
 stability margins, checks every mode's loop, and returns a :class:`~fastscc_ctrl.gainmap.GainMap`.
+
+Defaults, and why:
+
+- The PSD is the whole-record sine multitaper estimate (:func:`~fastscc_ctrl.psd.multitaper_psd`),
+  which resolves 1/(N T): on 200 AR(1) modes (poles 0.9-0.999, SNR 0.01-100, 4,000 frames)
+  the summed true residual of the map is 1.04 x the optimum against 1.19 x with Welch
+  256-frame segments (``tests/test_gains_truth.py``; ``nperseg=256`` keeps the paper's).
+- The cost is minimised in the discrete model, where the integral of |H_rej|^2 - |H_n|^2
+  over the band is the constant f_n for every gain, so that J(g) = E[residual] + sigma_n^2
+  exactly (Gendron & Léna 1994): its minimiser is the least frame-averaged residual, noise
+  included. In the hybrid model (``model="hybrid"``, the paper's) the identity drifts with
+  the gain (0.70 at tau = 0), which biases noisy modes.
+- A mode is switched off (gain 0, FLAG_SWITCHED_OFF) when its best gain lowers the measured
+  variance J(0) = integral of PSD by less than ``search.min_improvement`` of J(0) (default
+  0.01 %): in the discrete model J(0) - J(g) is exactly the residual saved. MagAO-X's 0.1 %
+  switched off modes that control still helped on the AR(1) case above (total 1.037 x the
+  optimum against 1.032 x at 0.01 %, mean of 3 records +0.6 %).
+- Optical gain G (scalar or per mode): the loop gain is G g. The optimiser works on the
+  loop gain k (its minimiser does not depend on the PSD's scale, so the measured PSD is
+  used as is), the margins and bounds apply to k, and the map holds g = k / G. The PSD kept
+  for reports is in the units of the true wavefront, PSD_meas / G^2.
+
+What ``combine="amplitude"`` does to the gains: the amplitude A = sqrt(c^2 + s^2) of a pair
+with Gaussian noise of variance sigma^2 per component has a Rice-distributed noise that is
+neither additive nor white: where the signal is below the noise, A is dominated by
+sigma sqrt(c'^2 + s'^2), whose mean (sigma sqrt(pi/2)) is removed with the detrend and
+whose fluctuation has variance (2 - pi/2) sigma^2 = 0.43 sigma^2, against 2 sigma^2 for the
+summed PSD of the pair; the noise floor the optimiser sees is thus 4.7 x too low relative
+to the signal, and the gains of faint modes come out too high (for SNR ~ 1 the true
+residual can double). :func:`optimize_gains` therefore warns when ``combine="amplitude"``;
+``"sum"`` (the default) is the pair's exact PSD.
 """
+
+import warnings
 
 import numpy as np
 
 from ._version import __version__
 from .controllers import LeakyIntegrator, LinearController
-from .gainmap import FLAG_LOW_SNR, FLAG_MASKED, FLAG_NO_SIGNAL, GainMap, now_utc
+from .dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES, fill_dropouts
+from .gainmap import (FLAG_LOW_SNR, FLAG_MARGIN_BOUND, FLAG_MASKED, FLAG_NO_SIGNAL, FLAG_SWITCHED_OFF,
+                      GainMap, now_utc)
 from .gains import GainSearch, minimize_cost, rejection_coefficients
 from .loop import LoopModel
 from .margins import crossover_margins, is_stable, margin_limited_gain
 from .pol import check_closed_loop_controller, pseudo_open_loop, pseudo_open_loop_psd
-from .psd import mode_psd
+from .psd import DEFAULT_TAPERS, mode_psd
 from .science import ScienceSpectra, minimize_science_cost
 
 __all__ = ["optimize_gains", "DEFAULT_LEAKS", "POL_METHODS", "OBJECTIVES"]
@@ -37,10 +72,11 @@ def _split(series):
     return series if isinstance(series, tuple) else (series,)
 
 
-def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", nperseg=256,
+def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator", nperseg=None,
                    combine="sum", search=None, leaks=DEFAULT_LEAKS, closed_loop_gain=None,
                    closed_loop_leak=1.0, commands=None, pol_method="time", mask=None,
-                   objective="frame"):
+                   objective="frame", n_tapers=DEFAULT_TAPERS, optical_gain=1.0,
+                   dropouts="error", max_gap=DEFAULT_MAX_GAP):
     """Optimise a gain (and leak) per mode from telemetry.
 
     Parameters
@@ -49,16 +85,20 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
         Modal telemetry, time on axis 0; a (cos, sin) tuple for Fourier-mode pairs.
     ts, delay : float
         Frame period and loop delay (s).
-    model : {"hybrid", "discrete"}
-        Loop model of the optimisation and the margins.
+    model : {"discrete", "hybrid"}
+        Loop model of the optimisation and the margins (module docstring: the discrete
+        model, the default, is the one in which eq. 2 is the true residual).
     controller : {"integrator", "leaky"}
         ``leaky`` optimises gain and leak jointly (leak on ``leaks``).
-    nperseg : int
-        Welch segment length.
+    nperseg : int, optional
+        Welch segment length (256: the paper's estimator); None (default): the whole-record
+        multitaper PSD with ``n_tapers`` sine tapers.
     combine : {"sum", "amplitude"}
         PSD of a cos/sin pair (:func:`~fastscc_ctrl.psd.mode_psd`).
     search : GainSearch, optional
         Gain bounds and margins (default: GainSearch()).
+    leaks : tuple of float
+        Candidate leaks of the leaky controller.
     closed_loop_gain : float or ndarray or LinearController, optional
         The telemetry is closed-loop, taken with this integrator gain (map), or with this
         controller (any :class:`~fastscc_ctrl.controllers.LinearController`, one per mode);
@@ -72,6 +112,15 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
         (:mod:`fastscc_ctrl.gains`).
     mask : ndarray of bool, optional
         Mode layout; True = not controlled (gain 0).
+    n_tapers : int
+        Sine tapers of the multitaper PSD.
+    optical_gain : float or ndarray
+        Optical gain G of the sensor (> 0; scalar or mode layout): loop gain = G x gain.
+    dropouts : {"error", "fill"}
+        NaN/inf samples: an error naming the first, or short gaps (at most ``max_gap``
+        frames) filled by linear interpolation (:mod:`fastscc_ctrl.dropouts`).
+    max_gap : int
+        Longest gap filled (frames).
     objective : {"frame", "science"}
         ``frame`` minimises paper eq. 2 in ``model`` (the telemetry's frame-averaged
         residual); ``science`` the within-frame residual a science exposure integrates, exact
@@ -89,10 +138,11 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
 
     Notes
     -----
-    The default gain bound and the final check use the margins of ``model`` and of the
-    discrete model, which is exact for the sampled loop: the hybrid model alone would allow
-    unstable gains at small delays (at tau = 0 its maximum stable gain is 4.93, the real
-    loop's 2.0). Reported margins are those of ``model``.
+    The default gain bound and the final check use the margins of both models: the discrete
+    model is exact for the sampled loop (the hybrid model alone would allow unstable gains at
+    small delays: at tau = 0 its maximum stable gain is 4.93, the real loop's 2.0), and the
+    hybrid one carries the continuous-time phase lag of the DM's hold that the paper's 45 deg
+    criterion is stated in. Reported margins are those of ``model``.
     """
     search = search or GainSearch()
     LoopModel(ts, delay, LeakyIntegrator(0.0), model)  # validates ts, delay, model
@@ -102,6 +152,15 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
         raise ValueError(f"pol_method must be one of {POL_METHODS}, got {pol_method!r}")
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    if dropouts not in DROPOUT_MODES:
+        raise ValueError(f"dropouts must be one of {DROPOUT_MODES}, got {dropouts!r}")
+    if objective == "science" and nperseg is None:
+        nperseg = 256  # the science objective integrates uniform Welch bins (fastscc_ctrl.science)
+    if combine == "amplitude" and isinstance(coeffs, tuple):
+        warnings.warn("combine='amplitude' (the paper's sqrt(cos^2 + sin^2)) makes the noise of "
+                      "faint modes look ~4.7x smaller than it is and raises their gains (see "
+                      "fastscc_ctrl.optimize); combine='sum' is the pair's exact PSD",
+                      stacklevel=2)
     parts = _split(coeffs)
     mode_shape = np.shape(parts[0])[1:]
     n_frames = np.shape(parts[0])[0]
@@ -109,13 +168,28 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
     if mask.shape != mode_shape:
         raise ValueError(f"mask has shape {mask.shape}, expected the mode layout {mode_shape}")
     mask = mask.astype(bool)
+    og = np.asarray(optical_gain, dtype=float)
+    if og.ndim and og.shape != mode_shape:
+        raise ValueError(f"optical gain has shape {og.shape}, expected the mode layout {mode_shape}")
+    if not (np.all(np.isfinite(og)) and np.all(og > 0)):
+        raise ValueError(f"optical gain must be finite and > 0, got values in [{og.min():.3g}, {og.max():.3g}]")
+    og_modes = np.broadcast_to(og, mode_shape)
+    n_filled = 0
+    if dropouts == "fill":
+        names = ("cos", "sin") if len(parts) == 2 else ("telemetry",)
+        filled = [fill_dropouts(y, max_gap, nm) for y, nm in zip(parts, names)]
+        parts, n_filled = tuple(y for y, _ in filled), sum(k for _, k in filled)
+        if commands is not None:
+            commands = tuple(fill_dropouts(c, max_gap, "commands")[0] for c in _split(commands))
+            commands = commands if len(commands) == 2 else commands[0]
 
     path = "open-loop"
     if closed_loop_gain is not None:
+        # the recorded loop's loop gain: optical gain x its controller
         if isinstance(closed_loop_gain, LinearController):  # any controller per mode
-            ctrl_cl = closed_loop_gain
+            ctrl_cl = closed_loop_gain if np.all(og == 1) else closed_loop_gain.scaled(og_modes)
         else:
-            ctrl_cl = LeakyIntegrator(_mode_array(closed_loop_gain, mode_shape, "closed-loop gain"),
+            ctrl_cl = LeakyIntegrator(og_modes * _mode_array(closed_loop_gain, mode_shape, "closed-loop gain"),
                                       _mode_array(closed_loop_leak, mode_shape, "closed-loop leak"))
         check_closed_loop_controller(ts, delay, ctrl_cl, "discrete")  # the real sampled loop
         if commands is not None:
@@ -128,11 +202,12 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
             parts = tuple(pseudo_open_loop(y, ts, delay, ctrl_cl) for y in parts)
             path = "pseudo-open-loop (time domain, DM commands rebuilt from the measurements)"
     series = parts if len(parts) == 2 else parts[0]
-    f, psd = mode_psd(series, ts, nperseg, combine)
+    spec = mode_psd(series, ts, nperseg, combine, n_tapers)
+    f, w = spec.f, spec.weights
     if closed_loop_gain is not None and commands is None and pol_method == "psd":
-        psd = pseudo_open_loop_psd(f, psd, ts, delay, ctrl_cl)
+        spec = spec.with_psd(pseudo_open_loop_psd(f, spec.psd, ts, delay, ctrl_cl))
         path = "pseudo-open-loop (PSD_CL / |H_rej|^2, floored)"
-    psd2 = psd.reshape(f.size, -1)
+    psd2 = spec.flat()
     n_modes = psd2.shape[1]
     no_signal = ~(psd2.sum(axis=0) > 0)
     active = ~mask.ravel() & ~no_signal
@@ -145,13 +220,14 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
     # the margins hold in the chosen model and in the exact sampled-data (discrete) one: the
     # hybrid model is not conservative everywhere (at tau = 0 it allows g < 4.93 where the
     # real loop is unstable above 2)
-    check_models = tuple(dict.fromkeys((model, "discrete")))
+    check_models = tuple(dict.fromkeys((model, "discrete", "hybrid")))  # DESIGN.md: bound with both
     best_j = np.full(active.sum(), np.inf)
     gains_a = np.zeros(active.sum())
     leaks_a = np.ones(active.sum())
     low_a = np.zeros(active.sum(), bool)
     highs = []
     spectra = ScienceSpectra.from_measured(f, psd2[:, active], ts, delay) if objective == "science" else None
+    up_a = np.zeros(active.sum(), bool)
     for lk in leak_grid:  # a loop over candidate leaks, each vectorised over all modes
         g_hi = search.gain_max or min(margin_limited_gain(
             ts, delay, lk, mdl, search.min_gain_margin, search.min_phase_margin) for mdl in check_models)
@@ -161,33 +237,56 @@ def optimize_gains(coeffs, ts, delay, model="hybrid", controller="integrator", n
         highs.append(g_hi)
         if spectra is None:
             g, j, low = minimize_cost(f, psd2[:, active], rejection_coefficients(f, ts, delay, model, lk),
-                                      search.gain_min, g_hi, search.n_grid)
+                                      search.gain_min, g_hi, search.n_grid, weights=w)
         else:
             g, j, low = minimize_science_cost(spectra, lk, search.gain_min, g_hi, search.n_grid)
         better = j < best_j
         best_j[better], gains_a[better], leaks_a[better], low_a[better] = j[better], g[better], lk, low[better]
+        up_a[better] = g[better] >= g_hi * (1 - 1e-12)
 
-    gains = np.zeros(n_modes)
+    # switched off: the best loop does not lower the measured variance J(0) by the margin
+    j_open = (w @ psd2[:, active]) if spectra is None else None
+    off_a = np.zeros(active.sum(), bool) if j_open is None else best_j > (1 - search.min_improvement) * j_open
+    gains_a[off_a] = 0.0
+
+    gains = np.zeros(n_modes)  # loop gains k = G g
     lks = np.ones(n_modes)
     gains[active], lks[active] = gains_a, leaks_a
     flags = (mask.ravel() * FLAG_MASKED + no_signal * FLAG_NO_SIGNAL).astype(np.uint8)
-    flags[np.nonzero(active)[0][low_a]] |= FLAG_LOW_SNR
+    on = np.nonzero(active)[0]
+    flags[on[low_a]] |= FLAG_LOW_SNR
+    flags[on[off_a]] |= FLAG_SWITCHED_OFF
+    flags[on[up_a & ~off_a]] |= FLAG_MARGIN_BOUND
     loop = LoopModel(ts, delay, LeakyIntegrator(gains, lks), model)
     cm = crossover_margins(loop)
     for mdl in check_models:
         lm = loop if mdl == model else LoopModel(ts, delay, loop.controller, mdl)
         _check_margins(gains, cm if mdl == model else crossover_margins(lm),
                        np.asarray(is_stable(lm)), search, mdl)
+    uniform_og = bool(np.all(og_modes == og_modes.flat[0]))
     meta = {"ts": float(ts), "delay": float(delay), "model": model, "controller": controller,
-            "nperseg": int(nperseg), "window": "hann", "combine": combine if len(parts) == 2 else "none",
-            "gain_max": float(max(highs)), "min_gain_margin": float(search.min_gain_margin),
-            "min_phase_margin": float(search.min_phase_margin), "path": path,
+            "nperseg": None if nperseg is None else int(nperseg),
+            "window": "hann" if spec.method == "welch" else "sine tapers",
+            "psd_method": spec.method, "n_tapers": int(n_tapers) if spec.method == "multitaper" else None,
+            "combine": combine if len(parts) == 2 else "none",
+            "gain_max": float(max(highs)), "gain_min": float(search.gain_min),
+            "min_gain_margin": float(search.min_gain_margin),
+            "min_phase_margin": float(search.min_phase_margin),
+            "min_improvement": float(search.min_improvement),
+            "optical_gain": float(og_modes.flat[0] if uniform_og else np.median(og_modes)),
+            "n_filled": int(n_filled), "path": path,
             "objective": objective, "n_frames": int(n_frames), "date": now_utc(), "version": __version__}
-    diag = {"f": f, "psd": psd2, "gain_min": search.gain_min, "gain_max_by_leak": dict(zip(leak_grid, highs)),
-            "cost": best_j, "active": active}
-    return GainMap(gains.reshape(mode_shape), lks.reshape(mode_shape) if controller == "leaky" else None,
+    meta = {k: v for k, v in meta.items() if v is not None}  # a FITS card cannot hold None
+    og_flat = og_modes.ravel()
+    diag = {"f": f, "psd": psd2 / og_flat ** 2, "weights": w, "dof": spec.dof, "spectrum": spec,
+            "gain_min": search.gain_min, "gain_max_by_leak": dict(zip(leak_grid, highs)),
+            "cost": best_j, "cost_open": j_open, "active": active, "loop_gains": gains,
+            "optical_gain": og_flat}
+    return GainMap((gains / og_flat).reshape(mode_shape),
+                   lks.reshape(mode_shape) if controller == "leaky" else None,
                    cm["phase_margin_deg"].reshape(mode_shape), cm["gain_margin"].reshape(mode_shape),
-                   flags.reshape(mode_shape), meta, diag)
+                   flags.reshape(mode_shape), meta, diag,
+                   optical_gain=None if uniform_og else np.array(og_modes, dtype=float))
 
 
 def _check_margins(gains, cm, stable, search, model):

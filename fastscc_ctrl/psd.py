@@ -16,15 +16,23 @@ FFTs' (so that a large offset does not swamp the float32 rounding), or else from
 bins 0-1, and its slope part analytically from the windowed FFT, X_s - c1 FFT(w (tau - tau_c));
 the work on the data is then a window multiplication (plus that subtraction) and one real
 FFT per segment, vectorised over all modes (scipy.fft, float32, all cores).
+
+The default estimator of the gain optimisation is :func:`multitaper_psd`, which resolves
+each mode's loop bandwidth down to the record's own resolution 1/(N T): Welch's 256-frame
+segments (0.98 Hz at 250 Hz) cannot see the power of slow modes, whose optimal gains are
+~0.01 (loop bandwidths of ~0.4 Hz). :func:`mode_psd` picks the estimator and returns a
+:class:`Spectrum` (frequencies, density, quadrature weights, degrees of freedom).
 """
 
 import os
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
 import scipy.signal
 
-__all__ = ["welch_psd", "psd_frequencies", "check_series", "mode_psd"]
+__all__ = ["welch_psd", "multitaper_psd", "psd_frequencies", "check_series", "mode_psd", "Spectrum",
+           "welch_dof", "DEFAULT_TAPERS", "DEFAULT_BAND_RATIO"]
 
 _WORKERS = os.cpu_count() or 1
 
@@ -62,7 +70,8 @@ def _check_finite(x, name):
         idx = [int(i) for i in np.unravel_index(np.argmax(bad), x.shape)]
         mode = idx[1] if len(idx) == 2 else tuple(idx[1:])
         raise ValueError(f"{name} contains NaN or inf values ({int(bad.sum())} of them, first at "
-                         f"frame {idx[0]}, mode {mode})")
+                         f"frame {idx[0]}, mode {mode}); --dropouts fill (dropouts='fill') "
+                         "interpolates short gaps")
 
 
 def welch_psd(x, ts, nperseg=256, detrend=True, dtype=np.float32, name="telemetry"):
@@ -154,31 +163,321 @@ def welch_psd(x, ts, nperseg=256, detrend=True, dtype=np.float32, name="telemetr
     return psd_frequencies(ts, nperseg), psd.reshape((nperseg // 2,) + mode_shape)
 
 
-def mode_psd(series, ts, nperseg=256, combine="sum"):
+DEFAULT_TAPERS = 3  #: sine tapers of :func:`multitaper_psd` (tests/test_psd_truth.py)
+DEFAULT_BAND_RATIO = 0.05  #: relative width of its log-frequency bands
+_MIN_FRAMES = 16
+_BLOCK = 2048  # modes per FFT block: bounds the zero-padded spectra to ~70 MB
+
+
+@dataclass(frozen=True)
+class Spectrum:
+    """A PSD estimate of many modes with what its integral and its uncertainty need.
+
+    Parameters
+    ----------
+    f : ndarray (K,)
+        Frequencies (Hz) of the bands, increasing, in [0, f_n].
+    psd : ndarray (K, ...)
+        One-sided PSD (units^2/Hz) of each mode (any layout after axis 0).
+    weights : ndarray (K,)
+        Quadrature weights (Hz): the integral of PSD x h over 0..f_n is
+        ``weights @ (psd * h)``; they sum to f_n (Welch: f_n - df / 2, its DC half-bin
+        being dropped).
+    dof : ndarray (K,)
+        Equivalent chi-square degrees of freedom of each band's estimate.
+    method : str
+        ``"multitaper"`` or ``"welch"``.
+    resolution_hz : float
+        Frequency resolution of the underlying estimate (Hz).
+    """
+
+    f: np.ndarray
+    psd: np.ndarray
+    weights: np.ndarray
+    dof: np.ndarray
+    method: str
+    resolution_hz: float
+
+    def __post_init__(self):
+        k = np.shape(self.f)[0]
+        if np.shape(self.psd)[0] != k or np.shape(self.weights) != (k,) or np.shape(self.dof) != (k,):
+            raise ValueError("f, psd, weights and dof must have the same length along axis 0")
+
+    def with_psd(self, psd):
+        """The same bands and weights with another density (e.g. a pseudo open-loop one)."""
+        return Spectrum(self.f, psd, self.weights, self.dof, self.method, self.resolution_hz)
+
+    def flat(self):
+        """The density as (K, n_modes), modes in C order."""
+        return np.asarray(self.psd).reshape(self.f.size, -1)
+
+
+def welch_dof(n_segments):
+    """Chi-square degrees of freedom of a Hann, 50 %-overlap Welch estimate.
+
+    nu = 2 n_s / (1 + 2 (1 - 1/n_s) rho^2), with rho = 1/6 the correlation of two Hann
+    windows overlapping by half (Percival & Walden 1993, *Spectral Analysis for Physical
+    Applications*, eq. 292b).
+
+    Parameters
+    ----------
+    n_segments : int
+        Number of segments averaged.
+
+    Returns
+    -------
+    float
+    """
+    ns = float(n_segments)
+    return 2 * ns / (1 + 2 * (1 - 1 / ns) / 36.0)
+
+
+def _sine_taper_power(padded, n, n_tapers, ts, slope=None, ramp_dft=None):
+    """(2 T / K) sum_k |X_k(f_m)|^2 for the K sine tapers, f_m = m / ((n + 1) T) <= f_n.
+
+    ``padded`` is (n_modes, 2 (n + 1)): each series in its first n samples, zeros after.
+    The tapers v_k(t) = sqrt(2/(n+1)) sin(pi k (t+1) / (n+1)), t = 0..n-1, are orthonormal;
+    with Y(j) the DFT of the series on the grid j / (2 (n+1) T) (one zero-padded FFT),
+    sum_t v_k(t) x_t e^{-2 pi i f_m t T} = sqrt(2/(n+1)) [e^{i th} Y(2m-k) - e^{-i th} Y(2m+k)] / 2i,
+    th = pi k / (n+1) (Riedel & Sidorenko 1995), so up to a unit phase
+    X_k = sqrt(1/(2(n+1))) (Y(2m-k) - e^{-2 i th} Y(2m+k)), with Y(-j) = conj Y(j) and
+    Y(n+1+j) = conj Y(n+1-j). A ramp ``slope`` (n_modes,) x t is removed through linearity,
+    Y[x - c t] = Y[x] - c Y[t], with ``ramp_dft`` the extended Y[t] (``ramp_dft="return"``
+    returns the extended Y of ``padded`` itself, for that, and the X_k of its rows).
+
+    Returns
+    -------
+    ndarray (n_modes, n_out); with ``ramp_dft="return"``, (extended Y, X_k (K, n_modes, n_out)).
+    """
+    k_max = n_tapers
+    y = scipy.fft.rfft(padded, axis=-1, workers=_WORKERS)  # indices 0 .. n+1
+    n_out = (n + 1) // 2 + 1
+    j_max = 2 * (n_out - 1)
+    beyond = j_max + k_max - (n + 1)
+    pieces = [np.conj(y[:, k_max:0:-1]), y]
+    if beyond > 0:
+        pieces.append(np.conj(y[:, n:n - beyond:-1]))
+    e = np.concatenate(pieces, axis=-1)  # e[:, k_max + i] = Y(i)
+    del y
+    norm = np.sqrt(1.0 / (2 * (n + 1)))
+    if isinstance(ramp_dft, str):
+        return e, np.stack([norm * (e[:, k_max - k:k_max - k + j_max + 1:2]
+                                 - np.exp(-2j * np.pi * k / (n + 1)) * e[:, k_max + k:k_max + k + j_max + 1:2])
+                         for k in range(1, k_max + 1)])
+    if slope is not None:
+        e -= slope[:, None].astype(e.dtype) * ramp_dft.astype(e.dtype)
+    acc = np.zeros(padded.shape[:-1] + (n_out, 2), dtype=padded.dtype)  # re^2, im^2
+    xk = np.empty(acc.shape[:-1], dtype=e.dtype)
+    pair = xk.view(padded.dtype).reshape(acc.shape)
+    for k in range(1, k_max + 1):  # a loop over the few tapers, vectorised over modes
+        np.multiply(e[:, k_max + k:k_max + k + j_max + 1:2],
+                    np.exp(-2j * np.pi * k / (n + 1)).astype(e.dtype), out=xk)
+        np.subtract(e[:, k_max - k:k_max - k + j_max + 1:2], xk, out=xk)
+        acc += pair * pair
+    acc = acc.sum(axis=-1)
+    return acc * padded.dtype.type(2 * ts * norm * norm / k_max)
+
+
+def _fast_record(n):
+    """The longest record n' <= n whose FFT length 2 (n' + 1) is 5-smooth (fast)."""
+    size = scipy.fft.prev_fast_len(2 * (n + 1), real=True)
+    while size % 2:
+        size = scipy.fft.prev_fast_len(size - 1, real=True)
+    return size // 2 - 1
+
+
+def _log_bands(n_bins, band_ratio):
+    """Start indices of bands of consecutive bins, each about ``band_ratio`` x its frequency wide."""
+    starts, i = [], 0
+    while i < n_bins:
+        starts.append(i)
+        i += max(1, int(band_ratio * i))
+    return np.asarray(starts)
+
+
+def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO, dtype=np.float32,
+                   name="telemetry"):
+    """Sine-multitaper PSD of the whole record, averaged into log-frequency bands.
+
+    The estimate resolves frequencies down to the record's own 1/((N+1) T), so that a slow
+    mode's loop bandwidth (~g / (2 pi T), below 0.1 Hz for g ~ 0.01 at 4 ms) is seen:
+
+    1. a least-squares line is removed from each whole series (as for Welch);
+    2. K orthogonal sine tapers over the whole record (its last N frames, N <= the number
+       of frames the longest with a fast FFT length 2 (N + 1), at most ~1 % fewer) (Riedel & Sidorenko 1995, IEEE Trans.
+       Signal Process. 43, 188), averaged: resolution (K + 1) / (2 (N + 1) T), leakage
+       sidelobes falling as f^-4 in power, 2K degrees of freedom per bin; all K spectra
+       from one zero-padded FFT per mode (:func:`_sine_taper_power`);
+    3. the detrend's loss at the lowest bins is undone: for white noise the expected power
+       of bin m is multiplied by 1 - (1/K) sum_k (|X_k[u0]|^2 + |X_k[u1]|^2), with u0, u1 the
+       orthonormal constant and ramp (the projection the detrend removes); each bin is
+       divided by that factor where it exceeds 0.1 (exact for a locally white spectrum);
+    4. the power below the lowest resolved frequency, the variance of the removed ramp
+       (c1^2 sum (t - t_mean)^2 / N), is not dropped: it is added to the lowest band
+       [0, df / 2] (centre df / 4, df = 1 / ((N+1) T)); a constant offset is not turbulence
+       and is not counted;
+    5. bins are averaged into bands about ``band_ratio`` x f wide (single bins below
+       f = df / band_ratio): fewer bands for the optimiser, more degrees of freedom, and a
+       band still narrower than the loop's features (|H_rej|^2 changes by ~band_ratio^2 / 24
+       within one, second order in the midpoint rule).
+
+    Parameters
+    ----------
+    x : array_like (n_frames, ...)
+        Time on axis 0; any mode layout after it.
+    ts : float
+        Frame period (s).
+    n_tapers : int
+        Number of sine tapers K (>= 1).
+    band_ratio : float
+        Relative width of the log-frequency bands, in [0, 1]; 0: every bin.
+    dtype : numpy dtype
+        Working precision of the FFTs.
+    name : str
+        What ``x`` is called in error messages.
+
+    Returns
+    -------
+    Spectrum
+
+    References
+    ----------
+    Riedel & Sidorenko 1995; Percival & Walden 1993, *Spectral Analysis for Physical
+    Applications*, ch. 7 (multitaper estimates and their degrees of freedom).
+    """
+    x = np.asarray(x)
+    if x.ndim < 2:
+        raise ValueError(f"{name} must have shape (n_frames, n_modes) or (n_frames, ny, nx); "
+                         f"got a {x.ndim}-d array")
+    if not np.issubdtype(x.dtype, np.number) or np.iscomplexobj(x):
+        raise ValueError(f"{name} must hold real numbers, got dtype {x.dtype}")
+    if not ts > 0:
+        raise ValueError(f"ts must be > 0 (s), got {ts}")
+    if int(n_tapers) != n_tapers or n_tapers < 1:
+        raise ValueError(f"n_tapers must be an integer >= 1, got {n_tapers}")
+    if not 0 <= band_ratio <= 1:
+        raise ValueError(f"band_ratio must be in [0, 1], got {band_ratio}")
+    n_all, mode_shape = x.shape[0], x.shape[1:]
+    if n_all < max(_MIN_FRAMES, 4 * n_tapers):
+        raise ValueError(f"{name} has {n_all} frames, too few for a PSD (at least "
+                         f"{max(_MIN_FRAMES, 4 * n_tapers)})")
+    n = _fast_record(n_all)
+    x2 = x.reshape(n_all, -1)
+    if not (np.all(np.isfinite(x2[:n_all - n].sum(axis=0))) if n < n_all else True):
+        _check_finite(x, name)  # a NaN in the frames left out is still an error
+    x2 = x2[n_all - n:]
+    work = x2.dtype if x2.dtype in (np.float32, np.float64) else np.float64
+    t = np.arange(n, dtype=float) - 0.5 * (n - 1)
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN/inf are reported below
+        c1 = (t.astype(work) @ x2) / (t @ t)
+        c0 = x2.mean(axis=0, dtype=float)
+    if not (np.all(np.isfinite(c0)) and np.all(np.isfinite(c1))):
+        _check_finite(x, name)
+    n_out = (n + 1) // 2 + 1
+    # X_k of the unit-norm constant and ramp: the ramp's for its removal, both for the
+    # detrend's loss (step 3)
+    basis = np.zeros((2, 2 * (n + 1)))
+    basis[0, :n] = 1 / np.sqrt(n)
+    basis[1, :n] = t / np.sqrt(t @ t)
+    eb, xb = _sine_taper_power(basis, n, n_tapers, ts, ramp_dft="return")  # xb: (K, 2, n_out)
+    ramp_dft = eb[1] * np.sqrt(t @ t)  # extended Y[t]
+    lost = np.mean(np.abs(xb) ** 2, axis=0).sum(axis=0)
+    factor = 1.0 - lost
+    scale = np.where(factor > 0.1, 1.0 / factor, 1.0)
+    starts = _log_bands(n_out, band_ratio) if band_ratio > 0 else np.arange(n_out)
+    df = 1.0 / ((n + 1) * ts)
+    w = np.full(n_out, df)
+    w[0] = 0.5 * df
+    if n % 2:  # n odd: the last bin is Nyquist, a half bin
+        w[-1] = 0.5 * df
+    bin_w = (scale * w).astype(dtype)
+    psd = np.empty((starts.size, x2.shape[1]), dtype=dtype)
+    buf = None
+    for b in range(0, x2.shape[1], _BLOCK):  # blocks of modes, each vectorised
+        sl = slice(b, b + _BLOCK)
+        m = x2[:, sl].shape[1]
+        if buf is None or buf.shape[0] != m:
+            buf = np.zeros((m, 2 * (n + 1)), dtype=dtype)
+        # the mean removed in the input's precision (a large offset must not swamp the
+        # working precision), the ramp after the FFT by linearity
+        np.subtract(x2[:, sl].T, c0[sl, None].astype(work), out=buf[:, :n], casting="unsafe")
+        power = _sine_taper_power(buf, n, n_tapers, ts, c1[sl], ramp_dft)
+        power *= bin_w
+        psd[:, sl] = np.add.reduceat(power, starts, axis=-1).T
+    f = np.arange(n_out) * df
+    f[0] = 0.25 * df
+    wb = np.add.reduceat(w, starts)
+    ramp = c1 ** 2 * (t @ t) / n
+    psd[0] += ramp.astype(dtype)  # band 0 is bin 0 alone, [0, df / 2]
+    # a mode that is a line to working precision has no signal: exactly zero
+    size = np.abs(c0) + np.abs(c1) * n
+    rest = psd.sum(axis=0, dtype=float) - ramp
+    psd[:, rest <= (64 * np.finfo(dtype).eps * size) ** 2 * (0.5 / ts)] = 0.0
+    psd /= wb[:, None].astype(dtype)
+    fb = np.add.reduceat(f * w, starts) / wb
+    nb = np.diff(np.append(starts, n_out))
+    dof = 2.0 * n_tapers * np.maximum(1.0, nb / (n_tapers + 1.0))
+    return Spectrum(fb, psd.reshape((starts.size,) + mode_shape), wb, dof, "multitaper",
+                    0.5 * (n_tapers + 1) * df)
+
+
+def _welch_spectrum(x, ts, nperseg, name):
+    f, p = welch_psd(x, ts, nperseg, name=name)
+    n_seg = (x.shape[0] - nperseg) // (nperseg // 2) + 1
+    return Spectrum(f, p, psd_weights(f), np.full(f.size, welch_dof(n_seg)), "welch",
+                    1.5 / (nperseg * ts))
+
+
+def psd_weights(f):
+    """Quadrature weights of the Welch bins f_k = k df, k = 1..K (half weight at Nyquist)."""
+    w = np.full(f.size, f[0])
+    w[-1] *= 0.5
+    return w
+
+
+def mode_psd(series, ts, nperseg=None, combine="sum", n_tapers=DEFAULT_TAPERS,
+             band_ratio=DEFAULT_BAND_RATIO):
     """PSD of each mode, or of each cosine/sine pair.
 
     Parameters
     ----------
     series : ndarray (n_frames, ...) or tuple (cos, sin)
+    ts : float
+        Frame period (s).
+    nperseg : int, optional
+        Welch segment length (the paper's estimator, e.g. 256); None (default): the
+        whole-record multitaper estimate :func:`multitaper_psd`.
     combine : {"sum", "amplitude"}
         For pairs: PSD(cos) + PSD(sin), or the PSD of sqrt(cos^2 + sin^2) (the paper's
-        choice, sec. 3.2.1 step 2).
+        choice, sec. 3.2.1 step 2; see :mod:`fastscc_ctrl.optimize` for what it does to the
+        gains).
+    n_tapers, band_ratio
+        Of :func:`multitaper_psd`.
 
     Returns
     -------
-    f : ndarray (K,)
-    psd : ndarray (K, *mode_shape)
+    Spectrum
+        ``psd`` of shape (K, *mode_shape).
     """
+    if nperseg is None:
+        def one(x, name="telemetry"):
+            return multitaper_psd(x, ts, n_tapers, band_ratio, name=name)
+    else:
+        def one(x, name="telemetry"):
+            check_series(x, nperseg, name, finite=False)
+            return _welch_spectrum(x, ts, nperseg, name)
     if isinstance(series, tuple):
-        cos, sin = (check_series(s, nperseg, name, finite=False) for s, name in zip(series, ("cos", "sin")))
+        cos, sin = (np.asarray(s) for s in series)
         if cos.shape != sin.shape:
             raise ValueError(f"cos and sin must have equal shapes, got {cos.shape} and {sin.shape}")
         if combine == "sum":
-            f, p = welch_psd(cos, ts, nperseg, name="cos")
-            return f, p + welch_psd(sin, ts, nperseg, name="sin")[1]
+            sc, ss = one(cos, "cos"), one(sin, "sin")
+            return Spectrum(sc.f, sc.psd + ss.psd, sc.weights, sc.dof + ss.dof, sc.method,
+                            sc.resolution_hz)
         if combine == "amplitude":
-            check_series(cos, nperseg, "cos")
-            check_series(sin, nperseg, "sin")
-            return welch_psd(np.hypot(cos, sin), ts, nperseg)
+            for part, name in ((cos, "cos"), (sin, "sin")):
+                if part.ndim >= 1 and np.issubdtype(part.dtype, np.number):
+                    _check_finite(part, name)
+            return one(np.hypot(cos, sin))
         raise ValueError(f"combine must be 'sum' or 'amplitude', got {combine!r}")
-    return welch_psd(series, ts, nperseg)
+    return one(series)

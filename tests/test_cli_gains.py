@@ -181,7 +181,7 @@ def test_bad_input_one_line_no_file(case, files, tmp_path):
     if case == "nan":
         y[10, 1, 1] = np.nan
     elif case == "short":
-        y = y[:100]
+        y = y[:10]
     elif case == "onedim":
         y = y[:, 0, 0]
     elif case == "no_ts":
@@ -199,7 +199,7 @@ def test_bad_input_one_line_no_file(case, files, tmp_path):
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr
-    expect = {"nan": "NaN", "short": "nperseg", "onedim": "1-d", "no_ts": "--ts",
+    expect = {"nan": "NaN", "short": "too few", "onedim": "1-d", "no_ts": "--ts",
               "unstable": "unstable", "mask": "mask", "ts": "--ts"}[case]
     assert expect in lines[0]
     assert not out.exists()
@@ -266,7 +266,10 @@ def test_closed_loop_stability_is_judged_on_the_sampled_loop(tmp_path):
     r = _run("gains", str(tmp_path / "cl.npy"), "--ts", str(TS), "--delay", str(TAU),
              "--closed-loop-gain", "3", "--out", str(out))
     assert r.returncode == 0, r.stderr
-    assert GainMap.read(out).gains.max() <= 1.27  # the new map itself respects the margins
+    from fastscc_ctrl.margins import margin_limited_gain
+
+    bound = min(margin_limited_gain(TS, TAU, 1.0, m) for m in ("discrete", "hybrid"))
+    assert GainMap.read(out).gains.max() <= bound * (1 + 1e-9)  # the new map respects the margins
 
 
 def test_fits_need_a_positive_gain_and_a_delay_within_bounds(tmp_path):

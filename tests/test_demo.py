@@ -37,6 +37,39 @@ def test_report_files_and_summary(demo):
         assert hdul[0].header["TS"] == 0.004
 
 
+def test_gain_map_physics(demo):
+    # The map an RTC loads: zero inside the effective IWA (5 lambda/D), positive outside; its
+    # PHASE_MARGIN / GAIN_MARGIN extensions are the margins of its own gains (recomputed), at
+    # least the required 30 deg and 2 in both models; bright (small-separation, high-SNR)
+    # modes get high gains: the gain falls with separation (paper sec. 3.2.2).
+    import fastscc_ctrl as fc
+    from scipy.stats import spearmanr
+
+    out, info = demo
+    cfg = DemoConfig()
+    with fits.open(out / "gain_map.fits") as hdul:
+        g = hdul[0].data.astype(float)
+        pm, gmar = hdul["PHASE_MARGIN"].data.astype(float), hdul["GAIN_MARGIN"].data.astype(float)
+        flags = hdul["FLAGS"].data
+    kx, ky = half_dark_hole(cfg.n_actuators)
+    s = np.hypot(kx, ky)
+    inside = s <= cfg.iwa_lod
+    # outside the IWA every mode is controlled unless switched off (bit 3: control would not
+    # beat open loop)
+    assert np.all(g[inside] == 0) and np.all((g[~inside] > 0) | (flags[~inside] & 8 > 0))
+    assert int((~inside).sum()) == info["n_controlled"]
+    assert np.all(flags[inside] & 1)  # bit 0: not controlled
+    on = ~inside & (g > 0)
+    for model in ("hybrid", "discrete"):
+        m = fc.margins(fc.LoopModel(cfg.ts, cfg.delay, fc.Integrator(g[on]), model))
+        assert np.all(m.stable) and np.all(m.gain_margin >= 2 * (1 - 1e-6))
+        assert np.all(m.phase_margin_deg >= 30 - 1e-6)
+        if model == cfg.model:
+            np.testing.assert_allclose(pm[on], m.phase_margin_deg, rtol=1e-9)
+            np.testing.assert_allclose(gmar[on], m.gain_margin, rtol=1e-9)
+    assert spearmanr(g[on], s[on]).statistic < 0
+
+
 def test_optimised_map_beats_both_constant_gains(demo):
     # the paper's result (sec. 3.2.2), on the frame-averaged and the within-frame residual
     _, info = demo

@@ -29,10 +29,12 @@ def test_fits_round_trip_and_header(gain_map, tmp_path):
     with fits.open(path) as hdul:
         hdr = hdul[0].header
         assert hdul[0].data.shape == (4, 6)  # the input's mode layout
-        for key in ("TS", "DELAY", "MODEL", "CONTROL", "NPERSEG", "WINDOW", "COMBINE", "GMAX",
-                    "DATE", "VERSION"):
+        for key in ("TS", "DELAY", "MODEL", "CONTROL", "PSDMETH", "NTAPERS", "WINDOW", "COMBINE",
+                    "GMAX", "GMIN", "MINIMPR", "OPTGAIN", "NFILLED", "DATE", "VERSION"):
             assert key in hdr
-        assert hdr["TS"] == TS and hdr["CONTROL"] == "leaky" and hdr["NPERSEG"] == 256
+        assert "NPERSEG" not in hdr  # the default PSD is the multitaper, no segments
+        assert hdr["TS"] == TS and hdr["CONTROL"] == "leaky" and hdr["PSDMETH"] == "multitaper"
+        assert hdr["MODEL"] == "discrete" and hdr["OPTGAIN"] == 1.0 and hdr["NFILLED"] == 0
         assert [h.name for h in hdul[1:]] == ["LEAK", "PHASE_MARGIN", "GAIN_MARGIN", "FLAGS"]
 
 
@@ -41,7 +43,12 @@ def test_json_and_npy_round_trip(gain_map, tmp_path):
     assert_array_equal(back.gains, gain_map.gains)
     assert_array_equal(back.gain_margin, gain_map.gain_margin)
     assert back.meta == gain_map.meta
-    np_back = GainMap.read(gain_map.write(tmp_path / "g.npy"))
+    # a leaky map in .npy would lose its leaks: refused, nothing written
+    with pytest.raises(ValueError, match="drop the leaks"):
+        gain_map.write(tmp_path / "g.npy")
+    assert not (tmp_path / "g.npy").exists()
+    integ = GainMap(gain_map.gains, flags=gain_map.flags)
+    np_back = GainMap.read(integ.write(tmp_path / "g.npy"))
     assert_array_equal(np_back.gains, gain_map.gains)
     assert back.low_snr.tolist() == ((gain_map.flags & FLAG_LOW_SNR) > 0).tolist()
 

@@ -143,8 +143,8 @@ def test_explicit_gain_max_beyond_margins_is_refused():
     rng = np.random.default_rng(8)
     # a random walk measured with little noise wants g ~ 1, a gain margin of 2.5 < 3
     y = rng.standard_normal((1024, 4)).cumsum(axis=0) + 0.01 * rng.standard_normal((1024, 4))
-    with pytest.raises(ValueError, match="violate the margins"):
-        optimize_gains(y, TS, TAU, search=GainSearch(gain_max=2.4, min_gain_margin=3.0))
+    with pytest.raises(ValueError, match="violate the margins"):  # hybrid: g_crit 2.53
+        optimize_gains(y, TS, TAU, "hybrid", search=GainSearch(gain_max=2.4, min_gain_margin=3.0))
     ok = optimize_gains(y, TS, TAU, search=GainSearch(min_gain_margin=3.0))  # default bound
     assert np.all(ok.gain_margin >= 3 - 1e-9)
 

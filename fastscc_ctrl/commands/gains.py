@@ -9,13 +9,15 @@ import numpy as np
 from .._atomic import check_writable
 from ..gains import GainSearch
 from ..gainmap import read_gains
+from ..dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES
 from ..optimize import DEFAULT_LEAKS, OBJECTIVES, optimize_gains
+from ..psd import DEFAULT_TAPERS
 from ..rejection import empirical_rejection, fit_rejection
 from ..telemetry import FITS_SUFFIXES, load_mode_array, load_telemetry
 from ._common import (add_common_options, command_line, float_in, nonnegative_float,
                       positive_float, positive_int, print_json, unit_interval_leak)
 
-__all__ = ["add_parser", "run", "gain_or_file", "delay_or_auto"]
+__all__ = ["add_parser", "run", "gain_or_file", "optical_gain_or_file", "delay_or_auto"]
 
 
 def gain_or_file(text):
@@ -39,6 +41,30 @@ def gain_or_file(text):
         return text
     if not np.isfinite(value) or value < 0:
         raise argparse.ArgumentTypeError(f"must be a finite gain >= 0, got {text}")
+    return value
+
+
+def optical_gain_or_file(text):
+    """An optical gain: a number > 0 or the path of a per-mode file (argparse type).
+
+    Parameters
+    ----------
+    text : str
+        The command-line text.
+
+    Returns
+    -------
+    float or str
+        The optical gain, or the file's path.
+    """
+    try:
+        value = float(text)
+    except ValueError:
+        if not Path(text).is_file():
+            raise argparse.ArgumentTypeError(f"expected an optical gain > 0 or a file of them, got {text!r}")
+        return text
+    if not np.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite optical gain > 0, got {text}")
     return value
 
 
@@ -68,16 +94,16 @@ def add_parser(subparsers):
     """
     p = subparsers.add_parser(
         "gains", help="optimise a gain per mode from telemetry and write a gain map",
-        description="Gerard et al. 2018 sec. 3.2.1: per-mode PSD (linear detrend, Welch/Hann, "
-        "50 % overlap), gain minimising the integral of PSD |H_rej|^2 within the margins, "
-        "gain map for an RTC.")
+        description="Gerard et al. 2018 sec. 3.2.1: per-mode PSD (linear detrend; whole-record "
+        "sine multitaper, or Welch/Hann 50 % overlap with --nperseg), gain minimising the "
+        "integral of PSD |H_rej|^2 within the margins, gain map for an RTC.")
     p.add_argument("telemetry", help=".npy, .npz (coeffs, or cos and sin) or FITS")
     p.add_argument("--ts", type=positive_float, help="frame period (s), > 0 (or TS in the file)")
     p.add_argument("--delay", type=delay_or_auto,
                    help="loop delay (s), >= 0, or 'auto' (fit from --fit-open-loop/--fit-closed-loop)")
-    p.add_argument("--model", choices=("hybrid", "discrete"), default="hybrid",
-                   help="loop model of the cost (default hybrid, the paper's); the margins are "
-                   "checked in both")
+    p.add_argument("--model", choices=("discrete", "hybrid"), default="discrete",
+                   help="loop model of the cost (default discrete, in which eq. 2 is the true "
+                   "frame-averaged residual; hybrid: the paper's); the margins are checked in both")
     p.add_argument("--controller", choices=("integrator", "leaky"), default="integrator",
                    help="integrator g/(1 - z^-1) (default), or leaky g/(1 - l z^-1) with the leak "
                    "chosen per mode")
@@ -85,11 +111,29 @@ def add_parser(subparsers):
                    help="what the gains minimise: the frame-averaged residual the telemetry sees "
                    "(default, paper eq. 2) or the within-frame residual the science camera "
                    "integrates (exact sampled loop, power-law PSD model above Nyquist)")
-    p.add_argument("--nperseg", type=positive_int, default=256, help="Welch segment length (frames)")
+    p.add_argument("--nperseg", type=positive_int,
+                   help="Welch PSD with this segment length (frames; 256: the paper's); default: "
+                   "whole-record sine multitaper, which resolves slow modes")
+    p.add_argument("--tapers", type=positive_int, default=DEFAULT_TAPERS,
+                   help=f"sine tapers of the multitaper PSD, >= 1 (default {DEFAULT_TAPERS})")
     p.add_argument("--combine", choices=("sum", "amplitude"), default="sum",
                    help="PSD of a cos/sin pair: PSD(cos)+PSD(sin), or PSD of the amplitude")
     p.add_argument("--gain-max", type=positive_float, help="upper gain bound (default: from the margins)")
-    p.add_argument("--gain-min", type=positive_float, default=1e-3, help="lower gain bound, > 0")
+    p.add_argument("--gain-min", type=positive_float, default=GainSearch.gain_min,
+                   help=f"lower loop-gain bound, > 0 (default {GainSearch.gain_min:g})")
+    p.add_argument("--min-improvement", type=float_in(0.0, 1.0, high_open=True),
+                   default=GainSearch.min_improvement,
+                   help="switch a mode off (gain 0) unless control lowers its measured variance by "
+                   f"this fraction, in [0, 1) (default {GainSearch.min_improvement:g})")
+    p.add_argument("--optical-gain", type=optical_gain_or_file, default=1.0, metavar="G|FILE",
+                   help="optical gain of the sensor, > 0, or a per-mode file (e.g. from a "
+                   "calibration, or the gain scale that 'rejection' fits); loop gain = optical "
+                   "gain x the map's gain (default 1)")
+    p.add_argument("--dropouts", choices=DROPOUT_MODES, default="error",
+                   help="NaN/inf samples: an error (default) or 'fill': gaps of at most --max-gap "
+                   "frames interpolated linearly (count in the FITS header and JSON)")
+    p.add_argument("--max-gap", type=positive_int, default=DEFAULT_MAX_GAP,
+                   help=f"longest gap --dropouts fill repairs (frames, default {DEFAULT_MAX_GAP})")
     p.add_argument("--min-gain-margin", type=float_in(1.0), default=2.0, help="required gain margin, >= 1")
     p.add_argument("--min-phase-margin", type=float_in(0.0, 90.0, high_open=True, unit=" deg"), default=30.0,
                    help="required phase margin (deg), in [0, 90)")
@@ -117,7 +161,7 @@ def _fit_delay(args, ts):
     if not (args.fit_open_loop and args.fit_closed_loop and args.fit_gain is not None):
         raise ValueError("--delay auto needs --fit-open-loop, --fit-closed-loop and --fit-gain")
     ol, cl = load_telemetry(args.fit_open_loop), load_telemetry(args.fit_closed_loop)
-    f, ratio, _ = empirical_rejection(ol.series, cl.series, ts, args.nperseg, args.combine)
+    f, ratio, _ = empirical_rejection(ol.series, cl.series, ts, args.nperseg or 256, args.combine)
     return fit_rejection(f, ratio, ts, args.fit_gain, max_delay=args.max_delay).delay_s
 
 
@@ -169,10 +213,15 @@ def run(args):
             raise ValueError("--commands needs --closed-loop-gain (the telemetry is then closed-loop)")
         cmd = load_telemetry(args.commands)
         commands = cmd.series
-    search = GainSearch(args.gain_max, args.gain_min, args.min_gain_margin, args.min_phase_margin)
+    optical = args.optical_gain
+    if isinstance(optical, str):
+        optical = np.asarray(load_mode_array(optical, "optical gain"), dtype=float)
+    search = GainSearch(args.gain_max, args.gain_min, args.min_gain_margin, args.min_phase_margin,
+                        min_improvement=args.min_improvement)
     gm = optimize_gains(tel.series, ts, delay, args.model, args.controller, args.nperseg,
                         args.combine, search, DEFAULT_LEAKS, g_cl, l_cl, commands,
-                        args.pol_method, mask, objective=args.objective)
+                        args.pol_method, mask, objective=args.objective, n_tapers=args.tapers,
+                        optical_gain=optical, dropouts=args.dropouts, max_gap=args.max_gap)
     if args.report:  # the report first: a failure there leaves no gain map behind
         from ..report.gains import write_gains_report
 
@@ -186,11 +235,18 @@ def run(args):
                     "controller": gm.meta["controller"], "ts": ts, "delay": delay,
                     "delay_fit_s": delay_fit, "gain_max": gm.meta["gain_max"],
                     "n_low_snr": int(gm.low_snr.sum()), "n_masked": int(gm.masked.sum()),
+                    "n_switched_off": int(gm.switched_off.sum()),
+                    "n_margin_bounded": int(gm.margin_bounded.sum()),
+                    "n_filled": gm.meta["n_filled"], "psd_method": gm.meta["psd_method"],
+                    "optical_gain": gm.meta["optical_gain"] if gm.optical_gain is None else d["optical_gain_map"],
                     "mode_shape": d["mode_shape"], "gains": d["gains"], "leaks": d["leaks"],
                     "phase_margin_deg": d["phase_margin_deg"], "gain_margin": d["gain_margin"]})
     else:
-        on = ~gm.masked
+        on = gm.controlled
+        span = f"gains {np.min(gm.gains[on]):.4g} .. {np.max(gm.gains[on]):.4g}" if on.any() else "no gain > 0"
+        filled = f", {gm.meta['n_filled']} samples filled" if gm.meta["n_filled"] else ""
         sys.stdout.write(f"wrote {args.out}: {np.size(gm.gains)} modes ({int(on.sum())} controlled, "
-                         f"{int(gm.low_snr.sum())} low-SNR), gains {np.min(gm.gains[on]):.3f} .. "
-                         f"{np.max(gm.gains[on]):.3f}, path: {gm.meta['path']}\n")
+                         f"{int(gm.switched_off.sum())} switched off, {int(gm.low_snr.sum())} low-SNR, "
+                         f"{int(gm.margin_bounded.sum())} margin-bounded), {span}, "
+                         f"path: {gm.meta['path']}{filled}\n")
     return 0

@@ -5,6 +5,7 @@ import sys
 import numpy as np
 
 from ..gainmap import read_gains
+from ..psd import welch_dof
 from ..rejection import empirical_rejection, fit_rejection
 from ..telemetry import load_telemetry
 from ._common import (add_common_options, command_line, nonnegative_float, positive_float, positive_int,
@@ -76,10 +77,14 @@ def run(args):
     f, ratio, median = empirical_rejection(ol.series, cl.series, ts, args.nperseg, args.combine)
     if ol.ts and cl.ts and abs(ol.ts / cl.ts - 1) > 1e-9:
         raise ValueError(f"open- and closed-loop files have different TS ({ol.ts} and {cl.ts} s)")
-    fit = fit_rejection(f, ratio, ts, gain, leak, args.model, not args.no_gain_scale, args.max_delay)
+    n_seg = (min(ol.n_frames, cl.n_frames) - args.nperseg) // (args.nperseg // 2) + 1
+    fit = fit_rejection(f, ratio, ts, gain, leak, args.model, not args.no_gain_scale, args.max_delay,
+                        dof=welch_dof(n_seg))
     out = {"ts": ts, "gain": gain if np.ndim(gain) == 0 else "map", "model": args.model,
            "delay_fit_s": fit.delay_s, "gain_scale": fit.gain_scale,
            "residual_db": fit.residual_db, "residual_db_modes": fit.residual_db_modes,
+           "robust_residual_db": fit.robust_residual_db,
+           "expected_residual_db": fit.expected_residual_db, "n_modes_fitted": fit.n_modes,
            "delay_nominal_s": args.delay, "n_modes": int(ratio.shape[1]),
            "frequencies_hz": f, "rejection_median": median}
     if args.report:
@@ -91,6 +96,9 @@ def run(args):
         print_json(out)
     else:
         sys.stdout.write(f"fitted delay {fit.delay_s * 1e3:.4f} ms, gain scale {fit.gain_scale:.4f}, "
-                         f"residual {fit.residual_db:.3f} dB (median curve), "
-                         f"{fit.residual_db_modes:.3f} dB (per mode), {ratio.shape[1]} modes\n")
+                         f"residual {fit.residual_db:.3f} dB rms, {fit.robust_residual_db:.3f} dB robust "
+                         f"(median curve; {fit.expected_residual_db:.3f} dB expected from estimation "
+                         "noise), "
+                         f"{fit.residual_db_modes:.3f} dB (per mode), {fit.n_modes} of "
+                         f"{ratio.shape[1]} modes fitted (gain > 0)\n")
     return 0

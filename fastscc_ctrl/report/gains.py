@@ -148,6 +148,13 @@ def figure_margin_histograms(gm):
     return fig
 
 
+def _psd_text(meta):
+    if meta.get("psd_method", "welch") == "welch":
+        return f"linear detrend, Welch, Hann, nperseg = {meta.get('nperseg')}, 50 % overlap"
+    return (f"linear detrend, whole-record sine multitaper ({meta.get('n_tapers')} tapers), "
+            "log-frequency bands")
+
+
 def write_gains_report(gm, out_dir, force=False, command=None):
     """Write ``out_dir/gains.md`` and figures for a :class:`GainMap` with diagnostics."""
     modes, labels = bright_faint(gm)
@@ -167,8 +174,7 @@ def write_gains_report(gm, out_dir, force=False, command=None):
             f"{meta['model']} model, {meta['controller']} controller",
             f"- telemetry: {meta['n_frames']} frames, {np.size(gm.gains)} modes "
             f"(layout {tuple(np.shape(gm.gains))}), path: {meta['path']}",
-            f"- PSD: linear detrend, Welch, Hann, nperseg = {meta['nperseg']}, 50 % overlap; "
-            f"pairs combined: {meta['combine']}",
+            f"- PSD: {_psd_text(meta)}; pairs combined: {meta['combine']}",
             f"- gain bound: {meta['gain_max']:.4f} (gain margin >= {meta['min_gain_margin']}, "
             f"phase margin >= {meta['min_phase_margin']} deg)",
             f"- controlled modes: {int(on.sum())}; low-SNR (optimum on the lower bound): "

@@ -32,10 +32,12 @@ def rejection_figure(f, ratio, fit, ts, gain, leak, delay_nominal=None):
     matplotlib.figure.Figure
         The figure (paper eq. 3 and figure 5a).
     """
-    db = 10 * np.log10(ratio)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        db = 10 * np.log10(ratio)
     q1, med, q3 = np.nanpercentile(db, [25, 50, 75], axis=1)
-    gm = float(np.median(gain))
-    lm = float(np.median(leak))
+    on = np.broadcast_to(np.asarray(gain, float), (ratio.shape[1],)) > 0  # masked modes: gain 0
+    gm = float(np.median(np.broadcast_to(np.asarray(gain, float), (ratio.shape[1],))[on]))
+    lm = float(np.median(np.broadcast_to(np.asarray(leak, float), (ratio.shape[1],))[on]))
     fig = Figure(figsize=(8, 5))
     ax = fig.subplots()
     ax.fill_between(f, q1, q3, color="0.8", label="per-mode quartiles")
@@ -89,7 +91,10 @@ def write_rejection_report(f, ratio, fit, ts, gain, leak, out_dir, delay_nominal
                   f"- fitted delay: {fit.delay_s * 1e3:.4f} ms"
                   + (f" (nominal {delay_nominal * 1e3:.4f} ms)" if delay_nominal is not None else ""),
                   f"- fitted gain scale (optical-gain error): {fit.gain_scale:.4f}",
-                  f"- residual: {fit.residual_db:.3f} dB rms on the median curve, "
-                  f"{fit.residual_db_modes:.3f} dB rms per mode (PSD estimation noise)",
+                  f"- residual: {fit.residual_db:.3f} dB rms ({fit.robust_residual_db:.3f} dB robust) "
+                  "on the median curve "
+                  f"({fit.expected_residual_db:.3f} dB expected from PSD estimation noise alone), "
+                  f"{fit.residual_db_modes:.3f} dB rms per mode; {fit.n_modes} modes fitted "
+                  "(those with gain > 0)",
                   "", "![rejection](rejection.png)", ""]
         (tmp / "rejection.md").write_text("\n".join(lines))
