@@ -27,7 +27,7 @@ from fastscc_ctrl.scc import SCCConfig, SCCSystem, contrast_annular
 from fastscc_ctrl.scc.calibration import Reconstructor
 from fastscc_ctrl.scc.closed_loop import SimulationConfig, cutoff_scan
 from fastscc_ctrl.scc.experiment import figure4_experiment
-from fastscc_ctrl.scc.fpm_design import optimise_bump
+from fastscc_ctrl.scc.fpm_design import optimize_bump
 
 CUTOFFS = (0.15, 0.05, 0.01, 3e-3, 1e-3, 3e-4, 1e-4, 1e-5)
 PAPER = Path(__file__).resolve().parent / "configs" / "paper.toml"
@@ -42,7 +42,7 @@ def main(argv=None):
     check_report_dir(args.out, list(REPORT_FILES) + [BUMP_FILE, CUTOFF_FILE], args.force)
     config = SCCConfig()
     system = SCCSystem.with_static_aberrations(config, np.random.default_rng(1))
-    bump = optimise_bump(system, np.linspace(0.5, 5.0, 10), np.linspace(0, 4e-6, 17))
+    bump = optimize_bump(system, np.linspace(0.5, 5.0, 10), np.linspace(0, 4e-6, 17))
     summary, data = figure4_experiment(config, np.random.default_rng(1))
     scc, recon = data["system"], data["reconstructor"]
     before = data["images"]["before"]

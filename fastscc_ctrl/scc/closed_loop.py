@@ -306,12 +306,23 @@ def frame_segments(ts, delay, substeps):
     return mid, np.diff(edges) / ts, lag
 
 
-def _controllers(config, modes, maps):
+def _controllers(config, modes, maps, extra=None):
     """One controller per run (None for the open loop), shaped as the pair layout."""
     from ..controllers import FilterController, Integrator, LeakyIntegrator
 
     shape = modes.pair_shape
     out = {"open_loop": None}
+    for name, c in (extra or {}).items():
+        if not hasattr(c, "coefficients"):
+            raise ValueError(f"controllers[{name!r}] must be a controller (FilterController, Integrator, ...), "
+                             f"got {type(c).__name__}")
+        b, a = c.coefficients()
+        try:
+            out[name] = FilterController(np.broadcast_to(b, shape + b.shape[-1:]),
+                                         np.broadcast_to(a, shape + a.shape[-1:]))
+        except ValueError:
+            raise ValueError(f"controllers[{name!r}] has shape {c.shape}; expected () or the pair layout "
+                             f"{shape}") from None
     for g in config.gains:
         out[f"g{g:g}"] = Integrator(np.full(shape, g))
     for name, gm in maps.items():
@@ -321,6 +332,18 @@ def _controllers(config, modes, maps):
         out[name] = Integrator(gains) if gm.leaks is None else LeakyIntegrator(gains, np.asarray(gm.leaks, float))
     # A FilterController of the pair shape (b, a broadcast): its state steps all pairs at once.
     return {k: None if c is None else FilterController(*c.coefficients()) for k, c in out.items()}
+
+
+def _check_extra(config, controllers):
+    if controllers is None:
+        return {}
+    if not isinstance(controllers, dict):
+        raise ValueError(f"controllers must be a dict name -> controller, got {type(controllers).__name__}")
+    taken = set(config.run_names)
+    for name in controllers:
+        if not isinstance(name, str) or not name or name in taken:
+            raise ValueError(f"controllers: run name {name!r} must be a new non-empty string (taken: {sorted(taken)})")
+    return controllers
 
 
 class _Run:
@@ -394,7 +417,7 @@ def _bar(progress, total, desc):
     return tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, leave=False, mininterval=0.5, disable=None)
 
 
-def simulate(config, seed=1, workdir=None, progress=False):
+def simulate(config, seed=1, workdir=None, progress=False, controllers=None):
     """Run the pipeline of the module docstring.
 
     Parameters
@@ -406,6 +429,11 @@ def simulate(config, seed=1, workdir=None, progress=False):
         Folder for the telemetry FITS file and the gain maps (a temporary one when omitted).
     progress : bool
         Progress bars on stderr.
+    controllers : dict, optional
+        More closed loops: run name -> any linear controller
+        (:class:`~fastscc_ctrl.controllers.FilterController`, ``Integrator``, ...) of shape ()
+        or the pair layout ``(n_ky, n_kx)`` (:attr:`FourierModes.pair_shape`), one per
+        sine/cosine pair; run beside the others over the same atmosphere.
 
     Returns
     -------
@@ -422,13 +450,14 @@ def simulate(config, seed=1, workdir=None, progress=False):
         raise ValueError(f"config must be a SimulationConfig, got {type(config).__name__}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    extra = _check_extra(config, controllers)
     if workdir is None:
         with tempfile.TemporaryDirectory() as tmp:
-            return simulate(config, seed, tmp, progress)
+            return simulate(config, seed, tmp, progress, controllers)
     # Matrices of a frame are small (<= 352 x 128): BLAS threads only spin, and on a busy
     # machine they slow a frame down ~20x (measured in benchmarks/bench_scc.py).
     with threadpool_limits(limits=1, user_api="blas"):
-        return _simulate(config, int(seed), Path(workdir), progress)
+        return _simulate(config, int(seed), Path(workdir), progress, extra)
 
 
 class _Engine:
@@ -525,7 +554,7 @@ def _load():
         return float("nan")
 
 
-def _simulate(config, seed, workdir, progress):
+def _simulate(config, seed, workdir, progress, extra):
     t_start = time.perf_counter()
     load_start = _load()
     eng = _Engine(config, seed)
@@ -560,11 +589,11 @@ def _simulate(config, seed, workdir, progress):
         from ..gainmap import GainMap
 
         maps["gain_map"] = GainMap.read(config.gain_map)
-    controllers = _controllers(config, modes, maps)
+    controllers = _controllers(config, modes, maps, extra)
     prof["gain_maps"] += time.perf_counter() - t0
 
     # Closed loops, with the open loop beside them over the same atmosphere.
-    runs = [eng.new_run(name, controllers[name], rt, n_cl) for name in config.run_names]
+    runs = [eng.new_run(name, controllers[name], rt, n_cl) for name in list(config.run_names) + list(extra)]
     samples = set(np.unique(np.geomspace(1, n_cl, config.time_samples).round().astype(int)).tolist())
     with _bar(progress, n_cl, f"closed loops ({len(runs)} runs)") as bar:
         for i in range(n_cl):
@@ -777,7 +806,7 @@ def pair_psd(pairs, ts, nperseg):
     return f, p + welch_psd(np.asarray(pairs[1]), ts, nperseg, name="sin")[1]
 
 
-def run_simulation(config, seed=1, out=None, progress=False):
+def run_simulation(config, seed=1, out=None, progress=False, controllers=None):
     """Run :func:`simulate`; with ``out``, write its files there (:data:`OUTPUT_FILES`).
 
     Parameters
@@ -790,13 +819,15 @@ def run_simulation(config, seed=1, out=None, progress=False):
         maps and ``images.npz`` (the 2 s images). Existing files are replaced.
     progress : bool
         Progress bars on stderr.
+    controllers : dict, optional
+        More closed loops, as in :func:`simulate`.
 
     Returns
     -------
     dict
         Exactly the JSON object ``fastscc-ctrl simulate --json`` prints.
     """
-    summary, data = simulate(config, seed, out, progress)
+    summary, data = simulate(config, seed, out, progress, controllers)
     if out is not None:
         write_outputs(out, summary, data)
     return json.loads(json.dumps(jsonable({k: summary[k] for k in JSON_KEYS})))

@@ -170,3 +170,18 @@ def test_run_simulation_json_keys(tmp_path):
     from fastscc_ctrl import GainMap
 
     assert_allclose(GainMap.read(ref).gains, GainMap.read(tmp_path / "gain_map_hybrid.fits").gains)
+
+
+def test_filter_controller_run_equals_the_integrator_run():
+    # FilterController([g], [1, -1]) is the integrator g / (1 - z^-1): without photon noise
+    # (each loop draws its own) the same loop frame for frame over the same atmosphere, so the
+    # same contrast to rounding.
+    from fastscc_ctrl.controllers import FilterController
+
+    cfg = dataclasses.replace(SimulationConfig.from_toml(QUICK), open_loop_frames=256, closed_loop_frames=24,
+                              nperseg=64, compare_models=False, gains=(0.5,), photon_noise=False)
+    out = run_simulation(cfg, seed=3, controllers={"filter": FilterController([0.5], [1.0, -1.0])})
+    assert out["contrast_dh"]["filter"] == pytest.approx(out["contrast_dh"]["g0.5"], rel=1e-9)
+    assert out["contrast_dh"]["filter"] < out["contrast_dh"]["open_loop"]
+    with pytest.raises(ValueError, match="taken"):
+        run_simulation(cfg, seed=3, controllers={"g0.5": FilterController([0.5], [1.0, -1.0])})
