@@ -33,8 +33,9 @@ def add_parser(subparsers):
         "(same target, configuration, seed and package version) and re-runs failed ones.")
     p.add_argument("target", metavar="TARGET",
                    help="'demo' (keys: the fields of fastscc_ctrl.demo.DemoConfig, e.g. delay, "
-                   "wind_speed, snr_at_1) or 'simulate CONFIG.toml' (keys: the file's keys, "
-                   "section.key inside a table); a CONFIG.toml alone means simulate")
+                   "wind_speed, snr_at_1) or 'simulate CONFIG.toml' (keys: the SCC and loop keys "
+                   "of the file, without their [scc]/[loop] table: delay, gains, n_actuators, "
+                   "...); a CONFIG.toml alone means simulate")
     p.add_argument("config", nargs="?", metavar="CONFIG.toml",
                    help="configuration file of the simulate target")
     p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2",
