@@ -151,8 +151,11 @@ def fit_tail(f, psd, ts, tail=TailModel(), noise_psd=None):
     g_p(f) = sum_k |f + k/T|^-p sinc^2((f + k/T) T) is the frame-averaged (aliased) PSD of a
     unit power law (DESIGN.md, "The loop model"; the box average of a frame is sinc(f T), the
     sampling folds every band k/T onto f). The fit is a weighted linear least-squares fit on
-    the bins f >= ``tail.fit_from`` f_n with weights 1/S_y^2 (Welch estimates have a relative
-    scatter, Welch 1967), constrained to A >= 0 and S_n >= 0.
+    the bins f >= ``tail.fit_from`` f_n with weights 1/model^2 (Welch estimates have a
+    relative scatter, Welch 1967), iteratively reweighted: the first pass weights by the data,
+    which biases the level low by about one over the degrees of freedom, the next two by the
+    fitted model (McCullagh & Nelder, *Generalized Linear Models*, sec. 2.5); constrained to
+    A >= 0 and S_n >= 0.
 
     Parameters
     ----------
@@ -181,17 +184,32 @@ def fit_tail(f, psd, ts, tail=TailModel(), noise_psd=None):
                          "use a longer PSD segment or a lower fit_from")
     g = _aliased_power_law(f[sel], ts, tail.slope)
     y = s[..., sel]
-    with np.errstate(divide="ignore"):
-        w = np.where(y > 0, 1.0 / np.where(y > 0, y, 1.0) ** 2, 0.0)
-    sw, sg, sgg = w.sum(-1), (w * g).sum(-1), (w * g * g).sum(-1)
-    sy, sgy = (w * y).sum(-1), (w * g * y).sum(-1)
-    safe = (lambda x: np.where(x > 0, x, 1.0))
-    if noise_psd is not None:
+    known = noise_psd is not None
+    if known:
         noise = np.broadcast_to(np.asarray(noise_psd, dtype=float), s.shape[:-1]).copy()
         if not np.all(np.isfinite(noise)) or np.any(noise < 0):
             raise ValueError(f"noise_psd must be finite and >= 0, got {noise_psd!r}")
-        amp = np.maximum((sgy - noise * sg) / safe(sgg), 0.0)
-        return amp, noise
+    model = y
+    for _ in range(_IRLS_PASSES):
+        amp_new, noise_new = _weighted_fit(g, y, model, noise if known else None)
+        model = noise_new[..., None] + amp_new[..., None] * g
+        amp, noise = amp_new, noise_new
+    return amp, noise
+
+
+#: Passes of the tail fit: the first weights by the data, the others by the model (IRLS).
+_IRLS_PASSES = 3
+
+
+def _weighted_fit(g, y, model, noise=None):
+    """One weighted least-squares pass of :func:`fit_tail`, weights 1 / model^2."""
+    with np.errstate(divide="ignore"):
+        w = np.where(model > 0, 1.0 / np.where(model > 0, model, 1.0) ** 2, 0.0)
+    sw, sg, sgg = w.sum(-1), (w * g).sum(-1), (w * g * g).sum(-1)
+    sy, sgy = (w * y).sum(-1), (w * g * y).sum(-1)
+    safe = (lambda x: np.where(x > 0, x, 1.0))
+    if noise is not None:
+        return np.maximum((sgy - noise * sg) / safe(sgg), 0.0), noise
     det = sw * sgg - sg * sg
     amp = (sw * sgy - sg * sy) / safe(det)
     noise = (sgg * sy - sg * sgy) / safe(det)
@@ -545,7 +563,7 @@ class ScienceSpectra(_OnGrid):
         m, a = split_delay(ts, delay)
         theta = 2 * np.pi * f * ts
         zm = np.exp(-1j * theta * (1 + m))
-        s_turb = np.maximum(s_y - sn[..., None], 0.0)
+        s_turb = s_y - sn[..., None]  # not clipped: an unbiased estimate, negative in places
         kappa = np.exp(-1j * theta * a) - (1 - a) - a * np.exp(-1j * theta)
         cross = plant_discrete(f, ts, delay) * s_y + zm * kappa * s_turb
         if a > 0:
@@ -553,7 +571,7 @@ class ScienceSpectra(_OnGrid):
             cross = cross + zm * np.exp(-1j * theta * a) * amp[..., None] * alias
         w = psd_weights(f) if weights is None else np.asarray(weights, dtype=float)
         folded = _aliased_power_law(f, ts, tail.slope, skip_zero=True)
-        s_low = np.maximum(s_turb - amp[..., None] * folded, 0.0) / np.sinc(f * ts) ** 2
+        s_low = (s_turb - amp[..., None] * folded) / np.sinc(f * ts) ** 2
         f_n = 0.5 / ts
         variance = np.sum(w * s_low, axis=-1) + amp * f_n ** (1 - tail.slope) / (tail.slope - 1)
         return cls(ts, delay, f, w, s_y, cross, variance, sn)

@@ -15,7 +15,8 @@ from ..controllers import Integrator
 from ..loop import LoopModel
 from ._files import save_figure, staged_dir
 
-__all__ = ["write_synthesis_report", "REPORT_FILES", "figure_cost_ratio", "figure_loop_shapes"]
+__all__ = ["write_synthesis_report", "REPORT_FILES", "figure_cost_ratio", "figure_loop_shapes",
+           "figure_synthesis_gains", "figure_objectives", "figure_tail_sensitivity"]
 
 REPORT_FILES = ("synthesis.md", "cost_ratio.png", "loop_shapes.png")
 
@@ -151,3 +152,98 @@ def write_synthesis_report(result, spectra, out_dir, force=False, command=None):
             _table(result)]
         (tmp / "synthesis.md").write_text("\n".join(lines) + "\n")
     return Path(out_dir) / "synthesis.md"
+
+
+def _ratio_panel(ax, sep, num, den, key_pred, key_sim, color, label):
+    """Predicted (filled) and simulated (open) per-mode ratios against separation."""
+    order = np.argsort(sep)
+    ax.plot(sep[order], (num[key_pred] / den[key_pred])[order], ".", ms=4, color=color,
+            label=f"{label}, predicted")
+    ax.plot(sep[order], (num[key_sim] / den[key_sim])[order], "o", ms=4, mfc="none", mew=0.6,
+            color=color, alpha=0.6, label=f"{label}, simulated")
+
+
+def figure_synthesis_gains(separation, rows):
+    """Per-mode residual of the synthesised controllers over their integrators', both objectives.
+
+    Parameters
+    ----------
+    separation : ndarray (n,)
+        Separation of each mode (lambda/D).
+    rows : dict
+        Per controller set (names as in ``sims/synthesis_report.py``) the per-mode arrays
+        ``pred_frame``, ``sim_frame``, ``pred_ms``, ``sim_ms``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig = Figure(figsize=(11, 4.5))
+    axes = fig.subplots(1, 2, sharey=True)
+    for ax, obj, kind, title in ((axes[0], "frame", "frame", "frame objective: frame-averaged residual"),
+                                 (axes[1], "science", "ms", "science objective: within-frame residual")):
+        _ratio_panel(ax, separation, rows[f"synthesised ({obj})"], rows[f"integrator, m >= 0.5 ({obj})"],
+                     f"pred_{kind}", f"sim_{kind}", "tab:blue", "synthesised / integrator")
+        ax.axhline(1.0, color="0.4", lw=1, ls="--")
+        ax.set_xlabel("separation (lambda/D)")
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+    axes[0].set_ylabel("residual (and speckle contrast) ratio")
+    return fig
+
+
+def figure_objectives(separation, rows):
+    """Integrator maps: science-objective over frame-objective residuals, per mode.
+
+    Parameters
+    ----------
+    separation : ndarray (n,)
+        Separation of each mode (lambda/D).
+    rows : dict
+        As in :func:`figure_synthesis_gains`.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig = Figure(figsize=(8, 4.5))
+    ax = fig.subplots()
+    sci, frame = rows["integrator map (science)"], rows["integrator map (frame)"]
+    _ratio_panel(ax, separation, sci, frame, "pred_ms", "sim_ms", "tab:green", "within-frame")
+    _ratio_panel(ax, separation, sci, frame, "pred_frame", "sim_frame", "tab:red", "frame-averaged")
+    ax.axhline(1.0, color="0.4", lw=1, ls="--")
+    ax.set_xlabel("separation (lambda/D)")
+    ax.set_ylabel("science-objective map / eq.-2 map")
+    ax.set_title("integrator gain maps: residual ratio per mode", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2, loc="upper right")
+    return fig
+
+
+def figure_tail_sensitivity(separation, ratios):
+    """Within-frame residual predicted from telemetry over the exact value, per tail model.
+
+    Parameters
+    ----------
+    separation : ndarray (n,)
+        Separation of each mode (lambda/D).
+    ratios : dict of str -> ndarray (n,)
+        Label of the PSD model above f_n -> per-mode ratio.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig = Figure(figsize=(8, 4.5))
+    ax = fig.subplots()
+    order = np.argsort(separation)
+    for (label, r), mk in zip(ratios.items(), "os^vd"):
+        ax.plot(separation[order], np.asarray(r)[order], mk, ms=3, mfc="none", mew=0.7, label=label)
+    ax.axhline(1.0, color="0.4", lw=1, ls="--")
+    ax.set_xlabel("separation (lambda/D)")
+    ax.set_ylabel("predicted from telemetry / exact")
+    ax.set_title("within-frame residual: sensitivity to the PSD model above f_n", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
