@@ -1,8 +1,8 @@
 """Parameter sweeps on dask.distributed: grid checking, LocalCluster rows against serial runs,
 failed tasks, resume, run identity, the report, an existing scheduler.
 
-The demo points are small (8 x 8 DM, 256 frames: ~0.1 s a run) so that the sweeps take seconds;
-clusters listen on the loopback address only.
+The demo points are small (16 x 16 DM, 512 frames: ~0.4 s a run) so that the sweeps take
+seconds; clusters listen on the loopback address only.
 """
 
 import contextlib
@@ -23,8 +23,8 @@ from fastscc_ctrl.sweep.grid import parse_grid, run_id
 
 pytest.importorskip("distributed")
 
-SMALL = ["--grid", "n_actuators=8", "--grid", "n_open=256", "--grid", "n_closed=256"]
-# iwa_lod = 50 lambda/D leaves no mode outside the inner working angle of an 8 x 8 DM: the
+SMALL = ["--grid", "n_actuators=16", "--grid", "n_open=512", "--grid", "n_closed=512"]
+# iwa_lod = 50 lambda/D leaves no mode outside the inner working angle of a 16 x 16 DM: the
 # configuration is valid, but the run fails in the gain optimisation ("no mode to control"),
 # which is how a task fails at run time, on its worker.
 GRID = ["--grid", "delay=0.001,0.002", "--grid", "iwa_lod=1,50", *SMALL, "--seeds", "2"]
@@ -40,7 +40,7 @@ def _run(argv):
 
 
 def _config(row):
-    return DemoConfig(n_actuators=8, n_open=256, n_closed=256, delay=float(row["delay"]),
+    return DemoConfig(n_actuators=16, n_open=512, n_closed=512, delay=float(row["delay"]),
                       iwa_lod=float(row["iwa_lod"]))
 
 
@@ -130,7 +130,7 @@ def test_worker_of_another_version_records_an_error():
 def test_new_package_version_reruns(tmp_path, monkeypatch):
     import fastscc_ctrl.sweep.engine as engine
 
-    grid = ["delay=0.001", "iwa_lod=1", "n_actuators=8", "n_open=256", "n_closed=256"]
+    grid = ["delay=0.001", "iwa_lod=1", "n_actuators=16", "n_open=512", "n_closed=512"]
     first = run_sweep(plan_sweep("demo", grid=grid), tmp_path, workers=0)
     again = run_sweep(plan_sweep("demo", grid=grid), tmp_path, workers=0)
     assert (first.n_executed, again.n_skipped, again.n_executed) == (1, 1, 0)
@@ -143,8 +143,8 @@ def test_new_package_version_reruns(tmp_path, monkeypatch):
 def test_interrupted_sweep_keeps_its_finished_runs(tmp_path, monkeypatch):
     import fastscc_ctrl.sweep.engine as engine
 
-    plan = plan_sweep("demo", grid=["delay=0.001,0.002", "iwa_lod=1", "n_actuators=8",
-                                    "n_open=256", "n_closed=256"])
+    plan = plan_sweep("demo", grid=["delay=0.001,0.002", "iwa_lod=1", "n_actuators=16",
+                                    "n_open=512", "n_closed=512"])
     real, calls = engine.run_point, []
 
     def ctrl_c_on_second_run(*args, **kwargs):
@@ -163,7 +163,7 @@ def test_interrupted_sweep_keeps_its_finished_runs(tmp_path, monkeypatch):
 
 
 def test_force_reruns_everything(tmp_path):
-    grid = ["delay=0.001", "iwa_lod=1", "n_actuators=8", "n_open=256", "n_closed=256"]
+    grid = ["delay=0.001", "iwa_lod=1", "n_actuators=16", "n_open=512", "n_closed=512"]
     run_sweep(plan_sweep("demo", grid=grid), tmp_path, workers=0)
     forced = run_sweep(plan_sweep("demo", grid=grid), tmp_path, workers=0, force=True)
     assert forced.n_skipped == 0 and forced.n_executed == 1
