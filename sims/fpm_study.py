@@ -7,7 +7,8 @@ mask surface WFE over random power-law maps, and the pinhole trade-off
 
     python sims/fpm_study.py [--quick] [--json] [--force] [--out DIR]
 
-The full run writes ``reports/fpm/README.md`` and its figures (about 2-3 minutes on 2 cores);
+The full run writes ``reports/fpm/README.md`` and its figures (about 3 CPU-minutes; the report
+lists the wall time of each step);
 ``--quick`` runs reduced grids (under a minute) and writes a report only with ``--out``.
 Existing report files are kept unless ``--force``. Exit code 1 if a self-check fails
 (piston-scan periodicity at lambda_0; p0 no worse than pm1 at the widest band), 2 on bad
@@ -17,6 +18,7 @@ input.
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from fastscc_ctrl.report.fpm import REPORT_FILES, check_report_dir, write_fpm_report
 from fastscc_ctrl.scc.fpm_study import run_fpm_study
@@ -47,9 +49,13 @@ def main(argv=None):
     a = p.parse_args(argv)
     out = a.out if a.out is not None else (None if a.quick else OUT)
     if out is not None:
+        taken = [n for n in REPORT_FILES if (Path(out) / n).exists()]
+        if taken and not a.force:
+            print(f"fpm_study: --out {out}: {taken[0]} exists; pass --force to overwrite the report", file=sys.stderr)
+            return 2
         try:
             check_report_dir(out, REPORT_FILES, a.force)
-        except (ValueError, FileExistsError) as exc:
+        except ValueError as exc:
             print(f"fpm_study: --out: {exc}", file=sys.stderr)
             return 2
     study = run_fpm_study(quick=a.quick)

@@ -68,18 +68,25 @@ def _bump_figure(study):
 
 
 def _band_figure(study):
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    ax = fig.subplots()
+    fig = Figure(figsize=(13, 4.6), layout="constrained")
+    a1, a2 = fig.subplots(1, 2, sharey=True)
     b = study.band
     for k, v in b.visibility.items():
         color, ls, label = _DESIGN_STYLE[k]
-        ax.plot(b.band_percent, v, color=color, ls=ls, marker="o" if ls == "-" else None, ms=4,
+        a1.plot(b.band_percent, v, color=color, ls=ls, marker="o" if ls == "-" else None, ms=4,
                 label=f"{label}, {b.pistons[k] * 1e6:+.2f} µm")
-    ax.set_xlabel("bandpass Δλ/λ₀ × 100")
-    ax.set_ylabel("fringe visibility")
-    ax.set_ylim(bottom=0)
-    ax.set_title(f"G18 set-up, {study.g18.n_wavelengths} wavelengths per band, no detector magnification")
-    ax.legend(fontsize=7, loc="lower left")
+    bm = study.band_magnified
+    for k, v in bm.visibility.items():
+        color, _, label = _DESIGN_STYLE[k]
+        a2.plot(bm.band_percent, b.visibility[k], color=color, ls=":", label=f"{k}, detector not magnified")
+        a2.plot(bm.band_percent, v, color=color, marker="s", ms=4, label=f"{k}, detector magnified (physical)")
+    a1.set_title(f"G18 set-up, {study.g18.n_wavelengths} wavelengths per band, no detector magnification (paper)")
+    a2.set_title("the same designs with a physical detector")
+    for ax in (a1, a2):
+        ax.set_xlabel("bandpass Δλ/λ₀ × 100")
+        ax.set_ylim(bottom=0)
+        ax.legend(fontsize=7, loc="lower left")
+    a1.set_ylabel("fringe visibility")
     return fig
 
 
@@ -188,11 +195,13 @@ def _markdown(study, command):
         f"Grids: G18 {bg.fwhm.size} × {bg.amplitude.size}, APLC {ba.fwhm.size} × {ba.amplitude.size} points, "
         "then a bounded Nelder-Mead search from the best grid point.",
         "",
-        f"* **G18: reproduced.** The optimum lies on a broad ridge; the paper's point is "
-        f"{100 * (1 - bg.paper_visibility / bg.best_visibility):.1f} % below this model's optimum. The "
+        (f"* **G18: reproduced.** The optimum lies on a broad ridge; the paper's point is "
+         if bg.paper_visibility >= 0.95 * bg.best_visibility else "* **G18: not reproduced.** The paper's point is ")
+        + f"{100 * (1 - bg.paper_visibility / bg.best_visibility):.1f} % below this model's optimum. The "
         f"paper's fringe-visibility tolerance of 0.075 (\"a factor of two\" from the optimum) implies an "
         f"optimum of about 0.15; here {bg.best_visibility:.3f}.",
-        f"* **APLC: not reproduced.** With the prolate apodizer the mask's tilt alone already sends most of "
+        ("* **APLC: reproduced.**" if ba.paper_visibility >= 0.95 * ba.best_visibility else
+         "* **APLC: not reproduced.**") + f" With the prolate apodizer the mask's tilt alone already sends most of "
         f"the starlight to the pinhole (visibility without bump {ba.visibility[0].max():.3f}); a bump only "
         f"spreads that light, so the optimum is a small one, and the paper's 2.4 λ₀/D, 2.8 µm gives "
         f"{ba.paper_visibility:.3f}. The paper's value fits an unapodized Lyot coronagraph like G18's "
@@ -209,9 +218,10 @@ def _markdown(study, command):
         lines.append(f"| {label} | {c['pinhole']:.4g} | {c['pupil']:.4g} | {c['visibility']:.4f} |")
     lines += [
         "",
-        f"The OPD reading raises the pinhole's light {conv['opd']['pinhole'] / conv['none']['pinhole']:.1f}× over "
-        f"no bump; the surface reading lowers it ({conv['surface']['pinhole'] / conv['none']['pinhole']:.2f}×): "
-        "the paper's amplitude is an OPD.",
+        f"The OPD reading changes the pinhole's light {conv['opd']['pinhole'] / conv['none']['pinhole']:.2f}× over "
+        f"no bump, the surface reading {conv['surface']['pinhole'] / conv['none']['pinhole']:.2f}×"
+        + (": only the OPD reading makes the bump useful, so the paper's amplitude is an OPD."
+           if conv["opd"]["pinhole"] > conv["none"]["pinhole"] > conv["surface"]["pinhole"] else "."),
         "",
         "## 2. Visibility against bandpass (figure 2b)",
         "",
@@ -233,12 +243,21 @@ def _markdown(study, command):
         f"(offset −min = {band.pistons['p1'] * 1e6:+.3f} µm), pm1 on the other side at OPD ≤ 0 (offset −max = "
         f"{band.pistons['pm1'] * 1e6:+.3f} µm: an etch removes material only, so the pattern's top is the "
         "untouched surface), p0 keeps the pattern as designed (offset 0, only possible with a process that can "
-        "add and remove, e.g. liquid crystals). It gives what the paper describes: at 0 % the three differ by "
+        "add and remove, e.g. liquid crystals). "
+        + ("It gives what the paper describes" if vb["p0"][-1] >= vb["pm1"][-1] else "It does not give what the paper "
+           "describes (p0 below pm1 at the widest band)")
+        + ": at 0 % the three differ by "
         f"{100 * (max(vb[k][0] for k in ('p1', 'p0', 'pm1')) / min(vb[k][0] for k in ('p1', 'p0', 'pm1')) - 1):.1f} %, "
         f"at {band.band_percent[-1]:g} % p0 keeps {vb['p0'][-1]:.3f} against pm1 {vb['pm1'][-1]:.3f} and "
         f"p1 {vb['p1'][-1]:.3f}. Why: the pinhole's light comes from the mask's centre, where the OPD is the "
         "bump plus the offset, the pupil's from around the mask, at OPD 0; their phase difference "
         "2π(offset + bump)/λ varies across the band, and the fringes of different wavelengths wash out.",
+        "",
+        f"With a physical detector (right panel: the image magnifies with λ, which the paper leaves out) the "
+        f"fringes of different wavelengths also fall at different detector frequencies: at "
+        f"{band.band_percent[-1]:g} % p0 gives {study.band_magnified.visibility['p0'][-1]:.3f} instead of "
+        f"{vb['p0'][-1]:.3f} (pm1 {study.band_magnified.visibility['pm1'][-1]:.3f}), so, as the paper says, real "
+        "broadband values are lower.",
         "",
         "The other reading of the names, offsets of ±1 wave at λ₀ (dotted), is rejected: it makes pm1 *better* "
         f"than p0 at {band.band_percent[-1]:g} % ({vb['pm1_wave'][-1]:.3f} against {vb['p0'][-1]:.3f}), the "
@@ -250,12 +269,20 @@ def _markdown(study, command):
         "",
         "![piston scan](piston_scan.png)",
         "",
-        "| band centre | periods over the scan (fit) | expected 2 λ₀/λ | visibility min – max | oscillation (max − min) |",
-        "|---|---|---|---|---|",
+        "| band centre | periods over the scan (fit) | expected 2 λ₀/λ | visibility min – max | oscillation (max − min) "
+        "| pm1: pinhole / pupil energy | mask diameter in λ/D |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for c, n, e, v in zip(pist.centres, pist.periods, pist.expected_periods, pist.visibility):
-        lines.append(f"| {c * 1e6:.3f} µm | {n:.3f} | {e:.3f} | {v.min():.4f} – {v.max():.4f} | {v.max() - v.min():.4f} |")
+    for c, n, e, v, ph, pu in zip(pist.centres, pist.periods, pist.expected_periods, pist.visibility,
+                                  pist.pinhole_energy, pist.pupil_energy):
+        lines.append(f"| {c * 1e6:.3f} µm | {n:.3f} | {e:.3f} | {v.min():.4f} – {v.max():.4f} | {v.max() - v.min():.4f} "
+                     f"| {ph / pu:.3f} | {2 * g.fpm_iwa * g.wavelength / c:.2f} |")
     i0 = int(np.argmin(np.abs(pist.centres - g.wavelength)))
+    mean_v = pist.visibility.mean(axis=1)
+    best_c = pist.centres[int(np.argmax(mean_v))]
+    amp = np.ptp(pist.visibility, axis=1)
+    best_at_lam0 = bool(np.argmax(mean_v) == i0)
+    amp_larger_away = bool(np.all(np.delete(amp, i0) > amp[i0]))
     lines += [
         "",
         f"The scan runs over {pist.extra_piston.size} pistons from 0 to −4π rad at λ₀ (−2λ₀ = "
@@ -264,15 +291,22 @@ def _markdown(study, command):
         "at 0.975 and 1.17 µm the same OPD scan covers 2λ₀/λ periods). The periods come from a least-squares "
         "sinusoid fit over a fine frequency grid (`oscillation_periods`).",
         "",
-        "**Not reproduced: which wavelength is best.** The paper finds the highest visibility at λ₀ and the "
-        "lowest at 0.975 µm, with a larger oscillation away from λ₀. Here 0.975 µm is the best wavelength. "
-        "In this model the mask's tilt is an OPD (a physical wedge), which deflects every wavelength by the same "
-        "angle, so the off-axis pupil copy stays on the pinhole at all λ; and the mask's fixed physical size is "
-        "larger in λ/D at shorter λ (8 λ/D across at 0.975 µm), so it takes more of the PSF and makes a tighter "
-        "pupil copy. The paper states the opposite premise, that the rescaled mask gives \"a relatively "
-        "less-optimal throughput of intensity through the Lyot stop pinhole at wavelengths other than λ₀\", "
-        "which holds for a model in which the deflection itself changes with λ (e.g. a phase ramp defined in "
-        "radians per λ/D); its description does not say which.",
+        (f"**Reproduced: the highest visibility at λ₀.**" if best_at_lam0 else
+         f"**Not reproduced: which wavelength is best.** The paper finds the highest visibility at λ₀ and the "
+         f"lowest at 0.975 µm; here the best band centre is {best_c * 1e6:.3f} µm (mean over the scan "
+         + ", ".join(f"{c * 1e6:.3f} µm: {m:.4f}" for c, m in zip(pist.centres, mean_v)) + "). "
+         "In this model the mask's tilt is an OPD (a physical wedge), which deflects every wavelength by the same "
+         "angle, so the off-axis pupil copy stays on the pinhole at all λ; and the mask's fixed physical size is "
+         "larger in λ/D at shorter λ (last column), so it takes more of the PSF and sends more light to the "
+         "pinhole (pinhole / pupil column). The paper's premise is the opposite, that the rescaled mask gives "
+         "\"a relatively less-optimal throughput of intensity through the Lyot stop pinhole at wavelengths "
+         "other than λ₀\": true of a model in which the deflection itself changes with λ (a phase ramp of fixed "
+         "radians per λ/D, say), not of a physical mask; its description does not say which it simulated."),
+        "",
+        (f"The oscillation is larger away from λ₀, as in the paper." if amp_larger_away else
+         "The paper's larger oscillation away from λ₀ is not seen either (oscillation column): the relative "
+         "weight of the light the piston moves against the light it does not is set by the same mask size and "
+         "deflection."),
         "",
         "## 4. Visibility against mask surface error (figure 3)",
         "",

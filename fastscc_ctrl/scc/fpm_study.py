@@ -27,11 +27,10 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
-
 from .aberrations import power_law_screen, static_aberrations
 from .config import SCCConfig
 from .contrast import contrast_5sigma, dark_hole_mask
+from .fpm_design import check_bump_grids, grid_optimum, refine_bump_optimum
 from .fpm_batch import MaskImager, band_wavelengths, fringe_visibilities
 from .optics import OpticalTrain, prolate_apodizer, pupil_support, scc_fpm_opd
 
@@ -371,12 +370,7 @@ def bump_map(setup, fwhm, amplitude, paper=(4.7, 2.22e-6), refine=True):
     -------
     BumpMap
     """
-    fwhm = np.asarray(fwhm, dtype=float)
-    amplitude = np.asarray(amplitude, dtype=float)
-    if fwhm.size < 2 or np.any(fwhm <= 0):
-        raise ValueError("fwhm must hold >= 2 values, each > 0 (lambda/D)")
-    if amplitude.size < 2 or np.any(amplitude < 0):
-        raise ValueError("amplitude must hold >= 2 values, each >= 0 (m)")
+    fwhm, amplitude = check_bump_grids(fwhm, amplitude)
     lams, w = setup.band()
     imager = setup.imager(lams)
     maps = [setup.mask_opd(bump_fwhm=float(f), bump_amplitude=float(a)) for a in amplitude for f in fwhm]
@@ -386,14 +380,7 @@ def bump_map(setup, fwhm, amplitude, paper=(4.7, 2.22e-6), refine=True):
         return float(imager.visibilities(setup.mask_opd(bump_fwhm=float(f), bump_amplitude=float(a))[None],
                                          w[None])[0, 0])
 
-    ia, jf = np.unravel_index(np.argmax(vis), vis.shape)
-    best = (fwhm[jf], amplitude[ia], vis[ia, jf])
-    if refine:
-        bounds = [(fwhm.min(), fwhm.max()), (amplitude.min() * 1e6, amplitude.max() * 1e6)]
-        res = minimize(lambda p: -fv(p[0], p[1] * 1e-6), np.array([best[0], best[1] * 1e6]), method="Nelder-Mead",
-                       bounds=bounds, options={"xatol": 1e-3, "fatol": 1e-5, "maxfev": 80})
-        if -res.fun > best[2]:
-            best = (res.x[0], res.x[1] * 1e-6, -res.fun)
+    best = refine_bump_optimum(fv, fwhm, amplitude, vis, maxfev=80) if refine else grid_optimum(fwhm, amplitude, vis)
     v_paper = fv(*paper)
     if v_paper > best[2]:  # every evaluated point is a candidate
         best = (paper[0], paper[1], v_paper)
@@ -425,7 +412,7 @@ class BandScan:
                 "visibility": {k: v.tolist() for k, v in self.visibility.items()}}
 
 
-def band_scan(setup, band_percent, pistons):
+def band_scan(setup, band_percent, pistons, detector_magnification=False):
     """Fringe visibility of each design against bandpass, ``config.n_wavelengths`` per band.
 
     All bands' wavelengths are propagated in one :class:`MaskImager`; each band is a
@@ -438,6 +425,9 @@ def band_scan(setup, band_percent, pistons):
         Bandpasses (percent of lambda_0), each in [0, 50).
     pistons : dict
         Design name -> piston (m OPD), e.g. :func:`design_pistons`.
+    detector_magnification : bool
+        False: the paper's model (no magnification in the detector plane); True: a
+        physical detector, where the image also magnifies with wavelength.
 
     Returns
     -------
@@ -450,7 +440,7 @@ def band_scan(setup, band_percent, pistons):
     lams = np.concatenate([setup.band(bandwidth=b / 100)[0] for b in band_percent])
     weights = np.kron(np.eye(band_percent.size), np.full((1, n), 1.0 / n))
     maps = np.asarray([setup.mask_opd(fpm_piston=float(p)) for p in pistons.values()])
-    vis = setup.imager(lams).visibilities(maps, weights)
+    vis = setup.imager(lams, detector_magnification).visibilities(maps, weights)
     return BandScan(band_percent, dict(pistons), {k: vis[i] for i, k in enumerate(pistons)})
 
 
@@ -471,6 +461,9 @@ class PistonScan:
         Oscillation periods over the scan (:func:`oscillation_periods`).
     expected_periods : ndarray, shape (n_c,)
         ``span / centre``: a piston of one wave at the band centre is invisible.
+    pinhole_energy, pupil_energy : ndarray, shape (n_c,)
+        Energy through the pinhole and the Lyot pupil (fraction of the entrance flux) of the
+        design itself (no extra piston) in each band.
     """
 
     extra_piston: np.ndarray
@@ -479,6 +472,8 @@ class PistonScan:
     visibility: np.ndarray
     periods: np.ndarray
     expected_periods: np.ndarray
+    pinhole_energy: np.ndarray
+    pupil_energy: np.ndarray
 
     def to_dict(self):
         """Plain-dict form (lists), e.g. for JSON."""
@@ -523,10 +518,12 @@ def piston_scan(setup, base_piston, centres, n_steps=48, span_rad=4 * np.pi):
     lams = np.concatenate([setup.band(centre=c)[0] for c in centres])
     weights = np.kron(np.eye(centres.size), np.full((1, n), 1.0 / n))
     maps = np.asarray([setup.mask_opd(fpm_piston=float(base_piston + e)) for e in extra])
-    vis = setup.imager(lams).visibilities(maps, weights).T
+    imager = setup.imager(lams)
+    vis = imager.visibilities(maps, weights).T
+    ph, pu = imager.lyot_energies(maps[:1], weights)
     # Whole scan span (n_steps samples over span): the fit's t runs over (n-1)/n of it.
     periods = np.array([oscillation_periods(-extra, v) for v in vis]) * n_steps / (n_steps - 1)
-    return PistonScan(extra, float(base_piston), centres, vis, periods, span / centres)
+    return PistonScan(extra, float(base_piston), centres, vis, periods, span / centres, ph[0], pu[0])
 
 
 @dataclass(frozen=True)
@@ -773,7 +770,8 @@ class FPMStudy:
     bump_g18, bump_aplc : BumpMap
     convention : dict
         :func:`bump_convention` of the G18 set-up.
-    band : BandScan
+    band, band_magnified : BandScan
+        Without (the paper's model) and with magnification in the detector plane.
     piston : PistonScan
     surface : SurfaceScan
     pinhole_aplc, pinhole_g18 : PinholeTradeoff
@@ -791,6 +789,7 @@ class FPMStudy:
     bump_aplc: BumpMap
     convention: dict
     band: BandScan
+    band_magnified: BandScan
     piston: PistonScan
     surface: SurfaceScan
     pinhole_aplc: PinholeTradeoff
@@ -830,6 +829,9 @@ class FPMStudy:
             "quick": self.quick,
             "band_percent": self.band.band_percent.tolist(),
             "visibility_vs_band": {k: self.band.visibility[k].tolist() for k in ("p1", "p0", "pm1")},
+            "visibility_vs_band_alternatives": {k: v.tolist() for k, v in self.band.visibility.items()
+                                                if k not in ("p1", "p0", "pm1")},
+            "visibility_vs_band_detector_magnified": {k: v.tolist() for k, v in self.band_magnified.visibility.items()},
             "design_pistons_um": {k: v * 1e6 for k, v in self.pistons.items()},
             "piston_periods": float(self.piston.periods[i0]),
             "piston_periods_by_wavelength": {f"{c * 1e6:.3f}": float(p)
@@ -891,6 +893,8 @@ def run_fpm_study(quick=False, seed=1, map_seed=0):
                    paper=(PAPER["aplc_bump_fwhm_lod"], PAPER["aplc_bump_amplitude_um"] * 1e-6))
     conv = timed("convention", bump_convention, g18)
     band = timed("band", band_scan, g18, st["band_percent"], pistons)
+    designs = {k: pistons[k] for k in ("p1", "p0", "pm1")}
+    band_mag = timed("band_magnified", band_scan, g18, st["band_percent"], designs, detector_magnification=True)
     centres = np.array(PAPER["piston_wavelengths_um"]) * 1e-6
     pist = timed("piston", piston_scan, g18, pistons["pm1"], centres, st["piston_steps"])
     surf = timed("surface", surface_scan, g18, pistons["pm1"], st["wfe_rms"], st["n_maps"], map_seed)
@@ -899,5 +903,5 @@ def run_fpm_study(quick=False, seed=1, map_seed=0):
     u = np.linspace(-1.2, 1.2, 481) * g18.config.fpm_iwa
     profiles = (u, {k: scc_fpm_opd(u, np.zeros(1), dataclasses.replace(g18.config, fpm_piston=p), None,
                                    g18.optics.pinhole_separation)[0] for k, p in pistons.items()})
-    return FPMStudy(bool(quick), g18.config, aplc.config, pistons, bump_g, bump_a, conv, band, pist, surf,
+    return FPMStudy(bool(quick), g18.config, aplc.config, pistons, bump_g, bump_a, conv, band, band_mag, pist, surf,
                     ph_a, ph_g, profiles, wall)

@@ -124,3 +124,19 @@ def test_report_refuses_to_overwrite(quick, tmp_path):
     with pytest.raises(FileExistsError):
         write_fpm_report(tmp_path, quick)
     write_fpm_report(tmp_path, quick, force=True)
+
+
+def test_bump_refinement_finds_the_peak_of_a_smooth_map():
+    # A concave quadratic with its peak between grid points: Nelder-Mead (xatol 1e-3 in
+    # (lambda/D, um)) ends within a few xatol of it, better than the best grid point.
+    from fastscc_ctrl.scc.fpm_design import grid_optimum, refine_bump_optimum
+
+    def fv(f, a):
+        return 1.0 - (f - 2.3) ** 2 - (a / 1e-6 - 1.7) ** 2
+
+    fwhm, amp = np.linspace(1, 4, 4), np.linspace(0, 3e-6, 4)
+    vis = np.array([[fv(f, a) for f in fwhm] for a in amp])
+    g = grid_optimum(fwhm, amp, vis)
+    assert (g[0], g[1]) == (2.0, 2e-6)
+    f, a, v = refine_bump_optimum(fv, fwhm, amp, vis, maxfev=200)
+    assert abs(f - 2.3) < 0.01 and abs(a - 1.7e-6) < 0.01e-6 and v > g[2]
