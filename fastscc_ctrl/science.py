@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import FilterController, LinearController
-from .gains import psd_weights
+from .psd import psd_weights
 from .loop import plant_discrete, split_delay
 
 __all__ = [
@@ -543,7 +543,7 @@ class ScienceSpectra(_OnGrid):
         weights : ndarray (K,), optional
             Quadrature weights of the PSD's frequencies (Hz), e.g. a multitaper estimate's
             band widths; default the trapezoid rule of Welch bins,
-            :func:`~fastscc_ctrl.gains.psd_weights`.
+            :func:`~fastscc_ctrl.psd.psd_weights`.
 
         Returns
         -------
