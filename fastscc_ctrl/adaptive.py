@@ -1,0 +1,246 @@
+"""Closed-loop adaptive re-optimisation of integrator gains, one call per update.
+
+Every ``update_every`` frames an RTC passes the block of closed-loop measurements it has just
+recorded (and, if it has them, the DM commands) to :meth:`GainAdapter.update`, which
+
+1. rebuilds pseudo open-loop data in the time domain, POL_k = y_k + (DM average over frame
+   k), with the recorded or rebuilt commands (:func:`fastscc_ctrl.pol.pseudo_open_loop`;
+   exact for frame-averaged measurements, ``DESIGN.md``) -- the time-domain route, not
+   PSD_CL / |H_rej|^2, which amplifies estimation errors where |H_rej| is small (MagAO-X
+   PR #381);
+2. estimates each mode's PSD (Welch, :func:`fastscc_ctrl.psd.welch_psd`) and the gain g_opt
+   minimising the chosen objective (paper eq. 2 in the discrete model, or the within-frame
+   residual of :mod:`fastscc_ctrl.science`) within the margin-limited bounds
+   (:class:`~fastscc_ctrl.gains.GainSearch`, both loop models);
+3. applies a damped, rate-limited step,
+   g <- clip((1 - beta) g + beta g_opt, g / (1 + r), g (1 + r)),
+   a first-order low-pass of the estimates (beta) with a bounded relative change per update
+   (r) -- SPECULA's ``max_inc`` and MagAO-X's gain leak, in relative form because gains span
+   decades;
+4. checks the resulting loops (stable in the discrete model, gain and phase margins in both
+   models) before they are returned; a mode whose new gain fails keeps its previous one.
+
+The state (:class:`AdaptiveState`) is immutable and holds everything the next update needs,
+so an RTC can keep it between calls, log it, or restart from it. This module is part of the
+core (no matplotlib, cvxpy or simulators).
+"""
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .controllers import Integrator
+from .gains import GainSearch, minimize_cost, rejection_coefficients
+from .loop import LoopModel
+from .margins import crossover_margins, is_stable, margin_limited_gain
+from .pol import pseudo_open_loop
+from .psd import welch_psd
+from .science import ScienceSpectra, minimize_science_cost
+
+__all__ = ["AdaptiveConfig", "AdaptiveState", "GainAdapter"]
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig:
+    """How the gains are re-optimised.
+
+    Parameters
+    ----------
+    update_every : int
+        Frames per update (the block of telemetry passed to :meth:`GainAdapter.update`),
+        >= ``nperseg``.
+    nperseg : int
+        Welch segment length (even, >= 8).
+    beta : float
+        Damping in (0, 1]: the fraction of the way to the new optimum taken per update.
+    max_rel_step : float
+        Largest relative change of a gain per update, r > 0 (g may move within
+        [g / (1 + r), g (1 + r)]).
+    objective : {"frame", "science"}
+        What the gains minimise.
+    search : GainSearch
+        Gain bounds and required margins.
+    """
+
+    update_every: int = 2048
+    nperseg: int = 256
+    beta: float = 0.5
+    max_rel_step: float = 1.0
+    objective: str = "frame"
+    search: GainSearch = field(default_factory=GainSearch)
+
+    def __post_init__(self):
+        if int(self.nperseg) != self.nperseg or self.nperseg < 8 or self.nperseg % 2:
+            raise ValueError(f"nperseg must be an even integer >= 8, got {self.nperseg!r}")
+        if int(self.update_every) != self.update_every or self.update_every < self.nperseg:
+            raise ValueError(f"update_every must be an integer >= nperseg = {self.nperseg}, "
+                             f"got {self.update_every!r}")
+        if not 0 < self.beta <= 1:
+            raise ValueError(f"beta must be in (0, 1], got {self.beta}")
+        if not self.max_rel_step > 0:
+            raise ValueError(f"max_rel_step must be > 0, got {self.max_rel_step}")
+        if self.objective not in ("frame", "science"):
+            raise ValueError(f"objective must be 'frame' or 'science', got {self.objective!r}")
+
+
+@dataclass(frozen=True)
+class AdaptiveState:
+    """What the adapter knows between updates.
+
+    Parameters
+    ----------
+    gains : ndarray (M,)
+        The gains in use (those the next block of telemetry is recorded with).
+    n_updates : int
+        Updates done so far.
+    last_optimum : ndarray (M,) or None
+        The unfiltered optimum g_opt of the last update.
+    rejected : ndarray of bool (M,) or None
+        Modes whose step failed the margin check at the last update (they kept their gain).
+    """
+
+    gains: np.ndarray
+    n_updates: int = 0
+    last_optimum: np.ndarray = None
+    rejected: np.ndarray = None
+
+    def __post_init__(self):
+        g = np.atleast_1d(np.asarray(self.gains, dtype=float))
+        if g.ndim != 1 or not np.all(np.isfinite(g)) or np.any(g < 0):
+            raise ValueError("gains must be a finite 1-d array of gains >= 0")
+        object.__setattr__(self, "gains", g)
+
+
+class GainAdapter:
+    """Per-update re-optimisation of the integrator gains of many modal loops (module docstring).
+
+    Parameters
+    ----------
+    ts, delay : float
+        Frame period and delay (s).
+    config : AdaptiveConfig
+        Update rule.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> adapter = GainAdapter(0.004, 0.001, AdaptiveConfig(update_every=512, nperseg=128))
+    >>> state = adapter.initial_state(np.full(3, 0.2))
+    >>> state.gains
+    array([0.2, 0.2, 0.2])
+    """
+
+    def __init__(self, ts, delay, config=None):
+        self.config = config or AdaptiveConfig()
+        LoopModel(ts, delay, Integrator(0.0), "discrete")  # validates ts and delay
+        self.ts, self.delay = float(ts), float(delay)
+        s = self.config.search
+        self.gain_max = s.gain_max or min(
+            margin_limited_gain(ts, delay, 1.0, m, s.min_gain_margin, s.min_phase_margin)
+            for m in ("hybrid", "discrete"))
+
+    def initial_state(self, gains):
+        """The state before the first update.
+
+        Parameters
+        ----------
+        gains : array_like (M,)
+            Starting gains (e.g. a poor uniform map, or last night's).
+
+        Returns
+        -------
+        AdaptiveState
+        """
+        return AdaptiveState(np.asarray(gains, dtype=float))
+
+    def optimum(self, measurements, gains, commands=None):
+        """g_opt of every mode from one block of closed-loop telemetry (steps 1-2).
+
+        Parameters
+        ----------
+        measurements : ndarray (N, M)
+            Closed-loop measurements recorded with ``gains``.
+        gains : ndarray (M,)
+            The integrator gains of that loop.
+        commands : ndarray (N, M), optional
+            The recorded DM commands (else rebuilt from the measurements).
+
+        Returns
+        -------
+        ndarray (M,)
+        """
+        cfg = self.config
+        y = np.asarray(measurements, dtype=float)
+        pol = pseudo_open_loop(y, self.ts, self.delay,
+                               Integrator(gains) if commands is None else None, commands)
+        f, psd = welch_psd(pol, self.ts, cfg.nperseg)
+        psd = np.asarray(psd, dtype=float).reshape(f.size, -1)
+        g_lo = cfg.search.gain_min
+        if cfg.objective == "frame":
+            coeffs = rejection_coefficients(f, self.ts, self.delay, "discrete")
+            return minimize_cost(f, psd, coeffs, g_lo, self.gain_max, cfg.search.n_grid)[0]
+        spectra = ScienceSpectra.from_measured(f, psd, self.ts, self.delay)
+        return minimize_science_cost(spectra, 1.0, g_lo, self.gain_max, cfg.search.n_grid)[0]
+
+    def step(self, gains, g_opt):
+        """The damped, rate-limited, margin-checked step from ``gains`` towards ``g_opt``.
+
+        Parameters
+        ----------
+        gains, g_opt : ndarray (M,)
+            Current gains and the new estimates of the optimum.
+
+        Returns
+        -------
+        new_gains : ndarray (M,)
+            clip((1 - beta) g + beta g_opt, g / (1 + r), g (1 + r)), a zero gain allowed to
+            grow to beta g_opt (no relative bound from zero); modes failing the check keep g.
+        rejected : ndarray of bool (M,)
+            Those modes.
+        """
+        cfg = self.config
+        g = np.asarray(gains, dtype=float)
+        target = (1 - cfg.beta) * g + cfg.beta * np.asarray(g_opt, dtype=float)
+        lo, hi = g / (1 + cfg.max_rel_step), g * (1 + cfg.max_rel_step)
+        new = np.where(g > 0, np.clip(target, lo, hi), target)
+        ok = self._acceptable(new)
+        return np.where(ok, new, g), ~ok
+
+    def _acceptable(self, gains):
+        """Stable in the discrete model and within the margins of both models (or gain 0)."""
+        s = self.config.search
+        ok = np.ones(gains.size, bool)
+        for model in ("discrete", "hybrid"):
+            loop = LoopModel(self.ts, self.delay, Integrator(gains), model)
+            cm = crossover_margins(loop)
+            ok &= (gains == 0) | ((cm["gain_margin"] >= s.min_gain_margin * (1 - 1e-9))
+                                  & (cm["phase_margin_deg"] >= s.min_phase_margin - 1e-6))
+            if model == "discrete":
+                ok &= np.asarray(is_stable(loop)) | (gains == 0)
+        return ok
+
+    def update(self, state, measurements, commands=None):
+        """One update: the new state from the block of telemetry recorded with ``state.gains``.
+
+        Parameters
+        ----------
+        state : AdaptiveState
+            Before the update.
+        measurements : ndarray (N, M)
+            The last ``update_every`` frames of closed-loop measurements (N >= nperseg).
+        commands : ndarray (N, M), optional
+            The DM commands of those frames.
+
+        Returns
+        -------
+        AdaptiveState
+            With the new gains to load for the next block.
+        """
+        y = np.asarray(measurements, dtype=float)
+        if y.ndim != 2 or y.shape[1] != state.gains.size:
+            raise ValueError(f"measurements must have shape (n_frames, {state.gains.size}), "
+                             f"got {y.shape}")
+        g_opt = self.optimum(y, state.gains, commands)
+        new, rejected = self.step(state.gains, g_opt)
+        return replace(state, gains=new, n_updates=state.n_updates + 1, last_optimum=g_opt,
+                       rejected=rejected)
