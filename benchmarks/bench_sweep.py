@@ -58,7 +58,7 @@ def main():
         t_cluster, cluster = _timed(plan, tmp / "cluster", workers=args.workers)
         _check(serial, cluster)
         with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                          host="127.0.0.1", dashboard_address=None,
+                          host="127.0.0.1", dashboard_address="127.0.0.1:0",
                           silence_logs=logging.ERROR) as lc:
             with Client(lc, set_as_default=False) as client:  # workers import the package now
                 client.run(importlib.import_module, "fastscc_ctrl.sweep.targets")

@@ -9,11 +9,27 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["atomic_path", "check_writable"]
+__all__ = ["atomic_path", "check_writable", "OutputExistsError"]
+
+
+class OutputExistsError(FileExistsError):
+    """An output exists and may not be replaced (``force=False``).
+
+    The command line reports it as "PATH exists; pass --force to overwrite it".
+
+    Parameters
+    ----------
+    path : str or Path
+        The existing output.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        super().__init__(f"{self.path} exists; pass force=True to overwrite it")
 
 
 def check_writable(path, force=False):
-    """Raise ``FileExistsError`` if ``path`` exists and ``force`` is false.
+    """Raise if ``path`` cannot be written: it is a folder, or it exists and ``force`` is false.
 
     Parameters
     ----------
@@ -21,10 +37,19 @@ def check_writable(path, force=False):
         Output file.
     force : bool
         Allow replacing an existing file.
+
+    Raises
+    ------
+    IsADirectoryError
+        If ``path`` is a folder.
+    OutputExistsError
+        If ``path`` exists and ``force`` is false.
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder; name an output file")
     if path.exists() and not force:
-        raise FileExistsError(f"{path} exists; pass --force (force=True) to overwrite it")
+        raise OutputExistsError(path)
 
 
 @contextmanager

@@ -13,6 +13,7 @@ import importlib
 import os
 import sys
 
+from ._atomic import OutputExistsError
 from ._version import __version__
 
 __all__ = ["main", "build_parser", "COMMANDS"]
@@ -111,6 +112,9 @@ def main(argv=None):
     except KeyboardInterrupt:
         sys.stderr.write(f"{_prog(args)}: interrupted\n")
         return 130
+    except OutputExistsError as exc:  # the library says force=True; here it is an option
+        sys.stderr.write(f"{_prog(args)}: error: {exc.path} exists; pass --force to overwrite it\n")
+        return 2
     except (ValueError, OSError) as exc:  # bad input, unreadable or existing files
         sys.stderr.write(f"{_prog(args)}: error: {exc}\n")
         return 2

@@ -10,7 +10,10 @@ from ..margins import margins
 from ._common import (add_common_options, command_line, nonnegative_float, positive_float,
                       print_json, unit_interval_leak)
 
-__all__ = ["add_parser", "run", "build_loops"]
+__all__ = ["add_parser", "run", "build_loops", "loop_records", "NOT_MARGINS_WHEN_UNSTABLE"]
+
+#: Record fields that are not stability margins of an unstable loop (shown as null / "—").
+NOT_MARGINS_WHEN_UNSTABLE = ("phase_margin_deg", "delay_margin_s", "modulus_margin", "modulus_margin_hz")
 
 
 def add_parser(subparsers):
@@ -59,6 +62,30 @@ def build_loops(args):
     return [LoopModel(args.ts, args.delay, ctrl, model) for model in models]
 
 
+def loop_records(loops):
+    """Margin records of every (model, gain), as printed and reported.
+
+    For an unstable loop the phase, delay and modulus margins of its frequency response are
+    not stability margins (the Nyquist curve already encircles -1), so they are ``None``; its
+    gain margin (< 1) stays: the factor by which the gain must shrink for stability.
+
+    Parameters
+    ----------
+    loops : list of LoopModel
+        As from :func:`build_loops`.
+
+    Returns
+    -------
+    list of dict
+        :meth:`Margins.to_records` of each loop, in order.
+    """
+    records = [r for loop in loops for r in margins(loop).to_records(loop)]
+    for r in records:
+        if not r["stable"]:
+            r.update(dict.fromkeys(NOT_MARGINS_WHEN_UNSTABLE))
+    return records
+
+
 def _print_table(records, stream):
     cols = [("model", "{}"), ("gain", "{:.4g}"), ("stable", "{}"), ("phase_margin_deg", "{:.3f}"),
             ("crossover_hz", "{:.3f}"), ("gain_margin", "{:.4f}"), ("gain_margin_db", "{:.3f}"),
@@ -67,7 +94,10 @@ def _print_table(records, stream):
             ("noise_gain", "{:.4f}")]
     stream.write("  ".join(name for name, _ in cols) + "\n")
     for r in records:
-        stream.write("  ".join("null" if r[n] is None else fmt.format(r[n]) for n, fmt in cols) + "\n")
+        stream.write("  ".join("-" if r[n] is None else fmt.format(r[n]) for n, fmt in cols) + "\n")
+    if not all(r["stable"] for r in records):
+        stream.write("unstable loops: no phase, delay or modulus margin; a gain margin < 1 is the "
+                     "factor that would make the loop stable\n")
 
 
 def run(args):
@@ -88,9 +118,9 @@ def run(args):
         from ..report.margins import write_margins_report
 
         records = write_margins_report(loops, args.report, force=args.force,
-                                       command=command_line(args))
+                                       command=command_line(args), records=loop_records(loops))
     else:
-        records = [r for loop in loops for r in margins(loop).to_records(loop)]
+        records = loop_records(loops)
     if args.json:
         print_json(records)
     else:

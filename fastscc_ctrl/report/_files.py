@@ -11,6 +11,8 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
+from .._atomic import OutputExistsError
+
 __all__ = ["staged_dir", "check_report_dir", "save_figure"]
 
 
@@ -73,8 +75,8 @@ def check_report_dir(out_dir, names, force=False):
     ------
     ValueError
         If ``out_dir`` exists and is not a folder.
-    FileExistsError
-        If one of ``names`` exists and ``force`` is false.
+    OutputExistsError
+        If one of ``names`` exists and ``force`` is false (a ``FileExistsError``).
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
@@ -82,7 +84,7 @@ def check_report_dir(out_dir, names, force=False):
     if not force:
         taken = [n for n in names if (out_dir / n).exists()]
         if taken:
-            raise FileExistsError(f"{out_dir / taken[0]} exists; pass --force to overwrite it")
+            raise OutputExistsError(out_dir / taken[0])
 
 
 def save_figure(fig, path):

@@ -146,7 +146,7 @@ def _circle(radius, style):
     return Circle((-1, 0), radius, fill=False, color=style["color"], ls=style["ls"], lw=0.8)
 
 
-def write_margins_report(loops, out_dir, force=False, command=None):
+def write_margins_report(loops, out_dir, force=False, command=None, records=None):
     """Write ``out_dir/margins.md`` and its figures for a list of :class:`LoopModel`.
 
     Parameters
@@ -159,13 +159,16 @@ def write_margins_report(loops, out_dir, force=False, command=None):
         Overwrite existing report files.
     command : str, optional
         The command that made the report, quoted in it.
+    records : list of dict, optional
+        The table's records (default: :meth:`Margins.to_records` of each loop).
 
     Returns
     -------
     list of dict
         The margin records shown in the table.
     """
-    records = [r for loop in loops for r in margins(loop).to_records(loop)]
+    if records is None:
+        records = [r for loop in loops for r in margins(loop).to_records(loop)]
     with staged_dir(out_dir, ("margins.md",) + FIGURES, force) as tmp:
         curves = _curves(loops)
         save_figure(_bode(curves), tmp / "bode.png")

@@ -247,7 +247,7 @@ def run_sweep(plan, out, scheduler=None, workers=None, force=False, progress=Fal
         records = _read_records(runs_dir)
         if records:  # every finished run, also when the sweep was stopped halfway
             mine = [p.run_id for p in plan.points if p.run_id in records]  # this sweep first
-            write_table({r: records[r] for r in mine + sorted(set(records) - set(mine))},
+            _write_table({r: records[r] for r in mine + sorted(set(records) - set(mine))},
                         out / RESULTS_FILE)
     table_path = out / RESULTS_FILE
     rows = [records[p.run_id] for p in plan.points]
@@ -274,7 +274,7 @@ def load_table(path):
     return pd.read_parquet(path / RESULTS_FILE if path.is_dir() else path)
 
 
-def write_table(records, path):
+def _write_table(records, path):
     """Write records (:func:`run_point` dicts, by run id) as the Parquet table, atomically.
 
     Parameters
@@ -308,8 +308,9 @@ def _run_on_dask(plan, todo, record, scheduler, workers):
     try:
         if scheduler is None:
             n = workers or min(len(todo), len(os.sched_getaffinity(0)))
+            # loopback only; the scheduler's HTTP server on a free port, not the shared 8787
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None,
+                                   host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                    silence_logs=logging.ERROR)
             client = Client(cluster, set_as_default=False)
         else:
