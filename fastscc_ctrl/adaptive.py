@@ -158,11 +158,12 @@ class GainAdapter:
 
         Parameters
         ----------
-        measurements : ndarray (N, M)
-            Closed-loop measurements recorded with ``gains``.
+        measurements : ndarray (N, M) or tuple (cos, sin)
+            Closed-loop measurements recorded with ``gains``; a (cos, sin) tuple for Fourier
+            pairs, whose summed PSD sets the pair's one gain.
         gains : ndarray (M,)
             The integrator gains of that loop.
-        commands : ndarray (N, M), optional
+        commands : ndarray (N, M) or tuple, optional
             The recorded DM commands (else rebuilt from the measurements).
 
         Returns
@@ -170,11 +171,14 @@ class GainAdapter:
         ndarray (M,)
         """
         cfg = self.config
-        y = np.asarray(measurements, dtype=float)
-        pol = pseudo_open_loop(y, self.ts, self.delay,
-                               Integrator(gains) if commands is None else None, commands)
-        f, psd = welch_psd(pol, self.ts, cfg.nperseg)
-        psd = np.asarray(psd, dtype=float).reshape(f.size, -1)
+        parts = measurements if isinstance(measurements, tuple) else (measurements,)
+        cmds = commands if isinstance(commands, tuple) else (commands,) * len(parts)
+        psd = 0.0
+        for y, u in zip(parts, cmds):  # a Fourier pair's cosine and sine share one gain
+            pol = pseudo_open_loop(np.asarray(y, dtype=float), self.ts, self.delay,
+                                   Integrator(gains) if u is None else None, u)
+            f, p = welch_psd(pol, self.ts, cfg.nperseg)
+            psd = psd + np.asarray(p, dtype=float).reshape(f.size, -1)
         g_lo = cfg.search.gain_min
         if cfg.objective == "frame":
             coeffs = rejection_coefficients(f, self.ts, self.delay, "discrete")
@@ -226,9 +230,9 @@ class GainAdapter:
         ----------
         state : AdaptiveState
             Before the update.
-        measurements : ndarray (N, M)
+        measurements : ndarray (N, M) or tuple (cos, sin)
             The last ``update_every`` frames of closed-loop measurements (N >= nperseg).
-        commands : ndarray (N, M), optional
+        commands : ndarray (N, M) or tuple, optional
             The DM commands of those frames.
 
         Returns
@@ -236,11 +240,11 @@ class GainAdapter:
         AdaptiveState
             With the new gains to load for the next block.
         """
-        y = np.asarray(measurements, dtype=float)
-        if y.ndim != 2 or y.shape[1] != state.gains.size:
-            raise ValueError(f"measurements must have shape (n_frames, {state.gains.size}), "
-                             f"got {y.shape}")
-        g_opt = self.optimum(y, state.gains, commands)
+        for y in (measurements if isinstance(measurements, tuple) else (measurements,)):
+            if np.ndim(y) != 2 or np.shape(y)[1] != state.gains.size:
+                raise ValueError(f"measurements must have shape (n_frames, {state.gains.size}), "
+                                 f"got {np.shape(y)}")
+        g_opt = self.optimum(measurements, state.gains, commands)
         new, rejected = self.step(state.gains, g_opt)
         return replace(state, gains=new, n_updates=state.n_updates + 1, last_optimum=g_opt,
                        rejected=rejected)

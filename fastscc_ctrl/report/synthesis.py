@@ -16,7 +16,8 @@ from ..loop import LoopModel
 from ._files import save_figure, staged_dir
 
 __all__ = ["write_synthesis_report", "REPORT_FILES", "figure_cost_ratio", "figure_loop_shapes",
-           "figure_synthesis_gains", "figure_objectives", "figure_tail_sensitivity"]
+           "figure_synthesis_gains", "figure_objectives", "figure_tail_sensitivity",
+           "figure_adaptive"]
 
 REPORT_FILES = ("synthesis.md", "cost_ratio.png", "loop_shapes.png")
 
@@ -246,4 +247,63 @@ def figure_tail_sensitivity(separation, ratios):
     ax.set_title("within-frame residual: sensitivity to the PSD model above f_n", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    return fig
+
+
+def figure_adaptive(history, targets, starts, labels, residual, predicted, separation):
+    """Adaptive gains: example gains against their targets, and the residual per block.
+
+    Parameters
+    ----------
+    history : ndarray (U + 1, n)
+        Gains before the first update and after each of the U updates.
+    targets : list of ndarray (n,)
+        Open-loop optimum of each regime.
+    starts : list of int
+        First block of each regime.
+    labels : list of str
+        Name of each regime.
+    residual : sequence of float (U,)
+        Dark-hole mean residual simulated in each block.
+    predicted : list of (float, float)
+        Per regime, the predicted dark-hole residual of the target map and of the initial map.
+    separation : ndarray (n,)
+        Separation of each mode (lambda/D), for the legend.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    n_blocks = len(residual)
+    bounds = list(starts) + [n_blocks]
+    fig = Figure(figsize=(12, 4.8))
+    ax, ax2 = fig.subplots(1, 2)
+    t0 = np.asarray(targets[0])
+    picks = [int(np.argmin(np.abs(t0 - q))) for q in np.quantile(t0[t0 > 0.01], [0.95, 0.6, 0.3, 0.05])]
+    for c, k in enumerate(picks):
+        color = f"C{c}"
+        ax.plot(np.arange(n_blocks + 1), history[:, k], "o-", ms=3, color=color,
+                label=f"{separation[k]:.1f} lambda/D")
+        for r, tgt in enumerate(targets):
+            ax.hlines(tgt[k], bounds[r], bounds[r + 1], colors=color, linestyles="--", lw=1)
+    for b in starts[1:]:
+        ax.axvline(b, color="0.5", lw=0.8)
+        ax2.axvline(b, color="0.5", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_xlabel("update (blocks of telemetry)")
+    ax.set_ylabel("gain (dashed: open-loop optimum of the regime)")
+    ax.legend(fontsize=8, loc="lower left", title="pairs at", title_fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    ax2.plot(np.arange(n_blocks) + 0.5, residual, "ko", ms=4, label="adaptive, simulated")
+    for r in range(len(targets)):
+        ax2.hlines(predicted[r][0], bounds[r], bounds[r + 1], colors="tab:green",
+                   label="optimal map, predicted" if r == 0 else None)
+        ax2.hlines(predicted[r][1], bounds[r], bounds[r + 1], colors="tab:red", linestyles=":",
+                   label="g = 0.2 map, predicted" if r == 0 else None)
+        ax2.text(0.5 * (bounds[r] + bounds[r + 1]), 1.0, labels[r], ha="center", va="bottom",
+                 fontsize=8, transform=ax2.get_xaxis_transform())
+    ax2.set_xlabel("block")
+    ax2.set_ylabel("dark-hole mean residual per pair (nm^2)")
+    ax2.legend(fontsize=8, loc="upper left")
+    ax2.grid(alpha=0.3)
     return fig

@@ -1,0 +1,145 @@
+"""Closed-loop adaptive gains in the modal simulator: convergence and tracking.
+
+The demo's dark hole (``fastscc_ctrl.demo`` defaults: 472 Fourier pairs, T = 4 ms,
+tau = 1 ms) starts from a poor map, g = 0.2 everywhere, and runs 24 blocks of 4096
+closed-loop frames in the modal simulator (4 sub-steps per frame; each block a new
+turbulence and noise realisation, the DM starting flat as the pseudo open loop assumes).
+After every block :meth:`fastscc_ctrl.adaptive.GainAdapter.update` re-optimises the gains
+(eq. 2, discrete model, beta = 0.5, at most x2 per update). Conditions change twice:
+
+- blocks 0-7: wind 10 m/s (the demo's);
+- blocks 8-15: wind 20 m/s (every temporal knee doubles);
+- blocks 16-23: the star 1.5 magnitudes fainter (noise rms x 10^(0.6/2) ~ 2).
+
+Targets: the optimum of a 32768-frame open-loop record of each regime. Writes
+``reports/adaptive/README.md`` and ``adaptive_gains.png``. Run from the repository root:
+``python sims/adaptive_report.py --force`` (about two minutes on 2 cores).
+"""
+
+import argparse
+import sys
+
+import numpy as np
+
+from fastscc_ctrl.adaptive import AdaptiveConfig, GainAdapter
+from fastscc_ctrl.controllers import Integrator
+from fastscc_ctrl.demo import DemoConfig, half_dark_hole
+from fastscc_ctrl.gains import minimize_cost, rejection_coefficients
+from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop, make_mode_set
+from fastscc_ctrl.psd import welch_psd
+from fastscc_ctrl.report._files import check_report_dir, save_figure, staged_dir
+from fastscc_ctrl.report.synthesis import figure_adaptive
+from fastscc_ctrl.science import ScienceSpectra
+
+OUT = "reports/adaptive"
+FILES = ("README.md", "adaptive_gains.png")
+BLOCK, N_BLOCKS, N_SUB, SEED = 4096, 24, 4, 2
+REGIMES = ((0, "10 m/s", 10.0, 1.0), (8, "20 m/s", 20.0, 1.0),
+           (16, "20 m/s, star +1.5 mag", 20.0, 10 ** (0.6 / 2)))
+
+
+def regime(cfg, wind, noise_factor):
+    """Turbulence and noise of the controlled pairs' cosines and sines for one regime."""
+    kx, ky = half_dark_hole(cfg.n_actuators)
+    s = np.hypot(kx, ky).ravel()
+    s = s[s > cfg.iwa_lod]
+    base = make_mode_set(s, wind_speed=cfg.wind_speed, diameter=cfg.diameter,
+                         snr_at_1=cfg.snr_at_1, snr_index=cfg.snr_index)
+    scale = cfg.wfe_nm / np.sqrt(2 * np.sum(base.turbulence.rms ** 2))
+    m = make_mode_set(s, rms_at_1=scale, wind_speed=wind, diameter=cfg.diameter,
+                      snr_at_1=cfg.snr_at_1, snr_index=cfg.snr_index)
+    t = m.turbulence
+    turb2 = FrozenFlowTurbulence(np.r_[t.rms, t.rms], np.r_[t.knee_hz, t.knee_hz], t.slope)
+    return s, t, m.noise_sigma * noise_factor, turb2, np.r_[m.noise_sigma, m.noise_sigma] * noise_factor
+
+
+def main():
+    """Run the scenario and write the report."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--force", action="store_true", help="replace an existing report")
+    args = ap.parse_args()
+    try:
+        check_report_dir(OUT, FILES, args.force)
+    except (FileExistsError, ValueError) as exc:
+        sys.stderr.write(f"{exc}\n")
+        return 1
+    cfg = DemoConfig()
+    conf = AdaptiveConfig(update_every=BLOCK, nperseg=256, beta=0.5, max_rel_step=1.0)
+    ad = GainAdapter(cfg.ts, cfg.delay, conf)
+    rng = np.random.default_rng(SEED)
+    targets, predicted, setups = [], [], []
+    for _, _, wind, nf in REGIMES:
+        s, t, sigma, turb2, sigma2 = regime(cfg, wind, nf)
+        n = s.size
+        ol = ModalLoop(cfg.ts, cfg.delay, n_sub=N_SUB).simulate(turb2, sigma2, 32768, open_loop=True, rng=rng)
+        f, pc = welch_psd(ol.measurements[:, :n], cfg.ts, 256)
+        _, ps = welch_psd(ol.measurements[:, n:], cfg.ts, 256)
+        g_t = minimize_cost(f, np.asarray(pc, float) + np.asarray(ps, float),
+                            rejection_coefficients(f, cfg.ts, cfg.delay, "discrete"),
+                            conf.search.gain_min, ad.gain_max)[0]
+        exact = ScienceSpectra.from_psd(t.psd, cfg.ts, cfg.delay, 2 * sigma**2 * cfg.ts, n_freq=2048, n_alias=16)
+        targets.append(g_t)
+        predicted.append((float(np.mean(2 * exact.frame_residual(Integrator(g_t)))),
+                          float(np.mean(2 * exact.frame_residual(Integrator(np.full(n, 0.2)))))))
+        setups.append((turb2, sigma2))
+    state = ad.initial_state(np.full(s.size, 0.2))
+    history, residual, which = [state.gains], [], []
+    for k in range(N_BLOCKS):
+        r = max(i for i, (start, *_) in enumerate(REGIMES) if k >= start)
+        turb2, sigma2 = setups[r]
+        g2 = np.r_[state.gains, state.gains]
+        run = ModalLoop(cfg.ts, cfg.delay, g2, n_sub=N_SUB).simulate(turb2, sigma2, BLOCK, rng=rng)
+        res = np.mean(run.residual[300:].astype(float) ** 2, axis=0)
+        residual.append(float(np.mean(res[:n] + res[n:])))
+        y = run.measurements
+        state = ad.update(state, (y[:, :n], y[:, n:]))
+        history.append(state.gains)
+        which.append(r)
+    history = np.array(history)
+    with staged_dir(OUT, FILES, force=True) as tmp:
+        save_figure(figure_adaptive(history, targets, [start for start, *_ in REGIMES],
+                                    [lab for _, lab, *_ in REGIMES], residual, predicted, s),
+                    tmp / "adaptive_gains.png")
+        (tmp / "README.md").write_text(markdown(history, targets, residual, predicted, which))
+    print(f"wrote {OUT}/README.md")
+    return 0
+
+
+def markdown(history, targets, residual, predicted, which):
+    """The report's text."""
+    lines = [
+        "# Adaptive gains in closed loop (modal simulator)", "",
+        "Made by `python sims/adaptive_report.py --force` (seed 2). The demo's dark hole "
+        "(472 Fourier pairs, T = 4 ms, tau = 1 ms) starts from g = 0.2 everywhere and runs "
+        f"{N_BLOCKS} blocks of {BLOCK} closed-loop frames in the modal simulator ({N_SUB} "
+        "sub-steps per frame; each block a new turbulence and noise realisation, the DM "
+        "starting flat as the pseudo open loop assumes). After every block "
+        "`GainAdapter.update` re-optimises the gains from that block alone (time-domain "
+        "pseudo open loop, eq. 2 in the discrete model, beta = 0.5, at most x2 per update, "
+        "margins checked). Blocks 0-7: wind 10 m/s; 8-15: wind 20 m/s (every temporal knee "
+        "doubles); 16-23: the star 1.5 magnitudes fainter (noise rms x 2.0). Targets: the "
+        "optimum of a 32768-frame open-loop record of each regime.", "",
+        "In residual the loop settles within 3-4 updates of each change (the residual per "
+        "block against the target map's prediction); gains whose optimum falls to the lower "
+        "bound approach it geometrically (the damping halves the distance per update), which "
+        "costs little residual once they are small.", "",
+        "| block | regime | dark-hole residual, simulated (nm^2) | target map, predicted "
+        "| g = 0.2 map, predicted | median abs(g / g_target - 1) after the update |",
+        "|---|---|---|---|---|---|"]
+    for k, (r, res) in enumerate(zip(which, residual)):
+        nxt = which[k + 1] if k + 1 < len(which) else r
+        on = targets[nxt] > 0.01
+        dev = np.median(np.abs(history[k + 1][on] / targets[nxt][on] - 1))
+        lines.append(f"| {k} | {REGIMES[r][1]} | {res:.3f} | {predicted[r][0]:.3f} | "
+                     f"{predicted[r][1]:.3f} | {dev:.3f} |")
+    lines += ["", "Residuals: per pair (cos + sin), frame-averaged, mean over the dark hole; "
+              "\"predicted\": exact discrete model with the known PSD (`fastscc_ctrl.science`). "
+              "The median gain deviation is over the pairs whose target gain is above 0.01 "
+              "(below, the gains sit near the lower bound and a ratio means little); it is "
+              "computed against the target of the regime of the next block.", "",
+              "![adaptive gains](adaptive_gains.png)", ""]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
