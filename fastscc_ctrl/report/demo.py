@@ -60,7 +60,7 @@ def _residual_curves(result):
     s, on = result.separation[result.controlled], result.controlled
     edges = np.arange(np.floor(s.min()), np.ceil(s.max()) + 1.0, 1.0)
     mid = 0.5 * (edges[:-1] + edges[1:])
-    fig = Figure(figsize=(8, 5))
+    fig = Figure(figsize=(11, 5))
     ax = fig.subplots()
     ax.semilogy(mid, _binned(s, result.open_loop_variance[on], edges), "k:", label="open loop (no DM control)")
     styles = {"optimised": dict(color="C2", lw=2.2)}
@@ -72,9 +72,33 @@ def _residual_curves(result):
     ax.set_xlabel("separation (λ/D)")
     ax.set_ylabel("residual variance per mode (nm²)")
     ax.set_title("Closed-loop residual against separation (1 λ/D bins)")
-    ax.legend(fontsize=8, ncol=2)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))  # outside: hides no curve
     ax.grid(True, which="both", alpha=0.3)
     return fig
+
+
+def _mode_labels(result, modes, kinds):
+    """Labels of flat mode indices by spatial frequency: "bright: k = (2.5, -4.5) λ/D (5.1 λ/D)"."""
+    from ..demo import half_dark_hole
+
+    kx, ky = half_dark_hole(result.config.n_actuators)
+    out = []
+    for kind, m in zip(kinds, modes):
+        iy, ix = np.unravel_index(m, kx.shape)
+        out.append(f"{kind}: k = ({kx[iy, ix]:.1f}, {ky[iy, ix]:.1f}) λ/D, |k| = "
+                   f"{result.separation[iy, ix]:.1f} λ/D")
+    return out
+
+
+def _legend_below(fig):
+    """Move the legends of a figure's axes into one legend under it (it hides no curve there)."""
+    handles, labels = [], []
+    for ax in fig.axes:
+        h, lab = ax.get_legend_handles_labels()
+        handles, labels = handles + h, labels + lab
+        if ax.get_legend() is not None:
+            ax.get_legend().remove()
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=8)
 
 
 def _label(name):
@@ -124,8 +148,13 @@ def write_demo_report(result, out_dir, force=False, command=None):
     gm, cfg, rej = result.gain_map, result.config, result.rejection
     with staged_dir(out_dir, DEMO_FILES, force) as tmp:
         gm.write(tmp / "gain_map.fits")
-        modes, labels = bright_faint(gm)
-        save_figure(figure_psd_rejection(gm, modes, labels), tmp / "psd_rejection.png")
+        modes, _ = bright_faint(gm)  # its labels are array indices; these are spatial frequencies
+        labels = _mode_labels(result, modes, ("bright", "faint"))
+        fig = figure_psd_rejection(gm, modes, labels)
+        fig.axes[0].set_ylabel("open-loop PSD (nm²/Hz)")
+        fig.axes[1].set_ylabel("|H_rej(g_opt)|² (power ratio)")
+        _legend_below(fig)
+        save_figure(fig, tmp / "psd_rejection.png")
         save_figure(figure_cost_curves(gm, modes, labels), tmp / "cost_curves.png")
         half = cfg.n_actuators // 2
         save_figure(figure_gain_map(gm, extent=(0, half, -half, half)), tmp / "gain_map.png")

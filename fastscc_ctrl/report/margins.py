@@ -71,8 +71,10 @@ _LS = {"hybrid": "-", "discrete": "--"}
 
 
 def _bode(curves):
-    fig = Figure(figsize=(8, 7))
+    fig = Figure(figsize=(8.5, 7.5))
     ax_m, ax_p = fig.subplots(2, 1, sharex=True)
+    gains = sorted({float(c[1].gain) for c in curves})
+    f_n = max(c[1].nyquist_hz for c in curves)
     for label, loop, rec, f, hol, _, _, st in curves:
         phase = np.degrees(np.unwrap(np.angle(hol)))
         pm, gm = rec["phase_margin_deg"], rec["gain_margin"]
@@ -80,24 +82,39 @@ def _bode(curves):
             f", GM {gm:.2f}" if gm is not None else "")
         ax_m.loglog(f, np.abs(hol), label=text, **st)
         ax_p.semilogx(f, phase, **st)
+        # bars of different gains at the same frequency are set side by side (6 % apart)
+        shift = 1.06 ** (gains.index(float(loop.gain)) - (len(gains) - 1) / 2)
         if rec["crossover_hz"] is not None:
             fc = rec["crossover_hz"]
             ax_m.plot(fc, 1.0, "o", color=st["color"])
             pc = np.interp(np.log(fc), np.log(f), phase)
-            ax_p.vlines(fc, -180, pc, color=st["color"], ls=st["ls"], lw=2.5, alpha=0.6)
+            ax_p.vlines(fc * shift, -180, pc, color=st["color"], ls=st["ls"], lw=2.5, alpha=0.6)
         if rec["phase_crossover_hz"] is not None and gm is not None:
             f180 = rec["phase_crossover_hz"]
-            ax_m.vlines(f180, 1.0 / gm, 1.0, color=st["color"], ls=st["ls"], lw=2.5, alpha=0.6)
+            ax_m.vlines(f180 * shift, 1.0 / gm, 1.0, color=st["color"], ls=st["ls"], lw=2.5, alpha=0.6)
             ax_p.plot(f180, -180.0, "s", color=st["color"])
+    for ax in (ax_m, ax_p):
+        ax.axvline(f_n, color="0.4", lw=0.8, ls="-.")
+        ax.grid(True, which="both", alpha=0.3)
     ax_m.axhline(1.0, color="k", lw=0.8, ls=":")
     ax_p.axhline(-180.0, color="k", lw=0.8, ls=":")
-    ax_m.set_ylabel("|H_OL| (linear)")
+    ax_p.set_xlim(right=f_n * 1.35)  # room for the bars at the Nyquist frequency f_n
+    ax_p.text(f_n * 1.03, 0.97, "f_n", transform=ax_p.get_xaxis_transform(), va="top", fontsize=8)
+    ax_m.set_ylabel("|H_OL|")
     ax_p.set_ylabel("phase of H_OL (deg)")
     ax_p.set_xlabel("temporal frequency (Hz)")
-    ax_m.set_title("Open-loop Bode plot; bars: phase margin (lower) and gain margin (upper)")
+    ax_m.set_title("Open-loop Bode plot")
     ax_m.legend(fontsize=8, loc="lower left")
-    ax_m.grid(True, which="both", alpha=0.3)
-    ax_p.grid(True, which="both", alpha=0.3)
+    from matplotlib.lines import Line2D
+
+    keys = [Line2D([], [], color="k", ls="-", label="hybrid model"),
+            Line2D([], [], color="k", ls="--", label="discrete model"),
+            Line2D([], [], color="0.5", lw=2.5, alpha=0.6, label="bar at f_c: phase margin"),
+            Line2D([], [], color="0.5", marker="s", ls="", label="phase crossover f_180"),
+            Line2D([], [], color="0.5", marker="o", ls="", label="gain crossover f_c (upper panel)"),
+            Line2D([], [], color="0.5", lw=2.5, alpha=0.6, ls="", marker="|", ms=12,
+                   label="upper bar at f_180: gain margin")]
+    ax_p.legend(handles=keys, fontsize=8, loc="lower left")
     return fig
 
 
@@ -113,12 +130,12 @@ def _rejection_noise(curves):
         ax.set_title(f"{name} (cf. paper figure 5a)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8, loc="lower left" if ax is ax_n else "lower right")
-    ax_r.set_ylabel("squared modulus (linear)")
+    ax_r.set_ylabel("squared modulus (power ratio)")
     return fig
 
 
 def _nyquist(curves):
-    fig = Figure(figsize=(6.5, 6.5))
+    fig = Figure(figsize=(10, 6.5))
     ax = fig.subplots()
     t = np.linspace(0, 2 * np.pi, 400)
     ax.plot(np.cos(t), np.sin(t), color="0.7", lw=0.8, label="unit circle")
@@ -135,7 +152,7 @@ def _nyquist(curves):
     ax.set_xlabel("Re H_OL")
     ax.set_ylabel("Im H_OL")
     ax.set_title("Nyquist plot of H_OL over (0, f_n] (mirror dotted);\ncircles about -1: modulus margin")
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))  # outside: hides no curve
     ax.grid(True, alpha=0.3)
     return fig
 
