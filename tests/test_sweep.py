@@ -97,6 +97,26 @@ def test_report_has_tradeoff_figures_and_failures(cluster_sweep):
         assert (out / f"tradeoff_{key}.png").stat().st_size > 0
         assert f"(tradeoff_{key}.png)" in text
     assert "## Failed runs" in text and text.count("no mode to control") == 4
+    # the summary table: mean and standard deviation over the seeds of each point
+    table = load_table(out)
+    pt = table[(table["delay"] == 0.002) & (table["iwa_lod"] == 1)]["residual_variance.optimised"]
+    assert len(pt) == 2
+    assert f"| 0.002 | 1 | 2/2 | " in text and f"{pt.mean():.4g} ± {pt.std(ddof=1):.2g}" in text
+
+
+def test_tradeoff_figure_has_a_line_per_controller(cluster_sweep):
+    from fastscc_ctrl.report.sweep import figure_tradeoff
+    from fastscc_ctrl.sweep.targets import get_target
+
+    out, *_ = cluster_sweep
+    grid = {"delay": (0.001, 0.002), "iwa_lod": (1.0, 50.0)}
+    fig = figure_tradeoff(load_table(out), "delay", grid, get_target("demo").plots)
+    axes = fig.axes
+    assert len(axes) == 2 * 2  # (frame-averaged, within-frame) x (iwa_lod = 1, 50)
+    labels = {t.get_text() for t in fig.legends[0].get_texts()}
+    assert labels == {"g = 0.2", "g = 1.1", "optimised", "open loop", "every run failed here"}
+    assert [t.get_text() for t in axes[1].texts] == ["no successful run"]  # iwa_lod = 50
+    assert len(axes[0].texts) == 0  # iwa_lod = 1: every run succeeded
 
 
 def test_resume_skips_done_runs_and_retries_failed(cluster_sweep):
