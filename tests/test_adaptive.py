@@ -89,3 +89,17 @@ def test_bad_input():
     ad = GainAdapter(TS, DELAY, AdaptiveConfig(update_every=256, nperseg=128))
     with pytest.raises(ValueError, match="measurements"):
         ad.update(ad.initial_state(np.full(3, 0.2)), np.zeros((256, 4)))
+
+
+def test_science_objective_from_closed_loop_equals_the_open_loop_one():
+    # as above, for the within-frame objective: the same spectra, the same minimiser
+    from fastscc_ctrl.science import ScienceSpectra, minimize_science_cost
+
+    ad = GainAdapter(TS, DELAY, AdaptiveConfig(update_every=4096, nperseg=256, objective="science"))
+    g_run = np.full(M, 0.4)
+    cl = ModalLoop(TS, DELAY, g_run).simulate(TURB, SIGMA, 4096, rng=np.random.default_rng(4))
+    ol = ModalLoop(TS, DELAY).simulate(TURB, SIGMA, 4096, open_loop=True, rng=np.random.default_rng(4))
+    f, psd = welch_psd(ol.measurements, TS, 256)
+    sp = ScienceSpectra.from_measured(f, np.asarray(psd, float), TS, DELAY)
+    ref = minimize_science_cost(sp, 1.0, GainSearch().gain_min, ad.gain_max)[0]
+    assert_allclose(ad.optimum(cl.measurements, g_run), ref, rtol=1e-4, atol=1e-6)

@@ -71,3 +71,23 @@ def test_bad_input_is_one_line_exit_2_and_no_file(telemetry, tmp_path, extra, na
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and name in lines[0] and "Traceback" not in r.stderr
     assert not (tmp_path / "c.json").exists() and not (tmp_path / "c.txt").exists()
+
+
+def test_closed_loop_record_gives_the_open_loop_result(telemetry, tmp_path, capsys):
+    # A closed-loop record (GAIN in the file) of the same turbulence and noise (same seed) is
+    # turned into pseudo open-loop data exactly (commands rebuilt from a flat start, as the
+    # simulator starts): the controllers equal those from the open-loop record, to the
+    # float32 rounding of the simulator's outputs propagated through the solver (1e-4)
+    m = 6
+    turb = FrozenFlowTurbulence(np.geomspace(1.0, 0.05, m), np.linspace(3.0, 25.0, m))
+    run = ModalLoop(TS, DELAY, np.full(m, 0.4), n_sub=4).simulate(turb, 0.1, 4096,
+                                                                  rng=np.random.default_rng(5))
+    np.savez(tmp_path / "cl.npz", coeffs=run.measurements, ts=TS, delay=DELAY, gain=0.4)
+    out = []
+    for path in (telemetry, tmp_path / "cl.npz"):
+        assert main(["synthesize", str(path), "--ts", str(TS), "--delay", str(DELAY),
+                     "--order", "4", "--json"]) == 0
+        out.append(json.loads(capsys.readouterr().out))
+    for a, b in zip(out[0]["modes"], out[1]["modes"]):
+        np.testing.assert_allclose(b["b"], a["b"], atol=1e-4)
+        np.testing.assert_allclose(b["predicted_cost"], a["predicted_cost"], rtol=1e-4)
