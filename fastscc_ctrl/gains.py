@@ -37,6 +37,8 @@ __all__ = [
     "minimize_cost",
     "psd_weights",
     "cost_curves_diag",
+    "gain_standard_error",
+    "improvement_standard_error",
 ]
 
 
@@ -60,6 +62,9 @@ class GainSearch:
     min_improvement : float
         A mode is switched off (gain 0) unless its optimum lowers the measured variance
         J(0) by at least this fraction of J(0), in [0, 1).
+    min_significance : float
+        ... and by at least this many standard errors of that estimated improvement (>= 0;
+        :func:`improvement_standard_error`).
     """
 
     gain_max: float = None
@@ -68,6 +73,7 @@ class GainSearch:
     min_phase_margin: float = 30.0
     n_grid: int = 64
     min_improvement: float = 1e-4
+    min_significance: float = 1.0
 
     def __post_init__(self):
         if self.gain_max is not None and not self.gain_max > 0:
@@ -82,6 +88,8 @@ class GainSearch:
             raise ValueError(f"n_grid must be >= 8, got {self.n_grid}")
         if not 0 <= self.min_improvement < 1:
             raise ValueError(f"min_improvement must be in [0, 1), got {self.min_improvement}")
+        if not 0 <= self.min_significance < np.inf:
+            raise ValueError(f"min_significance must be finite and >= 0, got {self.min_significance}")
 
 
 def rejection_coefficients(f, ts, delay, model, leak=1.0):
@@ -232,3 +240,68 @@ def cost_curves_diag(f, psd, gains, coeffs, weights=None):
     g = np.asarray(gains, dtype=float)[None, :]
     rej = a / (a + 2 * g * b + g * g * c)
     return np.sum(np.asarray(psd, dtype=float) * _weights(f, weights)[:, None] * rej, axis=0)
+
+
+def gain_standard_error(f, psd, coeffs, gains, dof, weights=None):
+    """Standard error of each mode's minimiser of J from the PSD's estimation noise.
+
+    The minimiser solves J'(g) = 0, so to first order (the delta method for an M-estimator,
+    Casella & Berger, *Statistical Inference*, 2nd ed., sec. 10.1.2) sd(g) = sd(J') / J''.
+    J' = sum_k w_k P_k dR_k/dg with R = |H_rej|^2 = a / D, dR/dg = -2 a q / D^2
+    (q = b + g c, D = a + 2 g b + g^2 c) and J'' = sum_k w_k P_k a (8 q^2 / D - 2 c) / D^2;
+    each band's estimate is a scaled chi-square variable with nu_k degrees of freedom,
+    var(P_k) = 2 P_k^2 / nu_k, independent between bands, so
+    var(J') = sum_k (w_k P_k dR_k/dg)^2 2 / nu_k.
+
+    Parameters
+    ----------
+    f, psd, coeffs, weights
+        As for :func:`cost_curves` (``psd`` (K, M)).
+    gains : ndarray (M,)
+        The gains (minimisers) at which to linearise.
+    dof : ndarray (K,)
+        Degrees of freedom of each band (:attr:`fastscc_ctrl.psd.Spectrum.dof`).
+
+    Returns
+    -------
+    ndarray (M,)
+        sd(g); inf where J'' <= 0 (no interior minimum).
+    """
+    a, b, c = (np.asarray(v, dtype=float)[:, None] for v in coeffs)
+    g = np.asarray(gains, dtype=float)[None, :]
+    wp = np.asarray(psd, dtype=float) * _weights(f, weights)[:, None]
+    q = b + g * c
+    inv = 1.0 / (a + g * (b + q))
+    d1 = -2.0 * a * q * inv * inv
+    d2 = np.sum(wp * a * (8.0 * q * q * inv - 2.0 * c) * inv * inv, axis=0)
+    var1 = np.sum((wp * d1) ** 2 * (2.0 / np.asarray(dof, dtype=float)[:, None]), axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(d2 > 0, np.sqrt(var1) / d2, np.inf)
+
+
+def improvement_standard_error(f, psd, coeffs, gains, dof, weights=None):
+    """Estimated improvement J(0) - J(g) of each mode and its standard error.
+
+    J(0) - J(g) = sum_k w_k P_k (1 - R_k(g)), R = |H_rej|^2; with var(P_k) = 2 P_k^2 / nu_k,
+    independent bands (as in :func:`gain_standard_error`), its variance is
+    sum_k (w_k P_k (1 - R_k))^2 2 / nu_k. In the discrete model the improvement is the true
+    residual saved by control (Gendron & Léna 1994), so a mode whose estimate is within a
+    standard error of zero may well gain nothing.
+
+    Parameters
+    ----------
+    f, psd, coeffs, weights
+        As for :func:`cost_curves` (``psd`` (K, M)).
+    gains : ndarray (M,)
+    dof : ndarray (K,)
+        Degrees of freedom of each band.
+
+    Returns
+    -------
+    improvement, sd : ndarray (M,)
+    """
+    a, b, c = (np.asarray(v, dtype=float)[:, None] for v in coeffs)
+    g = np.asarray(gains, dtype=float)[None, :]
+    t = np.asarray(psd, dtype=float) * _weights(f, weights)[:, None] * (1.0 - a / (a + 2 * g * b + g * g * c))
+    var = np.sum(t * t * (2.0 / np.asarray(dof, dtype=float)[:, None]), axis=0)
+    return t.sum(axis=0), np.sqrt(var)

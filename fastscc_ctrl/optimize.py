@@ -17,9 +17,14 @@ Defaults, and why:
   the gain (0.70 at tau = 0), which biases noisy modes.
 - A mode is switched off (gain 0, FLAG_SWITCHED_OFF) when its best gain lowers the measured
   variance J(0) = integral of PSD by less than ``search.min_improvement`` of J(0) (default
-  0.01 %): in the discrete model J(0) - J(g) is exactly the residual saved. MagAO-X's 0.1 %
-  switched off modes that control still helped on the AR(1) case above (total 1.037 x the
-  optimum against 1.032 x at 0.01 %, mean of 3 records +0.6 %).
+  0.01 %) or by less than ``search.min_significance`` (default 1) standard errors of that
+  estimate (:func:`~fastscc_ctrl.gains.improvement_standard_error`): in the discrete model
+  J(0) - J(g) is exactly the residual saved, so control is kept only where the data show
+  that it helps. On the AR(1) case above (3 records, ``tests/test_gains_truth.py``): 1
+  standard error gives 1.02-1.04 x the optimum and keeps every mode within 1.05 x its
+  open-loop residual; 0 gives 1.02-1.04 x but lets a slow faint mode lose 9 % against open
+  loop; 2 switches off modes control still helps (1.09-1.12 x); MagAO-X's 0.1 % alone
+  costs ~0.5 %.
 - Optical gain G (scalar or per mode): the loop gain is G g. The optimiser works on the
   loop gain k (its minimiser does not depend on the PSD's scale, so the measured PSD is
   used as is), the margins and bounds apply to k, and the map holds g = k / G. The PSD kept
@@ -45,7 +50,7 @@ from .controllers import LeakyIntegrator, LinearController
 from .dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES, fill_dropouts
 from .gainmap import (FLAG_LOW_SNR, FLAG_MARGIN_BOUND, FLAG_MASKED, FLAG_NO_SIGNAL, FLAG_SWITCHED_OFF,
                       GainMap, now_utc)
-from .gains import GainSearch, minimize_cost, rejection_coefficients
+from .gains import GainSearch, improvement_standard_error, minimize_cost, rejection_coefficients
 from .loop import LoopModel
 from .margins import crossover_margins, is_stable, margin_limited_gain
 from .pol import check_closed_loop_controller, pseudo_open_loop, pseudo_open_loop_psd
@@ -244,9 +249,18 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
         best_j[better], gains_a[better], leaks_a[better], low_a[better] = j[better], g[better], lk, low[better]
         up_a[better] = g[better] >= g_hi * (1 - 1e-12)
 
-    # switched off: the best loop does not lower the measured variance J(0) by the margin
+    # switched off: the best loop does not lower the measured variance J(0) by the margin,
+    # or not by min_significance standard errors of that estimated improvement
     j_open = (w @ psd2[:, active]) if spectra is None else None
-    off_a = np.zeros(active.sum(), bool) if j_open is None else best_j > (1 - search.min_improvement) * j_open
+    off_a = np.zeros(active.sum(), bool)
+    if j_open is not None:
+        for lk in np.unique(leaks_a):  # the few distinct leaks chosen
+            sel = leaks_a == lk
+            gain_saved, sd = improvement_standard_error(
+                f, psd2[:, active][:, sel], rejection_coefficients(f, ts, delay, model, lk),
+                gains_a[sel], spec.dof, w)
+            off_a[sel] = ((gain_saved < search.min_improvement * j_open[sel])
+                          | (gain_saved <= search.min_significance * sd))
     gains_a[off_a] = 0.0
 
     gains = np.zeros(n_modes)  # loop gains k = G g

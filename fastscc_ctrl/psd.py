@@ -308,14 +308,16 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
        Signal Process. 43, 188), averaged: resolution (K + 1) / (2 (N + 1) T), leakage
        sidelobes falling as f^-4 in power, 2K degrees of freedom per bin; all K spectra
        from one zero-padded FFT per mode (:func:`_sine_taper_power`);
-    3. the detrend's loss at the lowest bins is undone: for white noise the expected power
-       of bin m is multiplied by 1 - (1/K) sum_k (|X_k[u0]|^2 + |X_k[u1]|^2), with u0, u1 the
-       orthonormal constant and ramp (the projection the detrend removes); each bin is
-       divided by that factor where it exceeds 0.1 (exact for a locally white spectrum);
+    3. the mean's removal lowers the expected power of bin m of white noise by the factor
+       1 - (1/K) sum_k |X_k[u0]|^2 (u0 the unit constant); each bin is divided by it where
+       it exceeds 0.5 (exact for a locally white spectrum);
     4. the power below the lowest resolved frequency, the variance of the removed ramp
-       (c1^2 sum (t - t_mean)^2 / N), is not dropped: it is added to the lowest band
-       [0, df / 2] (centre df / 4, df = 1 / ((N+1) T)); a constant offset is not turbulence
-       and is not counted;
+       (c1^2 sum (t - t_mean)^2 / N), is not dropped: it is the lowest band [0, df / 2]
+       (centre df / 4, df = 1 / ((N+1) T); the tapered estimate at f = 0 of the detrended
+       series, mostly the detrend's hole, is replaced by it), where for white noise its expected
+       density, (sigma^2 / N) / (df / 2), is the white level 2 sigma^2 T (to 1/N); a
+       constant offset is not turbulence and is not counted; the total of the estimate is
+       the detrended variance plus the ramp's (to the mean-correction of step 3);
     5. bins are averaged into bands about ``band_ratio`` x f wide (single bins below
        f = df / band_ratio): fewer bands for the optimiser, more degrees of freedom, and a
        band still narrower than the loop's features (|H_rej|^2 changes by ~band_ratio^2 / 24
@@ -381,9 +383,10 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
     basis[1, :n] = t / np.sqrt(t @ t)
     eb, xb = _sine_taper_power(basis, n, n_tapers, ts, ramp_dft="return")  # xb: (K, 2, n_out)
     ramp_dft = eb[1] * np.sqrt(t @ t)  # extended Y[t]
-    lost = np.mean(np.abs(xb) ** 2, axis=0).sum(axis=0)
-    factor = 1.0 - lost
-    scale = np.where(factor > 0.1, 1.0 / factor, 1.0)
+    # only the constant's loss is undone: the ramp's removed power is put back whole in the
+    # lowest band (step 4), which for white noise gives it the white density
+    factor = 1.0 - np.mean(np.abs(xb[:, 0]) ** 2, axis=0)
+    scale = np.where(factor > 0.5, 1.0 / factor, 1.0)
     starts = _log_bands(n_out, band_ratio) if band_ratio > 0 else np.arange(n_out)
     df = 1.0 / ((n + 1) * ts)
     w = np.full(n_out, df)
@@ -408,7 +411,7 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
     f[0] = 0.25 * df
     wb = np.add.reduceat(w, starts)
     ramp = c1 ** 2 * (t @ t) / n
-    psd[0] += ramp.astype(dtype)  # band 0 is bin 0 alone, [0, df / 2]
+    psd[0] = ramp.astype(dtype)  # band 0 is bin 0 alone, [0, df / 2]: the ramp's power
     # a mode that is a line to working precision has no signal: exactly zero
     size = np.abs(c0) + np.abs(c1) * n
     rest = psd.sum(axis=0, dtype=float) - ramp

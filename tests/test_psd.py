@@ -86,3 +86,75 @@ def test_lines_have_no_signal():
 def test_odd_segment_length_refused():
     with pytest.raises(ValueError, match="even"):
         welch_psd(np.zeros((1000, 2)), TS, nperseg=255)
+
+
+# --- the whole-record sine multitaper (the gain optimiser's default) ---------------------
+
+def test_multitaper_matches_direct_tapered_sums_after_detrend():
+    # the one-FFT evaluation (Riedel & Sidorenko 1995) against the definition: detrend, taper
+    # with v_k(t) = sqrt(2/(n+1)) sin(pi k (t+1)/(n+1)), DFT at m/((n+1) T), mean of |.|^2
+    from fastscc_ctrl.psd import multitaper_psd
+
+    rng = np.random.default_rng(4)
+    n, k_tap = 999, 3  # 2 (n + 1) = 2000 is a fast FFT length: no frame dropped
+    x = rng.standard_normal((n, 5)).cumsum(axis=0) + 3.0 + 0.01 * np.arange(n)[:, None]
+    spec = multitaper_psd(x, TS, k_tap, band_ratio=0.0, dtype=np.float64)
+    t = np.arange(n)
+    xd = scipy.signal.detrend(x, axis=0)
+    fm = np.arange((n + 1) // 2 + 1) / ((n + 1) * TS)
+    acc = 0.0
+    for k in range(1, k_tap + 1):
+        v = np.sqrt(2 / (n + 1)) * np.sin(np.pi * k * (t + 1) / (n + 1))
+        acc = acc + np.abs(np.exp(-2j * np.pi * np.outer(fm, t) * TS) @ (v[:, None] * xd)) ** 2
+    direct = 2 * TS * acc / k_tap
+    # above the lowest bins the detrend correction 1 / (1 - lost) is 1 to < 1e-5 (the
+    # constant's and ramp's tapered DFTs fall as 1/m^2)
+    assert_allclose(spec.psd[100:], direct[100:], rtol=1e-5)
+    assert np.all(spec.psd[1:100] >= direct[1:100] * (1 - 1e-9))  # only ever raised
+    # the total (discrete Parseval on the (n+1)-point grid): the taper-weighted energy
+    # sum_t wbar(t) xd_t^2, wbar = mean_k v_k^2, plus the removed ramp's variance (kept in
+    # band 0); white noise plus a ramp, so that the mean-loss correction of the lowest bins
+    # (a few 1/n of the total) stays below the 1 % tolerance
+    w = rng.standard_normal((n, 5)) + 3.0 + 0.01 * t[:, None]
+    spec = multitaper_psd(w, TS, k_tap, band_ratio=0.0, dtype=np.float64)
+    wbar = np.mean([2 / (n + 1) * np.sin(np.pi * k * (t + 1) / (n + 1)) ** 2 for k in range(1, k_tap + 1)], axis=0)
+    c1 = np.polyfit(t, w, 1)[0]
+    ramp = c1 ** 2 * np.sum((t - t.mean()) ** 2) / n
+    assert_allclose(spec.weights @ spec.psd, wbar @ scipy.signal.detrend(w, axis=0) ** 2 + ramp, rtol=0.01)
+    assert_allclose(spec.weights.sum(), 0.5 / TS, rtol=1e-12)
+
+
+def test_multitaper_is_unbiased_for_white_noise_and_ar1():
+    # white noise of variance s^2: E[PSD] = 2 s^2 T in every band from the third on (the
+    # mean's loss is undone; the ramp's removed power sits in band 0, whose density is then
+    # the white level too, while bands 1-2 lose that ramp's share); AR(1): the analytic
+    # 2 T s^2 / |1 - a e^{-i w T}|^2.
+    # Tolerance: the mean over M modes of a chi-square(nu)/nu estimate has relative sd
+    # sqrt(2 / (nu M)); 5 sd of the smallest nu (2K = 6, M = 400) is 5 x 0.029 = 0.14 for
+    # single bins; the bands above hold many bins (far smaller errors).
+    from fastscc_ctrl.psd import multitaper_psd
+
+    rng = np.random.default_rng(12)
+    m, n = 400, 4000
+    spec = multitaper_psd(rng.standard_normal((n, m)) * 0.5, TS)
+    mean = spec.psd.mean(axis=1)
+    tol = 5 * np.sqrt(2 / (spec.dof * m))
+    assert np.all(np.abs(mean[3:] / (2 * 0.25 * TS) - 1) <= tol[3:])
+    assert abs(mean[0] / (2 * 0.25 * TS) - 1) <= 5 * np.sqrt(2 / m)  # chi-square(1) ramp power
+    a = 0.9
+    x = scipy.signal.lfilter([1.0], [1.0, -a], rng.standard_normal((n + 2000, m)), axis=0)[2000:]
+    spec = multitaper_psd(x, TS)
+    true = 2 * TS / np.abs(1 - a * np.exp(-2j * np.pi * spec.f * TS)) ** 2
+    mean = spec.psd.mean(axis=1)
+    # above 4 resolution widths the multitaper's smoothing bias (S'' b^2 / 6) is < 1 %
+    hi = spec.f > 4 * spec.resolution_hz
+    assert np.all(np.abs(mean[hi] / true[hi] - 1) <= tol[hi] + 0.01)
+
+
+def test_nan_message_names_frame_mode_and_the_option():
+    from fastscc_ctrl.psd import multitaper_psd
+
+    x = np.zeros((500, 3)) + np.arange(500)[:, None] ** 0.5
+    x[37, 2] = np.nan
+    with pytest.raises(ValueError, match=r"frame 37, mode 2.*--dropouts fill"):
+        multitaper_psd(x, TS)
