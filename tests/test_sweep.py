@@ -295,6 +295,7 @@ def test_simulate_target_rows_equal_serial_runs(tmp_path, cluster):
 def test_package_import_does_not_import_dask_or_pandas():
     code = ("import sys, fastscc_ctrl, fastscc_ctrl.sweep, fastscc_ctrl.cli; "
             "fastscc_ctrl.cli.build_parser(); "
-            "print(sorted(m for m in ('dask', 'distributed', 'pandas', 'pyarrow') if m in sys.modules))")
+            "print(sorted(m for m in ('dask', 'distributed', 'pandas', 'pyarrow') "
+            "if m in sys.modules))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert res.stdout.strip() == "[]"

@@ -5,7 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import SEED_HELP, add_common_options, command_line, nonnegative_int, positive_int, print_json
+from ._common import (SEED_HELP, StageProgress, add_common_options, command_line, nonnegative_int,
+                      positive_int, print_json)
 
 __all__ = ["add_parser", "run", "JSON_KEYS"]
 
@@ -78,7 +79,9 @@ def run(args):
         from ..report.calibration import REPORT_FILES, check_report_dir
 
         check_report_dir(args.report, REPORT_FILES, args.force)
-    summary, data = figure4_experiment(config, np.random.default_rng(args.seed), args.timing_frames)
+    with StageProgress("fastscc-ctrl calibrate") as progress:  # on standard error
+        summary, data = figure4_experiment(config, np.random.default_rng(args.seed), args.timing_frames,
+                                           progress=progress)
     if args.report:
         from ..report.calibration import write_calibration_report
 
@@ -88,5 +91,5 @@ def run(args):
         print_json({k: summary[k] for k in JSON_KEYS} | {k: v for k, v in summary.items() if k not in JSON_KEYS})
     else:
         for k, v in summary.items():
-            sys.stdout.write(f"{k:46s} {v:.4g}\n" if isinstance(v, float) else f"{k:46s} {v}\n")
+            sys.stdout.write(f"{k:46s} {v:.6g}\n" if isinstance(v, float) else f"{k:46s} {v}\n")
     return 0

@@ -155,8 +155,8 @@ def figure_tradeoff(table, key, grid, plots):
     n_seeds = ok["seed"].nunique() if len(ok) else 0
     fig.suptitle(f"Sweep over {key}: mean over {n_seeds} seed{'s' * (n_seeds != 1)}"
                  + (" (bars: standard deviation over the seeds)" if n_seeds > 1 else "")
-                 + (f"\n▲: above {_OFF_SCALE:g} x the reference, off scale (e.g. an unstable loop)"
-                    if any_off else ""),
+                 + (f"\n▲: above {_OFF_SCALE:g} x the reference, off scale "
+                    "(e.g. an unstable loop)" if any_off else ""),
                  fontsize=11)
     legend = {}
     for ax in axes.flat:  # one entry per label, from whichever panel has it
@@ -192,7 +192,9 @@ def _stat(sel, key, x, col, how):
         return len(values)
     if not len(values):
         return math.nan
-    return float(values.mean()) if how == "mean" else float(values.std(ddof=1)) if len(values) > 1 else 0.0
+    if how == "mean":
+        return float(values.mean())
+    return float(values.std(ddof=1)) if len(values) > 1 else 0.0
 
 
 def _label(name):
@@ -202,8 +204,14 @@ def _label(name):
 
 
 #: Units (or meaning) of configuration keys, for axis labels and panel titles.
-_UNITS = {"ts": "s", "delay": "s", "wind_speed": "m/s", "diameter": "m", "wfe_nm": "nm",
-          "iwa_lod": "λ/D", "snr_at_1": "per-frame SNR at 1 λ/D"}
+_UNITS = {"ts": "s", "delay": "s", "frame_time": "s", "wind_speed": "m/s", "diameter": "m",
+          "wfe_nm": "nm", "iwa_lod": "λ/D", "effective_iwa": "λ/D", "dark_hole_size": "λ/D",
+          "snr_at_1": "per-frame SNR at 1 λ/D", "star_magnitude": "mag", "wavelength": "m",
+          "atmosphere_rms": "m"}
+
+
+#: Units written after a value in a panel title (the others are descriptions, not units).
+_TITLE_UNITS = ("s", "m/s", "m", "nm", "λ/D", "mag")
 
 
 def _unit(key):
@@ -217,7 +225,7 @@ def _axis_label(key):
 
 def _panel_title(keys, values):
     units = [_unit(k) for k in keys]
-    return ", ".join(f"{k} = {_fmt(v)}" + (f" {u}" if u in ("s", "m/s", "m", "nm", "λ/D") else "")
+    return ", ".join(f"{k} = {_fmt(v)}" + (f" {u}" if u in _TITLE_UNITS else "")
                      for k, v, u in zip(keys, values, units))
 
 

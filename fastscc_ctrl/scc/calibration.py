@@ -102,7 +102,7 @@ class Reconstructor:
         return RealTimeReconstructor(self.optics, self.modes, self.matrix, self.probe_amplitude)
 
 
-def calibrate(system, batch=32):
+def calibrate(system, batch=32, progress=None):
     """Record the probe images and build the reconstructor (section 3.1 of the paper).
 
     Parameters
@@ -111,6 +111,8 @@ def calibrate(system, batch=32):
         Instrument (with its static aberrations; no photon noise: daytime calibration).
     batch : int
         Probe images propagated per batch (memory vs speed).
+    progress : callable, optional
+        Called as ``progress(done, total)`` after each batch (probe images recorded so far).
 
     Returns
     -------
@@ -130,4 +132,6 @@ def calibrate(system, batch=32):
         idx = active[start : start + batch]
         diff = system.image(amp * modes.patterns[idx]) - flat
         refs[idx] = sensor.vector(diff)
+        if progress is not None:
+            progress(start + idx.size, active.size)
     return Reconstructor(system.optics, modes, refs, amp, system.config.svd_cutoff, time.perf_counter() - t0)

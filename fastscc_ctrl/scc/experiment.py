@@ -39,7 +39,7 @@ def median_time(func, n):
     return float(np.median(times))
 
 
-def figure4_experiment(config, rng, n_timing=1000):
+def figure4_experiment(config, rng, n_timing=1000, progress=None):
     """Run the figure 4 experiment.
 
     Parameters
@@ -51,6 +51,9 @@ def figure4_experiment(config, rng, n_timing=1000):
         Draws the static aberrations.
     n_timing : int
         Frames for the median latency of the real-time path.
+    progress : callable, optional
+        Called as ``progress(stage, done, total)`` during the two calibrations (probe images
+        recorded) and once at the start of the timing stage.
 
     Returns
     -------
@@ -59,23 +62,34 @@ def figure4_experiment(config, rng, n_timing=1000):
     data : dict
         Images, contrast curves and the two systems, for the report.
     """
+    # The matrices of a frame are small (<= 352 x 128): BLAS threads only spin, and on a busy
+    # machine they made the calibration 13-20x slower, the more so for small pupils (n_pupil =
+    # 64 slower than 128); see benchmarks/bench_scc.py and scc.closed_loop.simulate.
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _figure4(config, rng, n_timing, progress or (lambda stage, done, total: None))
+
+
+def _figure4(config, rng, n_timing, step):
     base = SCCSystem.with_static_aberrations(config, rng)
     scc = base if config.fpm == "scc" else base.variant(fpm="scc")
     opaque = scc.variant(fpm="opaque")
     before = scc.image()
     ph, pu = scc.lyot_intensities()
-    recon = calibrate(scc)
+    recon = calibrate(scc, progress=lambda done, total: step("calibration, SCC mask", done, total))
     command = recon.dm_command(recon.coefficients(before))
     after = scc.image(command)
     after_blocked = scc.image(command, pinhole=False)
     before_blocked = scc.image(pinhole=False)
 
     before_op = opaque.image()
-    recon_op = calibrate(opaque)
+    recon_op = calibrate(opaque, progress=lambda done, total: step("calibration, opaque mask", done, total))
     command_op = recon_op.dm_command(recon_op.coefficients(before_op))
     after_op = opaque.image(command_op)
     after_op_blocked = opaque.image(command_op, pinhole=False)
 
+    step("timing", 0, 1)
     frame_s = median_time(lambda: scc.image(command), 20)
     rt = recon.real_time()
     img32 = before.astype(np.float32)

@@ -212,7 +212,8 @@ def run_sweep(plan, out, scheduler=None, workers=None, force=False, progress=Fal
     t0 = time.perf_counter()
     if scheduler is not None and workers is not None:
         raise ValueError("--workers starts a local cluster; it cannot be combined with --scheduler")
-    if workers is not None and (isinstance(workers, bool) or int(workers) != workers or workers < 0):
+    if workers is not None and (isinstance(workers, bool) or int(workers) != workers
+                                or workers < 0):
         raise ValueError(f"--workers must be an integer >= 0, got {workers!r}")
     _require("pandas", "pyarrow")  # the table must be writable before any task runs
     out = Path(out)

@@ -141,7 +141,8 @@ def parse_grid(specs, base, seed_values=None):
                 raise ValueError(f"--grid {spec}: seeds must be integers >= 0")
             seeds = parsed
         elif key not in fields:
-            raise ValueError(f"--grid {key}: unknown key; accepted: {', '.join(fields)}, {SEED_KEY}")
+            raise ValueError(f"--grid {key}: unknown key; accepted: {', '.join(fields)}, "
+                             f"{SEED_KEY}")
         elif key in grid:
             raise ValueError(f"--grid {key}: key given twice; give all its values in one --grid")
         else:
@@ -237,7 +238,8 @@ def expand_grid(target, base_config, grid, seeds, version):
         try:
             config = target.from_dict(data)
         except (ValueError, TypeError) as exc:
-            where = ", ".join(f"{k}={_text(v)}" for k, v in params.items()) or "the base configuration"
+            where = (", ".join(f"{k}={_text(v)}" for k, v in params.items())
+                     or "the base configuration")
             raise ValueError(f"--grid {where}: {exc}") from None
         config_dict = _jsonable(target.to_dict(config))
         for seed in seeds:

@@ -140,7 +140,8 @@ def _demo_run(config, seed):
     fit = r.rejection["fit"]
     return {
         "residual_variance": {k: r.dark_hole_mean(v) for k, v in r.residual.items()},
-        "residual_variance_within_frame": {k: r.dark_hole_mean(v) for k, v in r.residual_ms.items()},
+        "residual_variance_within_frame": {k: r.dark_hole_mean(v)
+                                           for k, v in r.residual_ms.items()},
         "open_loop_variance": r.dark_hole_mean(r.open_loop_variance),
         "delay_fit_s": float(fit.delay_s),
         "gain_scale_fit": float(fit.gain_scale),
