@@ -22,6 +22,7 @@ __all__ = [
     "nonnegative_int",
     "SEED_HELP",
     "print_json",
+    "StageProgress",
 ]
 
 
@@ -236,6 +237,65 @@ def nonnegative_int(text):
 
 #: Help text of every ``--seed`` option: one rule for all commands (any integer >= 0).
 SEED_HELP = "seed of numpy.random.default_rng, an integer >= 0 (default %(default)s)"
+
+
+class StageProgress:
+    """Progress of a command's stages on standard error (never on standard output).
+
+    On a terminal each stage gets a tqdm bar; otherwise (a log file, a pipe) one line is
+    written when a stage begins, so a long run is never silent. Use as a context manager and
+    call it as ``progress(stage, done, total)``.
+
+    Parameters
+    ----------
+    prog : str
+        Prefix of the lines and bars, e.g. ``"fastscc-ctrl calibrate"``.
+    stream : file-like, optional
+        Default ``sys.stderr``.
+    """
+
+    def __init__(self, prog, stream=None):
+        self.prog = prog
+        self.stream = stream or sys.stderr
+        self._stage, self._bar = None, None
+
+    def __call__(self, stage, done, total):
+        """Report ``done`` of ``total`` steps of ``stage``.
+
+        Parameters
+        ----------
+        stage : str
+            Name of the current stage; a new name starts a new bar or line.
+        done, total : int
+            Steps done so far and in all.
+        """
+        if stage != self._stage:
+            self.close()
+            self._stage = stage
+            if self.stream.isatty():
+                from tqdm import tqdm
+
+                self._bar = tqdm(total=total, desc=f"{self.prog}: {stage}", file=self.stream, leave=False)
+            else:
+                self.stream.write(f"{self.prog}: {stage} ({total} steps)\n" if total > 1
+                                  else f"{self.prog}: {stage}\n")
+                self.stream.flush()
+        if self._bar is not None:
+            self._bar.n = done
+            self._bar.refresh()
+
+    def close(self):
+        """End the current bar, if any."""
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
 
 
 def _jsonable(value):
