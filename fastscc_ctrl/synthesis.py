@@ -105,7 +105,7 @@ class SynthesisSpec:
     min_modulus_margin: float = 0.5
     max_noise_gain: float = None
     objective: str = "frame"
-    n_constraint: int = 256
+    n_constraint: int = 128
     gain_min: float = 1e-3
     integral_action: bool = True
 
