@@ -59,7 +59,7 @@ _COMMENTS = {"TS": "frame period (s)", "DELAY": "loop delay (s)", "MODEL": "loop
 class GainMap:
     """A per-mode gain map and what it was made from.
 
-    Attributes
+    Parameters
     ----------
     gains : ndarray
         Controller gains in the telemetry's mode layout (0 for masked, silent and switched-off
@@ -156,8 +156,9 @@ class GainMap:
             hdus.append(fits.ImageHDU(np.asarray(self.leaks, dtype=np.float64), name="LEAK"))
         if self.optical_gain is not None:
             hdus.append(fits.ImageHDU(np.asarray(self.optical_gain, dtype=np.float64), name="OPTICAL_GAIN"))
-        hdus.append(fits.ImageHDU(np.asarray(self.phase_margin_deg, dtype=np.float64), name="PHASE_MARGIN"))
-        hdus.append(fits.ImageHDU(np.asarray(self.gain_margin, dtype=np.float64), name="GAIN_MARGIN"))
+        for data, name in ((self.phase_margin_deg, "PHASE_MARGIN"), (self.gain_margin, "GAIN_MARGIN")):
+            if data is not None:
+                hdus.append(fits.ImageHDU(np.asarray(data, dtype=np.float64), name=name))
         hdus.append(fits.ImageHDU(np.asarray(self.flags, dtype=np.uint8), name="FLAGS"))
         fits.HDUList(hdus).writeto(tmp, overwrite=True)
 
@@ -203,7 +204,8 @@ class GainMap:
             gains, leaks, pm, gm = (arr(k) for k in ("gains", "leaks", "phase_margin_deg", "gain_margin"))
             flags = arr("flags", np.uint8)
             og = arr("optical_gain_map") if "optical_gain_map" in d else None
-            return cls(gains, leaks, pm, np.where(np.isnan(gm), np.inf, gm), flags, d, optical_gain=og)
+            gm = None if gm is None else np.where(np.isnan(gm), np.inf, gm)
+            return cls(gains, leaks, pm, gm, flags, d, optical_gain=og)
         gains = load_mode_array(path, "gains")
         return cls(gains, flags=np.zeros(gains.shape, np.uint8))
 

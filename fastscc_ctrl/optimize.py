@@ -31,14 +31,16 @@ Defaults, and why:
   for reports is in the units of the true wavefront, PSD_meas / G^2.
 
 What ``combine="amplitude"`` does to the gains: the amplitude A = sqrt(c^2 + s^2) of a pair
-with Gaussian noise of variance sigma^2 per component has a Rice-distributed noise that is
-neither additive nor white: where the signal is below the noise, A is dominated by
-sigma sqrt(c'^2 + s'^2), whose mean (sigma sqrt(pi/2)) is removed with the detrend and
-whose fluctuation has variance (2 - pi/2) sigma^2 = 0.43 sigma^2, against 2 sigma^2 for the
-summed PSD of the pair; the noise floor the optimiser sees is thus 4.7 x too low relative
-to the signal, and the gains of faint modes come out too high (for SNR ~ 1 the true
-residual can double). :func:`optimize_gains` therefore warns when ``combine="amplitude"``;
-``"sum"`` (the default) is the pair's exact PSD.
+loses the pair's phase. Where the signal dominates, A ~ |phi| + n_par: the fluctuation of
+the amplitude of a two-component Gaussian signal has variance (2 - pi/2) sigma_phi^2 =
+0.43 sigma_phi^2 (Rayleigh statistics) against 2 sigma_phi^2 in the summed PSD, while the
+noise enters through its one component along the signal, sigma_n^2 against 2 sigma_n^2: the
+SNR the optimiser sees is 0.43 x the pair's. Where the noise dominates, A is the noise's
+Rayleigh amplitude and the signal enters only at second order. Either way the noise of an
+amplitude is neither additive nor white, the apparent SNR is too low, and the gains of
+faint modes come out too low (``tests/test_gains_options.py``: 1.3-2 x the true residual
+of the summed pair's map at SNR <= 1). :func:`optimize_gains` warns when
+``combine="amplitude"``; ``"sum"`` (the default) is the pair's exact PSD.
 """
 
 import warnings
@@ -162,8 +164,8 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
     if objective == "science" and nperseg is None:
         nperseg = 256  # the science objective integrates uniform Welch bins (fastscc_ctrl.science)
     if combine == "amplitude" and isinstance(coeffs, tuple):
-        warnings.warn("combine='amplitude' (the paper's sqrt(cos^2 + sin^2)) makes the noise of "
-                      "faint modes look ~4.7x smaller than it is and raises their gains (see "
+        warnings.warn("combine='amplitude' (the paper's sqrt(cos^2 + sin^2)) shows the optimiser "
+                      "an SNR 0.43x or less of the pair's and lowers the gains of faint modes (see "
                       "fastscc_ctrl.optimize); combine='sum' is the pair's exact PSD",
                       stacklevel=2)
     parts = _split(coeffs)

@@ -83,7 +83,7 @@ def model_rejection_db(f, ts, delay, gain, leak=1.0, model="discrete"):
 class RejectionFit:
     """Result of :func:`fit_rejection`.
 
-    Attributes
+    Parameters
     ----------
     delay_s : float
         Fitted loop delay (s).
@@ -140,9 +140,10 @@ def _grid_start(data, fk, ts, g, l, model, taus, scales, n_seed=64):
     for tau in taus:  # a loop over the candidate delays, vectorised over scales, modes, bins
         coef = [rejection_coefficients(fk, ts, tau, model, lk) for lk in leaks]
         a, b, c = (np.stack([cf[i] for cf in coef])[inv][None] for i in range(3))  # (1, M, K)
-        with np.errstate(divide="ignore"):  # |H_rej| = 0 exactly: -inf dB, a huge cost
+        with np.errstate(divide="ignore", invalid="ignore"):  # |H_rej| = 0 (or 0/0): no minimum there
             r = data[None] - 10 * np.log10(a / (a + 2 * sg * b + sg * sg * c))
         cost = np.einsum("smk,smk->s", r, r)
+        cost[~np.isfinite(cost)] = np.inf
         i = int(np.argmin(cost))
         if cost[i] < best[0]:
             best = (float(cost[i]), float(tau), float(scales[i]))
