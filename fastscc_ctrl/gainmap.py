@@ -118,6 +118,18 @@ class GainMap:
         """Write to ``.fits`` (see module docstring), ``.npy`` or ``.json``, atomically.
 
         An existing file is kept unless ``force``.
+
+        Parameters
+        ----------
+        path : str or Path
+            Output file; its suffix chooses the format.
+        force : bool
+            Replace an existing file.
+
+        Returns
+        -------
+        Path
+            The file written.
         """
         path = Path(path)
         name = path.name.lower()
@@ -163,7 +175,13 @@ class GainMap:
         fits.HDUList(hdus).writeto(tmp, overwrite=True)
 
     def to_dict(self):
-        """Everything written to JSON: meta plus flat C-order lists and the mode shape."""
+        """Everything written to JSON: meta plus flat C-order lists and the mode shape.
+
+        Returns
+        -------
+        dict
+            ``meta``, ``mode_shape`` and the per-mode arrays as lists (NaN/inf as None).
+        """
 
         def flat(a):
             if a is None:
@@ -179,7 +197,18 @@ class GainMap:
 
     @classmethod
     def read(cls, path):
-        """Read a gain map written by :meth:`write` (FITS or JSON; ``.npy`` gives gains only)."""
+        """Read a gain map written by :meth:`write` (FITS or JSON; ``.npy`` gives gains only).
+
+        Parameters
+        ----------
+        path : str or Path
+            A ``.fits``, ``.json``, ``.npy`` or ``.npz`` gain map.
+
+        Returns
+        -------
+        GainMap
+            Without ``diagnostics``.
+        """
         path = Path(path)
         name = path.name.lower()
         if name.endswith(FITS_SUFFIXES):
@@ -211,13 +240,32 @@ class GainMap:
 
 
 def read_gains(path):
-    """Gains and leaks (None unless stored) of a gain-map file (.fits, .json, .npy, .npz)."""
+    """Gains and leaks (None unless stored) of a gain-map file (.fits, .json, .npy, .npz).
+
+    Parameters
+    ----------
+    path : str or Path
+        The gain-map file.
+
+    Returns
+    -------
+    gains : ndarray
+        Per-mode gains (float64, mode layout).
+    leaks : ndarray or None
+        Per-mode leaks of a leaky map.
+    """
     gm = GainMap.read(path)
     return np.asarray(gm.gains, dtype=float), gm.leaks
 
 
 def now_utc():
-    """ISO-8601 UTC time stamp for the DATE keyword."""
+    """ISO-8601 UTC time stamp for the DATE keyword.
+
+    Returns
+    -------
+    str
+        ``YYYY-MM-DDThh:mm:ss``.
+    """
     return datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S")
 
 

@@ -73,7 +73,24 @@ def empirical_rejection(open_loop, closed_loop, ts, nperseg=256, combine="sum"):
 
 
 def model_rejection_db(f, ts, delay, gain, leak=1.0, model="discrete"):
-    """10 log10 |H_rej(f)|^2 with gains broadcast as (M, 1) against f (K,)."""
+    """10 log10 |H_rej(f)|^2 with gains broadcast as (M, 1) against f (K,).
+
+    Parameters
+    ----------
+    f : ndarray (K,)
+        Frequencies (Hz).
+    ts, delay : float
+        Frame period and delay (s).
+    gain, leak : float or ndarray (M,)
+        Controller gains and leaks.
+    model : {"discrete", "hybrid"}
+        Loop model (:mod:`fastscc_ctrl.loop`).
+
+    Returns
+    -------
+    ndarray (M, K) or (K,)
+        The rejection in dB.
+    """
     d, gp = loop_terms(f, ts, delay, model, np.asarray(gain, float)[..., None],
                        np.asarray(leak, float)[..., None])
     return 20 * np.log10(np.abs(d) / np.abs(d + gp))
@@ -117,7 +134,13 @@ class RejectionFit:
     n_modes: int = 0
 
     def to_dict(self):
-        """Plain dict."""
+        """Plain dict.
+
+        Returns
+        -------
+        dict
+            Field name -> value.
+        """
         return dict(self.__dict__)
 
 

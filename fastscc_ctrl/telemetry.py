@@ -31,7 +31,7 @@ FITS_SUFFIXES = (".fits", ".fit", ".fts", ".fits.gz", ".fit.gz", ".fts.gz")
 class Telemetry:
     """Modal coefficients read from a file.
 
-    Attributes
+    Parameters
     ----------
     coeffs : ndarray or None
         (n_frames, *mode_shape) single-mode series; None for pairs.
@@ -133,6 +133,18 @@ def load_mode_array(path, name="file"):
     """Read a single array (mask, gain map, commands) from ``.npy``, ``.npz`` or FITS.
 
     An ``.npz`` must hold exactly one array or a key named like ``name``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    name : str
+        What the array is (named in errors; the ``.npz`` key looked for).
+
+    Returns
+    -------
+    ndarray
+        The array.
     """
     path = Path(path)
     if path.is_dir():
@@ -156,6 +168,16 @@ def load_mode_array(path, name="file"):
 @_readable
 def load_telemetry(path):
     """Read telemetry (module docstring) and check its layout.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.npy``, ``.npz`` or FITS file.
+
+    Returns
+    -------
+    Telemetry
+        The series and the loop parameters stored with them.
 
     Raises
     ------

@@ -21,7 +21,7 @@ __all__ = ["ModeSet", "make_mode_set"]
 class ModeSet:
     """Turbulence and noise of a set of modes (all arrays of shape (n_modes,)).
 
-    Attributes
+    Parameters
     ----------
     separation_lod : ndarray
         Separation of each mode (lambda/D).

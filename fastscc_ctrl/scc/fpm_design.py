@@ -20,7 +20,7 @@ __all__ = ["BumpOptimum", "optimize_bump", "check_bump_grids", "grid_optimum", "
 class BumpOptimum:
     """Result of :func:`optimize_bump`.
 
-    Attributes
+    Parameters
     ----------
     fwhm : ndarray, shape (n_f,)
         Grid of FWHM (lambda_0/D).
@@ -40,7 +40,13 @@ class BumpOptimum:
     best_visibility: float
 
     def to_dict(self):
-        """Plain-dict form (lists), e.g. for JSON."""
+        """Plain-dict form (lists), e.g. for JSON.
+
+        Returns
+        -------
+        dict
+            Field name -> value, arrays as lists.
+        """
         return {
             "fwhm": self.fwhm.tolist(),
             "amplitude": self.amplitude.tolist(),

@@ -319,7 +319,7 @@ def half_crossing(x, y, level):
 class BumpMap:
     """Fringe visibility over the bump's FWHM and amplitude, and its refined optimum.
 
-    Attributes
+    Parameters
     ----------
     fwhm : ndarray, shape (n_f,)
         FWHM grid (lambda_0/D).
@@ -343,7 +343,13 @@ class BumpMap:
     paper_visibility: float
 
     def to_dict(self):
-        """Plain-dict form (lists), e.g. for JSON."""
+        """Plain-dict form (lists), e.g. for JSON.
+
+        Returns
+        -------
+        dict
+            Field name -> value, arrays as lists.
+        """
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in dataclasses.asdict(self).items()}
 
 
@@ -392,7 +398,7 @@ def bump_map(setup, fwhm, amplitude, paper=(4.7, 2.22e-6), refine=True):
 class BandScan:
     """Fringe visibility against bandpass for mask designs that differ by a piston (figure 2b).
 
-    Attributes
+    Parameters
     ----------
     band_percent : ndarray, shape (n_b,)
         Delta lambda / lambda_0 x 100.
@@ -407,7 +413,13 @@ class BandScan:
     visibility: dict
 
     def to_dict(self):
-        """Plain-dict form (lists), e.g. for JSON."""
+        """Plain-dict form (lists), e.g. for JSON.
+
+        Returns
+        -------
+        dict
+            Field name -> value, arrays as lists.
+        """
         return {"band_percent": self.band_percent.tolist(), "pistons": dict(self.pistons),
                 "visibility": {k: v.tolist() for k, v in self.visibility.items()}}
 
@@ -448,7 +460,7 @@ def band_scan(setup, band_percent, pistons, detector_magnification=False):
 class PistonScan:
     """Fringe visibility against extra piston below a design's piston (figure 2c).
 
-    Attributes
+    Parameters
     ----------
     extra_piston : ndarray, shape (n_p,)
         Extra OPD (m, <= 0) added to ``base_piston``.
@@ -476,7 +488,13 @@ class PistonScan:
     pupil_energy: np.ndarray
 
     def to_dict(self):
-        """Plain-dict form (lists), e.g. for JSON."""
+        """Plain-dict form (lists), e.g. for JSON.
+
+        Returns
+        -------
+        dict
+            Field name -> value, arrays as lists.
+        """
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in dataclasses.asdict(self).items()}
 
 
@@ -530,7 +548,7 @@ def piston_scan(setup, base_piston, centres, n_steps=48, span_rad=4 * np.pi):
 class SurfaceScan:
     """Fringe visibility against mask surface WFE over random power-law maps (figure 3).
 
-    Attributes
+    Parameters
     ----------
     wfe_rms : ndarray, shape (n_w,)
         WFE rms (m OPD) over the mask (inside the IWA, piston removed).
@@ -555,7 +573,13 @@ class SurfaceScan:
         return float(np.nanmedian(self.wfe_at_half))
 
     def to_dict(self):
-        """Plain-dict form (lists), e.g. for JSON."""
+        """Plain-dict form (lists), e.g. for JSON.
+
+        Returns
+        -------
+        dict
+            Field name -> value, arrays as lists.
+        """
         d = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in dataclasses.asdict(self).items()}
         d["median_wfe_at_half"] = self.median_wfe_at_half
         return d
@@ -607,7 +631,7 @@ def surface_scan(setup, piston, wfe_rms, n_maps, seed=0, exponent=2.0):
 class PinholeTradeoff:
     """Pinhole diameter against the light it passes, fringe visibility and its PSF floor.
 
-    Attributes
+    Parameters
     ----------
     diameter : ndarray, shape (n,)
         Pinhole diameters (D).
@@ -629,7 +653,13 @@ class PinholeTradeoff:
     floor_5sigma: np.ndarray
 
     def to_dict(self):
-        """Plain-dict form (lists), e.g. for JSON."""
+        """Plain-dict form (lists), e.g. for JSON.
+
+        Returns
+        -------
+        dict
+            Field name -> value, arrays as lists.
+        """
         return {k: v.tolist() for k, v in dataclasses.asdict(self).items()}
 
     def largest_for_floor(self, target, metric="floor_5sigma"):
@@ -758,7 +788,7 @@ _SETTINGS = {
 class FPMStudy:
     """All results of :func:`run_fpm_study`.
 
-    Attributes
+    Parameters
     ----------
     quick : bool
         Reduced grids and sampling.
