@@ -292,6 +292,33 @@ def test_simulate_target_rows_equal_serial_runs(tmp_path, cluster):
     assert (tmp_path / "tradeoff_delay.png").exists()
 
 
+def _make_demo_kill_its_worker():
+    """Replace the demo target, in this worker process only, by one that kills the process."""
+    from dataclasses import replace
+
+    from fastscc_ctrl.sweep import targets
+
+    def die(config, seed):
+        os._exit(3)
+
+    targets.TARGETS["demo"] = replace(targets.TARGETS["demo"], run=die)
+    return os.getpid()
+
+
+def test_a_lost_worker_does_not_lose_the_run(tmp_path, cluster):
+    # Both workers die at their first demo task; their nannies restart them as fresh processes
+    # (without the patch), the scheduler re-submits the task, and the run completes.
+    from distributed import Client
+
+    with Client(cluster, set_as_default=False) as client:
+        killed = set(client.run(_make_demo_kill_its_worker).values())
+    res = run_sweep(plan_sweep("demo", grid=["delay=0.001", "iwa_lod=1", "n_actuators=16",
+                                             "n_open=512", "n_closed=512"]),
+                    tmp_path, scheduler=cluster)
+    assert res.n_failed == 0
+    assert int(res.table["worker"].iloc[0].rsplit(":", 1)[1]) not in killed
+
+
 def test_package_import_does_not_import_dask_or_pandas():
     code = ("import sys, fastscc_ctrl, fastscc_ctrl.sweep, fastscc_ctrl.cli; "
             "fastscc_ctrl.cli.build_parser(); "
