@@ -38,7 +38,20 @@ _WORKERS = os.cpu_count() or 1
 
 
 def psd_frequencies(ts, nperseg=256):
-    """Frequencies (Hz) of :func:`welch_psd`: k / (nperseg ts), k = 1 .. nperseg // 2."""
+    """Frequencies (Hz) of :func:`welch_psd`: k / (nperseg ts), k = 1 .. nperseg // 2.
+
+    Parameters
+    ----------
+    ts : float
+        Frame period (s).
+    nperseg : int
+        Welch segment length (frames).
+
+    Returns
+    -------
+    ndarray (nperseg // 2,)
+        The frequencies (Hz), DC left out.
+    """
     return np.arange(1, nperseg // 2 + 1) / (nperseg * ts)
 
 
@@ -47,6 +60,22 @@ def check_series(x, nperseg, name="telemetry", finite=True):
 
     ``finite=False`` skips the scan for NaN/inf (a full pass over the data):
     :func:`welch_psd` detects them more cheaply from the detrend's sums.
+
+    Parameters
+    ----------
+    x : array_like (n_frames, ...)
+        The series.
+    nperseg : int
+        Welch segment length (frames): even, >= 8, at most n_frames.
+    name : str
+        What the series is, for the messages.
+    finite : bool
+        Also refuse NaN and infinities.
+
+    Returns
+    -------
+    ndarray
+        ``x`` as an array.
     """
     x = np.asarray(x)
     if x.ndim < 2:
@@ -204,11 +233,28 @@ class Spectrum:
             raise ValueError("f, psd, weights and dof must have the same length along axis 0")
 
     def with_psd(self, psd):
-        """The same bands and weights with another density (e.g. a pseudo open-loop one)."""
+        """The same bands and weights with another density (e.g. a pseudo open-loop one).
+
+        Parameters
+        ----------
+        psd : ndarray (K, ...)
+            The new density on the same frequencies.
+
+        Returns
+        -------
+        Spectrum
+            A new spectrum.
+        """
         return Spectrum(self.f, psd, self.weights, self.dof, self.method, self.resolution_hz)
 
     def flat(self):
-        """The density as (K, n_modes), modes in C order."""
+        """The density as (K, n_modes), modes in C order.
+
+        Returns
+        -------
+        ndarray (K, n_modes)
+            A view of :attr:`psd`.
+        """
         return np.asarray(self.psd).reshape(self.f.size, -1)
 
 
