@@ -253,7 +253,7 @@ class Spectrum:
         Returns
         -------
         ndarray (K, n_modes)
-            A view of :attr:`psd`.
+            :attr:`psd` reshaped.
         """
         return np.asarray(self.psd).reshape(self.f.size, -1)
 
