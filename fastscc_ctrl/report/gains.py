@@ -25,6 +25,16 @@ def pick_bright_faint(gm):
     largest and smallest optimal gain are taken (the total PSD is no guide: in faint modes
     it is dominated by noise). The faint one is taken among the modes whose optimum is not
     on the lower bound, when there are such modes, so that its J(g) has a minimum to show.
+
+    Parameters
+    ----------
+    gm : GainMap
+        A map from :func:`~fastscc_ctrl.optimize.optimize_gains`, with its ``diagnostics``.
+
+    Returns
+    -------
+    bright, faint : int
+        Flat indices of the two modes.
     """
     active = gm.diagnostics["active"]
     g = np.where(active, np.ravel(gm.gains), np.nan)
@@ -35,7 +45,20 @@ def pick_bright_faint(gm):
 
 
 def bright_faint(gm):
-    """The bright and faint modes of :func:`pick_bright_faint` and their labels."""
+    """The bright and faint modes of :func:`pick_bright_faint` and their labels.
+
+    Parameters
+    ----------
+    gm : GainMap
+        A map from :func:`~fastscc_ctrl.optimize.optimize_gains`, with its ``diagnostics``.
+
+    Returns
+    -------
+    modes : tuple of int
+        Flat indices of the bright and the faint mode.
+    labels : list of str
+        ``"bright mode (i, j)"`` and ``"faint mode (i, j)"`` (array indices).
+    """
     modes = pick_bright_faint(gm)
     return modes, [f"bright {_mode_label(gm, modes[0])}", f"faint {_mode_label(gm, modes[1])}"]
 
@@ -50,7 +73,22 @@ def _leak(gm, k):
 
 
 def figure_psd_rejection(gm, modes, labels):
-    """(a) PSDs of the given modes and |H_rej(g_opt)|^2 (paper fig. 5a)."""
+    """(a) PSDs of the given modes and |H_rej(g_opt)|^2 (paper fig. 5a).
+
+    Parameters
+    ----------
+    gm : GainMap
+        A map from :func:`~fastscc_ctrl.optimize.optimize_gains`, with its ``diagnostics``.
+    modes : sequence of int
+        Flat mode indices to draw.
+    labels : sequence of str
+        Their legend labels.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure.
+    """
     f, psd = gm.diagnostics["f"], gm.diagnostics["psd"]
     ts, delay, model = gm.meta["ts"], gm.meta["delay"], gm.meta["model"]
     fig = Figure(figsize=(8, 5))
@@ -74,7 +112,22 @@ def figure_psd_rejection(gm, modes, labels):
 
 
 def figure_cost_curves(gm, modes, labels):
-    """(b) J(g) / J(g_opt) of the given modes with the optimum marked (paper fig. 5b)."""
+    """(b) J(g) / J(g_opt) of the given modes with the optimum marked (paper fig. 5b).
+
+    Parameters
+    ----------
+    gm : GainMap
+        A map from :func:`~fastscc_ctrl.optimize.optimize_gains`, with its ``diagnostics``.
+    modes : sequence of int
+        Flat mode indices to draw.
+    labels : sequence of str
+        Their legend labels.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure.
+    """
     f, psd = gm.diagnostics["f"], gm.diagnostics["psd"]
     ts, delay, model = gm.meta["ts"], gm.meta["delay"], gm.meta["model"]
     fig = Figure(figsize=(7, 5))
@@ -100,7 +153,17 @@ def figure_cost_curves(gm, modes, labels):
 def figure_gain_map(gm, extent=None):
     """(c) The gain map as an image (2-d layout) or against mode index (paper fig. 5c).
 
-    ``extent`` (x0, x1, y0, y1) in lambda/D labels a 2-d map by spatial frequency.
+    Parameters
+    ----------
+    gm : GainMap
+        A map from :func:`~fastscc_ctrl.optimize.optimize_gains`, with its ``diagnostics``.
+    extent : tuple of float, optional
+        (x0, x1, y0, y1) in lambda/D: labels a 2-d map by spatial frequency.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure.
     """
     gains = np.asarray(gm.gains, dtype=float)
     shown = np.where(gm.masked, np.nan, gains)
@@ -125,7 +188,18 @@ def figure_gain_map(gm, extent=None):
 
 
 def figure_margin_histograms(gm):
-    """(d) Histograms of the phase and gain margins of the controlled modes."""
+    """(d) Histograms of the phase and gain margins of the controlled modes.
+
+    Parameters
+    ----------
+    gm : GainMap
+        A map from :func:`~fastscc_ctrl.optimize.optimize_gains`, with its ``diagnostics``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure.
+    """
     on = ~np.ravel(gm.masked) & (np.ravel(gm.gains) > 0)
     pm = np.ravel(gm.phase_margin_deg)[on]
     gmg = np.ravel(gm.gain_margin)[on]
@@ -156,7 +230,19 @@ def _psd_text(meta):
 
 
 def write_gains_report(gm, out_dir, force=False, command=None):
-    """Write ``out_dir/gains.md`` and figures for a :class:`GainMap` with diagnostics."""
+    """Write ``out_dir/gains.md`` and figures for a :class:`GainMap` with diagnostics.
+
+    Parameters
+    ----------
+    gm : GainMap
+        A map from :func:`~fastscc_ctrl.optimize.optimize_gains`, with its ``diagnostics``.
+    out_dir : str or Path
+        Report folder (all files or none).
+    force : bool
+        Replace existing report files.
+    command : str, optional
+        The command that made the report, quoted in it.
+    """
     modes, labels = bright_faint(gm)
     with staged_dir(out_dir, REPORT_FILES, force) as tmp:
         save_figure(figure_psd_rejection(gm, modes, labels), tmp / "psd_rejection.png")
