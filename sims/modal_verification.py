@@ -102,14 +102,18 @@ def main(out, force):
                     label="hybrid model, within-frame mean square")
         ax.semilogy(g, [r["sim_ms"] for r in rows], "C1s", mfc="none",
                     label="simulated, within-frame mean square")
-        ax.axvline(gd, color="C0", ls=":", label=f"discrete max gain {gd:.2f}")
-        ax.axvline(gh, color="C1", ls=":", label=f"hybrid max gain {gh:.2f}")
+        ax.axvline(gd, color="C0", ls=":", label="maximum stable gain, discrete model")
+        ax.axvline(gh, color="C1", ls=":", label="maximum stable gain, hybrid model")
         d, k = rows[0]["delay"], rows[0]["knee"]
-        ax.set_title(f"tau = {d * 1e3:.0f} ms ({d / TS:.2f} T), knee {k:.0f} Hz, T = 4 ms, sigma_n = {SIGMA}")
+        ax.set_title(f"tau = {d * 1e3:.0f} ms ({d / TS:.2f} T), knee {k:.0f} Hz\n"
+                     f"max stable gain {gd:.2f} (discrete), {gh:.2f} (hybrid)", fontsize=10)
         ax.set_xlabel("integrator gain g")
-        ax.set_ylabel("residual variance (mode units$^2$)")
+        ax.set_ylabel("residual variance (mode units²)")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7, loc="upper center")
+    # one legend for the four panels, below them: it covers no point
+    fig.legend(*axes.flat[0].get_legend_handles_labels(), loc="outside lower center", ncol=3, fontsize=8)
+    fig.suptitle(f"Modal simulator against the loop models (T = 4 ms, sigma_n = {SIGMA}, "
+                 f"{N_MODES} modes x {N_FRAMES} frames per point)", fontsize=11)
     with staged_dir(out, FILES, force) as tmp:
         fig.savefig(tmp / "residual_vs_gain.png", dpi=110)
         (tmp / "README.md").write_text(_text(results))
