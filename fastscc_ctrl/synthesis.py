@@ -509,8 +509,10 @@ def synthesize(spectra, spec=SynthesisSpec(), leaks=DEFAULT_LEAKS):
     -----
     Checks on the written (b, a) of every mode: its cost, evaluated from (b, a), is at most
     the integrator's, and its modulus margin, from :func:`fastscc_ctrl.margins.margins` on a
-    dense grid with refinement, is >= m_min (1 - 1e-9). A mode failing either is re-solved
-    with the bound tightened by 2 %, then falls back to its integrator.
+    dense grid with refinement, is >= m_min (1 - 1e-9); with ``max_noise_gain``, max |H_n| on
+    a grid 16 times finer than the constraints' is <= the bound (1 + 1e-3). A mode failing a
+    check is re-solved with the bounds tightened by 2 %, then falls back to its integrator
+    (which need not meet a ``max_noise_gain`` bound: the mode is then flagged ``fallback``).
     """
     full = spectra.cost(spec.objective)
     if len(full.shape) != 1:
@@ -532,7 +534,8 @@ def synthesize(spectra, spec=SynthesisSpec(), leaks=DEFAULT_LEAKS):
     _, _, _, bad = _check(cost, spec, g0, j0, taps)
     if bad.any():  # re-solve the failing modes with a 2 % tighter modulus bound
         tight = SynthesisSpec(spec.order, min(0.999, spec.min_modulus_margin * 1.02),
-                              spec.max_noise_gain, spec.objective, spec.n_constraint, spec.gain_min,
+                              None if spec.max_noise_gain is None else 0.98 * spec.max_noise_gain,
+                              spec.objective, spec.n_constraint, spec.gain_min,
                               spec.integral_action)
         idx = np.nonzero(bad)[0]
         taps[idx] = _solve_all(cost.ts, cost.delay, tight, g0[idx], chol[idx], lin[idx])[0]
@@ -583,6 +586,10 @@ def _check(cost, spec, g0, j0, taps):
     pred, mm, stable = _evaluate(cost, ctrl)
     has_taps = np.any(taps != 0, axis=1)
     bad = has_taps & ((pred > j0) | ~(mm >= spec.min_modulus_margin * (1 - 1e-9)) | ~stable)
+    if spec.max_noise_gain is not None:  # |H_n| on a grid 16x finer than the constraints'
+        f = (0.5 / cost.ts) * np.arange(16 * spec.n_constraint + 1) / (16 * spec.n_constraint)
+        hn = np.abs(LoopModel(cost.ts, cost.delay, ctrl, "discrete").h_n(f)).max(axis=-1)
+        bad |= has_taps & (hn > spec.max_noise_gain * (1 + 1e-3))
     return ctrl, pred, mm, bad
 
 

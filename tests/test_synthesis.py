@@ -143,3 +143,22 @@ def test_modal_simulator_reaches_the_prediction(results, objective):
     pred_gain = predict(Integrator(r.integrator_gain)).sum() - predict(r.controller).sum()
     assert pred_gain > 0
     assert abs(gain.mean() - pred_gain) < 4.5 * _batch_se(gain)
+
+
+def test_noise_gain_bound_holds_on_the_written_controllers():
+    # |H_n| <= h on a fine grid for every synthesised (non-fallback) mode; the integrators of
+    # these modes have max |H_n| <= 1.15, so h = 1.2 leaves theta = 0 feasible; it binds
+    # (unbounded, the synthesis raises |H_n| to 1.26-1.29 on the brightest modes), so the
+    # bounded optimum costs more there, never less (a smaller feasible set)
+    turb, sigma = _modes(6)
+    sp = ScienceSpectra.from_psd(turb.psd, TS, DELAY, 2 * sigma**2 * TS, n_freq=512, n_alias=8)
+    h = 1.2
+    r = synthesize(sp, SynthesisSpec(order=6, max_noise_gain=h))
+    free = synthesize(sp, SynthesisSpec(order=6))
+    assert np.all(r.predicted_cost >= free.predicted_cost * (1 - 1e-6))
+    assert np.any(r.predicted_cost > free.predicted_cost * (1 + 1e-4))
+    f = np.linspace(0.0, 125.0, 20001)
+    hn = np.abs(LoopModel(TS, DELAY, r.controller, "discrete").h_n(f)).max(axis=-1)
+    assert np.all(hn[~r.fallback] <= h * (1 + 1e-3))
+    assert not r.fallback.all()
+    assert np.all(r.predicted_cost <= r.integrator_cost)
