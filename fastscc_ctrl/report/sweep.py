@@ -291,7 +291,7 @@ def write_sweep_report(table, out_dir, grid, seeds, plots, target, results_path,
     n_skipped : int
         Runs found done and skipped.
     wall_s : float, optional
-        Wall time of the sweep (s).
+        Wall time of this invocation of the sweep (s).
 
     Returns
     -------
@@ -318,7 +318,8 @@ def write_sweep_report(table, out_dir, grid, seeds, plots, target, results_path,
             f"- {len(table)} runs ({len(failed)} failed), {len(seeds)} seed"
             f"{'s' * (len(seeds) != 1)} per point ({', '.join(map(str, seeds))}); "
             f"{n_skipped} found done and skipped"
-            + (f"; wall time {wall_s:.1f} s" if wall_s is not None else ""),
+            + (f"; this invocation took {wall_s:.1f} s" if wall_s is not None else "")
+            + f"; the runs' own wall times add up to {table['wall_s'].sum():.1f} s",
             f"- table: `{results_path.name}` (one row per run: parameters, seed, figures, wall "
             "time, worker, error); read it with `pandas.read_parquet`",
             "- grid: " + ("; ".join(f"`{k}` = {', '.join(map(_fmt, v))}" for k, v in grid.items())
