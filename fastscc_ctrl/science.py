@@ -36,7 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import FilterController, LinearController
-from .psd import psd_weights
+from .pol import pseudo_open_loop
+from .psd import psd_weights, welch_psd
 from .loop import plant_discrete, split_delay
 
 __all__ = [
@@ -46,6 +47,7 @@ __all__ = [
     "fit_tail",
     "QuadraticCost",
     "ScienceSpectra",
+    "spectra_from_telemetry",
     "science_residual",
     "integrator_cost_curves",
     "minimize_science_cost",
@@ -575,6 +577,44 @@ class ScienceSpectra(_OnGrid):
         f_n = 0.5 / ts
         variance = np.sum(w * s_low, axis=-1) + amp * f_n ** (1 - tail.slope) / (tail.slope - 1)
         return cls(ts, delay, f, w, s_y, cross, variance, sn)
+
+
+def spectra_from_telemetry(series, ts, delay, nperseg=1024, closed_loop=None, commands=None,
+                           noise_psd=None, tail=TailModel()):
+    """:class:`ScienceSpectra` of every mode of a telemetry record (Welch PSDs).
+
+    Parameters
+    ----------
+    series : ndarray (n_frames, ...) or tuple (cos, sin)
+        Modal telemetry, time on axis 0; the PSDs of a (cos, sin) pair are summed (the pair
+        shares one controller). Modes are flattened in C order.
+    ts, delay : float
+        Frame period and delay (s).
+    nperseg : int
+        Welch segment length (:func:`~fastscc_ctrl.psd.welch_psd`).
+    closed_loop : LinearController or float or ndarray, optional
+        The controller (or integrator gains) the record was taken with; the record is then
+        turned into pseudo open-loop data in the time domain
+        (:func:`~fastscc_ctrl.pol.pseudo_open_loop`).
+    commands : ndarray or tuple, optional
+        Recorded DM commands of a closed-loop record (like ``series``).
+    noise_psd, tail
+        As in :meth:`ScienceSpectra.from_measured`.
+
+    Returns
+    -------
+    ScienceSpectra
+    """
+    parts = series if isinstance(series, tuple) else (series,)
+    cmds = commands if isinstance(commands, tuple) else (commands,) * len(parts)
+    psd = 0.0
+    for y, u in zip(parts, cmds):
+        y = np.asarray(y, dtype=float)
+        if closed_loop is not None or u is not None:
+            y = pseudo_open_loop(y, ts, delay, closed_loop if u is None else None, u)
+        f, p = welch_psd(y, ts, nperseg)
+        psd = psd + np.asarray(p, dtype=float).reshape(f.size, -1)
+    return ScienceSpectra.from_measured(f, psd, ts, delay, noise_psd, tail)
 
 
 def science_residual(ts, delay, controller, psd, noise_psd=0.0, variance=None, n_freq=2048,

@@ -7,15 +7,13 @@ import numpy as np
 
 from .._atomic import check_writable
 from ..controllers import Integrator
-from ..pol import pseudo_open_loop
-from ..psd import welch_psd
-from ..science import ScienceSpectra, TailModel
+from ..science import spectra_from_telemetry
 from ..synthesis import SynthesisSpec, synthesize
 from ..telemetry import FITS_SUFFIXES, load_telemetry
 from ._common import (add_common_options, command_line, float_in, nonnegative_float,
                       positive_float, positive_int, print_json)
 
-__all__ = ["add_parser", "run", "telemetry_spectra", "order_type"]
+__all__ = ["add_parser", "run", "order_type"]
 
 
 def order_type(text):
@@ -82,35 +80,6 @@ def add_parser(subparsers):
     p.set_defaults(func=run)
 
 
-def telemetry_spectra(tel, ts, delay, nperseg, closed_loop_gain=None):
-    """Science spectra of every mode of a telemetry record (pairs: summed PSDs).
-
-    Parameters
-    ----------
-    tel : fastscc_ctrl.telemetry.Telemetry
-        The record.
-    ts, delay : float
-        Frame period and delay (s).
-    nperseg : int
-        Welch segment length.
-    closed_loop_gain : float, optional
-        Integrator gain of a closed-loop record (pseudo open loop in the time domain).
-
-    Returns
-    -------
-    ScienceSpectra
-        Modes flattened in C order of ``tel.mode_shape``.
-    """
-    parts = tel.series if tel.is_pair else (tel.series,)
-    if closed_loop_gain:
-        parts = tuple(pseudo_open_loop(y, ts, delay, Integrator(closed_loop_gain)) for y in parts)
-    psd = 0.0
-    for part in parts:  # the two halves of a Fourier pair share one controller
-        f, p = welch_psd(part, ts, nperseg)
-        psd = psd + np.asarray(p, dtype=float).reshape(f.size, -1)
-    return ScienceSpectra.from_measured(f, psd, ts, delay, tail=TailModel())
-
-
 def run(args):
     """Synthesise, check and write the controllers; nothing is written unless all pass.
 
@@ -144,7 +113,8 @@ def run(args):
         raise ValueError(f"--nperseg must be an even number in [8, {tel.n_frames}] (the record's "
                          f"frames), got {args.nperseg}")
     g_cl = args.closed_loop_gain if args.closed_loop_gain is not None else (tel.gain or None)
-    spectra = telemetry_spectra(tel, ts, delay, args.nperseg, g_cl)
+    spectra = spectra_from_telemetry(tel.series, ts, delay, args.nperseg,
+                                     Integrator(g_cl) if g_cl else None)
     spec = SynthesisSpec(args.order, args.min_modulus_margin, args.max_noise_gain,
                          args.objective, integral_action=not args.no_integral_action)
     result = synthesize(spectra, spec)
