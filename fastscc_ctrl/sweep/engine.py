@@ -310,9 +310,13 @@ def _run_on_dask(plan, todo, record, scheduler, workers):
         if scheduler is None:
             n = workers or min(len(todo), len(os.sched_getaffinity(0)))
             # loopback only; the scheduler's HTTP server on a free port, not the shared 8787
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                   silence_logs=logging.ERROR)
+            try:
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                       silence_logs=logging.ERROR)
+            except Exception as exc:  # e.g. worker processes that cannot start
+                raise OSError(f"--workers {n}: the local cluster did not start "
+                              f"({_one_line(exc)}); --workers 0 runs serially") from None
             client = Client(cluster, set_as_default=False)
         else:
             client = _connect(Client, scheduler)
