@@ -207,7 +207,7 @@ def run_sweep(plan, out, scheduler=None, workers=None, force=False, progress=Fal
     FileExistsError
         For a folder holding files of something else (without ``force``).
     OSError
-        For a scheduler that cannot be reached.
+        For a scheduler that cannot be reached, a local cluster that does not start.
     """
     t0 = time.perf_counter()
     if scheduler is not None and workers is not None:
