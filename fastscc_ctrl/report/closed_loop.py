@@ -18,9 +18,9 @@ REPORT_FILES = ("README.md", "contrast_vs_time.png", "contrast_curves.png", "ima
 
 _LABELS = {"open_loop": "open loop (g = 0)", "optimised": "optimised map", "optimised_discrete":
            "optimised map (discrete model)", "optimised_hybrid": "optimised map (hybrid model)",
-           "gain_map": "gain-map file"}
+           "gain_map": "gain-map file", "optimised_floor": "optimised map, gain floor"}
 _COLORS = {"open_loop": "0.35", "optimised": "C2", "optimised_discrete": "C4", "optimised_hybrid": "C4",
-           "gain_map": "C5"}
+           "gain_map": "C5", "optimised_floor": "C8"}
 
 
 def _label(name):
@@ -301,6 +301,17 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         lines.append(f"- Loop model of the map: {config.gain_model} {_e(cdh['optimised'])}, "
                      f"{config.other_model} {_e(cdh[other])}: the **{better}** model's map gives the lower "
                      "full-dark-hole contrast.")
+    lg = summary.get("low_gain_region") or {}
+    if lg.get("n_pairs"):
+        lc = lg["contrast"]
+        lines.append(f"- Where the map gives little gain: {lg['n_pairs']} of {lg['n_active_pairs']} controlled pairs "
+                     f"get g < {lg['threshold']:g} (their open-loop PSDs, detrended, show no atmospheric power the "
+                     "loop could reject above the noise). Over their speckle spots the 2 s contrast is "
+                     + ", ".join(f"{_e(lc[n])} ({_label(n)})" for n in names) + ".")
+    if "optimised_floor" in cdh:
+        lines.append(f"- The optimised map with every controlled gain raised to at least {config.map_gain_floor:g}: "
+                     f"{_e(cdh['optimised_floor'])} over the full dark hole (inner {_e(inner['optimised_floor'])}, "
+                     f"outer {_e(outer['optimised_floor'])}).")
     share = (floor["contrast_dh"] / cdh["optimised"]) ** 2 if cdh["optimised"] else float("nan")
     lines += [
         f"- The pinhole PSF alone has a full-dark-hole 5σ contrast of {_e(floor['contrast_dh'])} "
@@ -331,7 +342,8 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         "",
         "Measured in this run (one BLAS thread"
         + (f"; load average {load['start']:.1f} at the start and {load['end']:.1f} at the end on "
-           f"{load['cpus']} CPUs" if load else "") + "). "
+           f"{load['cpus']} CPUs; {load['cpu_s']:.0f} s of CPU time for the process, which is what the run "
+           "costs on an idle core" if load else "") + "). "
         "Optics: the images of every segment of every loop (pupil -> mask -> Lyot -> detector MFTs); photon "
         "noise: the Poisson draws; real time: the float32 reconstruction, the controllers and the DM; "
         "calibration: the probe images and the pseudo-inverse.",

@@ -9,6 +9,7 @@ G18 (section 3) and this paper (section 3.1) use 25 nm rms, p = 1.5 static phase
 """
 
 import numpy as np
+import scipy.fft
 
 __all__ = ["power_law_screen", "static_aberrations", "FrozenFlowScreen"]
 
@@ -100,6 +101,9 @@ class FrozenFlowScreen:
         Random source.
     screen_size : int
         Size of the periodic screen in pupil diameters, in [2, 64]. Default 4.
+    dtype : numpy float dtype
+        Precision of :meth:`opd` on the wind-along-an-axis path: ``float64`` (default) or
+        ``float32`` (single-precision FFTs, ~1e-7 relative rounding, twice as fast).
 
     Notes
     -----
@@ -107,11 +111,15 @@ class FrozenFlowScreen:
     is computed once: one call then costs ``n_pupil`` 1-D FFTs of ``n_screen`` points.
     """
 
-    def __init__(self, config, rng, screen_size=4):
+    def __init__(self, config, rng, screen_size=4, dtype=np.float64):
         if not isinstance(screen_size, int) or not 2 <= screen_size <= 64:
             raise ValueError(f"screen_size must be an integer in [2, 64], got {screen_size!r}")
         if not isinstance(rng, np.random.Generator):
             raise ValueError("rng must be a numpy.random.Generator")
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in (np.float32, np.float64):
+            raise ValueError(f"dtype must be float32 or float64, got {self.dtype}")
+        self._cdtype = np.result_type(self.dtype, np.complex64)
         n = config.n_pupil
         self.n_pupil = n
         self.n_screen = screen_size * n
@@ -146,15 +154,18 @@ class FrozenFlowScreen:
         ramp_y = np.exp(2j * np.pi * self._k * shift[1])
         ramp_x = np.exp(2j * np.pi * self._k * shift[0])
         n = self.n_pupil
+        cdt = self._cdtype
         if self.velocity[1] == 0:
             # Wind along x: the inverse FFT along y (pupil rows kept) does not depend on t.
             if self._rows is None:
-                self._rows = np.fft.ifft(self._spec, axis=0)[:n]
-            return np.fft.ifft(self._rows * ramp_x[None, :], axis=1)[:, :n].real
+                self._rows = np.fft.ifft(self._spec, axis=0)[:n].astype(cdt)
+            x = self._rows * ramp_x.astype(cdt)[None, :]
+            return scipy.fft.ifft(x, axis=1, overwrite_x=True, workers=1)[:, :n].real.astype(float)
         if self.velocity[0] == 0:
             if self._cols is None:
-                self._cols = np.fft.ifft(self._spec, axis=1)[:, :n]
-            return np.fft.ifft(self._cols * ramp_y[:, None], axis=0)[:n].real
+                self._cols = np.fft.ifft(self._spec, axis=1)[:, :n].astype(cdt)
+            x = self._cols * ramp_y.astype(cdt)[:, None]
+            return scipy.fft.ifft(x, axis=0, overwrite_x=True, workers=1)[:n].real.astype(float)
         # Inverse FFT along y, keep the pupil rows, then along x for those rows only.
         rows = np.fft.ifft(self._spec * ramp_y[:, None], axis=0)[:n]
         return np.fft.ifft(rows * ramp_x[None, :], axis=1)[:, :n].real

@@ -54,7 +54,7 @@ _MODELS = ("hybrid", "discrete")
 
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular",
-             "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "pinhole_floor",
+             "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "low_gain_region", "pinhole_floor",
              "rejection", "gain_map", "calibration", "profile_s", "seed", "config")
 
 #: Files :func:`run_simulation` writes into ``out``.
@@ -106,6 +106,10 @@ class SimulationConfig:
         A gain-map file (FITS, JSON or ``.npy`` in the pair layout ``(n_ky, n_kx)``) run as
         one more loop, ``"gain_map"``; empty for none. Relative paths are relative to the
         TOML file.
+    map_gain_floor : float
+        With a value in (0, 4], one more loop, ``optimised_floor``: the optimised map with
+        every controlled pair's gain raised to at least this (integral action on the static
+        and quasi-static speckles that the detrended PSDs do not see); 0 (default) for none.
     nperseg : int
         Welch segment length of the gain optimisation, in [16, 4096]. Default 256.
     photon_noise : bool
@@ -128,6 +132,7 @@ class SimulationConfig:
     gain_model: str = "hybrid"
     compare_models: bool = True
     gain_map: str = ""
+    map_gain_floor: float = 0.0
     nperseg: int = 256
     photon_noise: bool = True
     static_aberrations: bool = True
@@ -161,6 +166,8 @@ class SimulationConfig:
             raise ValueError(f"gain_map: no such file: {self.gain_map}")
         _check_number("screen_size", self.screen_size, 0, 64, integer=True)
         _check_number("time_samples", self.time_samples, 2, 1000, integer=True)
+        _check_number("map_gain_floor", self.map_gain_floor, 0.0, 4.0)
+        object.__setattr__(self, "map_gain_floor", float(self.map_gain_floor))
         for name in ("substeps", "nperseg", "open_loop_frames", "closed_loop_frames", "screen_size", "time_samples"):
             object.__setattr__(self, name, int(getattr(self, name)))
 
@@ -172,12 +179,14 @@ class SimulationConfig:
     @property
     def run_names(self):
         """Names of the runs: ``open_loop``, ``g<gain>`` for each gain, ``optimised`` (and
-        ``optimised_<other model>``, ``gain_map``)."""
+        ``optimised_<other model>``, ``gain_map``, ``optimised_floor``)."""
         names = ["open_loop"] + [f"g{g:g}" for g in self.gains] + ["optimised"]
         if self.compare_models:
             names.append(f"optimised_{self.other_model}")
         if self.gain_map:
             names.append("gain_map")
+        if self.map_gain_floor > 0:
+            names.append("optimised_floor")
         return tuple(names)
 
     @property
@@ -375,7 +384,7 @@ def _atmosphere(config, rng):
         size = 2
         while size < 64 and size <= crossing + 1:
             size *= 2
-    return FrozenFlowScreen(c, rng, screen_size=size)
+    return FrozenFlowScreen(c, rng, screen_size=size, dtype=np.float32)
 
 
 def _gain_map(telemetry_path, config, model, path):
@@ -556,6 +565,7 @@ def _load():
 
 def _simulate(config, seed, workdir, progress, extra):
     t_start = time.perf_counter()
+    cpu_start = time.process_time()
     load_start = _load()
     eng = _Engine(config, seed)
     prof, system, recon, modes = eng.prof, eng.system, eng.recon, eng.modes
@@ -589,6 +599,11 @@ def _simulate(config, seed, workdir, progress, extra):
         from ..gainmap import GainMap
 
         maps["gain_map"] = GainMap.read(config.gain_map)
+    if config.map_gain_floor > 0:
+        gm = maps["optimised"]
+        controlled = modes.split_pairs(modes.active)[0]
+        floored = np.where(controlled, np.maximum(np.asarray(gm.gains, float), config.map_gain_floor), 0.0)
+        maps["optimised_floor"] = dataclasses.replace(gm, gains=floored, leaks=None)
     controllers = _controllers(config, modes, maps, extra)
     prof["gain_maps"] += time.perf_counter() - t0
 
@@ -625,6 +640,7 @@ def _simulate(config, seed, workdir, progress, extra):
         "algorithmic_photon_noise_limit": runs[0].limit_t[-1],
         "contrast_inner": {k: _c5(im, inner, peak) for k, im in images.items()},
         "contrast_outer": {k: _c5(im, outer, peak) for k, im in images.items()},
+        "low_gain_region": _low_gain_region(maps.get("optimised"), modes, images, u_det, dh, peak),
         "pinhole_floor": {"contrast_dh": system.contrast(floor_img),
                           "contrast_dh_annular": contrast_annular(floor_img, u_det, peak, dh)},
         "rejection": rejection,
@@ -645,7 +661,8 @@ def _simulate(config, seed, workdir, progress, extra):
             "limit_t": {r.name: np.array(r.limit_t) for r in runs},
             "telemetry": (cos, sin), "closed_loop_coeffs": {r.name: modes.split_pairs(r.coeffs) for r in runs},
             "maps": maps, "floor_image": floor_img, "dark_hole": dh,
-            "load_average": {"start": load_start, "end": _load(), "cpus": os.cpu_count()}}
+            "load_average": {"start": load_start, "end": _load(), "cpus": os.cpu_count(),
+                             "cpu_s": time.process_time() - cpu_start}}
     prof["other"] += time.perf_counter() - t0
     summary["wall_s"] = time.perf_counter() - t_start
     return summary, data
@@ -709,6 +726,26 @@ def cutoff_scan(config, cutoffs, seed=1, progress=False):
             r = next(it)
             m[f"g{g:g}"] = {"contrast_dh": r.contrast_t[-1], "contrast_dh_annular": r.annular_t[-1]}
     return meta
+
+
+def _low_gain_region(gm, modes, images, u, dh, peak, threshold=0.05):
+    """Contrast of each loop over the speckle spots of the pairs the map gives gain < threshold.
+
+    Pair (kx, ky) makes speckles at +-(kx, ky) lambda/D; its spots are the dark-hole pixels
+    within 0.5 lambda/D (in x and y) of them.
+    """
+    if gm is None:
+        return {}
+    ky, kx = np.unique(modes.ky), np.unique(modes.kx)
+    active = modes.split_pairs(modes.active)[0]
+    low = active & (np.asarray(gm.gains) < threshold)
+    mask = np.zeros(dh.shape, bool)
+    for iy, ix in zip(*np.nonzero(low)):
+        for sgn in (1, -1):
+            mask |= (np.abs(u[None, :] - sgn * kx[ix]) <= 0.5) & (np.abs(u[:, None] - sgn * ky[iy]) <= 0.5)
+    mask &= dh
+    return {"threshold": threshold, "n_pairs": int(low.sum()), "n_active_pairs": int(active.sum()),
+            "contrast": {k: _c5(im, mask, peak) for k, im in images.items()}}
 
 
 def _c5(image, mask, peak):
