@@ -66,8 +66,11 @@ def split_delay(ts, delay):
 def plant_hybrid(f, ts, delay):
     """Everything but the controller in the hybrid model.
 
-    P(f) = exp(-2 pi i f tau) [(1 - z^-1) / (2 pi i f T)]^2
-         = exp(-2 pi i f (tau + T)) sinc^2(f T),
+    ::
+
+        P(f) = exp(-2 pi i f tau) [(1 - z^-1) / (2 pi i f T)]^2
+             = exp(-2 pi i f (tau + T)) sinc^2(f T),
+
     using (1 - exp(-i w T)) / (i w T) = exp(-i w T / 2) sinc(f T), finite at f = 0.
 
     Parameters
