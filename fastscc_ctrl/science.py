@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import FilterController, LinearController
+from .gains import _gain_grid
 from .pol import pseudo_open_loop
 from .psd import psd_weights, welch_psd
 from .loop import plant_discrete, split_delay
@@ -227,6 +228,22 @@ def _weighted_fit(g, y, model, noise=None):
 class _OnGrid:
     """Loop pieces on the frame-band grid ``f`` of a cost or spectra (``ts``, ``delay``)."""
 
+    def _validate(self, power):
+        """Check ts, delay, the grid, ``cross`` and the non-negative density ``power``."""
+        for name in ("ts", "delay"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v) or v < 0 or (name == "ts" and v == 0):
+                raise ValueError(f"{name} must be {'> 0' if name == 'ts' else '>= 0'} (s), got {v}")
+            object.__setattr__(self, name, v)
+        f = np.asarray(self.f, dtype=float)
+        if f.ndim != 1 or np.shape(self.weights) != f.shape:
+            raise ValueError("f and weights must be 1-d arrays of one length")
+        for name in (power, "cross"):
+            if np.shape(getattr(self, name))[-1:] != f.shape:
+                raise ValueError(f"{name} must have the grid's length {f.size} on its last axis")
+        if np.any(np.asarray(getattr(self, power)) < 0) or not np.all(np.isfinite(getattr(self, power))):
+            raise ValueError(f"{power} must be finite and >= 0")
+
     def plant(self):
         """Discrete plant P on the grid.
 
@@ -285,19 +302,7 @@ class QuadraticCost(_OnGrid):
     constant: np.ndarray
 
     def __post_init__(self):
-        for name in ("ts", "delay"):
-            v = float(getattr(self, name))
-            if not np.isfinite(v) or v < 0 or (name == "ts" and v == 0):
-                raise ValueError(f"{name} must be {'> 0' if name == 'ts' else '>= 0'} (s), got {v}")
-            object.__setattr__(self, name, v)
-        f = np.asarray(self.f, dtype=float)
-        if f.ndim != 1 or np.shape(self.weights) != f.shape:
-            raise ValueError("f and weights must be 1-d arrays of one length")
-        for name in ("s_uu", "cross"):
-            if np.shape(getattr(self, name))[-1:] != f.shape:
-                raise ValueError(f"{name} must have the grid's length {f.size} on its last axis")
-        if np.any(np.asarray(self.s_uu) < 0) or not np.all(np.isfinite(self.s_uu)):
-            raise ValueError("s_uu must be finite and >= 0")
+        self._validate("s_uu")
 
     @property
     def shape(self):
@@ -371,19 +376,7 @@ class ScienceSpectra(_OnGrid):
     noise_psd: np.ndarray
 
     def __post_init__(self):
-        for name in ("ts", "delay"):
-            v = float(getattr(self, name))
-            if not np.isfinite(v) or v < 0 or (name == "ts" and v == 0):
-                raise ValueError(f"{name} must be {'> 0' if name == 'ts' else '>= 0'} (s), got {v}")
-            object.__setattr__(self, name, v)
-        f = np.asarray(self.f, dtype=float)
-        if f.ndim != 1 or np.shape(self.weights) != f.shape:
-            raise ValueError("f and weights must be 1-d arrays of one length")
-        for name in ("s_y", "cross"):
-            if np.shape(getattr(self, name))[-1:] != f.shape:
-                raise ValueError(f"{name} must have the grid's length {f.size} on its last axis")
-        if np.any(np.asarray(self.s_y) < 0) or not np.all(np.isfinite(self.s_y)):
-            raise ValueError("s_y must be finite and >= 0")
+        self._validate("s_y")
 
     @property
     def shape(self):
@@ -749,8 +742,7 @@ def minimize_science_cost(cost, leak, g_lo, g_hi, n_grid=64, n_newton=8, tol=1e-
     """
     if not 0 < g_lo < g_hi:
         raise ValueError(f"need 0 < g_lo < g_hi, got {g_lo}, {g_hi}")
-    grid = np.unique(np.concatenate([np.geomspace(g_lo, g_hi, n_grid // 3),
-                                     np.linspace(g_lo, g_hi, n_grid - n_grid // 3)]))
+    grid = _gain_grid(g_lo, g_hi, n_grid)
     cost = _as_cost(cost)
     jg = integrator_cost_curves(cost, grid, leak)
     i = np.argmin(jg, axis=1)

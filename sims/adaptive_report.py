@@ -16,20 +16,21 @@ Targets: the optimum of a 32768-frame open-loop record of each regime. Writes
 ``python sims/adaptive_report.py --force`` (about two minutes on 2 cores).
 """
 
-import argparse
+import dataclasses
 import sys
 
 import numpy as np
 
 from fastscc_ctrl.adaptive import AdaptiveConfig, GainAdapter
 from fastscc_ctrl.controllers import Integrator
-from fastscc_ctrl.demo import DemoConfig, half_dark_hole
+from fastscc_ctrl.demo import DemoConfig
 from fastscc_ctrl.gains import minimize_cost, rejection_coefficients
-from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop, make_mode_set
+from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
 from fastscc_ctrl.psd import welch_psd
-from fastscc_ctrl.report._files import check_report_dir, save_figure, staged_dir
+from fastscc_ctrl.report._files import save_figure, staged_dir
 from fastscc_ctrl.report.synthesis import figure_adaptive
 from fastscc_ctrl.science import ScienceSpectra
+from synthesis_report import may_write, mode_set  # this folder (sims/) is on the path when run as a script
 
 OUT = "reports/adaptive"
 FILES = ("README.md", "adaptive_gains.png")
@@ -39,29 +40,20 @@ REGIMES = ((0, "10 m/s", 10.0, 1.0), (8, "20 m/s", 20.0, 1.0),
 
 
 def regime(cfg, wind, noise_factor):
-    """Turbulence and noise of the controlled pairs' cosines and sines for one regime."""
-    kx, ky = half_dark_hole(cfg.n_actuators)
-    s = np.hypot(kx, ky).ravel()
-    s = s[s > cfg.iwa_lod]
-    base = make_mode_set(s, wind_speed=cfg.wind_speed, diameter=cfg.diameter,
-                         snr_at_1=cfg.snr_at_1, snr_index=cfg.snr_index)
-    scale = cfg.wfe_nm / np.sqrt(2 * np.sum(base.turbulence.rms ** 2))
-    m = make_mode_set(s, rms_at_1=scale, wind_speed=wind, diameter=cfg.diameter,
-                      snr_at_1=cfg.snr_at_1, snr_index=cfg.snr_index)
-    t = m.turbulence
+    """Turbulence and noise of the controlled pairs' cosines and sines for one regime.
+
+    The rms of every mode is the demo's (``mode_set`` of ``sims/synthesis_report.py``); the
+    wind sets the knees and the star the noise.
+    """
+    s, t, sigma = mode_set(dataclasses.replace(cfg, wind_speed=wind))
+    sigma = sigma * noise_factor
     turb2 = FrozenFlowTurbulence(np.r_[t.rms, t.rms], np.r_[t.knee_hz, t.knee_hz], t.slope)
-    return s, t, m.noise_sigma * noise_factor, turb2, np.r_[m.noise_sigma, m.noise_sigma] * noise_factor
+    return s, t, sigma, turb2, np.r_[sigma, sigma]
 
 
 def main():
     """Run the scenario and write the report."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--force", action="store_true", help="replace an existing report")
-    args = ap.parse_args()
-    try:
-        check_report_dir(OUT, FILES, args.force)
-    except (FileExistsError, ValueError) as exc:
-        sys.stderr.write(f"{exc}\n")
+    if not may_write(__doc__, OUT, FILES):
         return 1
     cfg = DemoConfig()
     conf = AdaptiveConfig(update_every=BLOCK, nperseg=256, beta=0.5, max_rel_step=1.0)

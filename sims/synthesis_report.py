@@ -79,15 +79,36 @@ def closed_loop(cfg, turb2, sigma2, ctrl, n):
     return frame[:n] + frame[n:], ms[:n] + ms[n:]
 
 
-def main():
-    """Compute the study and write the report."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def may_write(doc, out, files):
+    """Parse ``--force`` and check the report folder; False (after a message) if it may not.
+
+    Parameters
+    ----------
+    doc : str
+        The script's docstring (its first line is the description).
+    out : str
+        Report folder.
+    files : sequence of str
+        The report's files.
+
+    Returns
+    -------
+    bool
+    """
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--force", action="store_true", help="replace an existing report")
     args = ap.parse_args()
     try:
-        check_report_dir(OUT, FILES, args.force)
+        check_report_dir(out, files, args.force)
     except (FileExistsError, ValueError) as exc:
         sys.stderr.write(f"{exc}\n")
+        return False
+    return True
+
+
+def main():
+    """Compute the study and write the report."""
+    if not may_write(__doc__, OUT, FILES):
         return 1
     cfg = DemoConfig()
     s, turb, sigma = mode_set(cfg)

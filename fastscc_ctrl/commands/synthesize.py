@@ -28,11 +28,8 @@ def order_type(text):
     -------
     int
     """
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer in [1, 256], got {text!r}") from None
-    if not 1 <= value <= 256:
+    value = positive_int(text)
+    if value > 256:
         raise argparse.ArgumentTypeError(f"must be an integer in [1, 256], got {text}")
     return value
 
