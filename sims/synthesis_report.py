@@ -161,7 +161,7 @@ def main():
         save_figure(figure_synthesis_gains(s, rows), tmp / "synthesis_gains.png")
         save_figure(figure_objectives(s, rows), tmp / "objectives.png")
         save_figure(figure_tail_sensitivity(s, tails), tmp / "tail_sensitivity.png")
-        (tmp / "README.md").write_text(markdown(cfg, n, rows, tails, timing, sets))
+        (tmp / "README.md").write_text(markdown(cfg, n, rows, tails, timing, sets, s))
     print(f"wrote {OUT}/README.md")
     return 0
 
@@ -170,7 +170,17 @@ def _mean(v):
     return float(np.mean(v))
 
 
-def markdown(cfg, n, rows, tails, timing, sets):
+def band_rows(separation, ratio, edges=(5, 8, 12, 16, 18, 23)):
+    """Markdown rows of the mean ratio per band of separation."""
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (separation >= lo) & (separation < hi)
+        if sel.any():
+            out.append(f"| {lo}-{hi} | {int(sel.sum())} | {np.mean(ratio[sel]):.3f} |")
+    return out
+
+
+def markdown(cfg, n, rows, tails, timing, sets, separation):
     """The report's text."""
     lines = [
         "# Synthesised controllers and the science objective (modal simulator)", "",
@@ -212,7 +222,12 @@ def markdown(cfg, n, rows, tails, timing, sets):
         f"- Against the integrator map (science): synthesised (science) "
         f"{100 * (1 - _mean(sci_s['sim_ms']) / _mean(sci_i['sim_ms'])):.1f} % lower within-frame "
         "residual (the map's integrators have the looser gain/phase-margin bound).", "",
-        "![per-mode gains of the synthesis](synthesis_gains.png)", "",
+        "Where the synthesis helps (simulated, mean over the modes of each band of "
+        "separation; science objective, within-frame residual / its integrator's):", "",
+        "| separation (lambda/D) | modes | synthesised / integrator |", "|---|---|---|"]
+    lines += band_rows(separation, sci_s["sim_ms"] / base_s["sim_ms"])
+    lines += [
+        "", "![per-mode gains of the synthesis](synthesis_gains.png)", "",
         "![science against frame objective](objectives.png)", "",
         "## Sensitivity of the telemetry-only prediction to the model above f_n", "",
         "Within-frame residual of the science integrator map predicted from the open-loop "
