@@ -158,7 +158,7 @@ def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6, w
 
     Parameters
     ----------
-    f, psd, coeffs, weights
+    f, psd, coeffs
         As for :func:`cost_curves`.
     g_lo, g_hi : float
         Gain bounds.
@@ -166,6 +166,8 @@ def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6, w
         Coarse grid size; most Newton steps.
     tol : float
         Gain step below which the Newton polish stops.
+    weights : ndarray (K,), optional
+        Quadrature weights (Hz), as for :func:`cost_curves`.
 
     Returns
     -------
@@ -227,10 +229,14 @@ def cost_curves_diag(f, psd, gains, coeffs, weights=None):
 
     Parameters
     ----------
-    f, psd, coeffs, weights
+    f, psd
         As for :func:`cost_curves`.
     gains : ndarray (M,)
         One gain per mode.
+    coeffs
+        As for :func:`cost_curves`.
+    weights : ndarray (K,), optional
+        Quadrature weights (Hz), as for :func:`cost_curves`.
 
     Returns
     -------
@@ -255,12 +261,14 @@ def gain_standard_error(f, psd, coeffs, gains, dof, weights=None):
 
     Parameters
     ----------
-    f, psd, coeffs, weights
+    f, psd, coeffs
         As for :func:`cost_curves` (``psd`` (K, M)).
     gains : ndarray (M,)
         The gains (minimisers) at which to linearise.
     dof : ndarray (K,)
         Degrees of freedom of each band (:attr:`fastscc_ctrl.psd.Spectrum.dof`).
+    weights : ndarray (K,), optional
+        Quadrature weights (Hz), as for :func:`cost_curves`.
 
     Returns
     -------
@@ -290,11 +298,14 @@ def improvement_standard_error(f, psd, coeffs, gains, dof, weights=None):
 
     Parameters
     ----------
-    f, psd, coeffs, weights
+    f, psd, coeffs
         As for :func:`cost_curves` (``psd`` (K, M)).
     gains : ndarray (M,)
+        The gains at which to evaluate.
     dof : ndarray (K,)
         Degrees of freedom of each band.
+    weights : ndarray (K,), optional
+        Quadrature weights (Hz), as for :func:`cost_curves`.
 
     Returns
     -------
