@@ -119,6 +119,10 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
         (:mod:`fastscc_ctrl.gains`).
     mask : ndarray of bool, optional
         Mode layout; True = not controlled (gain 0).
+    objective : {"frame", "science"}
+        ``frame`` minimises paper eq. 2 in ``model`` (the telemetry's frame-averaged
+        residual); ``science`` the within-frame residual a science exposure integrates, exact
+        in the sampled loop (:mod:`fastscc_ctrl.science`, power-law model above f_n).
     n_tapers : int
         Sine tapers of the multitaper PSD.
     optical_gain : float or ndarray
@@ -128,10 +132,6 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
         frames) filled by linear interpolation (:mod:`fastscc_ctrl.dropouts`).
     max_gap : int
         Longest gap filled (frames).
-    objective : {"frame", "science"}
-        ``frame`` minimises paper eq. 2 in ``model`` (the telemetry's frame-averaged
-        residual); ``science`` the within-frame residual a science exposure integrates, exact
-        in the sampled loop (:mod:`fastscc_ctrl.science`, power-law model above f_n).
 
     Returns
     -------
