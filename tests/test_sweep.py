@@ -251,6 +251,21 @@ def cluster():
         yield lc.scheduler_address
 
 
+def test_tuple_valued_key_in_table_and_report(tmp_path):
+    from fastscc_ctrl.report.sweep import write_sweep_report
+
+    plan = plan_sweep("demo", grid=["constant_gains=0.2/1.1,0.5/1.5", "iwa_lod=1",
+                                    "n_actuators=16", "n_open=512", "n_closed=512"])
+    res = run_sweep(plan, tmp_path, workers=0)
+    assert list(res.table["constant_gains"]) == ["0.2/1.1", "0.5/1.5"]
+    # each point ran its own constant gains: g0.5 exists in the second row only
+    assert np.isnan(res.table["residual_variance.g0.5"][0])
+    assert np.isfinite(res.table["residual_variance.g0.5"][1])
+    write_sweep_report(res.table, tmp_path, plan.grid, plan.seeds, plan.target.plots, "demo",
+                       res.results)
+    assert "| 0.5/1.5 | 1/1 |" in (tmp_path / "README.md").read_text()
+
+
 def test_existing_scheduler(tmp_path, cluster):
     code, stdout, _ = _run(["sweep", "demo", "--grid", "delay=0.0015", "--grid", "iwa_lod=1",
                             *SMALL, "--scheduler", cluster, "--out", str(tmp_path), "--json"])

@@ -16,6 +16,7 @@ import re
 import numpy as np
 from matplotlib.figure import Figure
 
+from ..sweep.grid import cell_value
 from ._files import save_figure, staged_dir
 
 __all__ = ["write_sweep_report", "figure_tradeoff", "report_names", "MAX_PANELS"]
@@ -26,6 +27,11 @@ MAX_PANELS = 6
 _OFF_SCALE = 10.0
 #: Grid points listed in the README's table at most (the Parquet table has them all).
 MAX_TABLE_ROWS = 60
+
+
+def _cells(grid):
+    """The grid's values as the table holds them (a tuple as its ``a/b`` text)."""
+    return {k: tuple(cell_value(v) for v in values) for k, values in grid.items()}
 
 
 def _swept(grid):
@@ -91,7 +97,7 @@ def figure_tradeoff(table, key, grid, plots):
     -------
     matplotlib.figure.Figure
     """
-    ok = _ok(table)
+    ok, grid = _ok(table), _cells(grid)
     groups = [g for g in plots if _members(table, g)]
     if not groups:
         raise ValueError("figure_tradeoff: no figure group of the target is in the table")
@@ -299,7 +305,7 @@ def write_sweep_report(table, out_dir, grid, seeds, plots, target, results_path,
         The files written.
     """
     names = report_names(grid, seeds)
-    ok = _ok(table)
+    ok, grid = _ok(table), _cells(grid)
     failed = table[table["error"].notna()] if "error" in table else table.iloc[:0]
     with staged_dir(out_dir, names, force=True) as tmp:
         figs = []

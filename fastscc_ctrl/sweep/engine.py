@@ -35,7 +35,7 @@ from pathlib import Path
 
 from .._atomic import atomic_path
 from .._version import __version__
-from .grid import SweepPoint, expand_grid, flatten, parse_grid
+from .grid import cell_value, expand_grid, flatten, parse_grid
 from .targets import get_target
 
 __all__ = ["SweepPlan", "SweepResult", "plan_sweep", "run_sweep", "run_point", "load_table",
@@ -435,7 +435,7 @@ def _table(records):
     rows = []
     for rec in records:
         row = {"run_id": rec["run_id"], "target": rec["target"]}
-        row.update(rec["params"])
+        row.update({k: cell_value(v) for k, v in rec["params"].items()})
         row["seed"] = rec["seed"]
         for k, v in rec["figures"].items():  # a figure named like a parameter gets a prefix
             row[f"figure.{k}" if k in row else k] = v

@@ -18,7 +18,8 @@ import json
 import math
 from dataclasses import dataclass
 
-__all__ = ["SweepPoint", "parse_grid", "expand_grid", "run_id", "flatten", "SEED_KEY"]
+__all__ = ["SweepPoint", "parse_grid", "expand_grid", "run_id", "flatten", "cell_value",
+           "SEED_KEY"]
 
 #: The grid key that sets the random seed instead of a configuration field.
 SEED_KEY = "seed"
@@ -248,8 +249,24 @@ def expand_grid(target, base_config, grid, seeds, version):
     return points
 
 
+def cell_value(value):
+    """A parameter value as the table holds it: a tuple as its grid text (``0.2/1.1``).
+
+    Parameters
+    ----------
+    value : object
+        A parsed grid value (a tuple or list for a tuple field).
+
+    Returns
+    -------
+    object
+        ``value``, or ``"/"``-joined text for a tuple or list.
+    """
+    return "/".join(map(str, value)) if isinstance(value, (tuple, list)) else value
+
+
 def _text(value):
-    return "/".join(map(str, value)) if isinstance(value, tuple) else str(value)
+    return str(cell_value(value))
 
 
 def _jsonable(data):
