@@ -4,11 +4,15 @@ Run from the repository root:  python benchmarks/bench_gains.py [--n-baseline 24
 
 Cases: 1,024 modes x 2,000 frames (the paper's) and 16,384 modes x 4,096 frames (a
 128 x 128 DM). Telemetry: AR(1) turbulence plus white noise whose level varies over the modes.
-Ours: :func:`fastscc_ctrl.optimize_gains` (PSDs, bound from the margins, optimisation, the
-margin check of every mode), median of ``--repeats`` runs. Baseline, per mode: scipy detrend +
-Welch, a python-control FRD of the unit-gain loop, and ``scipy.optimize.minimize_scalar``
-(bounded) on J(g) with H_rej from ``control.feedback``; timed on ``--n-baseline`` modes and
-scaled per mode. The gains of those modes are compared.
+Ours: :func:`fastscc_ctrl.optimize_gains` with its defaults (whole-record sine-multitaper PSD
+in log-frequency bands, discrete model, bound from the margins, optimisation, switch-off
+test, the margin check of every mode), median of ``--repeats`` runs. Baseline, per mode:
+scipy detrend, the same K sine tapers applied one by one (``scipy.fft.rfft`` of each tapered
+series on the same frequency grid) and the same bands, a python-control FRD of the unit-gain
+discrete loop, and ``scipy.optimize.minimize_scalar`` (bounded) on J(g) with H_rej from
+``control.feedback``; timed on ``--n-baseline`` modes and scaled per mode. The gains of those
+modes (those left on) are compared. The PSDs alone are also timed against that scipy route
+run on all modes at once, and against the paper's Welch estimate (ours).
 """
 
 import argparse
@@ -25,7 +29,7 @@ from fastscc_ctrl.margins import _phase_crossings_cached
 from fastscc_ctrl.loop import LoopModel
 from fastscc_ctrl.controllers import Integrator
 from fastscc_ctrl.optimize import optimize_gains
-from fastscc_ctrl.psd import welch_psd
+from fastscc_ctrl.psd import DEFAULT_TAPERS, _fast_record, _log_bands, DEFAULT_BAND_RATIO, welch_psd
 
 __all__ = []
 
@@ -40,21 +44,47 @@ def telemetry(n_frames, n_modes, seed=0):
     return phi + noise * rng.standard_normal((n_frames, n_modes), dtype=np.float32)
 
 
+def scipy_multitaper(y, k_tap=DEFAULT_TAPERS):
+    """The default PSD the plain way (any number of modes): detrend, K tapered FFTs, the mean's
+    loss undone, the removed ramp's power in band 0, bands (fastscc_ctrl.psd.multitaper_psd)."""
+    n = _fast_record(y.shape[0])
+    y = y[y.shape[0] - n:].astype(float)
+    t = np.arange(n)
+    slope = np.polyfit(t, y, 1)[0]
+    y = scipy.signal.detrend(y, axis=0)
+    n_out = (n + 1) // 2 + 1
+    acc, lost = 0.0, 0.0
+    for k in range(1, k_tap + 1):
+        v = np.sqrt(2 / (n + 1)) * np.sin(np.pi * k * (t + 1) / (n + 1))
+        acc = acc + np.abs(scipy.fft.rfft(v[:, None] * y, 2 * (n + 1), axis=0)[:2 * n_out:2]) ** 2
+        lost = lost + np.abs(scipy.fft.rfft(v / np.sqrt(n), 2 * (n + 1))[:2 * n_out:2]) ** 2 / k_tap
+    factor = 1 - lost
+    psd = 2 * TS * acc / k_tap / np.where(factor > 0.5, factor, 1.0)[:, None]
+    df = 1 / ((n + 1) * TS)
+    f = np.arange(n_out) * df
+    f[0] = df / 4
+    w = np.full(n_out, df)
+    w[0] = df / 2
+    if n % 2:
+        w[-1] = df / 2
+    psd[0] = slope ** 2 * np.sum((t - t.mean()) ** 2) / n / w[0]
+    starts = _log_bands(n_out, DEFAULT_BAND_RATIO)
+    wb = np.add.reduceat(w, starts)
+    return (np.add.reduceat(f * w, starts) / wb, np.add.reduceat(psd * w[:, None], starts, axis=0) / wb[:, None], wb)
+
+
 def baseline_mode(y, g_hi):
-    f, p = scipy.signal.welch(scipy.signal.detrend(y), fs=1 / TS, nperseg=256, detrend=False)
-    f, p = f[1:], p[1:]
-    p[-1] *= 2
-    w = np.full(f.size, f[0])
-    w[-1] /= 2
-    unit = LoopModel(TS, TAU, Integrator(1.0)).h_ol(f)
+    f, p, w = scipy_multitaper(y[:, None])
+    p = p[:, 0]
+    unit = LoopModel(TS, TAU, Integrator(1.0), "discrete").h_ol(f)
     frd = control.FrequencyResponseData(unit, 2 * np.pi * f)
 
     def cost(g):
         rej = control.feedback(1, g * frd)
         return float(np.sum(w * p * np.abs(rej.frdata[0, 0]) ** 2))
 
-    return scipy.optimize.minimize_scalar(cost, bounds=(1e-3, g_hi), method="bounded",
-                                          options={"xatol": 1e-6}).x
+    return scipy.optimize.minimize_scalar(cost, bounds=(1e-4, g_hi), method="bounded",
+                                          options={"xatol": 1e-7}).x
 
 
 def median_time(fn, repeats):
@@ -68,11 +98,14 @@ def median_time(fn, repeats):
 
 def run(n_frames, n_modes, n_baseline, repeats):
     y = telemetry(n_frames, n_modes)
-    t_psd = median_time(lambda: welch_psd(y, TS), repeats)
-    t_scipy = median_time(lambda: scipy.signal.welch(scipy.signal.detrend(y, axis=0), fs=1 / TS,
-                                                     nperseg=256, axis=0, detrend=False), repeats)
-    print(f"{n_modes:6d} modes x {n_frames} frames: PSDs {t_psd * 1e3:.1f} ms against scipy "
-          f"detrend + welch {t_scipy * 1e3:.1f} ms ({t_scipy / t_psd:.1f}x)")
+    from fastscc_ctrl.psd import multitaper_psd
+
+    t_psd = median_time(lambda: multitaper_psd(y, TS), repeats)
+    t_welch = median_time(lambda: welch_psd(y, TS), repeats)
+    t_scipy = median_time(lambda: scipy_multitaper(y), max(1, repeats // 2))
+    print(f"{n_modes:6d} modes x {n_frames} frames: multitaper PSDs {t_psd * 1e3:.1f} ms against scipy "
+          f"detrend + tapered rfft {t_scipy * 1e3:.1f} ms ({t_scipy / t_psd:.1f}x); "
+          f"our Welch-256 {t_welch * 1e3:.1f} ms")
     times = []
     for _ in range(repeats):
         _phase_crossings_cached.cache_clear()  # each run starts cold
@@ -80,24 +113,27 @@ def run(n_frames, n_modes, n_baseline, repeats):
         gm = optimize_gains(y, TS, TAU)
         times.append(time.perf_counter() - t0)
     ours = np.median(times)
-    g_hi = margin_limited_gain(TS, TAU)
+    g_hi = min(margin_limited_gain(TS, TAU, 1.0, m) for m in ("discrete", "hybrid"))
     pick = np.linspace(0, n_modes - 1, n_baseline).astype(int)
     t0 = time.perf_counter()
     ref = np.array([baseline_mode(y[:, k].astype(float), g_hi) for k in pick])
     per_mode = (time.perf_counter() - t0) / n_baseline
-    dg = np.abs(ref - gm.gains[pick])
+    on = ~np.ravel(gm.switched_off)[pick]  # switched-off modes have gain 0: not compared
+    dg = np.abs(ref - gm.diagnostics["loop_gains"][pick])
     # bounded Brent never lands exactly on a bound: where the optimum is the lower bound it
     # stops a little inside, at a higher J; those modes are counted, not compared
-    f, psd = gm.diagnostics["f"], gm.diagnostics["psd"][:, pick]
-    coeffs = rejection_coefficients(f, TS, TAU, "hybrid")
-    j_ref = np.array([cost_curves(f, psd[:, [i]], [ref[i]], coeffs)[0, 0] for i in range(n_baseline)])
-    ours_lower = gm.diagnostics["cost"][pick] < j_ref * (1 - 1e-9)
+    f, psd, w = gm.diagnostics["f"], gm.diagnostics["psd"][:, pick], gm.diagnostics["weights"]
+    coeffs = rejection_coefficients(f, TS, TAU, "discrete")
+    j_ref = np.array([cost_curves(f, psd[:, [i]], [ref[i]], coeffs, w)[0, 0] for i in range(n_baseline)])
+    j_ours = np.array([cost_curves(f, psd[:, [i]], [gm.diagnostics["loop_gains"][pick][i]], coeffs, w)[0, 0]
+                       for i in range(n_baseline)])
+    ours_lower = (j_ours < j_ref * (1 - 1e-9)) | ~on
     print(f"{n_modes:6d} modes x {n_frames} frames: gain map {ours * 1e3:8.1f} ms (median of {repeats}); "
           f"per-mode loop {per_mode * 1e3:.1f} ms/mode -> {per_mode * n_modes:.1f} s; "
           f"ratio {per_mode * n_modes / ours:6.0f}x")
     print(f"      gains on {n_baseline} modes: max |dg| = {dg[~ours_lower].max():.1e}; "
-          f"{ours_lower.sum()} modes where the baseline stopped short of the lower bound "
-          f"with a higher J")
+          f"{int((ours_lower & on).sum())} modes where the baseline stopped short of a bound "
+          f"with a higher J, {int((~on).sum())} switched off")
 
 
 if __name__ == "__main__":

@@ -59,7 +59,8 @@ class DemoConfig:
     snr_at_1, snr_index : float
         Per-frame SNR at 1 lambda/D and its power-law fall with separation.
     model : str
-        Loop model of the gain optimisation.
+        Loop model of the gain optimisation (default ``"discrete"``, as
+        :func:`~fastscc_ctrl.optimize.optimize_gains`).
     n_sub : int
         Turbulence samples per frame in the simulator.
     """
@@ -76,7 +77,7 @@ class DemoConfig:
     diameter: float = 8.0
     snr_at_1: float = 200.0
     snr_index: float = 2.0
-    model: str = "hybrid"
+    model: str = "discrete"
     n_sub: int = 4
 
     def __post_init__(self):

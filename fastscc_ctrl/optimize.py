@@ -297,7 +297,9 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
     diag = {"f": f, "psd": psd2 / og_flat ** 2, "weights": w, "dof": spec.dof, "spectrum": spec,
             "gain_min": search.gain_min, "gain_max_by_leak": dict(zip(leak_grid, highs)),
             "cost": best_j, "cost_open": j_open, "active": active, "loop_gains": gains,
-            "optical_gain": og_flat}
+            "optical_gain": og_flat, "combine": combine, "n_tapers": n_tapers,
+            # the (pseudo) open-loop series the PSD came from, for a report's estimator study
+            "series": None if path.startswith("pseudo-open-loop (PSD") else series}
     return GainMap((gains / og_flat).reshape(mode_shape),
                    lks.reshape(mode_shape) if controller == "leaky" else None,
                    cm["phase_margin_deg"].reshape(mode_shape), cm["gain_margin"].reshape(mode_shape),

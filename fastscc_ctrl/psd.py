@@ -195,7 +195,7 @@ def welch_psd(x, ts, nperseg=256, detrend=True, dtype=np.float32, name="telemetr
 DEFAULT_TAPERS = 3  #: sine tapers of :func:`multitaper_psd` (tests/test_psd_truth.py)
 DEFAULT_BAND_RATIO = 0.05  #: relative width of its log-frequency bands
 _MIN_FRAMES = 16
-_BLOCK = 2048  # modes per FFT block: bounds the zero-padded spectra to ~70 MB
+_BLOCK = 256  # modes per FFT block: zero-padded spectra of ~16 MB at 4,096 frames, cache-friendly
 
 
 @dataclass(frozen=True)
@@ -278,7 +278,7 @@ def welch_dof(n_segments):
     return 2 * ns / (1 + 2 * (1 - 1 / ns) / 36.0)
 
 
-def _sine_taper_power(padded, n, n_tapers, ts, slope=None, ramp_dft=None):
+def _sine_taper_power(padded, n, n_tapers, ts, return_dft=False):
     """(2 T / K) sum_k |X_k(f_m)|^2 for the K sine tapers, f_m = m / ((n + 1) T) <= f_n.
 
     ``padded`` is (n_modes, 2 (n + 1)): each series in its first n samples, zeros after.
@@ -287,13 +287,11 @@ def _sine_taper_power(padded, n, n_tapers, ts, slope=None, ramp_dft=None):
     sum_t v_k(t) x_t e^{-2 pi i f_m t T} = sqrt(2/(n+1)) [e^{i th} Y(2m-k) - e^{-i th} Y(2m+k)] / 2i,
     th = pi k / (n+1) (Riedel & Sidorenko 1995), so up to a unit phase
     X_k = sqrt(1/(2(n+1))) (Y(2m-k) - e^{-2 i th} Y(2m+k)), with Y(-j) = conj Y(j) and
-    Y(n+1+j) = conj Y(n+1-j). A ramp ``slope`` (n_modes,) x t is removed through linearity,
-    Y[x - c t] = Y[x] - c Y[t], with ``ramp_dft`` the extended Y[t] (``ramp_dft="return"``
-    returns the extended Y of ``padded`` itself, for that, and the X_k of its rows).
+    Y(n+1+j) = conj Y(n+1-j).
 
     Returns
     -------
-    ndarray (n_modes, n_out); with ``ramp_dft="return"``, (extended Y, X_k (K, n_modes, n_out)).
+    ndarray (n_modes, n_out); with ``return_dft``, the complex X_k (K, n_modes, n_out).
     """
     k_max = n_tapers
     y = scipy.fft.rfft(padded, axis=-1, workers=_WORKERS)  # indices 0 .. n+1
@@ -306,21 +304,21 @@ def _sine_taper_power(padded, n, n_tapers, ts, slope=None, ramp_dft=None):
     e = np.concatenate(pieces, axis=-1)  # e[:, k_max + i] = Y(i)
     del y
     norm = np.sqrt(1.0 / (2 * (n + 1)))
-    if isinstance(ramp_dft, str):
-        return e, np.stack([norm * (e[:, k_max - k:k_max - k + j_max + 1:2]
+    if return_dft:
+        return np.stack([norm * (e[:, k_max - k:k_max - k + j_max + 1:2]
                                  - np.exp(-2j * np.pi * k / (n + 1)) * e[:, k_max + k:k_max + k + j_max + 1:2])
                          for k in range(1, k_max + 1)])
-    if slope is not None:
-        e -= slope[:, None].astype(e.dtype) * ramp_dft.astype(e.dtype)
     acc = np.zeros(padded.shape[:-1] + (n_out, 2), dtype=padded.dtype)  # re^2, im^2
     xk = np.empty(acc.shape[:-1], dtype=e.dtype)
     pair = xk.view(padded.dtype).reshape(acc.shape)
+    sq = np.empty_like(acc)
     for k in range(1, k_max + 1):  # a loop over the few tapers, vectorised over modes
         np.multiply(e[:, k_max + k:k_max + k + j_max + 1:2],
                     np.exp(-2j * np.pi * k / (n + 1)).astype(e.dtype), out=xk)
         np.subtract(e[:, k_max - k:k_max - k + j_max + 1:2], xk, out=xk)
-        acc += pair * pair
-    acc = acc.sum(axis=-1)
+        np.multiply(pair, pair, out=sq)
+        acc += sq
+    acc = acc[..., 0] + acc[..., 1]
     return acc * padded.dtype.type(2 * ts * norm * norm / k_max)
 
 
@@ -422,15 +420,11 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
     if not (np.all(np.isfinite(c0)) and np.all(np.isfinite(c1))):
         _check_finite(x, name)
     n_out = (n + 1) // 2 + 1
-    # X_k of the unit-norm constant and ramp: the ramp's for its removal, both for the
-    # detrend's loss (step 3)
-    basis = np.zeros((2, 2 * (n + 1)))
+    # X_k of the unit-norm constant, for the mean's loss (step 3); only that loss is undone:
+    # the ramp's removed power is put back whole in the lowest band (step 4)
+    basis = np.zeros((1, 2 * (n + 1)))
     basis[0, :n] = 1 / np.sqrt(n)
-    basis[1, :n] = t / np.sqrt(t @ t)
-    eb, xb = _sine_taper_power(basis, n, n_tapers, ts, ramp_dft="return")  # xb: (K, 2, n_out)
-    ramp_dft = eb[1] * np.sqrt(t @ t)  # extended Y[t]
-    # only the constant's loss is undone: the ramp's removed power is put back whole in the
-    # lowest band (step 4), which for white noise gives it the white density
+    xb = _sine_taper_power(basis, n, n_tapers, ts, return_dft=True)  # (K, 1, n_out)
     factor = 1.0 - np.mean(np.abs(xb[:, 0]) ** 2, axis=0)
     scale = np.where(factor > 0.5, 1.0 / factor, 1.0)
     starts = _log_bands(n_out, band_ratio) if band_ratio > 0 else np.arange(n_out)
@@ -440,6 +434,7 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
     if n % 2:  # n odd: the last bin is Nyquist, a half bin
         w[-1] = 0.5 * df
     bin_w = (scale * w).astype(dtype)
+    t_w = t.astype(dtype)
     psd = np.empty((starts.size, x2.shape[1]), dtype=dtype)
     buf = None
     for b in range(0, x2.shape[1], _BLOCK):  # blocks of modes, each vectorised
@@ -448,9 +443,10 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
         if buf is None or buf.shape[0] != m:
             buf = np.zeros((m, 2 * (n + 1)), dtype=dtype)
         # the mean removed in the input's precision (a large offset must not swamp the
-        # working precision), the ramp after the FFT by linearity
+        # working precision), then the ramp
         np.subtract(x2[:, sl].T, c0[sl, None].astype(work), out=buf[:, :n], casting="unsafe")
-        power = _sine_taper_power(buf, n, n_tapers, ts, c1[sl], ramp_dft)
+        buf[:, :n] -= c1[sl, None].astype(dtype) * t_w  # the ramp, in the working precision
+        power = _sine_taper_power(buf, n, n_tapers, ts)
         power *= bin_w
         psd[:, sl] = np.add.reduceat(power, starts, axis=-1).T
     f = np.arange(n_out) * df

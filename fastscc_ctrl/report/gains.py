@@ -1,20 +1,28 @@
-"""Gain-map report: the paper's figure 5 for the user's data, plus margin histograms.
+"""Gain-map report: the paper's figure 5 for the user's data, margin histograms, and the PSD
+estimator's bias / variance trade-off.
 
 (a) open-loop PSD and |H_rej(g_opt)|^2 of a bright and a faint mode, (b) their J(g) curves
 with the optimum marked, (c) the gain map, (d) histograms of the phase and gain margins
-(Gerard et al. 2018 sec. 3.2.1, figure 5).
+(Gerard et al. 2018 sec. 3.2.1, figure 5), (e) the optimal gain of the two modes from PSD
+estimates of coarser and finer frequency resolution (Welch segment lengths, multitaper taper
+counts), with the standard error of each from the estimate's degrees of freedom
+(:func:`~fastscc_ctrl.gains.gain_standard_error`): coarse resolution biases the gain of a
+slow mode, finer resolution does not cost variance in the gain (J integrates over frequency).
 """
 
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..gains import cost_curves, rejection_coefficients
+from ..gains import cost_curves, gain_standard_error, minimize_cost, rejection_coefficients
+from ..psd import DEFAULT_TAPERS, mode_psd
 from ._files import save_figure, staged_dir
 
 __all__ = ["write_gains_report", "REPORT_FILES", "pick_bright_faint", "bright_faint", "figure_psd_rejection",
-           "figure_cost_curves", "figure_gain_map", "figure_margin_histograms"]
+           "figure_cost_curves", "figure_gain_map", "figure_margin_histograms", "figure_bias_variance",
+           "estimator_study"]
 
-REPORT_FILES = ("gains.md", "psd_rejection.png", "cost_curves.png", "gain_map.png", "margins_hist.png")
+REPORT_FILES = ("gains.md", "psd_rejection.png", "cost_curves.png", "gain_map.png", "margins_hist.png",
+                "bias_variance.png")
 
 
 def pick_bright_faint(gm):
@@ -36,7 +44,9 @@ def pick_bright_faint(gm):
     bright, faint : int
         Flat indices of the two modes.
     """
-    active = gm.diagnostics["active"]
+    active = gm.diagnostics["active"] & (np.ravel(gm.gains) > 0)  # switched-off modes: gain 0
+    if not active.any():
+        active = gm.diagnostics["active"]
     g = np.where(active, np.ravel(gm.gains), np.nan)
     # the faint example: the lowest gain not on the lower bound, if there is one
     inner = active & ~np.ravel(gm.low_snr)
@@ -72,6 +82,15 @@ def _leak(gm, k):
     return 1.0 if gm.leaks is None else float(np.ravel(gm.leaks)[k])
 
 
+def _loop_gain(gm, k):
+    """Loop gain (optical gain x map gain) of flat mode k."""
+    return float(gm.diagnostics.get("loop_gains", np.ravel(gm.gains))[k])
+
+
+def _weights(gm):
+    return gm.diagnostics.get("weights")
+
+
 def figure_psd_rejection(gm, modes, labels):
     """(a) PSDs of the given modes and |H_rej(g_opt)|^2 (paper fig. 5a).
 
@@ -95,13 +114,13 @@ def figure_psd_rejection(gm, modes, labels):
     ax = fig.subplots()
     ax2 = ax.twinx()
     for c, (k, lab) in enumerate(zip(modes, labels)):
-        g = float(np.ravel(gm.gains)[k])
+        g = _loop_gain(gm, k)
         a, b, cc = rejection_coefficients(f, ts, delay, model, _leak(gm, k))
         ax.loglog(f, psd[:, k], color=f"C{c}", label=f"PSD, {lab}")
         ax2.loglog(f, a / (a + 2 * g * b + g * g * cc), color=f"C{c}", ls="--",
-                   label=f"|H_rej|², {lab}, g_opt = {g:.3f}")
+                   label=f"|H_rej|², {lab}, loop gain {g:.3g}")
     ax.set_xlabel("temporal frequency (Hz)")
-    ax.set_ylabel("open-loop PSD (units²/Hz)")
+    ax.set_ylabel("open-loop PSD (units²/Hz; lowest band: power below 1/(N T))")
     ax2.set_ylabel("|H_rej(g_opt)|² (linear)")
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
@@ -132,17 +151,18 @@ def figure_cost_curves(gm, modes, labels):
     ts, delay, model = gm.meta["ts"], gm.meta["delay"], gm.meta["model"]
     fig = Figure(figsize=(7, 5))
     ax = fig.subplots()
+    w = _weights(gm)
     for c, (k, lab) in enumerate(zip(modes, labels)):
         lk = _leak(gm, k)
         g_hi = gm.diagnostics["gain_max_by_leak"][lk]
-        grid = np.linspace(gm.diagnostics["gain_min"], g_hi, 300)
+        grid = np.geomspace(gm.diagnostics["gain_min"], g_hi, 300)
         coeffs = rejection_coefficients(f, ts, delay, model, lk)
-        j = cost_curves(f, psd[:, [k]], grid, coeffs)[0]
-        g = float(np.ravel(gm.gains)[k])
-        jo = cost_curves(f, psd[:, [k]], [g], coeffs)[0, 0]
-        ax.semilogy(grid, j / jo, color=f"C{c}", label=f"{lab}: g_opt = {g:.3f}")
-        ax.plot(g, 1.0, "v", color=f"C{c}", ms=9)
-    ax.set_xlabel("integrator gain g")
+        j = cost_curves(f, psd[:, [k]], grid, coeffs, w)[0]
+        g = _loop_gain(gm, k)
+        jo = cost_curves(f, psd[:, [k]], [max(g, grid[0])], coeffs, w)[0, 0]
+        ax.loglog(grid, j / jo, color=f"C{c}", label=f"{lab}: loop gain {g:.3g}")
+        ax.plot(max(g, grid[0]), 1.0, "v", color=f"C{c}", ms=9)
+    ax.set_xlabel("loop gain (optical gain x integrator gain), log scale")
     ax.set_ylabel("J(g) / J(g_opt) (paper eq. 2)")
     ax.set_title("(b) gain optimisation curves, optimum marked")
     ax.legend(fontsize=9)
@@ -174,11 +194,16 @@ def figure_gain_map(gm, extent=None):
         fig.colorbar(im, ax=ax, label="optimal gain", shrink=0.8)
         ax.set_xlabel("k_x (λ/D)" if extent else "mode x index")
         ax.set_ylabel("k_y (λ/D)" if extent else "mode y index")
-        ax.set_title("(c) optimal gain map (masked modes blank)")
+        ax.set_title("(c) optimal gain map (masked modes blank, switched-off 0)")
     else:
         ax.plot(np.arange(gains.size), shown.ravel(), ".", ms=3, label="optimal gain")
-        low = np.ravel(gm.low_snr)
+        low = np.ravel(gm.low_snr) & (gains.ravel() > 0)
         ax.plot(np.nonzero(low)[0], gains.ravel()[low], "rx", ms=4, label="optimum on lower bound (low SNR)")
+        off = np.ravel(gm.switched_off)
+        ax.plot(np.nonzero(off)[0], gains.ravel()[off], "k+", ms=5, label="switched off (gain 0)")
+        up = np.ravel(gm.margin_bounded)
+        ax.plot(np.nonzero(up)[0], gains.ravel()[up], "^", color="C3", ms=4, mfc="none",
+                label="held by the margins' bound")
         ax.set_xlabel("mode index")
         ax.set_ylabel("optimal gain")
         ax.set_title("(c) optimal gain per mode")
@@ -222,6 +247,103 @@ def figure_margin_histograms(gm):
     return fig
 
 
+def estimator_study(gm, modes):
+    """Optimal gains of some modes from PSD estimates of different resolution, with their sd.
+
+    Settings: Welch with 256-frame segments and longer (doubling, while the record holds at
+    least three half-overlapping segments), and the whole-record sine multitaper with 1, 2, 3,
+    5, 8 and 16 tapers (resolution (K + 1) / (2 (N + 1) T)).
+
+    Parameters
+    ----------
+    gm : GainMap
+        From :func:`~fastscc_ctrl.optimize.optimize_gains` (its diagnostics hold the series).
+    modes : sequence of int
+        Flat mode indices.
+
+    Returns
+    -------
+    list of dict or None
+        One dict per setting: ``method``, ``label``, ``resolution_hz``, ``gains`` and ``sd``
+        (arrays over ``modes``); None when the series is not available (frequency-domain
+        pseudo open loop).
+    """
+    series = gm.diagnostics.get("series")
+    if series is None:
+        return None
+    modes = list(modes)
+    parts = series if isinstance(series, tuple) else (series,)
+    shape = np.shape(parts[0])
+    sub = tuple(np.asarray(p).reshape(shape[0], -1)[:, modes] for p in parts)
+    sub = sub if len(sub) == 2 else sub[0]
+    ts, delay, model = gm.meta["ts"], gm.meta["delay"], gm.meta["model"]
+    n = shape[0]
+    settings = [(L, None) for L in (256 * 2 ** i for i in range(12)) if 2 * L <= n]
+    settings += [(None, k) for k in (1, 2, 3, 5, 8, 16)]
+    out = []
+    for nperseg, k in settings:  # a loop over a dozen estimator settings, vectorised over modes
+        spec = mode_psd(sub, ts, nperseg, gm.diagnostics.get("combine", "sum"), k or DEFAULT_TAPERS)
+        psd = spec.flat().astype(float)
+        g, sd = np.empty(len(modes)), np.empty(len(modes))
+        for i, m in enumerate(modes):  # two modes, each its own leak and bound
+            lk = _leak(gm, m)
+            coeffs = rejection_coefficients(spec.f, ts, delay, model, lk)
+            gi, _, _ = minimize_cost(spec.f, psd[:, [i]], coeffs, gm.diagnostics["gain_min"],
+                                     gm.diagnostics["gain_max_by_leak"][lk], weights=spec.weights)
+            g[i] = gi[0]
+            sd[i] = gain_standard_error(spec.f, psd[:, [i]], coeffs, gi, spec.dof, spec.weights)[0]
+        label = f"Welch {nperseg}" if nperseg else f"multitaper K={k}"
+        out.append({"method": spec.method, "label": label, "resolution_hz": spec.resolution_hz,
+                    "gains": g, "sd": sd, "n_tapers": k, "nperseg": nperseg})
+    return out
+
+
+def figure_bias_variance(study, labels, default_label):
+    """(e) Optimal gain against the PSD's frequency resolution, with +- 1 standard error.
+
+    Parameters
+    ----------
+    study : list of dict
+        From :func:`estimator_study`.
+    labels : sequence of str
+        The modes' labels.
+    default_label : str
+        The setting the map was made with (marked).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure.
+    """
+    fig = Figure(figsize=(11, 4.5))
+    axes = fig.subplots(1, len(labels))
+    axes = np.atleast_1d(axes)
+    for i, (ax, lab) in enumerate(zip(axes, labels)):
+        for method, marker, color in (("welch", "s", "C0"), ("multitaper", "o", "C2")):
+            rows = [r for r in study if r["method"] == method]
+            if not rows:
+                continue
+            x = np.array([r["resolution_hz"] for r in rows])
+            y = np.array([r["gains"][i] for r in rows])
+            e = np.array([r["sd"][i] for r in rows])
+            e = np.where(np.isfinite(e), e, 0.0)
+            ax.errorbar(x, y, yerr=e, fmt=marker + "-", color=color, ms=5, capsize=3,
+                        label="Welch, 256-frame segments and longer" if method == "welch"
+                        else "multitaper, K = 1 .. 16 tapers")
+        for r in study:
+            if r["label"] == default_label:
+                ax.plot(r["resolution_hz"], r["gains"][i], "*", color="k", ms=14, mfc="none",
+                        label=f"this map ({default_label})")
+        ax.set_xscale("log")
+        ax.set_xlabel("frequency resolution of the PSD (Hz), log scale")
+        ax.set_ylabel("optimal loop gain (± 1 standard error)")
+        ax.set_title(lab)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("(e) bias / variance of the PSD estimate: the optimal gain against resolution")
+    return fig
+
+
 def _psd_text(meta):
     if meta.get("psd_method", "welch") == "welch":
         return f"linear detrend, Welch, Hann, nperseg = {meta.get('nperseg')}, 50 % overlap"
@@ -244,31 +366,52 @@ def write_gains_report(gm, out_dir, force=False, command=None):
         The command that made the report, quoted in it.
     """
     modes, labels = bright_faint(gm)
-    with staged_dir(out_dir, REPORT_FILES, force) as tmp:
+    study = estimator_study(gm, modes)
+    meta = gm.meta
+    default = (f"Welch {meta['nperseg']}" if meta.get("psd_method") == "welch"
+               else f"multitaper K={meta.get('n_tapers', DEFAULT_TAPERS)}")
+    names = REPORT_FILES if study is not None else tuple(n for n in REPORT_FILES if n != "bias_variance.png")
+    with staged_dir(out_dir, names, force) as tmp:
         save_figure(figure_psd_rejection(gm, modes, labels), tmp / "psd_rejection.png")
         save_figure(figure_cost_curves(gm, modes, labels), tmp / "cost_curves.png")
         save_figure(figure_gain_map(gm), tmp / "gain_map.png")
         save_figure(figure_margin_histograms(gm), tmp / "margins_hist.png")
-        on = ~np.ravel(gm.masked)
-        g = np.ravel(gm.gains)[on]
-        meta = gm.meta
+        if study is not None:
+            save_figure(figure_bias_variance(study, labels, default), tmp / "bias_variance.png")
+        on = np.ravel(gm.gains) > 0
+        g = np.ravel(gm.gains)[on] if on.any() else np.zeros(1)
         lines = ["# Gain-map report", ""]
         if command:
             lines += ["Made by:", "", f"    {command}", ""]
+        og = meta.get("optical_gain", 1.0)
         lines += [
             f"- loop: T_s = {meta['ts'] * 1e3:g} ms, tau = {meta['delay'] * 1e3:.4g} ms, "
-            f"{meta['model']} model, {meta['controller']} controller",
+            f"{meta['model']} model, {meta['controller']} controller"
+            + (f", optical gain {og:g}" + (" (median of a per-mode map)" if gm.optical_gain is not None else "")
+               if og != 1.0 or gm.optical_gain is not None else ""),
             f"- telemetry: {meta['n_frames']} frames, {np.size(gm.gains)} modes "
-            f"(layout {tuple(np.shape(gm.gains))}), path: {meta['path']}",
+            f"(layout {tuple(np.shape(gm.gains))}), path: {meta['path']}"
+            + (f"; {meta['n_filled']} dropout samples filled by interpolation" if meta.get("n_filled") else ""),
             f"- PSD: {_psd_text(meta)}; pairs combined: {meta['combine']}",
-            f"- gain bound: {meta['gain_max']:.4f} (gain margin >= {meta['min_gain_margin']}, "
-            f"phase margin >= {meta['min_phase_margin']} deg)",
-            f"- controlled modes: {int(on.sum())}; low-SNR (optimum on the lower bound): "
-            f"{int(np.sum(gm.low_snr))}; gains: min {g.min():.4f}, median {np.median(g):.4f}, "
-            f"max {g.max():.4f}",
+            f"- loop-gain bounds: {meta.get('gain_min', 0):g} .. {meta['gain_max']:.4f} (gain margin >= "
+            f"{meta['min_gain_margin']}, phase margin >= {meta['min_phase_margin']} deg, in both models)",
+            f"- modes: {int(on.sum())} controlled, {int(np.sum(gm.switched_off))} switched off (control "
+            f"would not lower the measured variance by at least {meta.get('min_improvement', 0):g} of it "
+            f"and one standard error of that estimate), {int(np.sum(gm.masked))} masked or without signal; "
+            f"{int(np.sum(gm.low_snr))} on the lower bound (low SNR), "
+            f"{int(np.sum(gm.margin_bounded))} held by the margins' bound",
+            f"- gains of the controlled modes: min {g.min():.4g}, median {np.median(g):.4g}, max {g.max():.4g}",
             "",
             "## (a) PSDs and optimal rejection", "", "![PSD and rejection](psd_rejection.png)", "",
             "## (b) J(g)", "", "![cost curves](cost_curves.png)", "",
             "## (c) Gain map", "", "![gain map](gain_map.png)", "",
             "## (d) Margins", "", "![margin histograms](margins_hist.png)", ""]
+        if study is not None:
+            lines += ["## (e) PSD estimator: bias and variance", "",
+                      "The optimal gain of the two modes above from PSD estimates of coarser (right) "
+                      "and finer (left) frequency resolution, with its standard error from each "
+                      "estimate's degrees of freedom (delta method). A resolution coarser than a "
+                      "mode's loop bandwidth biases its gain; finer resolution costs no variance in "
+                      "the gain, because J integrates the PSD over frequency.", "",
+                      "![bias and variance](bias_variance.png)", ""]
         (tmp / "gains.md").write_text("\n".join(lines))
