@@ -99,3 +99,17 @@ def test_json_tables_of_the_long_commands():
     assert documented_json_keys("simulate") == set(simulate_keys)
     assert set(calibrate_keys) <= documented_json_keys("calibrate")
     assert documented_json_keys("sweep") == {"n_runs", "n_failed", "n_skipped", "results", "report", "wall_s"}
+
+
+def test_plain_text_formulas_are_escaped_for_sphinx():
+    # the docs extension keeps rst markup and escapes plain-text maths (|H|^2, I_-, *shape)
+    import sys
+
+    sys.path.insert(0, str(DOCS / "_ext"))
+    from fastscc_tables import escape_plain_maths
+
+    lines = ["|H_rej|^2 of I_- at (n_frames, *shape), ``a|b`` :func:`x_y` *emphasis*",
+             "* a list item", "Example::", "", "    |literal| *block*", "done_"]
+    escape_plain_maths(None, "function", "f", None, {}, lines)
+    assert lines == [r"\|H_rej\|^2 of I\_- at (n_frames, \*shape), ``a|b`` :func:`x_y` *emphasis*",
+                     "* a list item", "Example::", "", "    |literal| *block*", r"done\_"]
