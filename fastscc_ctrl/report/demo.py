@@ -155,7 +155,9 @@ def write_demo_report(result, out_dir, force=False, command=None):
         fig.axes[1].set_ylabel("|H_rej(g_opt)|² (power ratio)")
         _legend_below(fig)
         save_figure(fig, tmp / "psd_rejection.png")
-        save_figure(figure_cost_curves(gm, modes, labels), tmp / "cost_curves.png")
+        fig = figure_cost_curves(gm, modes, labels)
+        _legend_below(fig)
+        save_figure(fig, tmp / "cost_curves.png")
         half = cfg.n_actuators // 2
         save_figure(figure_gain_map(gm, extent=(0, half, -half, half)), tmp / "gain_map.png")
         save_figure(_residual_curves(result), tmp / "residual_vs_separation.png")
