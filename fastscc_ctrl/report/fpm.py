@@ -204,8 +204,9 @@ def _markdown(study, command):
          "* **APLC: not reproduced.**") + f" With the prolate apodizer the mask's tilt alone already sends most of "
         f"the starlight to the pinhole (visibility without bump {ba.visibility[0].max():.3f}); a bump only "
         f"spreads that light, so the optimum is a small one, and the paper's 2.4 λ₀/D, 2.8 µm gives "
-        f"{ba.paper_visibility:.3f}. The paper's value fits an unapodized Lyot coronagraph like G18's "
-        "(the bump must first pull light off the bright Airy core).",
+        f"{ba.paper_visibility:.3f}. The paper's APLC optimum is close in size to the unapodized G18 optimum found "
+        f"here ({bg.best_fwhm:.1f} λ₀/D, {bg.best_amplitude * 1e6:.2f} µm); its apodizer (its reference [remi]) "
+        "may not be the exact prolate eigen-apodizer built here, with which the tilt alone already does the work.",
         "* **OPD, not surface height.** The bump amplitude is an optical path difference (phase 2π OPD/λ). "
         "Reading 2.22 µm as the height of a reflective surface (OPD × 2) in the G18 set-up:",
         "",
@@ -253,11 +254,16 @@ def _markdown(study, command):
         "bump plus the offset, the pupil's from around the mask, at OPD 0; their phase difference "
         "2π(offset + bump)/λ varies across the band, and the fringes of different wavelengths wash out.",
         "",
-        f"With a physical detector (right panel: the image magnifies with λ, which the paper leaves out) the "
-        f"fringes of different wavelengths also fall at different detector frequencies: at "
-        f"{band.band_percent[-1]:g} % p0 gives {study.band_magnified.visibility['p0'][-1]:.3f} instead of "
-        f"{vb['p0'][-1]:.3f} (pm1 {study.band_magnified.visibility['pm1'][-1]:.3f}), so, as the paper says, real "
-        "broadband values are lower.",
+        "With a physical detector (right panel: the image magnifies with λ, which the paper leaves out) the "
+        "fringes of different wavelengths fall at different detector frequencies, so they smear instead of "
+        f"cancelling by phase: at {band.band_percent[-1]:g} % "
+        + ", ".join(f"{k} {vb[k][-1]:.3f} → {study.band_magnified.visibility[k][-1]:.3f}" for k in ("p1", "p0", "pm1"))
+        + ". The paper expects real broadband values to be lower; here that holds for "
+        + (", ".join(k for k in ("p1", "p0", "pm1") if study.band_magnified.visibility[k][-1] < vb[k][-1]) or "none")
+        + ", and the gap between the designs "
+        + ("narrows" if np.ptp([study.band_magnified.visibility[k][-1] for k in ("p1", "p0", "pm1")])
+           < np.ptp([vb[k][-1] for k in ("p1", "p0", "pm1")]) else "widens")
+        + ": the ranking by chromatic piston is cleanest in the paper's model without magnification.",
         "",
         "The other reading of the names, offsets of ±1 wave at λ₀ (dotted), is rejected: it makes pm1 *better* "
         f"than p0 at {band.band_percent[-1]:g} % ({vb['pm1_wave'][-1]:.3f} against {vb['p0'][-1]:.3f}), the "
@@ -296,17 +302,18 @@ def _markdown(study, command):
          f"lowest at 0.975 µm; here the best band centre is {best_c * 1e6:.3f} µm (mean over the scan "
          + ", ".join(f"{c * 1e6:.3f} µm: {m:.4f}" for c, m in zip(pist.centres, mean_v)) + "). "
          "In this model the mask's tilt is an OPD (a physical wedge), which deflects every wavelength by the same "
-         "angle, so the off-axis pupil copy stays on the pinhole at all λ; and the mask's fixed physical size is "
-         "larger in λ/D at shorter λ (last column), so it takes more of the PSF and sends more light to the "
-         "pinhole (pinhole / pupil column). The paper's premise is the opposite, that the rescaled mask gives "
+         "angle, so the off-axis pupil copy stays on the pinhole at all λ, and the mask's fixed physical size is "
+         "larger in λ/D at shorter λ (last column): at 0.975 µm it covers more of the PSF. The visibility follows "
+         "the pinhole / pupil energy ratio of the band (its column: "
+         + ", ".join(f"{c * 1e6:.3f} µm: {r:.3f}" for c, r in zip(pist.centres, pist.pinhole_energy / pist.pupil_energy))
+         + "). The paper's premise is the opposite, that the rescaled mask gives "
          "\"a relatively less-optimal throughput of intensity through the Lyot stop pinhole at wavelengths "
          "other than λ₀\": true of a model in which the deflection itself changes with λ (a phase ramp of fixed "
          "radians per λ/D, say), not of a physical mask; its description does not say which it simulated."),
         "",
-        (f"The oscillation is larger away from λ₀, as in the paper." if amp_larger_away else
-         "The paper's larger oscillation away from λ₀ is not seen either (oscillation column): the relative "
-         "weight of the light the piston moves against the light it does not is set by the same mask size and "
-         "deflection."),
+        ("The oscillation is larger away from λ₀, as in the paper." if amp_larger_away else
+         "The paper's larger oscillation away from λ₀ is not seen either (oscillation column: "
+         + ", ".join(f"{c * 1e6:.3f} µm: {x:.4f}" for c, x in zip(pist.centres, amp)) + ")."),
         "",
         "## 4. Visibility against mask surface error (figure 3)",
         "",
@@ -355,11 +362,18 @@ def _markdown(study, command):
         "",
         f"* The paper's pinhole/pupil ratio of about 9 needs a pinhole of about {r9:.3f} D here (default 0.05 D "
         f"gives {np.interp(0.05, ta.diameter, ta.ratio):.2f}), whose floor is "
-        f"{np.interp(r9, ta.diameter, ta.floor_5sigma):.1e} (5σ) — above the paper's corrected contrast, so the "
-        "paper's limit with the pinhole open is this floor.",
-        "* Visibility peaks where the pinhole and pupil light are about equal (APLC: "
-        f"{ta.diameter[np.argmax(ta.visibility)]:.2f} D, G18: {tg.diameter[np.argmax(tg.visibility)]:.2f} D); "
-        "a larger pinhole adds to the central MTF peak more than to the side lobe.",
+        f"{np.exp(np.interp(r9, ta.diameter, np.log(ta.floor_5sigma))):.1e} (5σ; at 0.10 D "
+        f"{np.exp(np.interp(0.1, ta.diameter, np.log(ta.floor_5sigma))):.1e}): with the pinhole open, a corrected "
+        "image cannot go deeper than that.",
+        "* For small pinholes the mean floor rises as d^4 (energy through the pinhole ∝ d², its PSF's peak over "
+        "that energy ∝ d²), the 5σ floor faster (a small pinhole's PSF is nearly flat over the dark hole, so its "
+        f"spread is small); the 5σ floor falls again beyond {ta.diameter[np.argmax(ta.floor_5sigma)]:.2f} D (APLC), "
+        f"where the PSF's first dark ring (1.22 / d λ/D = {1.22 / ta.diameter[np.argmax(ta.floor_5sigma)]:.1f} λ/D) "
+        "enters the dark hole.",
+        f"* Visibility peaks at a pinhole / pupil energy ratio of {ta.ratio[np.argmax(ta.visibility)]:.1f} (APLC, "
+        f"{ta.diameter[np.argmax(ta.visibility)]:.2f} D) and {tg.ratio[np.argmax(tg.visibility)]:.1f} (G18, "
+        f"{tg.diameter[np.argmax(tg.visibility)]:.2f} D): beyond it the pinhole's own light, which adds to the "
+        "central MTF peak, grows faster than the fringes.",
         "* Largest pinhole for a target floor (5σ, APLC, `PinholeTradeoff.largest_for_floor`): "
         + ", ".join(f"{t:.0e} → {ta.largest_for_floor(t):.3f} D" for t in (1e-4, 1e-5, 1e-6)) + "; G18: "
         + ", ".join(f"{t:.0e} → {tg.largest_for_floor(t):.3f} D" for t in (1e-4, 1e-5, 1e-6)) + " (NaN: none in the scan).",
