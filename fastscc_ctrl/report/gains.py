@@ -315,7 +315,9 @@ def figure_bias_variance(study, labels, default_label):
     matplotlib.figure.Figure
         The figure.
     """
-    fig = Figure(figsize=(11, 4.5))
+    from matplotlib.ticker import NullFormatter
+
+    fig = Figure(figsize=(12, 4.8), layout="constrained")
     axes = fig.subplots(1, len(labels))
     axes = np.atleast_1d(axes)
     for i, (ax, lab) in enumerate(zip(axes, labels)):
@@ -335,6 +337,11 @@ def figure_bias_variance(study, labels, default_label):
                 ax.plot(r["resolution_hz"], r["gains"][i], "*", color="k", ms=14, mfc="none",
                         label=f"this map ({default_label})")
         ax.set_xscale("log")
+        res = [r["resolution_hz"] for r in study]
+        ticks = [t for t in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20)
+                 if min(res) / 1.5 <= t <= max(res) * 1.5]
+        ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+        ax.xaxis.set_minor_formatter(NullFormatter())  # labelled ticks only: no overlap
         ax.set_xlabel("frequency resolution of the PSD (Hz), log scale")
         ax.set_ylabel("optimal loop gain (± 1 standard error)")
         ax.set_title(lab)
@@ -351,7 +358,7 @@ def _psd_text(meta):
             "log-frequency bands")
 
 
-def write_gains_report(gm, out_dir, force=False, command=None):
+def write_gains_report(gm, out_dir, force=False, command=None, extra_lines=None):
     """Write ``out_dir/gains.md`` and figures for a :class:`GainMap` with diagnostics.
 
     Parameters
@@ -364,6 +371,8 @@ def write_gains_report(gm, out_dir, force=False, command=None):
         Replace existing report files.
     command : str, optional
         The command that made the report, quoted in it.
+    extra_lines : list of str, optional
+        Markdown appended at the end (a study's tables, e.g. ``sims/gains_report.py``).
     """
     modes, labels = bright_faint(gm)
     study = estimator_study(gm, modes)
@@ -414,4 +423,5 @@ def write_gains_report(gm, out_dir, force=False, command=None):
                       "mode's loop bandwidth biases its gain; finer resolution costs no variance in "
                       "the gain, because J integrates the PSD over frequency.", "",
                       "![bias and variance](bias_variance.png)", ""]
+        lines += list(extra_lines or [])
         (tmp / "gains.md").write_text("\n".join(lines))
