@@ -91,3 +91,20 @@ def test_closed_loop_record_gives_the_open_loop_result(telemetry, tmp_path, caps
     for a, b in zip(out[0]["modes"], out[1]["modes"]):
         np.testing.assert_allclose(b["b"], a["b"], atol=1e-4)
         np.testing.assert_allclose(b["predicted_cost"], a["predicted_cost"], rtol=1e-4)
+
+
+def test_fourier_pairs_share_one_controller(telemetry, tmp_path, capsys):
+    # a (cos, sin) pair file: one controller per pair from the summed PSD. With the same
+    # record as cosine and sine the PSD doubles, and the optimum of a cost scaled by 2 is the
+    # same: the controllers equal those of the single record (to the solver's tolerance)
+    y = np.load(telemetry)
+    np.savez(tmp_path / "pairs.npz", cos=y, sin=y)
+    out = []
+    for path in (telemetry, tmp_path / "pairs.npz"):
+        assert main(["synthesize", str(path), "--ts", str(TS), "--delay", str(DELAY),
+                     "--order", "4", "--json"]) == 0
+        out.append(json.loads(capsys.readouterr().out))
+    assert out[1]["n_modes"] == 6 and out[1]["mode_shape"] == [6]
+    for a, b in zip(out[0]["modes"], out[1]["modes"]):
+        np.testing.assert_allclose(b["b"], a["b"], atol=1e-5)
+        np.testing.assert_allclose(b["predicted_cost"], 2 * a["predicted_cost"], rtol=1e-6)
