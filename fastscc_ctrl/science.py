@@ -36,7 +36,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import FilterController, LinearController
-from .gains import _gain_grid
 from .pol import pseudo_open_loop
 from .psd import psd_weights, welch_psd
 from .loop import plant_discrete, split_delay
@@ -742,7 +741,8 @@ def minimize_science_cost(cost, leak, g_lo, g_hi, n_grid=64, n_newton=8, tol=1e-
     """
     if not 0 < g_lo < g_hi:
         raise ValueError(f"need 0 < g_lo < g_hi, got {g_lo}, {g_hi}")
-    grid = _gain_grid(g_lo, g_hi, n_grid)
+    grid = np.unique(np.concatenate([np.geomspace(g_lo, g_hi, n_grid // 3),
+                                     np.linspace(g_lo, g_hi, n_grid - n_grid // 3)]))
     cost = _as_cost(cost)
     jg = integrator_cost_curves(cost, grid, leak)
     i = np.argmin(jg, axis=1)
