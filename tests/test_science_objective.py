@@ -65,3 +65,23 @@ def test_science_gains_lower_the_simulated_science_residual(maps):
     diff = series["frame"] - series["science"]
     assert diff.mean() > 4.5 * _batch_se(diff)
     assert abs(diff.mean() - (pred["frame"] - pred["science"])) < 4.5 * _batch_se(diff)
+
+
+def test_cli_objective_science(tmp_path, capsys):
+    # fastscc-ctrl gains --objective science writes the map optimize_gains(objective="science")
+    # computes from the same file
+    import json
+
+    from fastscc_ctrl.cli import main
+
+    rng = np.random.default_rng(8)
+    y = ModalLoop(TS, DELAY).simulate(FrozenFlowTurbulence(np.geomspace(1, 0.1, 6), 5.0), 0.1, 2048,
+                                      open_loop=True, rng=rng).measurements
+    np.save(tmp_path / "ol.npy", y)
+    assert main(["gains", str(tmp_path / "ol.npy"), "--ts", str(TS), "--delay", str(DELAY),
+                 "--model", "discrete", "--nperseg", "256", "--objective", "science",
+                 "--out", str(tmp_path / "g.json"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    ref = optimize_gains(y, TS, DELAY, model="discrete", nperseg=256, objective="science")
+    assert out["objective"] == "science"
+    np.testing.assert_allclose(out["gains"], np.ravel(ref.gains), rtol=1e-12)
