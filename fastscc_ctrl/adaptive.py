@@ -82,6 +82,35 @@ class AdaptiveConfig:
         if self.objective not in ("frame", "science"):
             raise ValueError(f"objective must be 'frame' or 'science', got {self.objective!r}")
 
+    def to_dict(self):
+        """Parameters as a plain dict (``search`` as a dict of its fields).
+
+        Returns
+        -------
+        dict
+        """
+        d = {k: getattr(self, k) for k in ("update_every", "nperseg", "beta", "max_rel_step",
+                                           "objective")}
+        d["search"] = dict(vars(self.search))
+        return d
+
+    @classmethod
+    def from_dict(cls, d):
+        """Inverse of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        d : dict
+
+        Returns
+        -------
+        AdaptiveConfig
+        """
+        kw = {k: d[k] for k in ("update_every", "nperseg", "beta", "max_rel_step", "objective") if k in d}
+        if "search" in d:
+            kw["search"] = GainSearch(**d["search"])
+        return cls(**kw)
+
 
 @dataclass(frozen=True)
 class AdaptiveState:

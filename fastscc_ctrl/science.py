@@ -127,6 +127,29 @@ class TailModel:
             raise ValueError(f"fit_from must be in (0, 1) (fraction of the Nyquist frequency), "
                              f"got {self.fit_from}")
 
+    def to_dict(self):
+        """Parameters as a plain dict.
+
+        Returns
+        -------
+        dict
+        """
+        return {"slope": self.slope, "fit_from": self.fit_from}
+
+    @classmethod
+    def from_dict(cls, d):
+        """Inverse of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        d : dict
+
+        Returns
+        -------
+        TailModel
+        """
+        return cls(d["slope"], d["fit_from"])
+
 
 #: Alias bands on each side summed for a power-law tail (terms fall as k^-(p + 2)).
 _TAIL_ALIASES = 64

@@ -136,6 +136,21 @@ class SynthesisSpec:
                 "n_constraint": self.n_constraint, "gain_min": self.gain_min,
                 "integral_action": self.integral_action}
 
+    @classmethod
+    def from_dict(cls, d):
+        """Inverse of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        d : dict
+            As written by :meth:`to_dict` (missing keys take their defaults).
+
+        Returns
+        -------
+        SynthesisSpec
+        """
+        return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
+
 
 def modulus_limited_gain(ts, delay, min_modulus_margin, leak=1.0, n_grid=16384):
     """Largest gain of C = g / (1 - l z^-1) with modulus margin >= m (discrete model).

@@ -162,3 +162,14 @@ def test_noise_gain_bound_holds_on_the_written_controllers():
     assert np.all(hn[~r.fallback] <= h * (1 + 1e-3))
     assert not r.fallback.all()
     assert np.all(r.predicted_cost <= r.integrator_cost)
+
+
+def test_parameter_dicts_round_trip_through_json():
+    import json
+
+    from fastscc_ctrl.adaptive import AdaptiveConfig
+    from fastscc_ctrl.science import TailModel
+
+    for obj in (SynthesisSpec(order=5, max_noise_gain=1.2, objective="science"),
+                TailModel(4.0, 0.6), AdaptiveConfig(beta=0.3, objective="science")):
+        assert type(obj).from_dict(json.loads(json.dumps(obj.to_dict()))) == obj
