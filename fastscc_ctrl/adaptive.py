@@ -21,8 +21,17 @@ recorded (and, if it has them, the DM commands) to :meth:`GainAdapter.update`, w
    models) before they are returned; a mode whose new gain fails keeps its previous one.
 
 The state (:class:`AdaptiveState`) is immutable and holds everything the next update needs,
-so an RTC can keep it between calls, log it, or restart from it. This module is part of the
-core (no matplotlib, cvxpy or simulators).
+so an RTC can keep it between calls, log it, or restart from it.
+
+:class:`ControllerAdapter` does the same for synthesised controllers
+(:mod:`fastscc_ctrl.synthesis`): each update re-synthesises every mode's Youla parameter
+Q = Q_0(g_0) + FIR(theta) from the block, and moves (g_0, theta) a fraction beta of the way
+to the new solution. Every point of that path is a stabilising controller (Q_0(g) is stable
+for every g below the stability limit and an FIR is stable: the Youla parametrisation), and the
+modulus margin of the blended controller is checked before it is used.
+
+Part of the core layer (no matplotlib, no simulators); cvxpy only through
+:mod:`fastscc_ctrl.synthesis`, for the controller adapter.
 """
 
 from dataclasses import dataclass, field, replace
@@ -32,12 +41,13 @@ import numpy as np
 from .controllers import Integrator
 from .gains import GainSearch, minimize_cost, rejection_coefficients
 from .loop import LoopModel
-from .margins import crossover_margins, is_stable, margin_limited_gain
+from .margins import crossover_margins, is_stable, margin_limited_gain, margins
 from .pol import pseudo_open_loop
 from .psd import welch_psd
-from .science import ScienceSpectra, minimize_science_cost
+from .science import ScienceSpectra, minimize_science_cost, spectra_from_telemetry
+from .synthesis import SynthesisSpec, synthesize, youla_controller
 
-__all__ = ["AdaptiveConfig", "AdaptiveState", "GainAdapter"]
+__all__ = ["AdaptiveConfig", "AdaptiveState", "GainAdapter", "ControllerState", "ControllerAdapter"]
 
 
 @dataclass(frozen=True)
@@ -277,3 +287,118 @@ class GainAdapter:
         new, rejected = self.step(state.gains, g_opt)
         return replace(state, gains=new, n_updates=state.n_updates + 1, last_optimum=g_opt,
                        rejected=rejected)
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """Synthesised controllers between updates: Q = Q_0(g_0) + FIR(theta) per mode.
+
+    Parameters
+    ----------
+    gains : ndarray (M,)
+        Integrator gains g_0 of Q_0.
+    taps : ndarray (M, n)
+        FIR taps theta.
+    n_updates : int
+        Updates done so far.
+    rejected : ndarray of bool (M,) or None
+        Modes whose blended controller failed the margin check at the last update.
+    """
+
+    gains: np.ndarray
+    taps: np.ndarray
+    n_updates: int = 0
+    rejected: np.ndarray = None
+
+    def __post_init__(self):
+        g = np.atleast_1d(np.asarray(self.gains, dtype=float))
+        t = np.atleast_2d(np.asarray(self.taps, dtype=float))
+        if g.ndim != 1 or t.shape[0] != g.size or not (np.all(np.isfinite(g)) and np.all(np.isfinite(t))):
+            raise ValueError(f"gains (M,) and taps (M, n) must be finite, got {g.shape}, {t.shape}")
+        object.__setattr__(self, "gains", g)
+        object.__setattr__(self, "taps", t)
+
+    def controller(self, ts, delay):
+        """The controllers C(z) of the state.
+
+        Parameters
+        ----------
+        ts, delay : float
+            Frame period and delay (s).
+
+        Returns
+        -------
+        FilterController
+            :func:`~fastscc_ctrl.synthesis.youla_controller` of (g_0, theta).
+        """
+        return youla_controller(ts, delay, self.gains, self.taps)
+
+
+class ControllerAdapter:
+    """Per-update re-synthesis of the controllers of many modal loops (module docstring).
+
+    Parameters
+    ----------
+    ts, delay : float
+        Frame period and delay (s).
+    spec : SynthesisSpec
+        What to synthesise (order, modulus margin, objective).
+    nperseg : int
+        Welch segment length of each block's PSDs.
+    beta : float
+        Damping in (0, 1].
+    """
+
+    def __init__(self, ts, delay, spec=None, nperseg=256, beta=0.5):
+        LoopModel(ts, delay, Integrator(0.0), "discrete")  # validates ts and delay
+        if not 0 < beta <= 1:
+            raise ValueError(f"beta must be in (0, 1], got {beta}")
+        self.ts, self.delay = float(ts), float(delay)
+        self.spec = spec or SynthesisSpec()
+        self.nperseg, self.beta = int(nperseg), float(beta)
+
+    def initial_state(self, gains):
+        """Integrators (no FIR part) as the starting controllers.
+
+        Parameters
+        ----------
+        gains : array_like (M,)
+            Starting integrator gains.
+
+        Returns
+        -------
+        ControllerState
+        """
+        g = np.asarray(gains, dtype=float).ravel()
+        return ControllerState(g, np.zeros((g.size, self.spec.order)))
+
+    def update(self, state, measurements, commands=None):
+        """One update from the block of closed-loop telemetry recorded with ``state``'s controllers.
+
+        Parameters
+        ----------
+        state : ControllerState
+            Before the update.
+        measurements : ndarray (N, M) or tuple (cos, sin)
+            The block of closed-loop measurements.
+        commands : ndarray or tuple, optional
+            Its recorded DM commands.
+
+        Returns
+        -------
+        ControllerState
+        """
+        ctrl = state.controller(self.ts, self.delay)
+        spectra = spectra_from_telemetry(measurements, self.ts, self.delay, self.nperseg,
+                                         closed_loop=ctrl, commands=commands)
+        res = synthesize(spectra, self.spec)
+        b = self.beta
+        g_new = (1 - b) * state.gains + b * res.integrator_gain
+        taps_new = (1 - b) * state.taps + b * res.taps
+        mar = margins(LoopModel(self.ts, self.delay, youla_controller(self.ts, self.delay, g_new,
+                                                                      taps_new), "discrete"))
+        ok = np.asarray(mar.stable) & (np.asarray(mar.modulus_margin)
+                                       >= self.spec.min_modulus_margin * (1 - 1e-9))
+        return ControllerState(np.where(ok, g_new, state.gains),
+                               np.where(ok[:, None], taps_new, state.taps),
+                               state.n_updates + 1, ~ok)

@@ -103,3 +103,37 @@ def test_science_objective_from_closed_loop_equals_the_open_loop_one():
     sp = ScienceSpectra.from_measured(f, np.asarray(psd, float), TS, DELAY)
     ref = minimize_science_cost(sp, 1.0, GainSearch().gain_min, ad.gain_max)[0]
     assert_allclose(ad.optimum(cl.measurements, g_run), ref, rtol=1e-4, atol=1e-6)
+
+
+def test_controller_adapter_converges_to_the_synthesis_optimum():
+    # Re-synthesis from closed-loop blocks, starting from integrators at 0.2. Every applied
+    # controller is stable with modulus margin >= m_min (checked here on the loop of the
+    # state's own b, a). After 6 updates the exact cost (known PSD) is within 2 % of the
+    # controllers synthesised from the exact spectra: a least-squares fit of p = 7 parameters
+    # to N ~ 128 bins x 31 segments of PSD has an expected relative excess cost ~ p / N ~ 0.2 %
+    # (second order in the estimation error), and the damping averages it further; 2 % is
+    # ten times that. (The optimum's family depends on g_0, so small negative excesses occur.)
+    from fastscc_ctrl.adaptive import ControllerAdapter
+    from fastscc_ctrl.loop import LoopModel
+    from fastscc_ctrl.margins import margins
+    from fastscc_ctrl.science import ScienceSpectra
+    from fastscc_ctrl.synthesis import SynthesisSpec, synthesize
+
+    m = 8
+    turb = FrozenFlowTurbulence(np.geomspace(1.0, 0.05, m), np.linspace(2.0, 20.0, m))
+    sigma = np.full(m, 0.1)
+    spec = SynthesisSpec(order=6)
+    ad = ControllerAdapter(TS, DELAY, spec, nperseg=256, beta=0.5)
+    exact = ScienceSpectra.from_psd(turb.psd, TS, DELAY, 2 * sigma**2 * TS, n_freq=1024, n_alias=16)
+    best = synthesize(exact, spec).predicted_cost
+    state = ad.initial_state(np.full(m, 0.2))
+    rng = np.random.default_rng(12)
+    for _ in range(6):
+        ctrl = state.controller(TS, DELAY)
+        mar = margins(LoopModel(TS, DELAY, ctrl, "discrete"))
+        assert np.all(mar.stable) and np.all(mar.modulus_margin >= spec.min_modulus_margin * (1 - 1e-9))
+        run = ModalLoop(TS, DELAY, ctrl).simulate(turb, sigma, 4096, rng=rng)
+        state = ad.update(state, run.measurements)
+    cost = exact.frame_cost().of(state.controller(TS, DELAY))
+    assert state.n_updates == 6
+    assert np.all(np.abs(cost / best - 1) < 0.02)
