@@ -301,6 +301,13 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         lines.append(f"- Loop model of the map: {config.gain_model} {_e(cdh['optimised'])}, "
                      f"{config.other_model} {_e(cdh[other])}: the **{better}** model's map gives the lower "
                      "full-dark-hole contrast.")
+    mr = summary.get("measured_residual") or {}
+    if mr:
+        best_mr = min((n for n in names if n != "open_loop"), key=lambda n: mr[n])
+        lines.append("- On the optimiser's own objective, the variance of the measured closed-loop coefficients "
+                     "(eq. 2: atmosphere and noise, mean per controlled pair, probe units): "
+                     + ", ".join(f"{_e(mr[n])} ({_label(n)})" for n in names)
+                     + f"; lowest: **{_label(best_mr)}**.")
     lg = summary.get("low_gain_region") or {}
     if lg.get("n_pairs"):
         lc = lg["contrast"]

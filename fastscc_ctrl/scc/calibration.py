@@ -10,7 +10,7 @@ C = R R^T, and for a target image with vector t the least-squares coefficients
     c = pinv(C) R t,
 
 with a relative SVD cutoff (numpy's ``rcond``; 1 would zero the inverse; the paper's 0.15,
-tuned on its system, is ``SCCConfig.svd_cutoff``'s 1e-3 here, tuned on the closed loop). The DM
+tuned on its system, is ``SCCConfig.svd_cutoff``'s 3e-3 here, tuned on the closed loop). The DM
 correction is ``-sum_k c_k probe_k`` (an optical subtraction).
 """
 

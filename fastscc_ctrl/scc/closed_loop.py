@@ -54,7 +54,7 @@ _MODELS = ("hybrid", "discrete")
 
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular",
-             "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "low_gain_region", "pinhole_floor",
+             "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "measured_residual", "low_gain_region", "pinhole_floor",
              "rejection", "gain_map", "calibration", "profile_s", "seed", "config")
 
 #: Files :func:`run_simulation` writes into ``out``.
@@ -640,6 +640,7 @@ def _simulate(config, seed, workdir, progress, extra):
         "algorithmic_photon_noise_limit": runs[0].limit_t[-1],
         "contrast_inner": {k: _c5(im, inner, peak) for k, im in images.items()},
         "contrast_outer": {k: _c5(im, outer, peak) for k, im in images.items()},
+        "measured_residual": _measured_residual(runs, modes, config),
         "low_gain_region": _low_gain_region(maps.get("optimised"), modes, images, u_det, dh, peak),
         "pinhole_floor": {"contrast_dh": system.contrast(floor_img),
                           "contrast_dh_annular": contrast_annular(floor_img, u_det, peak, dh)},
@@ -726,6 +727,20 @@ def cutoff_scan(config, cutoffs, seed=1, progress=False):
             r = next(it)
             m[f"g{g:g}"] = {"contrast_dh": r.contrast_t[-1], "contrast_dh_annular": r.annular_t[-1]}
     return meta
+
+
+def _measured_residual(runs, modes, config):
+    """Per loop: the variance of the measured coefficients, mean over the controlled pairs.
+
+    What the gain optimisation minimises (this paper's eq. 2: the integral of the measured
+    closed-loop PSD, atmosphere and noise): cos + sin variance per pair after the first
+    ``min(64, n / 4)`` frames, in units of the probe amplitude squared.
+    """
+    n = config.closed_loop_frames
+    settle = min(64, n // 4)
+    active = np.asarray(modes.active, bool)
+    return {r.name: float(np.var(r.coeffs[settle:, active].astype(float), axis=0).sum() / (active.sum() / 2))
+            for r in runs}
 
 
 def _low_gain_region(gm, modes, images, u, dh, peak, threshold=0.05):

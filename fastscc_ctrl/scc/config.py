@@ -129,11 +129,11 @@ class SCCConfig:
         actuators (the Gaussian influence functions then pass 0.30 of it at 15.5 cycles/D).
     svd_cutoff : float
         Relative singular-value cutoff of the covariance pseudo-inverse, in [0, 1). Default
-        1e-3, tuned on the photon-noise closed loop of ``sims/configs/paper.toml``
-        (``reports/calibration/``: the full-dark-hole contrast after the loop with g = 1.1 is
-        lowest there). The paper's 0.15, tuned on one static correction of its system, keeps
-        only 117 of 944 modes here; a cutoff c on C = R R^T is sqrt(c) on the singular values
-        of R (0.15 -> 0.387, 1e-3 -> 0.032).
+        3e-3, tuned on the photon-noise closed loop of ``sims/configs/paper.toml``
+        (``reports/calibration/``: the full-dark-hole contrast after 2 s with g = 1.1 is
+        lowest there; 1e-3 is within 2 %). The paper's 0.15, tuned on one static correction
+        of its system, keeps only 117 of 944 modes here; a cutoff c on C = R R^T is sqrt(c) on
+        the singular values of R (0.15 -> 0.387, 3e-3 -> 0.055).
     sensing_sampling : int
         Samples per lambda_0/D of the I_- vector used by the reconstructor, in [1, 8].
     """
@@ -173,7 +173,7 @@ class SCCConfig:
     effective_iwa: float = 5.0
     probe_amplitude: float = 5e-9
     probe_normalisation: str = "pupil"
-    svd_cutoff: float = 1e-3
+    svd_cutoff: float = 3e-3
     sensing_sampling: int = 1
 
     def __post_init__(self):
