@@ -13,7 +13,7 @@ and compares
 
 Writes ``reports/modal_verification/README.md`` (table) and ``residual_vs_gain.png``.
 Run from the repository root: ``python sims/modal_verification.py --force`` (about a minute
-on 2 cores); without ``--force`` an existing report is kept (exit code 1).
+on 2 cores); without ``--force`` an existing report is kept (exit code 2).
 """
 
 import argparse
@@ -25,6 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from fastscc_ctrl._atomic import OutputExistsError  # noqa: E402
 from fastscc_ctrl.controllers import Integrator  # noqa: E402
 from fastscc_ctrl.loop import LoopModel  # noqa: E402
 from fastscc_ctrl.margins import closed_loop_poles, max_stable_gain  # noqa: E402
@@ -198,5 +199,6 @@ if __name__ == "__main__":
     a = p.parse_args()
     try:
         main(a.out, a.force)
-    except FileExistsError as exc:
-        sys.exit(f"modal_verification: error: {exc}")
+    except OutputExistsError as exc:
+        sys.stderr.write(f"modal_verification: error: {exc.path} exists; pass --force to overwrite it\n")
+        sys.exit(2)
