@@ -281,7 +281,7 @@ def welch_dof(n_segments):
 def _sine_taper_power(padded, n, n_tapers, ts, return_dft=False):
     """(2 T / K) sum_k |X_k(f_m)|^2 for the K sine tapers, f_m = m / ((n + 1) T) <= f_n.
 
-    ``padded`` is (n_modes, 2 (n + 1)): each series in its first n samples, zeros after.
+    ``padded`` is (2 (n + 1), n_modes): each series in its first n samples, zeros after.
     The tapers v_k(t) = sqrt(2/(n+1)) sin(pi k (t+1) / (n+1)), t = 0..n-1, are orthonormal;
     with Y(j) the DFT of the series on the grid j / (2 (n+1) T) (one zero-padded FFT),
     sum_t v_k(t) x_t e^{-2 pi i f_m t T} = sqrt(2/(n+1)) [e^{i th} Y(2m-k) - e^{-i th} Y(2m+k)] / 2i,
@@ -291,35 +291,34 @@ def _sine_taper_power(padded, n, n_tapers, ts, return_dft=False):
 
     Returns
     -------
-    ndarray (n_modes, n_out); with ``return_dft``, the complex X_k (K, n_modes, n_out).
+    ndarray (n_out, n_modes); with ``return_dft``, the complex X_k (K, n_out, n_modes).
     """
     k_max = n_tapers
-    y = scipy.fft.rfft(padded, axis=-1, workers=_WORKERS)  # indices 0 .. n+1
+    y = scipy.fft.rfft(padded, axis=0, workers=_WORKERS)  # indices 0 .. n+1
     n_out = (n + 1) // 2 + 1
     j_max = 2 * (n_out - 1)
     beyond = j_max + k_max - (n + 1)
-    pieces = [np.conj(y[:, k_max:0:-1]), y]
+    pieces = [np.conj(y[k_max:0:-1]), y]
     if beyond > 0:
-        pieces.append(np.conj(y[:, n:n - beyond:-1]))
-    e = np.concatenate(pieces, axis=-1)  # e[:, k_max + i] = Y(i)
+        pieces.append(np.conj(y[n:n - beyond:-1]))
+    e = np.concatenate(pieces, axis=0)  # e[k_max + i] = Y(i)
     del y
     norm = np.sqrt(1.0 / (2 * (n + 1)))
     if return_dft:
-        return np.stack([norm * (e[:, k_max - k:k_max - k + j_max + 1:2]
-                                 - np.exp(-2j * np.pi * k / (n + 1)) * e[:, k_max + k:k_max + k + j_max + 1:2])
+        return np.stack([norm * (e[k_max - k:k_max - k + j_max + 1:2]
+                                 - np.exp(-2j * np.pi * k / (n + 1)) * e[k_max + k:k_max + k + j_max + 1:2])
                          for k in range(1, k_max + 1)])
-    acc = np.zeros(padded.shape[:-1] + (n_out, 2), dtype=padded.dtype)  # re^2, im^2
+    acc = np.zeros((n_out,) + padded.shape[1:] + (2,), dtype=padded.dtype)  # re^2, im^2
     xk = np.empty(acc.shape[:-1], dtype=e.dtype)
     pair = xk.view(padded.dtype).reshape(acc.shape)
     sq = np.empty_like(acc)
     for k in range(1, k_max + 1):  # a loop over the few tapers, vectorised over modes
-        np.multiply(e[:, k_max + k:k_max + k + j_max + 1:2],
+        np.multiply(e[k_max + k:k_max + k + j_max + 1:2],
                     np.exp(-2j * np.pi * k / (n + 1)).astype(e.dtype), out=xk)
-        np.subtract(e[:, k_max - k:k_max - k + j_max + 1:2], xk, out=xk)
+        np.subtract(e[k_max - k:k_max - k + j_max + 1:2], xk, out=xk)
         np.multiply(pair, pair, out=sq)
         acc += sq
-    acc = acc[..., 0] + acc[..., 1]
-    return acc * padded.dtype.type(2 * ts * norm * norm / k_max)
+    return (acc[..., 0] + acc[..., 1]) * padded.dtype.type(2 * ts * norm * norm / k_max)
 
 
 def _fast_record(n):
@@ -422,10 +421,10 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
     n_out = (n + 1) // 2 + 1
     # X_k of the unit-norm constant, for the mean's loss (step 3); only that loss is undone:
     # the ramp's removed power is put back whole in the lowest band (step 4)
-    basis = np.zeros((1, 2 * (n + 1)))
-    basis[0, :n] = 1 / np.sqrt(n)
-    xb = _sine_taper_power(basis, n, n_tapers, ts, return_dft=True)  # (K, 1, n_out)
-    factor = 1.0 - np.mean(np.abs(xb[:, 0]) ** 2, axis=0)
+    basis = np.zeros((2 * (n + 1), 1))
+    basis[:n, 0] = 1 / np.sqrt(n)
+    xb = _sine_taper_power(basis, n, n_tapers, ts, return_dft=True)  # (K, n_out, 1)
+    factor = 1.0 - np.mean(np.abs(xb[..., 0]) ** 2, axis=0)
     scale = np.where(factor > 0.5, 1.0 / factor, 1.0)
     starts = _log_bands(n_out, band_ratio) if band_ratio > 0 else np.arange(n_out)
     df = 1.0 / ((n + 1) * ts)
@@ -433,22 +432,22 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
     w[0] = 0.5 * df
     if n % 2:  # n odd: the last bin is Nyquist, a half bin
         w[-1] = 0.5 * df
-    bin_w = (scale * w).astype(dtype)
-    t_w = t.astype(dtype)
+    bin_w = (scale * w).astype(dtype)[:, None]
+    t_w = t.astype(dtype)[:, None]
     psd = np.empty((starts.size, x2.shape[1]), dtype=dtype)
     buf = None
     for b in range(0, x2.shape[1], _BLOCK):  # blocks of modes, each vectorised
         sl = slice(b, b + _BLOCK)
         m = x2[:, sl].shape[1]
-        if buf is None or buf.shape[0] != m:
-            buf = np.zeros((m, 2 * (n + 1)), dtype=dtype)
+        if buf is None or buf.shape[1] != m:
+            buf = np.zeros((2 * (n + 1), m), dtype=dtype)
         # the mean removed in the input's precision (a large offset must not swamp the
         # working precision), then the ramp
-        np.subtract(x2[:, sl].T, c0[sl, None].astype(work), out=buf[:, :n], casting="unsafe")
-        buf[:, :n] -= c1[sl, None].astype(dtype) * t_w  # the ramp, in the working precision
+        np.subtract(x2[:, sl], c0[sl].astype(work), out=buf[:n], casting="unsafe")
+        buf[:n] -= t_w * c1[sl].astype(dtype)
         power = _sine_taper_power(buf, n, n_tapers, ts)
         power *= bin_w
-        psd[:, sl] = np.add.reduceat(power, starts, axis=-1).T
+        psd[:, sl] = np.add.reduceat(power, starts, axis=0)
     f = np.arange(n_out) * df
     f[0] = 0.25 * df
     wb = np.add.reduceat(w, starts)
