@@ -93,6 +93,10 @@ if __name__ == "__main__":
     try:
         check_report_dir(a.out, REPORT_FILES, a.force)
     except (FileExistsError, ValueError) as exc:
+        from fastscc_ctrl._atomic import OutputExistsError
+
+        if isinstance(exc, OutputExistsError):  # its own text names force=True, for Python callers
+            exc = f"{exc.path} exists; pass --force to overwrite it"
         sys.stderr.write(f"sims/gains_report.py: {exc}\n")
         sys.exit(2)
     rows, maps = demo_models(a.seed)

@@ -101,6 +101,10 @@ def may_write(doc, out, files):
     try:
         check_report_dir(out, files, args.force)
     except (FileExistsError, ValueError) as exc:
+        from fastscc_ctrl._atomic import OutputExistsError
+
+        if isinstance(exc, OutputExistsError):  # its own text names force=True, for Python callers
+            exc = f"{exc.path} exists; pass --force to overwrite it"
         sys.stderr.write(f"{exc}\n")
         return False
     return True
