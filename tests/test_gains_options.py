@@ -164,3 +164,50 @@ def test_leaky_map_refuses_npy_on_the_command_line(tmp_path):
     r = _cli("gains", str(tmp_path / "t.npy"), "--ts", str(TS), "--delay", str(TAU),
              "--controller", "leaky", "--out", str(out))
     assert r.returncode == 2 and "leaks" in r.stderr and not out.exists()
+
+
+def test_gendron_lena_identity_holds_in_the_discrete_model_only():
+    # integral_0^{f_n} (|H_rej|^2 - |H_n|^2) df = f_n for every stable gain in the discrete
+    # model (the sum of the squared noise impulse response minus that of the rejection,
+    # Parseval; Gendron & Lena 1994), so J(g) = E[residual] + sigma_n^2; the hybrid model
+    # drifts (0.70 at tau = 0 near its bound; the figures)
+    from fastscc_ctrl.gains import rejection_coefficients
+
+    n_f = 200000
+    f = (np.arange(n_f) + 0.5) * (0.5 / TS) / n_f
+    for delay in (0.0, TAU):
+        g = np.array([0.05, 0.5, 0.9])
+        a, b, c = (v[:, None] for v in rejection_coefficients(f, TS, delay, "discrete"))
+        d = a + 2 * g * b + g * g * c
+        ident = np.mean((a - g * g * c) / d, axis=0)  # (1 / f_n) integral
+        assert_allclose(ident, 1.0, atol=1e-4)
+    a, b, c = (v[:, None] for v in rejection_coefficients(f, TS, 0.0, "hybrid"))
+    g = np.array([0.5, 1.9])
+    d = a + 2 * g * b + g * g * c
+    drift = np.mean((a - g * g * c) / d, axis=0)
+    assert drift[0] < 0.97 and drift[1] < 0.8  # not a constant: biased for noisy modes
+
+
+def test_cli_dropouts_and_optical_gain_file(tmp_path):
+    import json
+
+    from astropy.io import fits
+
+    rng = np.random.default_rng(11)
+    _, y = _ar1(rng, 2048, np.full(6, 0.97), np.full(6, 0.3))
+    y[100, 2] = np.nan
+    y[500:503, 4] = np.nan
+    np.save(tmp_path / "t.npy", y)
+    np.save(tmp_path / "og.npy", np.linspace(0.5, 1.5, 6))
+    base = ["gains", str(tmp_path / "t.npy"), "--ts", str(TS), "--delay", str(TAU)]
+    r = _cli(*base, "--out", str(tmp_path / "a.fits"))
+    assert r.returncode == 2 and "--dropouts fill" in r.stderr and "frame 100, mode 2" in r.stderr
+    assert not (tmp_path / "a.fits").exists()
+    r = _cli(*base, "--dropouts", "fill", "--optical-gain", str(tmp_path / "og.npy"),
+             "--out", str(tmp_path / "a.fits"), "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["n_filled"] == 4 and out["optical_gain"] == pytest.approx(list(np.linspace(0.5, 1.5, 6)))
+    with fits.open(tmp_path / "a.fits") as hdul:
+        assert hdul[0].header["NFILLED"] == 4 and hdul[0].header["OPTGAIN"] == pytest.approx(1.0)
+        assert_allclose(hdul["OPTICAL_GAIN"].data, np.linspace(0.5, 1.5, 6))
