@@ -12,7 +12,9 @@ series on the same frequency grid) and the same bands, a python-control FRD of t
 discrete loop, and ``scipy.optimize.minimize_scalar`` (bounded) on J(g) with H_rej from
 ``control.feedback``; timed on ``--n-baseline`` modes and scaled per mode. The gains of those
 modes (those left on) are compared. The PSDs alone are also timed against that scipy route
-run on all modes at once, and against the paper's Welch estimate (ours).
+run on all modes at once, and against the paper's Welch estimate (ours). Last, the start-up
+grid search of :func:`fastscc_ctrl.rejection.fit_rejection` on 1,000 modes of distinct gains,
+vectorised, against the one-evaluation-per-grid-point loop it replaced.
 """
 
 import argparse
@@ -136,6 +138,32 @@ def run(n_frames, n_modes, n_baseline, repeats):
           f"with a higher J, {int((~on).sum())} switched off")
 
 
+def run_rejection(n_modes=1000, n_eval=200):
+    """fit_rejection's start-up grid (T/24 x 41 scales) vectorised, against one evaluation per
+    grid point (the former Python-level loop), on modes with distinct gains."""
+    from fastscc_ctrl.rejection import _grid_start, model_rejection_db
+
+    rng = np.random.default_rng(0)
+    f = np.arange(1, 129) / (256 * TS)
+    g = np.linspace(0.2, 1.0, n_modes)
+    data = model_rejection_db(f[2:], TS, TAU, g) + rng.normal(0, 1, (n_modes, f.size - 2))
+    taus = np.linspace(0, 10 * TS, 241)
+    scales = np.geomspace(0.25, 4, 41)
+    t0 = time.perf_counter()
+    _grid_start(data, f[2:], TS, g, np.ones(n_modes), "discrete", taus, scales)
+    ours = time.perf_counter() - t0
+    pairs = [(t, s) for t in taus for s in scales]
+    pick = np.linspace(0, len(pairs) - 1, n_eval).astype(int)
+    t0 = time.perf_counter()
+    for i in pick:
+        t, s = pairs[i]
+        np.sum((data - model_rejection_db(f[2:], TS, t, s * g)) ** 2)
+    loop = (time.perf_counter() - t0) / n_eval * len(pairs)
+    print(f"rejection start-up grid, {n_modes} modes with distinct gains, {len(pairs)} points: "
+          f"{ours:.2f} s (64 seed modes) against {loop:.1f} s for the loop over all modes "
+          f"(timed on {n_eval} points); ratio {loop / ours:.0f}x")
+
+
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n-baseline", type=int, default=24)
@@ -143,3 +171,4 @@ if __name__ == "__main__":
     a = p.parse_args()
     run(2000, 1024, a.n_baseline, a.repeats)
     run(4096, 16384, a.n_baseline, max(1, a.repeats // 2))
+    run_rejection()
