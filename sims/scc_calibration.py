@@ -39,7 +39,12 @@ def main(argv=None):
     p.add_argument("--force", action="store_true", help="overwrite existing report files")
     p.add_argument("--closed-loop-frames", type=int, default=500, help="frames of each closed loop of the scan")
     args = p.parse_args(argv)
-    check_report_dir(args.out, list(REPORT_FILES) + [BUMP_FILE, CUTOFF_FILE], args.force)
+    try:
+        check_report_dir(args.out, list(REPORT_FILES) + [BUMP_FILE, CUTOFF_FILE], args.force)
+    except FileExistsError as exc:  # one line, no traceback
+        sys.stderr.write(f"scc_calibration: error: {getattr(exc, 'path', exc)} exists; "
+                         "pass --force to overwrite it\n")
+        return 2
     config = SCCConfig()
     system = SCCSystem.with_static_aberrations(config, np.random.default_rng(1))
     bump = optimize_bump(system, np.linspace(0.5, 5.0, 10), np.linspace(0, 4e-6, 17))
