@@ -8,7 +8,9 @@ it at build time, so a key or keyword added to the code shows up in the docs:
 - ``.. fastscc-fits-header::``: the gain-map FITS header keywords and their comments
   (:data:`fastscc_ctrl.gainmap._HEADER`);
 - ``.. fastscc-module-doc:: dotted.module``: a module's docstring, parsed as text of the page;
-- ``.. fastscc-cli-help::``: the ``--help`` text of ``fastscc-ctrl`` and of every sub-command.
+- ``.. fastscc-cli-help::``: the ``--help`` text of ``fastscc-ctrl`` and of every sub-command;
+- ``.. fastscc-public-api::``: the names ``import fastscc_ctrl`` exports, linked to where they
+  are defined.
 
 It also reads the docstrings' plain-text formulas as text: the package writes maths as in
 its comments (``|H_rej|^2``, ``I_-``, ``(n_frames, *shape)``), which reStructuredText would
@@ -153,6 +155,23 @@ class ModuleDoc(SphinxDirective):
         return node.children
 
 
+class PublicApi(_Table):
+    """Table of ``fastscc_ctrl.__all__``: name, where it is defined, first docstring line."""
+
+    def run(self):
+        package = importlib.import_module("fastscc_ctrl")
+        rows = []
+        for name in package.__all__:
+            obj = getattr(package, name)
+            if not (inspect.isclass(obj) or inspect.isfunction(obj)):
+                continue
+            target = f"{obj.__module__}.{obj.__qualname__}"
+            role = "class" if inspect.isclass(obj) else "func"
+            summary = (inspect.getdoc(obj) or "").split("\n")[0]
+            rows.append([f"``fastscc_ctrl.{name}``", f":{role}:`{target}`", _escape_text(summary)])
+        return self._render(["name", "defined as", "summary"], rows, [25, 35, 40])
+
+
 class CliHelp(SphinxDirective):
     """The help texts of the console script, as the program prints them."""
 
@@ -189,5 +208,6 @@ def setup(app):
     app.add_directive("fastscc-fits-header", FitsHeader)
     app.add_directive("fastscc-module-doc", ModuleDoc)
     app.add_directive("fastscc-cli-help", CliHelp)
+    app.add_directive("fastscc-public-api", PublicApi)
     app.connect("autodoc-process-docstring", escape_plain_maths, priority=100)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
