@@ -387,10 +387,13 @@ def _markdown(study, command):
         lines.append(f"| {k} | {v:.1f} |")
     lines += [
         "",
-        f"Total {sum(s['wall_s'].values()):.0f} s on this 2-core machine (shared). Each study is one batch over "
-        "its masks (and, for the band and piston scans, one set of wavelengths for all bands): the mask-plane "
-        "field is computed once per wavelength, each mask then costs one Lyot and one detector transform. The "
-        "test suite's `--quick` run uses a 64-px pupil and coarse grids.",
+        f"Total {sum(s['wall_s'].values()):.0f} s on this 2-core machine (shared with other jobs, so the times "
+        "vary by 2x between runs). Each study is one batch over its masks (and, for the band and piston scans, "
+        "one set of wavelengths for all bands): the mask-plane field is computed once per wavelength, and each "
+        "mask then costs one Lyot and one detector transform, laid out as a few large matrix products. The "
+        "detector transform (the same as in `OpticalTrain.image`) dominates, so the batch gains little over one "
+        "train per mask on an idle machine and more on a loaded one (`python benchmarks/bench_fpm.py` prints "
+        "both and their ratio). The test suite's `--quick` run uses a 64-px pupil and coarse grids.",
         "",
         "## Self-checks",
         "",

@@ -85,6 +85,19 @@ def fringe_visibilities(images, optics):
     return a[..., m1].sum(axis=-1) / a[..., m2].sum(axis=-1)
 
 
+def _sandwich(a, x, b):
+    """``a @ x[i] @ b.T`` for a stack ``x`` (k, p, q), as two large matrix products.
+
+    Stacked ``matmul`` calls one small product per slice, which a threaded BLAS runs
+    poorly; here the slices are laid side by side so each side is one product.
+    Returns a (transposed) view of shape (k, a.shape[0], b.shape[0]).
+    """
+    k, p, q = x.shape
+    t = (x.reshape(k * p, q) @ b.T).reshape(k, p, b.shape[0])  # x_i b^T
+    u = np.ascontiguousarray(t.transpose(0, 2, 1)).reshape(-1, p) @ a.T  # (a x_i b^T)^T, stacked
+    return u.reshape(k, b.shape[0], a.shape[0]).transpose(0, 2, 1)
+
+
 class MaskImager:
     """Detector images of one optical train for a batch of SCC mask OPD maps.
 
@@ -168,6 +181,7 @@ class MaskImager:
                 "d_ph_x": mk(optics.x_pinhole, ud, w_det, -1),
                 "e_stop": e * self._stop,
                 "det0": d @ (e * self._stop) @ d.T,  # unmasked pupil on the detector
+                "det0_t": np.ascontiguousarray((d @ (e * self._stop) @ d.T).T),
                 "det_ref": d @ (optics.apodizer * self._stop).astype(self.dtype) @ d.T,  # no aberrations
             })
 
@@ -210,14 +224,28 @@ class MaskImager:
         phase = m["k"] * opd
         g = (np.cos(phase) - 1 + 1j * np.sin(phase)).astype(self.dtype)  # T - 1
         g *= m["a"]
-        lyot = m["b"] @ g @ m["b"].T
+        lyot = _sandwich(m["b"], g, m["b"])
         lyot *= self._stop
-        det_s = m["d"] @ lyot @ m["d"].T
-        det_s += m["det0"]
-        ph = m["b_ph_y"] @ g @ m["b_ph_x"].T
+        det_s = _sandwich(m["d"], lyot, m["d"])
+        det_s_t = det_s.transpose(0, 2, 1)  # the contiguous array behind the view
+        det_s_t += m["det0_t"]
+        ph = _sandwich(m["b_ph_y"], g, m["b_ph_x"])
         ph *= self._pinhole
-        det_r = m["d_ph_y"] @ ph @ m["d_ph_x"].T
+        det_r = _sandwich(m["d_ph_y"], ph, m["d_ph_x"])
         return det_s, det_r, lyot, ph
+
+    def _intensities_t(self, block, w, part):
+        """Band intensities of a block of masks, transposed (..., x, y) and C-contiguous."""
+        img_t = np.zeros((block.shape[0], w.shape[0], self.n_det, self.n_det))
+        for k in range(self.n_lam):
+            det_s, det_r, _, _ = self._fields(block, k)
+            # _sandwich returns transposed views of contiguous arrays: work on those.
+            e_t = {"both": det_s + det_r, "pupil": det_s, "pinhole": det_r}[part].transpose(0, 2, 1)
+            inten = e_t.real**2
+            inten += e_t.imag**2
+            for b in np.flatnonzero(w[:, k]):
+                img_t[:, b] += w[b, k] * inten
+        return img_t
 
     def images(self, opd, weights=None, part="both"):
         """Band images for each mask: ``sum_k weights[b, k] |E_det(mask, lambda_k)|^2``.
@@ -316,14 +344,6 @@ class MaskImager:
         opd, w = self._prepare(opd, weights)
         out = []
         for i0 in range(0, opd.shape[0], self.chunk):
-            block = opd[i0:i0 + self.chunk]
-            img = np.zeros((block.shape[0], w.shape[0], self.n_det, self.n_det))
-            for k in range(self.n_lam):
-                det_s, det_r, _, _ = self._fields(block, k)
-                e = {"both": det_s + det_r, "pupil": det_s, "pinhole": det_r}[part]
-                inten = e.real**2
-                inten += e.imag**2
-                for b in np.flatnonzero(w[:, k]):
-                    img[:, b] += w[b, k] * inten
-            out.append(img if reduce is None else reduce(img))
+            img = self._intensities_t(opd[i0:i0 + self.chunk], w, part).transpose(0, 1, 3, 2)
+            out.append(np.ascontiguousarray(img) if reduce is None else reduce(img))
         return np.concatenate(out, axis=0)
