@@ -15,9 +15,11 @@ Each configuration takes a few minutes of CPU time (its report says how many).
 """
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
+from fastscc_ctrl._atomic import atomic_path
 from fastscc_ctrl.cli import main as cli_main
 
 PAPER = Path(__file__).resolve().parent / "configs" / "paper.toml"
@@ -30,17 +32,46 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=1, help="random seed, >= 0")
     p.add_argument("--force", action="store_true", help="overwrite an existing report")
     p.add_argument("--only-paper", action="store_true", help="skip the run without static aberrations")
+    p.add_argument("--summary-only", action="store_true",
+                   help="only rewrite the comparison section from the two results.json files")
     args = p.parse_args(argv)
-    runs = [(PAPER, Path(args.out))]
+    out = Path(args.out)
+    runs = [(PAPER, out)]
     if not args.only_paper:
-        runs.append((NO_STATIC, Path(args.out) / "no_static"))
-    for config, out in runs:
-        config = config.relative_to(Path.cwd()) if config.is_relative_to(Path.cwd()) else config
-        code = cli_main(["simulate", str(config), "--out", str(out), "--seed", str(args.seed)]
-                        + (["--force"] if args.force else []))
-        if code:
-            return code
+        runs.append((NO_STATIC, out / "no_static"))
+    if not args.summary_only:
+        for config, folder in runs:
+            config = config.relative_to(Path.cwd()) if config.is_relative_to(Path.cwd()) else config
+            code = cli_main(["simulate", str(config), "--out", str(folder), "--seed", str(args.seed)]
+                            + (["--force"] if args.force else []))
+            if code:
+                return code
+    if not args.only_paper:
+        append_comparison(out / "README.md", out / "results.json", out / "no_static" / "results.json")
     return 0
+
+
+MARK = "## With and without the static aberrations"
+
+
+def append_comparison(readme, with_static, without_static):
+    """Add (or replace) the section comparing the two runs at the end of the main README."""
+    a, b = (json.loads(Path(p).read_text()) for p in (with_static, without_static))
+    names = [n for n in a["contrast_dh"] if n in b["contrast_dh"]]
+    lines = [MARK, "",
+             "The same seed and atmosphere without the static phase and amplitude screens "
+             "(`fastscc-ctrl simulate sims/configs/paper_no_static.toml --out reports/closed_loop/no_static`, "
+             "[its report](no_static/README.md)): if the static speckles, which the detrended open-loop PSDs do not "
+             "see, were why the optimised map loses, it would win here. Added by `python sims/scc_closed_loop.py`.",
+             "", "| loop | full DH, with static | without | measured residual, with | without |", "|---|---|---|---|---|"]
+    for n in names:
+        lines.append(f"| {n} | {a['contrast_dh'][n]:.3g} | {b['contrast_dh'][n]:.3g} | "
+                     f"{a['measured_residual'][n]:.3g} | {b['measured_residual'][n]:.3g} |")
+    text = Path(readme).read_text()
+    if MARK in text:
+        text = text[: text.index(MARK)].rstrip() + "\n"
+    with atomic_path(readme, force=True) as tmp:
+        tmp.write_text(text.rstrip() + "\n\n" + "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -48,7 +48,9 @@ def output_files(config):
     from ..scc.closed_loop import OUTPUT_FILES
 
     models = {config.gain_model} | ({config.other_model} if config.compare_models else set())
-    data = [f for f in OUTPUT_FILES if not f.startswith("gain_map_") or f[9:-5] in models]
+    models |= {"closed_loop"} if config.closed_loop_map else set()
+    data = [f for f in OUTPUT_FILES if (not f.startswith("gain_map_") or f[9:-5] in models)
+            and (f != "telemetry_closed_loop.fits" or config.closed_loop_map)]
     return list(REPORT_FILES) + data
 
 

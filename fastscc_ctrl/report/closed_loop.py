@@ -18,9 +18,10 @@ REPORT_FILES = ("README.md", "contrast_vs_time.png", "contrast_curves.png", "ima
 
 _LABELS = {"open_loop": "open loop (g = 0)", "optimised": "optimised map", "optimised_discrete":
            "optimised map (discrete model)", "optimised_hybrid": "optimised map (hybrid model)",
-           "gain_map": "gain-map file", "optimised_floor": "optimised map, gain floor"}
+           "gain_map": "gain-map file", "optimised_floor": "optimised map, gain floor",
+           "optimised_closed_loop": "map from closed-loop telemetry"}
 _COLORS = {"open_loop": "0.35", "optimised": "C2", "optimised_discrete": "C4", "optimised_hybrid": "C4",
-           "gain_map": "C5", "optimised_floor": "C8"}
+           "gain_map": "C5", "optimised_floor": "C8", "optimised_closed_loop": "C9"}
 
 
 def _label(name):
@@ -308,6 +309,22 @@ def closed_loop_markdown(summary, config, command=None, load=None):
                      "(eq. 2: atmosphere and noise, mean per controlled pair, probe units): "
                      + ", ".join(f"{_e(mr[n])} ({_label(n)})" for n in names)
                      + f"; lowest: **{_label(best_mr)}**.")
+    rej = summary.get("rejection") or {}
+    if rej and "open_loop" in lim:
+        offsets = []
+        for n, r in rej.items():
+            f = np.asarray(r["f_hz"])
+            band = f > f[-1] / 2
+            offsets.append(f"{np.mean(np.asarray(r['measured_db'])[band] - np.asarray(r['model_db'])[band]):+.1f} dB "
+                           f"({_label(n)})")
+        lines.append("- Noise: above half the Nyquist frequency, where the coefficients are photon noise, the "
+                     "closed-loop/open-loop PSD ratio sits below the model's |H_rej|² by "
+                     + ", ".join(offsets) + ": the open loop's speckles add photon noise that a closed loop "
+                     "does not have (photon-noise limits: "
+                     + ", ".join(f"{20 * np.log10(lim[n] / lim['open_loop']):+.1f} dB ({_label(n)})"
+                                 for n in rej if n in lim)
+                     + " against the open loop). A map optimised on open-loop telemetry therefore sees more noise "
+                     "than its loop will, and chooses gains that are too low.")
     lg = summary.get("low_gain_region") or {}
     if lg.get("n_pairs"):
         lc = lg["contrast"]

@@ -58,7 +58,8 @@ JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contras
              "rejection", "gain_map", "calibration", "profile_s", "seed", "config")
 
 #: Files :func:`run_simulation` writes into ``out``.
-OUTPUT_FILES = ("results.json", "telemetry.fits", "gain_map_hybrid.fits", "gain_map_discrete.fits", "images.npz")
+OUTPUT_FILES = ("results.json", "telemetry.fits", "gain_map_hybrid.fits", "gain_map_discrete.fits", "images.npz",
+                "telemetry_closed_loop.fits", "gain_map_closed_loop.fits")
 
 
 def _check_number(name, value, low, high, integer=False, low_open=False):
@@ -110,6 +111,11 @@ class SimulationConfig:
         With a value in (0, 4], one more loop, ``optimised_floor``: the optimised map with
         every controlled pair's gain raised to at least this (integral action on the static
         and quasi-static speckles that the detrended PSDs do not see); 0 (default) for none.
+    closed_loop_map : bool
+        One more loop after the others, ``optimised_closed_loop``: the map optimised (in
+        ``gain_model``) from the closed-loop record of the highest constant gain (a telemetry
+        file with GAIN = g, made pseudo open loop as ``fastscc-ctrl gains`` does), run over the
+        same 2 s of atmosphere. Default False.
     nperseg : int
         Welch segment length of the gain optimisation, in [16, 4096]. Default 256.
     photon_noise : bool
@@ -133,6 +139,7 @@ class SimulationConfig:
     compare_models: bool = True
     gain_map: str = ""
     map_gain_floor: float = 0.0
+    closed_loop_map: bool = False
     nperseg: int = 256
     photon_noise: bool = True
     static_aberrations: bool = True
@@ -157,7 +164,7 @@ class SimulationConfig:
             raise ValueError(f"gains must be distinct, got {list(self.gains)}")
         if self.gain_model not in _MODELS:
             raise ValueError(f"gain_model must be one of {_MODELS}, got {self.gain_model!r}")
-        for name in ("compare_models", "photon_noise", "static_aberrations"):
+        for name in ("compare_models", "photon_noise", "static_aberrations", "closed_loop_map"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not isinstance(self.gain_map, str):
@@ -187,6 +194,8 @@ class SimulationConfig:
             names.append("gain_map")
         if self.map_gain_floor > 0:
             names.append("optimised_floor")
+        if self.closed_loop_map:
+            names.append("optimised_closed_loop")
         return tuple(names)
 
     @property
@@ -395,14 +404,15 @@ def _gain_map(telemetry_path, config, model, path):
     from ..telemetry import load_telemetry
 
     tel = load_telemetry(telemetry_path)
+    # a record with GAIN > 0 is closed-loop: the command turns it into pseudo open-loop data
     gm = optimize_gains(tel.series, tel.ts, tel.delay, model, "integrator", config.nperseg, "sum",
-                        GainSearch(), DEFAULT_LEAKS)
+                        GainSearch(), DEFAULT_LEAKS, closed_loop_gain=tel.gain or None)
     gm.write(path, force=True)
     return GainMap.read(path)
 
 
-def _write_telemetry(path, cos, sin, ts, delay):
-    """Open-loop SCC coefficients as a FITS telemetry file (COS and SIN extensions)."""
+def _write_telemetry(path, cos, sin, ts, delay, gain=0.0):
+    """SCC coefficients as a FITS telemetry file (COS and SIN extensions; GAIN > 0: closed loop)."""
     from astropy.io import fits
 
     from .._atomic import atomic_path
@@ -410,7 +420,7 @@ def _write_telemetry(path, cos, sin, ts, delay):
     primary = fits.PrimaryHDU()
     primary.header["TS"] = (ts, "frame period (s)")
     primary.header["DELAY"] = (delay, "loop delay (s)")
-    primary.header["GAIN"] = (0.0, "open loop")
+    primary.header["GAIN"] = (float(gain), "loop gain of the record (0: open loop)")
     hdus = fits.HDUList([primary, fits.ImageHDU(cos, name="COS"), fits.ImageHDU(sin, name="SIN")])
     with atomic_path(path, force=True) as tmp:
         hdus.writeto(tmp)
@@ -608,7 +618,8 @@ def _simulate(config, seed, workdir, progress, extra):
     prof["gain_maps"] += time.perf_counter() - t0
 
     # Closed loops, with the open loop beside them over the same atmosphere.
-    runs = [eng.new_run(name, controllers[name], rt, n_cl) for name in list(config.run_names) + list(extra)]
+    first = [n for n in config.run_names if n != "optimised_closed_loop"]
+    runs = [eng.new_run(name, controllers[name], rt, n_cl) for name in first + list(extra)]
     samples = set(np.unique(np.geomspace(1, n_cl, config.time_samples).round().astype(int)).tolist())
     with _bar(progress, n_cl, f"closed loops ({len(runs)} runs)") as bar:
         for i in range(n_cl):
@@ -616,6 +627,27 @@ def _simulate(config, seed, workdir, progress, extra):
             eng.accumulate(runs, i, clean, noisy, ys, i + 1 in samples)
             if bar is not None:
                 bar.update(1)
+
+    if config.closed_loop_map:
+        # The highest constant gain's closed-loop record -> telemetry file (GAIN = g) -> the gain
+        # map `fastscc-ctrl gains` makes from it (pseudo open loop) -> that map over the same 2 s.
+        t0 = time.perf_counter()
+        g = max(config.gains)
+        src = next(r for r in runs if r.name == f"g{g:g}")
+        cl_path = workdir / "telemetry_closed_loop.fits"
+        _write_telemetry(cl_path, *modes.split_pairs(src.coeffs), ts, config.delay, gain=g)
+        maps["optimised_closed_loop"] = _gain_map(cl_path, config, config.gain_model,
+                                                  workdir / "gain_map_closed_loop.fits")
+        ctrl = _controllers(config, modes, {"optimised_closed_loop": maps["optimised_closed_loop"]})
+        prof["gain_maps"] += time.perf_counter() - t0
+        again = [eng.new_run("optimised_closed_loop", ctrl["optimised_closed_loop"], rt, n_cl)]
+        with _bar(progress, n_cl, "closed loop with the closed-loop map") as bar:
+            for i in range(n_cl):
+                clean, noisy, ys = frame(again, n_ol + i)
+                eng.accumulate(again, i, clean, noisy, ys, i + 1 in samples)
+                if bar is not None:
+                    bar.update(1)
+        runs += again
 
     t0 = time.perf_counter()
     times = np.array(sorted(samples)) * ts
