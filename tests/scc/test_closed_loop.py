@@ -129,8 +129,9 @@ def test_measured_rejection_matches_the_discrete_loop_model(quick):
         # noise (f <= 10 Hz: the frozen-flow lines k v / D) and away from DC (f >= 2 bins,
         # where the linear detrend removes power). Margin 1.5 dB: the sensor's second-order
         # response to the residual phase (sigma ~ 0.1 rad in closed loop: relative power
-        # error ~ sigma, 0.4 dB) and the estimate's scatter over ~4 segments x 28 pairs
-        # (chi-square with ~200 dof: 1 dB at 3 sigma).
+        # error ~ sigma, 0.4 dB) and the estimate's scatter: 3 Welch segments (192 frames after
+        # the 64 settling ones, nperseg 96) x cos and sin x 28 pairs, a chi-square of ~300 dof
+        # (relative std sqrt(2/300) = 8 %, 1 dB at 3 sigma).
         for fk, mk in zip(f, meas):
             if not 2 * df <= fk <= 10.0:
                 continue
