@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-from fastscc_ctrl.adaptive import AdaptiveConfig, GainAdapter
+from fastscc_ctrl.adaptive import AdaptiveConfig, ControllerAdapter, GainAdapter
 from fastscc_ctrl.controllers import Integrator
 from fastscc_ctrl.demo import DemoConfig
 from fastscc_ctrl.gains import minimize_cost, rejection_coefficients
@@ -30,11 +30,13 @@ from fastscc_ctrl.psd import welch_psd
 from fastscc_ctrl.report._files import save_figure, staged_dir
 from fastscc_ctrl.report.synthesis import figure_adaptive
 from fastscc_ctrl.science import ScienceSpectra
-from synthesis_report import may_write, mode_set  # this folder (sims/) is on the path when run as a script
+from fastscc_ctrl.synthesis import SynthesisSpec, synthesize
+from synthesis_report import may_write, mode_set, pair_controller  # sims/ is on the path
 
 OUT = "reports/adaptive"
 FILES = ("README.md", "adaptive_gains.png")
 BLOCK, N_BLOCKS, N_SUB, SEED = 4096, 24, 4, 2
+SPEC = SynthesisSpec(order=8)  # the controller adapter's synthesis (frame objective)
 REGIMES = ((0, "10 m/s", 10.0, 1.0), (8, "20 m/s", 20.0, 1.0),
            (16, "20 m/s, star +1.5 mag", 20.0, 10 ** (0.6 / 2)))
 
@@ -71,8 +73,10 @@ def main():
                             conf.search.gain_min, ad.gain_max)[0]
         exact = ScienceSpectra.from_psd(t.psd, cfg.ts, cfg.delay, 2 * sigma**2 * cfg.ts, n_freq=2048, n_alias=16)
         targets.append(g_t)
+        best = synthesize(exact, SPEC).controller
         predicted.append((float(np.mean(2 * exact.frame_residual(Integrator(g_t)))),
-                          float(np.mean(2 * exact.frame_residual(Integrator(np.full(n, 0.2)))))))
+                          float(np.mean(2 * exact.frame_residual(Integrator(np.full(n, 0.2))))),
+                          float(np.mean(2 * exact.frame_residual(best)))))
         setups.append((turb2, sigma2))
     state = ad.initial_state(np.full(s.size, 0.2))
     history, residual, which = [state.gains], [], []
@@ -88,16 +92,29 @@ def main():
         history.append(state.gains)
         which.append(r)
     history = np.array(history)
+    # the same scenario with synthesised controllers re-synthesised after every block
+    cad = ControllerAdapter(cfg.ts, cfg.delay, SPEC, nperseg=256, beta=0.5)
+    cstate, residual_ctrl = cad.initial_state(np.full(s.size, 0.2)), []
+    for k in range(N_BLOCKS):
+        turb2, sigma2 = setups[which[k]]
+        run = ModalLoop(cfg.ts, cfg.delay, pair_controller(cstate.controller(cfg.ts, cfg.delay)),
+                        n_sub=N_SUB).simulate(turb2, sigma2, BLOCK, rng=rng)
+        res = np.mean(run.residual[300:].astype(float) ** 2, axis=0)
+        residual_ctrl.append(float(np.mean(res[:n] + res[n:])))
+        y = run.measurements
+        cstate = cad.update(cstate, (y[:, :n], y[:, n:]))
     with staged_dir(OUT, FILES, force=True) as tmp:
         save_figure(figure_adaptive(history, targets, [start for start, *_ in REGIMES],
-                                    [lab for _, lab, *_ in REGIMES], residual, predicted, s),
+                                    [lab for _, lab, *_ in REGIMES], residual, predicted, s,
+                                    residual_ctrl),
                     tmp / "adaptive_gains.png")
-        (tmp / "README.md").write_text(markdown(history, targets, residual, predicted, which))
+        (tmp / "README.md").write_text(markdown(history, targets, residual, predicted, which,
+                                                residual_ctrl))
     print(f"wrote {OUT}/README.md")
     return 0
 
 
-def markdown(history, targets, residual, predicted, which):
+def markdown(history, targets, residual, predicted, which, residual_ctrl):
     """The report's text."""
     lines = [
         "# Adaptive gains in closed loop (modal simulator)", "",
@@ -111,19 +128,24 @@ def markdown(history, targets, residual, predicted, which):
         "margins checked). Blocks 0-7: wind 10 m/s; 8-15: wind 20 m/s (every temporal knee "
         "doubles); 16-23: the star 1.5 magnitudes fainter (noise rms x 2.0). Targets: the "
         "optimum of a 32768-frame open-loop record of each regime.", "",
+        "The last two columns: the same scenario with `ControllerAdapter` (Youla + FIR of 8 "
+        "taps, modulus margin >= 0.5, re-synthesised from every block, beta = 0.5), starting "
+        "from the same integrators; its optimum is the synthesis on the exact spectra.", "",
         "In residual the loop settles within 3-4 updates of each change (the residual per "
         "block against the target map's prediction); gains whose optimum falls to the lower "
         "bound approach it geometrically (the damping halves the distance per update), which "
         "costs little residual once they are small.", "",
-        "| block | regime | dark-hole residual, simulated (nm^2) | target map, predicted "
-        "| g = 0.2 map, predicted | median abs(g / g_target - 1) after the update |",
-        "|---|---|---|---|---|---|"]
+        "| block | regime | adaptive gains: residual, simulated (nm^2) | target map, predicted "
+        "| g = 0.2 map, predicted | median abs(g / g_target - 1) after the update "
+        "| adaptive controllers: residual, simulated | synthesised optimum, predicted |",
+        "|---|---|---|---|---|---|---|---|"]
     for k, (r, res) in enumerate(zip(which, residual)):
         nxt = which[k + 1] if k + 1 < len(which) else r
         on = targets[nxt] > 0.01
         dev = np.median(np.abs(history[k + 1][on] / targets[nxt][on] - 1))
         lines.append(f"| {k} | {REGIMES[r][1]} | {res:.3f} | {predicted[r][0]:.3f} | "
-                     f"{predicted[r][1]:.3f} | {dev:.3f} |")
+                     f"{predicted[r][1]:.3f} | {dev:.3f} | {residual_ctrl[k]:.3f} | "
+                     f"{predicted[r][2]:.3f} |")
     lines += ["", "Residuals: per pair (cos + sin), frame-averaged, mean over the dark hole; "
               "\"predicted\": exact discrete model with the known PSD (`fastscc_ctrl.science`). "
               "The median gain deviation is over the pairs whose target gain is above 0.01 "

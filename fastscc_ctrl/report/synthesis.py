@@ -250,7 +250,8 @@ def figure_tail_sensitivity(separation, ratios):
     return fig
 
 
-def figure_adaptive(history, targets, starts, labels, residual, predicted, separation):
+def figure_adaptive(history, targets, starts, labels, residual, predicted, separation,
+                    residual_ctrl=None):
     """Adaptive gains: example gains against their targets, and the residual per block.
 
     Parameters
@@ -265,10 +266,13 @@ def figure_adaptive(history, targets, starts, labels, residual, predicted, separ
         Name of each regime.
     residual : sequence of float (U,)
         Dark-hole mean residual simulated in each block.
-    predicted : list of (float, float)
-        Per regime, the predicted dark-hole residual of the target map and of the initial map.
+    predicted : list of tuples
+        Per regime, the predicted dark-hole residual of the target map, of the initial map
+        and (with ``residual_ctrl``) of the synthesised optimum.
     separation : ndarray (n,)
         Separation of each mode (lambda/D), for the legend.
+    residual_ctrl : sequence of float (U,), optional
+        The same per block for adaptive synthesised controllers.
 
     Returns
     -------
@@ -294,12 +298,18 @@ def figure_adaptive(history, targets, starts, labels, residual, predicted, separ
     ax.set_ylabel("gain (dashed: open-loop optimum of the regime)")
     ax.legend(fontsize=8, loc="lower left", title="pairs at", title_fontsize=8)
     ax.grid(alpha=0.3, which="both")
-    ax2.plot(np.arange(n_blocks) + 0.5, residual, "ko", ms=4, label="adaptive, simulated")
+    ax2.plot(np.arange(n_blocks) + 0.5, residual, "ko", ms=4, label="adaptive gains, simulated")
+    if residual_ctrl is not None:
+        ax2.plot(np.arange(n_blocks) + 0.5, residual_ctrl, "s", ms=4, mfc="none", color="tab:blue",
+                 label="adaptive controllers, simulated")
     for r in range(len(targets)):
         ax2.hlines(predicted[r][0], bounds[r], bounds[r + 1], colors="tab:green",
                    label="optimal map, predicted" if r == 0 else None)
         ax2.hlines(predicted[r][1], bounds[r], bounds[r + 1], colors="tab:red", linestyles=":",
                    label="g = 0.2 map, predicted" if r == 0 else None)
+        if residual_ctrl is not None:
+            ax2.hlines(predicted[r][2], bounds[r], bounds[r + 1], colors="tab:blue", linestyles="--",
+                       label="synthesised optimum, predicted" if r == 0 else None)
         ax2.text(0.5 * (bounds[r] + bounds[r + 1]), 1.0, labels[r], ha="center", va="bottom",
                  fontsize=8, transform=ax2.get_xaxis_transform())
     ax2.set_xlabel("block")
