@@ -11,9 +11,11 @@ After every block :meth:`fastscc_ctrl.adaptive.GainAdapter.update` re-optimises 
 - blocks 8-15: wind 20 m/s (every temporal knee doubles);
 - blocks 16-23: the star 1.5 magnitudes fainter (noise rms x 10^(0.6/2) ~ 2).
 
-Targets: the optimum of a 32768-frame open-loop record of each regime. Writes
+Targets: the optimum of a 32768-frame open-loop record of each regime. The same scenario
+is run again with :class:`fastscc_ctrl.adaptive.ControllerAdapter` (synthesised controllers,
+order 8, re-synthesised from every block). Writes
 ``reports/adaptive/README.md`` and ``adaptive_gains.png``. Run from the repository root:
-``python sims/adaptive_report.py --force`` (about two minutes on 2 cores).
+``python sims/adaptive_report.py --force`` (about seven minutes on 2 cores).
 """
 
 import dataclasses
