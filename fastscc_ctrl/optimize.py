@@ -8,8 +8,10 @@ Defaults, and why:
 
 - The PSD is the whole-record sine multitaper estimate (:func:`~fastscc_ctrl.psd.multitaper_psd`),
   which resolves 1/(N T): on 200 AR(1) modes (poles 0.9-0.999, SNR 0.01-100, 4,000 frames)
-  the summed true residual of the map is 1.04 x the optimum against 1.19 x with Welch
-  256-frame segments (``tests/test_gains_truth.py``; ``nperseg=256`` keeps the paper's).
+  the summed true residual of the map is 1.04 x the optimum, against 1.19 x for the former
+  default (Welch 256-frame segments, hybrid model, gain floor 1e-3) and 1.375 x for Welch
+  256 with today's bounds (``python sims/gains_report.py``, ``tests/test_gains_truth.py``;
+  ``nperseg=256`` keeps the paper's estimator).
 - The cost is minimised in the discrete model, where the integral of |H_rej|^2 - |H_n|^2
   over the band is the constant f_n for every gain, so that J(g) = E[residual] + sigma_n^2
   exactly (Gendron & Léna 1994): its minimiser is the least frame-averaged residual, noise

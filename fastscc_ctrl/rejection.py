@@ -198,7 +198,7 @@ def fit_rejection(f, ratio, ts, gain, leak=1.0, model="discrete", fit_gain_scale
         and leakage bias the deep-rejection estimate.
     dof : float, optional
         Chi-square degrees of freedom of each PSD bin (default: those of 256-frame Welch
-        segments on 2,000 frames, nu = 29); sets ``expected_residual_db``.
+        segments on 2,000 frames, 14 segments, nu = 26.6); sets ``expected_residual_db``.
 
     Returns
     -------
