@@ -52,7 +52,7 @@ def run(args):
     out = Path(args.out)
     check_report_dir(out, DEMO_FILES, args.force)  # refuse an existing report before any work
     with tqdm(total=len(_STEPS), desc="fastscc-ctrl demo", unit="step", file=sys.stderr,
-              disable=None) as bar:
+              disable=None, leave=False) as bar:  # gone when done or interrupted
         def step(label):
             bar.set_postfix_str(label)
             bar.update(1)
