@@ -211,3 +211,15 @@ def test_cli_dropouts_and_optical_gain_file(tmp_path):
     with fits.open(tmp_path / "a.fits") as hdul:
         assert hdul[0].header["NFILLED"] == 4 and hdul[0].header["OPTGAIN"] == pytest.approx(1.0)
         assert_allclose(hdul["OPTICAL_GAIN"].data, np.linspace(0.5, 1.5, 6))
+
+
+def test_cli_amplitude_warns_in_one_line(tmp_path):
+    rng = np.random.default_rng(4)
+    _, c = _ar1(rng, 1024, np.full(4, 0.95), np.full(4, 0.5))
+    _, s = _ar1(rng, 1024, np.full(4, 0.95), np.full(4, 0.5))
+    np.savez(tmp_path / "pair.npz", cos=c, sin=s)
+    r = _cli("gains", str(tmp_path / "pair.npz"), "--ts", str(TS), "--delay", str(TAU),
+             "--combine", "amplitude", "--out", str(tmp_path / "g.json"))
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("fastscc-ctrl gains: warning:") and "amplitude" in lines[0]

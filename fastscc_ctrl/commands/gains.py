@@ -2,6 +2,7 @@
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -218,10 +219,14 @@ def run(args):
         optical = np.asarray(load_mode_array(optical, "optical gain"), dtype=float)
     search = GainSearch(args.gain_max, args.gain_min, args.min_gain_margin, args.min_phase_margin,
                         min_improvement=args.min_improvement)
-    gm = optimize_gains(tel.series, ts, delay, args.model, args.controller, args.nperseg,
-                        args.combine, search, DEFAULT_LEAKS, g_cl, l_cl, commands,
-                        args.pol_method, mask, objective=args.objective, n_tapers=args.tapers,
-                        optical_gain=optical, dropouts=args.dropouts, max_gap=args.max_gap)
+    with warnings.catch_warnings(record=True) as caught:  # each warning: one line on stderr
+        warnings.simplefilter("always", UserWarning)
+        gm = optimize_gains(tel.series, ts, delay, args.model, args.controller, args.nperseg,
+                            args.combine, search, DEFAULT_LEAKS, g_cl, l_cl, commands,
+                            args.pol_method, mask, objective=args.objective, n_tapers=args.tapers,
+                            optical_gain=optical, dropouts=args.dropouts, max_gap=args.max_gap)
+    for w in caught:
+        sys.stderr.write(f"fastscc-ctrl gains: warning: {w.message}\n")
     if args.report:  # the report first: a failure there leaves no gain map behind
         from ..report.gains import write_gains_report
 
