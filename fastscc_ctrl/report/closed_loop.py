@@ -325,6 +325,16 @@ def closed_loop_markdown(summary, config, command=None, load=None):
                                  for n in rej if n in lim)
                      + " against the open loop). A map optimised on open-loop telemetry therefore sees more noise "
                      "than its loop will, and chooses gains that are too low.")
+    if not beats and "optimised_closed_loop" in cdh and mr:
+        lines.append(
+            "- Why the map loses: on its own objective (the measured variance) the map made from open-loop "
+            f"telemetry leaves {_e(mr['optimised'])} against {_e(mr[best_const])} for {_label(best_const)}, so "
+            "the prediction it was optimised on is off, not only the contrast metric; the open-loop noise (above) "
+            "makes it choose gains too low. Made from the closed-loop record of "
+            f"g = {max(config.gains):g} (pseudo open loop, the noise its loop really has), the map leaves "
+            f"{_e(mr['optimised_closed_loop'])} and reaches a full-dark-hole contrast of "
+            f"{_e(cdh['optimised_closed_loop'])} (annuli {_e(ann['optimised_closed_loop'])}) against "
+            f"{_e(cdh[best_const])} ({_e(ann[best_const])}) for {_label(best_const)}.")
     lg = summary.get("low_gain_region") or {}
     if lg.get("n_pairs"):
         lc = lg["contrast"]

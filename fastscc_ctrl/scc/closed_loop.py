@@ -682,7 +682,10 @@ def _simulate(config, seed, workdir, progress, extra):
                      for name, gm in maps.items() if gm.flags is not None},
         "calibration": {"svd_cutoff": c.svd_cutoff, "n_singular_values_kept": recon.n_kept,
                         "n_active_modes": int(modes.active.sum()), "calibration_s": recon.calibration_s,
-                        "photons_per_frame": system.n_photons},
+                        "photons_per_frame": system.n_photons,
+                        # the least-squares projection pinv(C) C keeps n_kept directions: the
+                        # measured coefficient of a probe is on average this fraction of it
+                        "projection_trace_per_mode": recon.n_kept / int(modes.active.sum())},
         "profile_s": prof,
         "seed": seed,
         "config": config.to_dict(),
