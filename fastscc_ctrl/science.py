@@ -28,7 +28,10 @@ by :func:`minimize_science_cost`.
   fitted there together with a white noise floor (:func:`fit_tail`). With the DM update on a
   frame boundary (a = 0) the tail drops out and the residual follows from the telemetry alone.
 
-This module is part of the core: it imports neither matplotlib nor cvxpy nor the simulators.
+The formulas hold for a stable closed loop in its stationary regime (check it with
+:func:`fastscc_ctrl.margins.is_stable`); for an unstable one they return a finite number that
+means nothing. This module is part of the core: it imports neither matplotlib nor cvxpy nor
+the simulators.
 """
 
 from dataclasses import dataclass
@@ -36,9 +39,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import FilterController, LinearController
+from .loop import plant_discrete, split_delay
 from .pol import pseudo_open_loop
 from .psd import psd_weights, welch_psd
-from .loop import plant_discrete, split_delay
 
 __all__ = [
     "as_linear_controller",
