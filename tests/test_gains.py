@@ -132,7 +132,8 @@ def test_pairs_sum_and_amplitude():
     _, s = _ar1_telemetry(rng, 2048, 0.97, 0.3, np.full(10, 0.5))
     g_sum = optimize_gains((c, s), TS, TAU, combine="sum")
     g_cos = optimize_gains(c, TS, TAU)
-    g_amp = optimize_gains((c, s), TS, TAU, combine="amplitude")
+    with pytest.warns(UserWarning, match="amplitude"):  # fastscc_ctrl.optimize: a biased PSD
+        g_amp = optimize_gains((c, s), TS, TAU, combine="amplitude")
     assert g_sum.gains.shape == (10,) and g_amp.gains.shape == (10,)
     # cos and sin have the same statistics: the pair's gain is the cos gain, less noisy
     assert abs(np.median(g_sum.gains) - np.median(g_cos.gains)) < 0.05
