@@ -456,7 +456,7 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
     # a mode that is a line to working precision has no signal: exactly zero
     size = np.abs(c0) + np.abs(c1) * n
     rest = psd.sum(axis=0, dtype=float) - ramp
-    psd[:, rest <= (64 * np.finfo(dtype).eps * size) ** 2 * (0.5 / ts)] = 0.0
+    psd[:, rest <= (64 * np.finfo(dtype).eps * size) ** 2] = 0.0  # rest: a variance
     psd /= wb[:, None].astype(dtype)
     fb = np.add.reduceat(f * w, starts) / wb
     nb = np.diff(np.append(starts, n_out))
