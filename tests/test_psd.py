@@ -158,3 +158,13 @@ def test_nan_message_names_frame_mode_and_the_option():
     x[37, 2] = np.nan
     with pytest.raises(ValueError, match=r"frame 37, mode 2.*--dropouts fill"):
         multitaper_psd(x, TS)
+
+
+def test_multitaper_line_has_no_signal():
+    # a constant or a ramp (to working precision) is no turbulence: exactly zero, as Welch's
+    from fastscc_ctrl.psd import multitaper_psd
+
+    t = np.arange(3000, dtype=float)[:, None]
+    x = np.hstack([np.full((3000, 1), 7.5), 3.0 + 1e-3 * t, 3.0 + 1e-3 * t + 1e-2 * np.sin(0.3 * t)])
+    spec = multitaper_psd(x, TS)
+    assert np.all(spec.psd[:, :2] == 0) and np.all(spec.psd[1:, 2] > 0)
