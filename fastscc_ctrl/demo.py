@@ -26,7 +26,7 @@ import numpy as np
 
 from .controllers import Integrator
 from .loop import LoopModel
-from .margins import margins
+from .margins import is_stable, margins
 from .modal import ModalLoop, make_mode_set
 from .optimize import optimize_gains
 from .rejection import empirical_rejection, fit_rejection
@@ -149,7 +149,8 @@ class DemoResult:
         Open-loop variance per mode (nm^2).
     rejection : dict
         Empirical rejection of the g = 1.1 loop: ``gain``, ``f`` (Hz), ``ratio``, ``median``
-        and ``fit`` (:class:`~fastscc_ctrl.rejection.RejectionFit`).
+        and ``fit`` (:class:`~fastscc_ctrl.rejection.RejectionFit`, or None where the fit
+        failed, e.g. for an unstable g = 1.1 loop at long delays; ``error`` then says why).
     seed : int
         Seed of the run.
     """
@@ -249,9 +250,17 @@ def run_demo(config=None, seed=1, progress=None):
     cl = runs[f"g{g_rej:g}"].measurements
     sel = np.concatenate([controlled.ravel(), controlled.ravel()])
     f, ratio, median = empirical_rejection(ol.measurements[:, sel], cl[:, sel], cfg.ts)
-    fit = fit_rejection(f, ratio, cfg.ts, g_rej)
+    rejection = {"gain": g_rej, "f": f, "ratio": ratio, "median": median, "fit": None,
+                 "error": None}
+    if not bool(is_stable(LoopModel(cfg.ts, cfg.delay, Integrator(g_rej), "discrete"))):
+        rejection["error"] = (f"the g = {g_rej:g} loop is unstable at delay {cfg.delay:g} s: "
+                              "no rejection to fit")
+    else:
+        try:
+            rejection["fit"] = fit_rejection(f, ratio, cfg.ts, g_rej)
+        except ValueError as exc:  # a fit refused by its own residual or bounds
+            rejection["error"] = str(exc)
     step("empirical rejection")
-    rejection = {"gain": g_rej, "f": f, "ratio": ratio, "median": median, "fit": fit}
     return DemoResult(cfg, s, controlled, modes.snr.reshape(shape), records, gm, residual,
                       residual_ms, open_var, rejection, seed)
 

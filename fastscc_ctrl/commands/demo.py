@@ -67,5 +67,7 @@ def run(args):
         rv = info["residual_variance"]
         sys.stdout.write(f"wrote {out / 'README.md'}: residual variance (nm^2/mode) "
                          + ", ".join(f"{k} {v:.3f}" for k, v in rv.items())
-                         + f"; delay fit {info['delay_fit_s'] * 1e3:.4f} ms\n")
+                         + (f"; delay fit {info['delay_fit_s'] * 1e3:.4f} ms\n"
+                            if info["delay_fit_s"] is not None
+                            else f"; no delay fit ({info['rejection_error']})\n"))
     return 0

@@ -42,8 +42,10 @@ def summary(result, gain_map_path):
                                             for k, v in result.residual_ms.items()},
         "open_loop_variance": result.dark_hole_mean(result.open_loop_variance),
         "units": "nm^2 per Fourier mode (cosine + sine), mean over the controlled dark hole",
-        "delay_fit_s": fit.delay_s, "delay_true_s": result.config.delay,
-        "gain_scale_fit": fit.gain_scale, "rejection_residual_db": fit.residual_db,
+        "delay_fit_s": None if fit is None else fit.delay_s, "delay_true_s": result.config.delay,
+        "gain_scale_fit": None if fit is None else fit.gain_scale,
+        "rejection_residual_db": None if fit is None else fit.residual_db,
+        "rejection_error": result.rejection.get("error"),
         "gain_map": str(gain_map_path), "seed": result.seed,
         "n_modes": int(np.size(result.separation)), "n_controlled": int(result.controlled.sum()),
         "config": result.config.to_dict(),
@@ -243,9 +245,11 @@ def _text(result, info, command):
         "",
         f"|H_rej|² = PSD_CL / PSD_OL of the g = {result.rejection['gain']:g} loop, median over the "
         f"{int(on.sum()) * 2} controlled coefficients; least-squares fit of the delay and a gain "
-        f"scale on the log (discrete model): tau = {fit.delay_s * 1e3:.4f} ms (true "
-        f"{cfg.delay * 1e3:g} ms, {100 * (fit.delay_s / cfg.delay - 1):+.2f} %), gain scale "
-        f"{fit.gain_scale:.4f}, residual {fit.residual_db:.3f} dB rms on the median curve.",
+        + (f"scale on the log (discrete model): tau = {fit.delay_s * 1e3:.4f} ms (true "
+         f"{cfg.delay * 1e3:g} ms, {100 * (fit.delay_s / cfg.delay - 1):+.2f} %), gain scale "
+         f"{fit.gain_scale:.4f}, residual {fit.residual_db:.3f} dB rms on the median curve."
+         if fit is not None else f"scale on the log (discrete model): no fit, "
+         f"{result.rejection['error']}."),
         "",
         "![rejection](rejection.png)",
         "",

@@ -18,8 +18,9 @@ def rejection_figure(f, ratio, fit, ts, gain, leak, delay_nominal=None):
         Frequencies (Hz) of the estimate.
     ratio : ndarray (K, n_modes)
         PSD_CL / PSD_OL per mode (:func:`~fastscc_ctrl.rejection.empirical_rejection`).
-    fit : RejectionFit
-        The fitted delay and gain scale (:func:`~fastscc_ctrl.rejection.fit_rejection`).
+    fit : RejectionFit or None
+        The fitted delay and gain scale (:func:`~fastscc_ctrl.rejection.fit_rejection`);
+        None: no fit to draw (it failed).
     ts : float
         Frame period (s).
     gain, leak : float or ndarray
@@ -42,11 +43,13 @@ def rejection_figure(f, ratio, fit, ts, gain, leak, delay_nominal=None):
     ax = fig.subplots()
     ax.fill_between(f, q1, q3, color="0.8", label="per-mode quartiles")
     ax.semilogx(f, med, "k.", ms=4, label="median over modes (paper eq. 3)")
-    ax.semilogx(f, model_rejection_db(f, ts, fit.delay_s, fit.gain_scale * gm, lm, fit.model),
-                "C3", label=f"fit ({fit.model}): tau = {fit.delay_s * 1e3:.3f} ms, "
-                f"gain x {fit.gain_scale:.3f}; residual {fit.residual_db:.2f} dB")
+    model = "discrete" if fit is None else fit.model
+    if fit is not None:
+        ax.semilogx(f, model_rejection_db(f, ts, fit.delay_s, fit.gain_scale * gm, lm, fit.model),
+                    "C3", label=f"fit ({fit.model}): tau = {fit.delay_s * 1e3:.3f} ms, "
+                    f"gain x {fit.gain_scale:.3f}; residual {fit.residual_db:.2f} dB")
     if delay_nominal is not None:
-        ax.semilogx(f, model_rejection_db(f, ts, delay_nominal, gm, lm, fit.model), "C0--",
+        ax.semilogx(f, model_rejection_db(f, ts, delay_nominal, gm, lm, model), "C0--",
                     label=f"nominal: tau = {delay_nominal * 1e3:.3f} ms, g = {gm:.3g}")
     ax.axhline(0, color="k", lw=0.6, ls=":")
     ax.set_xlabel("temporal frequency (Hz)")

@@ -143,9 +143,9 @@ def _demo_run(config, seed):
         "residual_variance_within_frame": {k: r.dark_hole_mean(v)
                                            for k, v in r.residual_ms.items()},
         "open_loop_variance": r.dark_hole_mean(r.open_loop_variance),
-        "delay_fit_s": float(fit.delay_s),
-        "gain_scale_fit": float(fit.gain_scale),
-        "rejection_residual_db": float(fit.residual_db),
+        "delay_fit_s": float(fit.delay_s) if fit is not None else float("nan"),
+        "gain_scale_fit": float(fit.gain_scale) if fit is not None else float("nan"),
+        "rejection_residual_db": float(fit.residual_db) if fit is not None else float("nan"),
         "n_controlled": int(r.controlled.sum()),
     }
 
