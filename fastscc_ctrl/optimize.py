@@ -84,7 +84,7 @@ def _split(series):
 def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator", nperseg=None,
                    combine="sum", search=None, leaks=DEFAULT_LEAKS, closed_loop_gain=None,
                    closed_loop_leak=1.0, commands=None, pol_method="time", mask=None,
-                   objective="frame", n_tapers=DEFAULT_TAPERS, optical_gain=1.0,
+                   objective="science", n_tapers=DEFAULT_TAPERS, optical_gain=1.0,
                    dropouts="error", max_gap=DEFAULT_MAX_GAP):
     """Optimise a gain (and leak) per mode from telemetry.
 
@@ -121,10 +121,13 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
         (:mod:`fastscc_ctrl.gains`).
     mask : ndarray of bool, optional
         Mode layout; True = not controlled (gain 0).
-    objective : {"frame", "science"}
-        ``frame`` minimises paper eq. 2 in ``model`` (the telemetry's frame-averaged
-        residual); ``science`` the within-frame residual a science exposure integrates, exact
-        in the sampled loop (:mod:`fastscc_ctrl.science`, power-law model above f_n).
+    objective : {"science", "frame"}
+        ``science`` (default) minimises the within-frame residual a science exposure
+        integrates, exact in the sampled loop (:mod:`fastscc_ctrl.science`, power-law model
+        above f_n; ``model`` then only bounds the gains); ``frame`` minimises paper eq. 2 in
+        ``model`` (the telemetry's frame-averaged residual). On the demo's dark hole the
+        science objective lowers the within-frame residual by 1.7 % for +1.4 % of
+        frame-averaged residual (``reports/gains``).
     n_tapers : int
         Sine tapers of the multitaper PSD.
     optical_gain : float or ndarray
@@ -163,8 +166,6 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     if dropouts not in DROPOUT_MODES:
         raise ValueError(f"dropouts must be one of {DROPOUT_MODES}, got {dropouts!r}")
-    if objective == "science" and nperseg is None:
-        nperseg = 256  # the science objective integrates uniform Welch bins (fastscc_ctrl.science)
     if combine == "amplitude" and isinstance(coeffs, tuple):
         warnings.warn("combine='amplitude' (the paper's sqrt(cos^2 + sin^2)) shows the optimiser "
                       "an SNR 0.43x or less of the pair's and lowers the gains of faint modes (see "
@@ -235,7 +236,8 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
     leaks_a = np.ones(active.sum())
     low_a = np.zeros(active.sum(), bool)
     highs = []
-    spectra = ScienceSpectra.from_measured(f, psd2[:, active], ts, delay) if objective == "science" else None
+    spectra = (ScienceSpectra.from_measured(f, psd2[:, active], ts, delay, weights=w)
+               if objective == "science" else None)
     up_a = np.zeros(active.sum(), bool)
     for lk in leak_grid:  # a loop over candidate leaks, each vectorised over all modes
         g_hi = search.gain_max or min(margin_limited_gain(
@@ -254,17 +256,17 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
         up_a[better] = g[better] >= g_hi * (1 - 1e-12)
 
     # switched off: the best loop does not lower the measured variance J(0) by the margin,
-    # or not by min_significance standard errors of that estimated improvement
-    j_open = (w @ psd2[:, active]) if spectra is None else None
+    # or not by min_significance standard errors of that estimated improvement (for either
+    # objective: the measured, frame-averaged variance is what the telemetry can test)
+    j_open = w @ psd2[:, active]
     off_a = np.zeros(active.sum(), bool)
-    if j_open is not None:
-        for lk in np.unique(leaks_a):  # the few distinct leaks chosen
-            sel = leaks_a == lk
-            gain_saved, sd = improvement_standard_error(
-                f, psd2[:, active][:, sel], rejection_coefficients(f, ts, delay, model, lk),
-                gains_a[sel], spec.dof, w)
-            off_a[sel] = ((gain_saved < search.min_improvement * j_open[sel])
-                          | (gain_saved <= search.min_significance * sd))
+    for lk in np.unique(leaks_a):  # the few distinct leaks chosen
+        sel = leaks_a == lk
+        gain_saved, sd = improvement_standard_error(
+            f, psd2[:, active][:, sel], rejection_coefficients(f, ts, delay, model, lk),
+            gains_a[sel], spec.dof, w)
+        off_a[sel] = ((gain_saved < search.min_improvement * j_open[sel])
+                      | (gain_saved <= search.min_significance * sd))
     gains_a[off_a] = 0.0
 
     gains = np.zeros(n_modes)  # loop gains k = G g

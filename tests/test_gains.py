@@ -85,7 +85,8 @@ def test_gendron_lena_gains_minimise_true_residual():
     a, turb = 0.98, 0.2  # turbulence variance turb^2 / (1 - a^2) = 1.0
     noise = np.geomspace(0.1, 3.0, 40)  # SNR = 1 / noise^2 from 100 down to 0.11
     _, y = _ar1_telemetry(rng, 4096, a, turb, noise)
-    gm = optimize_gains(y, TS, TAU, model="discrete", search=GainSearch(gain_max=1.5))
+    gm = optimize_gains(y, TS, TAU, model="discrete", search=GainSearch(gain_max=1.5),
+                        objective="frame")  # paper eq. 2: the frame-averaged truth
     grid = np.linspace(1e-3, 1.5, 1500)
     best = _true_variance_discrete(grid, a, turb, noise).min(axis=1)
     chosen = np.array([_true_variance_discrete([g], a, turb, s)[0] for g, s in zip(gm.gains, noise)])

@@ -110,7 +110,7 @@ def test_ar1_modes_near_the_true_optimum(seed):
     y, pole, psd_phi, s_n = _ar1_case(seed)
     s_phi = psd_phi(F_MID)
     g_best, r_best, r_open = _truth(s_phi, s_n)
-    gm = optimize_gains(y, TS, TAU)
+    gm = optimize_gains(y, TS, TAU, objective="frame")  # judged by the frame-averaged truth
     g = gm.diagnostics["loop_gains"]
     r = _residual(g[:, None], s_phi, s_n)[:, 0]
     mu, s_imp = _excess_scale(gm, lambda f: (psd_phi(f) + s_n[:, None]).T, s_phi, s_n, g_best)
@@ -118,7 +118,7 @@ def test_ar1_modes_near_the_true_optimum(seed):
     _check_modes(gm, r, r_best, r_open, mu, s_imp, well)
     total = r.sum() / r_best.sum()
     assert total <= 1.06
-    welch = optimize_gains(y, TS, TAU, nperseg=256)
+    welch = optimize_gains(y, TS, TAU, nperseg=256, objective="frame")
     r_welch = _residual(welch.diagnostics["loop_gains"][:, None], s_phi, s_n)[:, 0]
     assert r_welch.sum() / r_best.sum() >= total + 0.08
 
@@ -139,7 +139,7 @@ def test_frozen_flow_modes_near_the_true_optimum():
     s_phi = turb.psd_frame(F_MID, TS, 4)
     g_best, r_best, r_open = _truth(s_phi, s_n)
     y = run.measurements[-n:]
-    gm = optimize_gains(y, TS, TAU)
+    gm = optimize_gains(y, TS, TAU, objective="frame")  # judged by the frame-averaged truth
     g = gm.diagnostics["loop_gains"]
     r = _residual(g[:, None], s_phi, s_n)[:, 0]
     mu, s_imp = _excess_scale(gm, lambda f: (turb.psd_frame(f, TS, 4) + s_n[:, None]).T, s_phi, s_n, g_best)
@@ -148,7 +148,7 @@ def test_frozen_flow_modes_near_the_true_optimum():
     _check_modes(gm, r, r_best, r_open, mu, s_imp, well)
     total = r.sum() / r_best.sum()
     assert total <= 1.06
-    welch = optimize_gains(y, TS, TAU, nperseg=256)
+    welch = optimize_gains(y, TS, TAU, nperseg=256, objective="frame")
     r_welch = _residual(welch.diagnostics["loop_gains"][:, None], s_phi, s_n)[:, 0]
     assert r_welch.sum() / r_best.sum() >= total + 0.08
 

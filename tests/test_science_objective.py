@@ -30,7 +30,8 @@ def maps():
     sigma = np.full(m, 0.1)
     ol = ModalLoop(TS, DELAY, n_sub=N_SUB).simulate(turb, sigma, 16384, open_loop=True,
                                                    rng=np.random.default_rng(3))
-    frame = optimize_gains(ol.measurements, TS, DELAY, model="discrete", nperseg=1024)
+    frame = optimize_gains(ol.measurements, TS, DELAY, model="discrete", nperseg=1024,
+                           objective="frame")
     science = optimize_gains(ol.measurements, TS, DELAY, model="discrete", nperseg=1024,
                              objective="science")
     return turb, sigma, frame, science
