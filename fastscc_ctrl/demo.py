@@ -28,7 +28,7 @@ from .controllers import Integrator
 from .loop import LoopModel
 from .margins import is_stable, margins
 from .modal import ModalLoop, make_mode_set
-from .optimize import optimize_gains
+from .optimize import OBJECTIVES, optimize_gains
 from .rejection import empirical_rejection, fit_rejection
 
 __all__ = ["DemoConfig", "DemoResult", "run_demo", "half_dark_hole"]
@@ -61,6 +61,9 @@ class DemoConfig:
     model : str
         Loop model of the gain optimisation (default ``"discrete"``, as
         :func:`~fastscc_ctrl.optimize.optimize_gains`).
+    objective : str
+        What the gain map minimises: ``"science"`` (default, the within-frame residual) or
+        ``"frame"`` (paper eq. 2, the frame-averaged residual).
     n_sub : int
         Turbulence samples per frame in the simulator.
     """
@@ -79,6 +82,7 @@ class DemoConfig:
     snr_index: float = 2.0
     model: str = "discrete"
     n_sub: int = 4
+    objective: str = "science"
 
     def __post_init__(self):
         LoopModel(self.ts, self.delay, Integrator(0.0), self.model)
@@ -89,6 +93,8 @@ class DemoConfig:
         for name in ("iwa_lod", "wfe_nm", "wind_speed", "diameter", "snr_at_1"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
         if self.n_open < 256:
             raise ValueError(f"n_open must be >= 256 frames (one Welch segment), got {self.n_open}")
 
@@ -228,7 +234,8 @@ def run_demo(config=None, seed=1, progress=None):
                 ol.measurements[:, n:].reshape((-1,) + shape))
     step("open-loop telemetry")
 
-    gm = optimize_gains((cos, sin), cfg.ts, cfg.delay, model=cfg.model, mask=~controlled)
+    gm = optimize_gains((cos, sin), cfg.ts, cfg.delay, model=cfg.model, mask=~controlled,
+                        objective=cfg.objective)
     step("gain map")
 
     cases = {f"g{g:g}": np.full(n, float(g)) for g in cfg.constant_gains}

@@ -4,16 +4,18 @@ Run from the repository root:
 
     python sims/gains_report.py --force
 
-1. The demo (``fastscc-ctrl demo``, seed 1): its open-loop telemetry optimised in the discrete
-   model (the default) and in the hybrid model (the paper's), and both maps run in closed
-   loop in the modal simulator on the same turbulence: the frame-averaged residual (what
-   the telemetry sees, and what eq. 2 minimises) and the within-frame residual (what a science
-   image integrates), mean over the controlled dark hole.
+1. The demo (``fastscc-ctrl demo``, seed 1): its open-loop telemetry optimised for paper eq. 2
+   in the discrete model and in the hybrid model (the paper's), and for the science objective
+   (the default), and the maps run in closed loop in the modal simulator on the same
+   turbulence: the frame-averaged residual (what the telemetry sees, and what eq. 2
+   minimises) and the within-frame residual (what a science image integrates), mean over the
+   controlled dark hole.
 2. The issue's synthetic case: 200 AR(1) modes (poles 0.9-0.999 x SNR 0.01-100, 4,000
    frames, T = 4 ms, tau = 1 ms, unit turbulence variance), whose true residual is known
    exactly (discrete model, paper eq. 1): the summed true residual of the map over the true
-   optimum, and the median, 90th-percentile and worst mode, for the default settings, the
-   paper's Welch 256, Welch 1,024, and the hybrid model; mean over ``--records`` records.
+   optimum, and the median, 90th-percentile and worst mode, for the default PSD, the
+   paper's Welch 256, Welch 1,024, and the hybrid model, all with the frame objective (an
+   AR(1) process on frames has no within-frame truth); mean over ``--records`` records.
 
 Without ``--force`` existing report files are kept and the script exits with code 2.
 """
@@ -33,10 +35,11 @@ def demo_models(seed):
     from fastscc_ctrl.demo import DemoConfig, run_demo
 
     rows, maps = [], {}
-    for model in ("discrete", "hybrid"):
-        res = run_demo(DemoConfig(model=model), seed=seed)
-        maps[model] = res.gain_map
-        rows.append((model, res.dark_hole_mean(res.residual["optimised"]),
+    for model, objective in (("discrete", "frame"), ("hybrid", "frame"), ("discrete", "science")):
+        res = run_demo(DemoConfig(model=model, objective=objective), seed=seed)
+        name = f"{model}, eq. 2" if objective == "frame" else "science objective (default)"
+        maps[name] = res.gain_map
+        rows.append((name, res.dark_hole_mean(res.residual["optimised"]),
                      res.dark_hole_mean(res.residual_ms["optimised"]),
                      int(np.sum(res.gain_map.switched_off))))
     return rows, maps
@@ -65,8 +68,10 @@ def ar1_study(n_records):
     g_hi = min(margin_limited_gain(TS, TAU, 1.0, m) for m in ("discrete", "hybrid"))
     grid = np.concatenate([[0.0], np.geomspace(1e-4, g_hi, 400)])
     best = true(np.broadcast_to(grid, (pole.size, grid.size))).min(axis=1)
-    settings = {"default (multitaper, discrete)": {}, "--nperseg 256 (the paper's Welch)": {"nperseg": 256},
-                "--nperseg 1024": {"nperseg": 1024}, "--model hybrid": {"model": "hybrid"}}
+    frame = {"objective": "frame"}
+    settings = {"default PSD (multitaper, discrete)": frame,
+                "--nperseg 256 (the paper's Welch)": {"nperseg": 256, **frame},
+                "--nperseg 1024": {"nperseg": 1024, **frame}, "--model hybrid": {"model": "hybrid", **frame}}
     out = {k: [] for k in settings}
     for rec in range(n_records):
         rng = np.random.default_rng(rec)
@@ -105,11 +110,13 @@ if __name__ == "__main__":
              f"The demo's telemetry (`fastscc-ctrl demo --seed {a.seed}`) optimised in each model; both "
              "maps closed on the same turbulence (modal simulator, 4 sub-samples per frame). "
              "Residual variance per mode, nm², mean over the controlled dark hole:", "",
-             "| map optimised in | frame-averaged (telemetry, eq. 2) | within frames (science image) | switched off |",
+             "| map optimised for | frame-averaged (telemetry, eq. 2) | within frames (science image) | switched off |",
              "|---|---|---|---|"]
     lines += [f"| {m} | {fr:.3f} | {ms:.3f} | {off} |" for m, fr, ms, off in rows]
     lines += ["", "The discrete model is the one in which eq. 2 is the true frame-averaged residual; the "
-              "science image integrates the within-frame residual, where the ranking can differ.", "",
+              "science image integrates the within-frame residual, which the science objective "
+              "minimises (exact in the sampled loop, `fastscc_ctrl.science`): it lowers that "
+              "residual at a small cost in the frame-averaged one, and is the default.", "",
               "## The issue's AR(1) case against the truth", "",
               f"200 AR(1) modes, poles 0.9-0.999 x SNR 0.01-100, 4,000 frames, T = 4 ms, tau = 1 ms; true "
               f"residual of each map over the true optimum (mean of {a.records} records):", "",
@@ -119,9 +126,10 @@ if __name__ == "__main__":
     lines += ["", "The worst modes are slow and faint (< 100 correlation times in the record): the record "
               "holds little of their power, and the switch-off rule keeps them near open loop.", ""]
     cmd = "python sims/gains_report.py" + (" --force" if a.force else "")
-    write_gains_report(maps["discrete"], a.out, force=a.force, command=cmd, extra_lines=lines)
+    write_gains_report(maps["science objective (default)"], a.out, force=a.force, command=cmd,
+                       extra_lines=lines)
     print(f"wrote {a.out}/gains.md")
     for m, fr, ms, off in rows:
-        print(f"  {m:8s} map: frame-averaged {fr:.3f} nm^2, within frames {ms:.3f} nm^2, {off} switched off")
+        print(f"  {m:28s} map: frame-averaged {fr:.3f} nm^2, within frames {ms:.3f} nm^2, {off} switched off")
     for k, v in study.items():
         print(f"  AR(1) {k}: total {v[0]:.3f}, median {v[1]:.4f}, p90 {v[2]:.3f}, worst {v[3]:.2f}")
