@@ -61,11 +61,11 @@ class DemoConfig:
     model : str
         Loop model of the gain optimisation (default ``"discrete"``, as
         :func:`~fastscc_ctrl.optimize.optimize_gains`).
+    n_sub : int
+        Turbulence samples per frame in the simulator.
     objective : str
         What the gain map minimises: ``"science"`` (default, the within-frame residual) or
         ``"frame"`` (paper eq. 2, the frame-averaged residual).
-    n_sub : int
-        Turbulence samples per frame in the simulator.
     """
 
     ts: float = 0.004

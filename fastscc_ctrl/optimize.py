@@ -302,6 +302,7 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
             "gain_min": search.gain_min, "gain_max_by_leak": dict(zip(leak_grid, highs)),
             "cost": best_j, "cost_open": j_open, "active": active, "loop_gains": gains,
             "optical_gain": og_flat, "combine": combine, "n_tapers": n_tapers,
+            "science_spectra": spectra,  # the active modes' (objective "science"), else None
             # the (pseudo) open-loop series the PSD came from, for a report's estimator study
             "series": None if path.startswith("pseudo-open-loop (PSD") else series}
     return GainMap((gains / og_flat).reshape(mode_shape),

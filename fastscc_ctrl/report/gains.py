@@ -15,6 +15,7 @@ from matplotlib.figure import Figure
 
 from ..gains import cost_curves, gain_standard_error, minimize_cost, rejection_coefficients
 from ..psd import DEFAULT_TAPERS, mode_psd
+from ..science import integrator_cost_curves
 from ._files import save_figure, staged_dir
 
 __all__ = ["write_gains_report", "REPORT_FILES", "pick_bright_faint", "bright_faint", "figure_psd_rejection",
@@ -133,6 +134,9 @@ def figure_psd_rejection(gm, modes, labels):
 def figure_cost_curves(gm, modes, labels):
     """(b) J(g) / J(g_opt) of the given modes with the optimum marked (paper fig. 5b).
 
+    J is the cost the map minimised: paper eq. 2 in the map's model (objective ``frame``), or
+    the within-frame residual (objective ``science``, :mod:`fastscc_ctrl.science`).
+
     Parameters
     ----------
     gm : GainMap
@@ -152,18 +156,23 @@ def figure_cost_curves(gm, modes, labels):
     fig = Figure(figsize=(7, 5))
     ax = fig.subplots()
     w = _weights(gm)
+    spectra = gm.diagnostics.get("science_spectra")
+    row = np.cumsum(gm.diagnostics["active"]) - 1  # flat mode -> row of the active modes
     for c, (k, lab) in enumerate(zip(modes, labels)):
         lk = _leak(gm, k)
         g_hi = gm.diagnostics["gain_max_by_leak"][lk]
         grid = np.geomspace(gm.diagnostics["gain_min"], g_hi, 300)
-        coeffs = rejection_coefficients(f, ts, delay, model, lk)
-        j = cost_curves(f, psd[:, [k]], grid, coeffs, w)[0]
         g = _loop_gain(gm, k)
-        jo = cost_curves(f, psd[:, [k]], [max(g, grid[0])], coeffs, w)[0, 0]
-        ax.loglog(grid, j / jo, color=f"C{c}", label=f"{lab}: loop gain {g:.3g}")
+        at = np.r_[grid, max(g, grid[0])]
+        if spectra is None:
+            j = cost_curves(f, psd[:, [k]], at, rejection_coefficients(f, ts, delay, model, lk), w)[0]
+        else:
+            j = integrator_cost_curves(spectra, at, lk)[row[k]]
+        ax.loglog(grid, j[:-1] / j[-1], color=f"C{c}", label=f"{lab}: loop gain {g:.3g}")
         ax.plot(max(g, grid[0]), 1.0, "v", color=f"C{c}", ms=9)
     ax.set_xlabel("loop gain (optical gain x integrator gain), log scale")
-    ax.set_ylabel("J(g) / J(g_opt) (paper eq. 2)")
+    ax.set_ylabel("J(g) / J(g_opt) ("
+                  + ("paper eq. 2" if spectra is None else "within-frame residual") + ")")
     ax.set_title("(b) gain optimisation curves, optimum marked")
     ax.legend(fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
