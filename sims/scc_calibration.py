@@ -62,7 +62,10 @@ def main(argv=None):
     loop_cfg = dataclasses.replace(SimulationConfig.from_toml(PAPER), closed_loop_frames=args.closed_loop_frames)
     closed = cutoff_scan(loop_cfg, CUTOFFS, seed=1, progress=True)
     best_gain = f"g{max(loop_cfg.gains):g}"
-    tuned = min(closed, key=lambda r: r[best_gain]["contrast_dh"])["svd_cutoff"]
+    lowest = min(r[best_gain]["contrast_dh"] for r in closed)
+    # the plateau: every cutoff within 2 % of the lowest contrast (the scan's scatter between
+    # runs); the largest of them keeps the fewest, best-seen directions
+    tuned = max(r["svd_cutoff"] for r in closed if r[best_gain]["contrast_dh"] <= 1.02 * lowest)
     scan = {"static": static, "closed_loop": closed, "closed_loop_s": args.closed_loop_frames * loop_cfg.ts,
             "tuned": tuned}
     factors = write_calibration_report(args.out, config, summary, data, force=args.force,

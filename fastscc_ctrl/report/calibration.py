@@ -71,7 +71,7 @@ def _curves_figure(data, config):
         "after_pinhole_blocked": "same command, pinhole blocked",
         "after_amplitude_fpm": "opaque mask, calibrated and corrected",
     }
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
+    fig = Figure(figsize=(7, 5.5), layout="constrained")
     ax = fig.subplots()
     for key, label in labels.items():
         r, c = data["curves"][key]
@@ -81,12 +81,12 @@ def _curves_figure(data, config):
     ax.set_xlabel("separation (λ/D)")
     ax.set_ylabel("5σ contrast (1 λ/D annuli)")
     ax.set_title(f"{config.dark_hole} dark hole, {config.fpm_iwa:g} λ/D IWA, no photon noise")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
     return fig
 
 
 def _cutoff_figure(scan):
-    fig = Figure(figsize=(11, 4.2), layout="constrained")
+    fig = Figure(figsize=(11, 5.2), layout="constrained")
     ax_s, ax_c = fig.subplots(1, 2)
     st = scan["static"]
     cut = [r["svd_cutoff"] for r in st]
@@ -98,7 +98,7 @@ def _cutoff_figure(scan):
     ax_s.set_title("one static correction, no noise")
     ax_s.invert_xaxis()
     ax_s.grid(True, which="both", alpha=0.3)
-    ax_s.legend(fontsize=8)
+    ax_s.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
     cl = scan["closed_loop"]
     cut = [r["svd_cutoff"] for r in cl]
     gains = [k for k in cl[0] if k.startswith("g")]
@@ -113,7 +113,7 @@ def _cutoff_figure(scan):
     ax_c.set_title(f"closed loop with photon noise ({scan['closed_loop_s']:g} s, paper config)")
     ax_c.invert_xaxis()
     ax_c.grid(True, which="both", alpha=0.3)
-    ax_c.legend(fontsize=7)
+    ax_c.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
     return fig
 
 
@@ -317,8 +317,11 @@ def _markdown(config, s, factors, command, bump, cutoff_scan):
         lines += [f"| {r['svd_cutoff']:g} | {r['interaction_cutoff']:.3g} | {r['n_kept']} | "
                   + " | ".join(f"{r[g]['contrast_dh']:.3e} / {r[g]['contrast_dh_annular']:.3e}" for g in gains)
                   + " |" for r in cl]
-        lines += ["", f"The scan's optimum is {cutoff_scan['tuned']:g} (the lowest full-dark-hole contrast of the "
-                  f"g = {gains[-1][1:]} loop, the constant gain that does best); the default `svd_cutoff` is "
+        best = min(cl, key=lambda r: r[gains[-1]]["contrast_dh"])
+        lines += ["", f"Tuned value: {cutoff_scan['tuned']:g}, the largest cutoff whose full-dark-hole contrast with "
+                  f"g = {gains[-1][1:]} (the constant gain that does best) is within 2 % of the scan's lowest "
+                  f"({best[gains[-1]]['contrast_dh']:.3e} at {best['svd_cutoff']:g}; 1e-3 and 3e-3 trade places "
+                  "between runs at the 1-2 % level); the default `svd_cutoff` is "
                   f"{config.svd_cutoff:g}. "
                   "Smaller cutoffs let photon noise through the weakly seen directions; larger ones leave modes "
                   "uncorrected. Without noise, one static correction keeps improving to smaller cutoffs.", "",

@@ -146,7 +146,7 @@ def _gains_figure(summary, data, config):
         cost = rej2 @ p * df
         ax_cost.loglog(g_grid, cost, color=col, label=f"{which} ({kx:g}, {ky:g}): optimum g = {g_opt:.2f}")
         ax_cost.annotate("", xy=(g_opt, np.interp(g_opt, g_grid, cost)),
-                         xytext=(g_opt, np.interp(g_opt, g_grid, cost) * 4),
+                         xytext=(g_opt, np.interp(g_opt, g_grid, cost) * 1.6),
                          arrowprops={"arrowstyle": "->", "color": col})
     ax_psd.set_xlabel("temporal frequency (Hz)")
     ax_psd.set_ylabel("PSD of cos + sin coefficients (1/Hz)")
@@ -335,6 +335,15 @@ def closed_loop_markdown(summary, config, command=None, load=None):
             f"{_e(mr['optimised_closed_loop'])} and reaches a full-dark-hole contrast of "
             f"{_e(cdh['optimised_closed_loop'])} (annuli {_e(ann['optimised_closed_loop'])}) against "
             f"{_e(cdh[best_const])} ({_e(ann[best_const])}) for {_label(best_const)}.")
+    gmap = summary.get("gain_map", {}).get("optimised")
+    if gmap and "mean_by_kx" in gmap:
+        kx, mean = np.asarray(gmap["mean_by_kx"][0]), np.asarray(gmap["mean_by_kx"][1])
+        lines.append(f"- The map's shape: mean gain {mean[0]:.2f} at kx = {kx[0]:g} rising to {mean[-1]:.2f} at "
+                     f"kx = {kx[-1]:g} cycles/D (wind {c.wind_speed:g} m/s at {c.wind_direction_deg:g} deg): in "
+                     "frozen flow a pair's speckles oscillate at k . v / D, so the rejection bandwidth a pair "
+                     "needs grows with its frequency along the wind. The paper's map is high near the star and "
+                     "low far from it (the speckles' SNR); here the speckles' temporal frequency sets the "
+                     "ordering instead.")
     lg = summary.get("low_gain_region") or {}
     if lg.get("n_pairs"):
         lc = lg["contrast"]
@@ -351,7 +360,10 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         f"- The pinhole PSF alone has a full-dark-hole 5σ contrast of {_e(floor['contrast_dh'])} "
         f"(annular {_e(floor['contrast_dh_annular'])}): {100 * share:.0f} % of the optimised loop's variance "
         f"over the dark hole ({_e(cdh['optimised'])}), "
-        f"{100 * (floor['contrast_dh_annular'] / ann['optimised']) ** 2:.0f} % with the annular definition.",
+        f"{100 * (floor['contrast_dh_annular'] / ann['optimised']) ** 2:.0f} % with the annular definition; "
+        f"{100 * (floor['contrast_dh'] / cdh[best_const]) ** 2:.0f} % of {_label(best_const)}'s "
+        f"({_e(cdh[best_const])}), so its full-dark-hole value is close to that floor, and the annular one "
+        "ranks the loops on the speckles themselves.",
         "",
         "## Figures",
         "",
@@ -370,7 +382,10 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         "",
         "Rejection: PSD of the closed-loop coefficients over the PSD of the open-loop coefficients over the "
         "same frames, summed over the brightest quarter of the controlled pairs, against |H_rej|² of the "
-        "exact discrete loop model.",
+        "exact discrete loop model. Each pair's open-loop power is a frozen-flow line at kx v / D (1.25 Hz per "
+        "cycle/D here); between and below the lines the ratio measures the closed loop's noise floor and the "
+        "window's leakage rather than |H_rej|², and above ~30 Hz (photon noise) the closed loop's lower noise "
+        "(Answers). `tests/scc/test_closed_loop.py` checks the ratio against the model where the lines are.",
         "",
         "## Where the time goes",
         "",

@@ -677,9 +677,7 @@ def _simulate(config, seed, workdir, progress, extra):
         "pinhole_floor": {"contrast_dh": system.contrast(floor_img),
                           "contrast_dh_annular": contrast_annular(floor_img, u_det, peak, dh)},
         "rejection": rejection,
-        "gain_map": {name: {"min": float(np.min(gm.gains[~gm.masked])), "max": float(np.max(gm.gains[~gm.masked])),
-                            "n_controlled": int((~gm.masked).sum()), "n_low_snr": int(gm.low_snr.sum())}
-                     for name, gm in maps.items() if gm.flags is not None},
+        "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "calibration": {"svd_cutoff": c.svd_cutoff, "n_singular_values_kept": recon.n_kept,
                         "n_active_modes": int(modes.active.sum()), "calibration_s": recon.calibration_s,
                         "photons_per_frame": system.n_photons,
@@ -796,6 +794,16 @@ def _low_gain_region(gm, modes, images, u, dh, peak, threshold=0.05):
     mask &= dh
     return {"threshold": threshold, "n_pairs": int(low.sum()), "n_active_pairs": int(active.sum()),
             "contrast": {k: _c5(im, mask, peak) for k, im in images.items()}}
+
+
+def _map_summary(gm, modes):
+    """Range, counts and the mean gain per kx column (controlled pairs) of a gain map."""
+    on = ~gm.masked
+    kx = np.unique(modes.kx)
+    cols = [(float(k), float(np.mean(gm.gains[:, j][on[:, j]]))) for j, k in enumerate(kx) if on[:, j].any()]
+    return {"min": float(np.min(gm.gains[on])), "max": float(np.max(gm.gains[on])),
+            "n_controlled": int(on.sum()), "n_low_snr": int(gm.low_snr.sum()),
+            "mean_by_kx": [[k for k, _ in cols], [m for _, m in cols]]}
 
 
 def _c5(image, mask, peak):
