@@ -70,6 +70,12 @@ def test_gain_map_physics(demo):
     assert spearmanr(g[on], s[on]).statistic < 0
 
 
+def test_json_keys_are_documented(demo):
+    from test_docs import documented_json_keys
+
+    assert set(demo[1]) == documented_json_keys("demo")
+
+
 def test_optimised_map_beats_both_constant_gains(demo):
     # the paper's result (sec. 3.2.2), on the frame-averaged and the within-frame residual
     _, info = demo
