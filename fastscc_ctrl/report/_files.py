@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .._atomic import OutputExistsError
 
-__all__ = ["staged_dir", "check_report_dir", "save_figure"]
+__all__ = ["staged_dir", "check_report_dir", "save_figure", "legend_below"]
 
 
 @contextmanager
@@ -85,6 +85,32 @@ def check_report_dir(out_dir, names, force=False):
         taken = [n for n in names if (out_dir / n).exists()]
         if taken:
             raise OutputExistsError(out_dir / taken[0])
+
+
+def legend_below(fig):
+    """Gather the legends of a figure's axes into one legend under the axes.
+
+    Inside the axes a legend hides curves wherever it is put; below them it hides none.
+    Idempotent: legends already drawn (on the axes or the figure) are replaced.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+
+    Returns
+    -------
+    matplotlib.legend.Legend
+    """
+    handles, labels = [], []
+    for ax in fig.axes:
+        h, lab = ax.get_legend_handles_labels()
+        handles, labels = handles + h, labels + lab
+        if ax.get_legend() is not None:
+            ax.get_legend().remove()
+    for old in list(fig.legends):
+        old.remove()
+    return fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2,
+                      fontsize=8)
 
 
 def save_figure(fig, path):

@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 from .gains import bright_faint, figure_cost_curves, figure_gain_map, figure_psd_rejection
 from .margins import margins_table
 from .rejection import rejection_figure
-from ._files import save_figure, staged_dir
+from ._files import legend_below, save_figure, staged_dir
 
 __all__ = ["write_demo_report", "DEMO_FILES", "summary"]
 
@@ -92,17 +92,6 @@ def _mode_labels(result, modes, kinds):
     return out
 
 
-def _legend_below(fig):
-    """Move the legends of a figure's axes into one legend under it (it hides no curve there)."""
-    handles, labels = [], []
-    for ax in fig.axes:
-        h, lab = ax.get_legend_handles_labels()
-        handles, labels = handles + h, labels + lab
-        if ax.get_legend() is not None:
-            ax.get_legend().remove()
-    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=8)
-
-
 def _label(name):
     return "optimised gain map" if name == "optimised" else f"g = {name[1:]}"
 
@@ -155,10 +144,10 @@ def write_demo_report(result, out_dir, force=False, command=None):
         fig = figure_psd_rejection(gm, modes, labels)
         fig.axes[0].set_ylabel("open-loop PSD (nm²/Hz)")
         fig.axes[1].set_ylabel("|H_rej(g_opt)|² (power ratio)")
-        _legend_below(fig)
+        legend_below(fig)
         save_figure(fig, tmp / "psd_rejection.png")
         fig = figure_cost_curves(gm, modes, labels)
-        _legend_below(fig)
+        legend_below(fig)
         save_figure(fig, tmp / "cost_curves.png")
         half = cfg.n_actuators // 2
         save_figure(figure_gain_map(gm, extent=(0, half, -half, half)), tmp / "gain_map.png")

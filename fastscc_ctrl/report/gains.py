@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 from ..gains import cost_curves, gain_standard_error, minimize_cost, rejection_coefficients
 from ..psd import DEFAULT_TAPERS, mode_psd
 from ..science import integrator_cost_curves
-from ._files import save_figure, staged_dir
+from ._files import legend_below, save_figure, staged_dir
 
 __all__ = ["write_gains_report", "REPORT_FILES", "pick_bright_faint", "bright_faint", "figure_psd_rejection",
            "figure_cost_curves", "figure_gain_map", "figure_margin_histograms", "figure_bias_variance",
@@ -122,10 +122,8 @@ def figure_psd_rejection(gm, modes, labels):
                    label=f"|H_rej|², {lab}, loop gain {g:.3g}")
     ax.set_xlabel("temporal frequency (Hz)")
     ax.set_ylabel("open-loop PSD (units²/Hz; lowest band: power below 1/(N T))")
-    ax2.set_ylabel("|H_rej(g_opt)|² (linear)")
-    h1, l1 = ax.get_legend_handles_labels()
-    h2, l2 = ax2.get_legend_handles_labels()
-    ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="lower left")
+    ax2.set_ylabel("|H_rej(g_opt)|² (power ratio)")
+    legend_below(fig)
     ax.set_title("(a) PSDs (solid) and optimal rejection (dashed), cf. paper fig. 5a")
     ax.grid(True, which="both", alpha=0.3)
     return fig
