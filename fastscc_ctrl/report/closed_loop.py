@@ -262,8 +262,11 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         f"Seed {summary['seed']}; wall time {summary['wall_s']:.0f} s.",
         "",
         "The gain map is what `fastscc-ctrl gains telemetry.fits --model "
-        f"{config.gain_model} --nperseg {config.nperseg} --out gain_map_{config.gain_model}.fits` writes "
-        "(the telemetry file holds TS and DELAY).",
+        f"{config.gain_model} --objective {config.gain_objective} --nperseg {config.nperseg} "
+        f"--out gain_map_{config.gain_model}.fits` writes (the telemetry file holds TS and DELAY; "
+        + ("objective 'frame': this paper's eq. 2)." if config.gain_objective == "frame" else
+           "objective 'science': the within-frame residual).")
+        ,
         "",
         f"## Contrast after {t_cl:g} s",
         "",

@@ -3,7 +3,7 @@
 Pipeline (:func:`simulate`): daytime calibration (no photon noise) -> open loop (the DM
 flat; by default 2,000 frames, 8 s) recording the SCC coefficients -> a telemetry FITS file
 (COS and SIN extensions, header TS, DELAY, GAIN = 0) -> the gain map that
-``fastscc-ctrl gains TELEMETRY --model M --out MAP.fits`` writes (the same library calls:
+``fastscc-ctrl gains TELEMETRY --model M --objective frame --out MAP.fits`` writes (the same library calls:
 :func:`~fastscc_ctrl.telemetry.load_telemetry`, :func:`~fastscc_ctrl.optimize_gains` with the
 command's defaults, :meth:`GainMap.write`, :meth:`GainMap.read`) -> closed loops of 2 s
 (500 frames) with each constant gain, the optimised map (and the map of the other loop
@@ -101,6 +101,10 @@ class SimulationConfig:
         Constant integrator gains, each in (0, 4], at most 8. Default (0.2, 1.1).
     gain_model : str
         Loop model of the optimised map: ``"hybrid"`` (the paper's) or ``"discrete"``.
+    gain_objective : str
+        What the map minimises (``fastscc-ctrl gains --objective``): ``"frame"`` (default, this
+        paper's eq. 2: the integral of the measured PSD times |H_rej|^2) or ``"science"`` (the
+        within-frame residual a science exposure integrates, :mod:`fastscc_ctrl.science`).
     compare_models : bool
         Also run the map optimised in the other model. Default True.
     gain_map : str
@@ -136,6 +140,7 @@ class SimulationConfig:
     closed_loop_frames: int = 500
     gains: tuple = (0.2, 1.1)
     gain_model: str = "hybrid"
+    gain_objective: str = "frame"
     compare_models: bool = True
     gain_map: str = ""
     map_gain_floor: float = 0.0
@@ -162,6 +167,8 @@ class SimulationConfig:
         object.__setattr__(self, "gains", tuple(float(g) for g in self.gains))
         if len(set(self.gains)) != len(self.gains):
             raise ValueError(f"gains must be distinct, got {list(self.gains)}")
+        if self.gain_objective not in ("frame", "science"):
+            raise ValueError(f"gain_objective must be 'frame' or 'science', got {self.gain_objective!r}")
         if self.gain_model not in _MODELS:
             raise ValueError(f"gain_model must be one of {_MODELS}, got {self.gain_model!r}")
         for name in ("compare_models", "photon_noise", "static_aberrations", "closed_loop_map"):
@@ -397,7 +404,7 @@ def _atmosphere(config, rng):
 
 
 def _gain_map(telemetry_path, config, model, path):
-    """What ``fastscc-ctrl gains TELEMETRY --model MODEL --nperseg N --out PATH`` does."""
+    """What ``fastscc-ctrl gains TELEMETRY --model MODEL --objective OBJ --nperseg N --out PATH`` does."""
     from .. import GainMap, optimize_gains
     from ..gains import GainSearch
     from ..optimize import DEFAULT_LEAKS
@@ -406,7 +413,8 @@ def _gain_map(telemetry_path, config, model, path):
     tel = load_telemetry(telemetry_path)
     # a record with GAIN > 0 is closed-loop: the command turns it into pseudo open-loop data
     gm = optimize_gains(tel.series, tel.ts, tel.delay, model, "integrator", config.nperseg, "sum",
-                        GainSearch(), DEFAULT_LEAKS, closed_loop_gain=tel.gain or None)
+                        GainSearch(), DEFAULT_LEAKS, closed_loop_gain=tel.gain or None,
+                        objective=config.gain_objective)
     gm.write(path, force=True)
     return GainMap.read(path)
 

@@ -73,8 +73,9 @@ class RealTimeReconstructor:
         amp = float(probe_amplitude)
         self._ey = (-amp * np.exp(2j * np.pi * np.outer(x, ky_u))).astype(np.complex64)
         self._ext = np.exp(2j * np.pi * np.outer(kx_u, x)).astype(np.complex64)
-        self._is_sine = np.asarray(modes.is_sine, bool)
-        self._scale = np.asarray(modes.scale, dtype=np.float32)
+        is_sine = np.asarray(modes.is_sine, bool)
+        self._scatter = 2 * self._z_index + is_sine
+        self._signed_scale = (np.where(is_sine, -1.0, 1.0) * modes.scale).astype(np.float32)
 
     def coefficients(self, image):
         """Least-squares probe coefficients of one frame (steps 1-2 of the module docstring).
@@ -105,11 +106,10 @@ class RealTimeReconstructor:
         ndarray, float32, shape (n_actuators, n_actuators)
             Actuator OPD (m).
         """
-        c = np.asarray(coefficients, dtype=np.float32) * self._scale
-        z = np.zeros(self._zshape[0] * self._zshape[1], dtype=np.complex64)
-        z.real[self._z_index[~self._is_sine]] = c[~self._is_sine]
-        z.imag[self._z_index[self._is_sine]] = -c[self._is_sine]
-        return (self._ey @ z.reshape(self._zshape) @ self._ext).real
+        z = np.zeros(2 * self._zshape[0] * self._zshape[1], dtype=np.float32)
+        # (Re, Im) pairs of Z: one scatter of s c_cos to Re and of -s c_sin to Im
+        z[self._scatter] = np.asarray(coefficients, dtype=np.float32) * self._signed_scale
+        return (self._ey @ z.view(np.complex64).reshape(self._zshape) @ self._ext).real
 
     def __call__(self, image):
         """DM correction for one frame: ``command(coefficients(image))``.

@@ -166,8 +166,8 @@ def test_run_simulation_json_keys(tmp_path):
     assert json.loads((tmp_path / "results.json").read_text()) == out
     # the gain map file is what `fastscc-ctrl gains` writes from the telemetry file
     ref = tmp_path / "cli_map.fits"
-    assert main(["gains", str(tmp_path / "telemetry.fits"), "--model", "hybrid", "--nperseg", "64",
-                 "--out", str(ref)]) == 0
+    assert main(["gains", str(tmp_path / "telemetry.fits"), "--model", "hybrid", "--objective", "frame",
+                 "--nperseg", "64", "--out", str(ref)]) == 0
     from fastscc_ctrl import GainMap
 
     assert_allclose(GainMap.read(ref).gains, GainMap.read(tmp_path / "gain_map_hybrid.fits").gains)
