@@ -37,9 +37,10 @@ def test_negative_fits_gain_names_the_file_and_keyword(tmp_path, capsys):
 
 
 def test_unstable_gain_bound_says_unstable_not_nan(ol, tmp_path, capsys):
-    # g = 5 exceeds the discrete limit 4 at tau = T/4: no phase margin to quote
+    # g = 5 exceeds the discrete limit 4 at tau = T/4: no phase margin to quote (eq. 2 puts
+    # the bright modes on the bound; the science objective stops below it)
     msg = _err(capsys, ["gains", str(ol), "--ts", str(TS), "--delay", str(TAU), "--gain-max", "5",
-                        "--out", str(tmp_path / "g.json")])
+                        "--objective", "frame", "--out", str(tmp_path / "g.json")])
     assert "unstable" in msg and "nan" not in msg and "--gain-max" in msg
 
 
