@@ -156,7 +156,8 @@ class DemoResult:
     rejection : dict
         Empirical rejection of the g = 1.1 loop: ``gain``, ``f`` (Hz), ``ratio``, ``median``
         and ``fit`` (:class:`~fastscc_ctrl.rejection.RejectionFit`, or None where the fit
-        failed, e.g. for an unstable g = 1.1 loop at long delays; ``error`` then says why).
+        failed; ``error`` then says why). For an unstable g = 1.1 loop (long delays) ``f``,
+        ``ratio`` and ``median`` are None too: a diverging loop has no rejection.
     seed : int
         Seed of the run.
     """
@@ -247,8 +248,8 @@ def run_demo(config=None, seed=1, progress=None):
         run = ModalLoop(cfg.ts, cfg.delay, np.concatenate([g, g]), n_sub=cfg.n_sub).simulate(
             turb2, sigma2, cfg.n_closed, rng=np.random.default_rng(cl_seed))
         residual[name] = _pair_variance(run.residual, n, shape)
-        residual_ms[name] = (run.residual_ms[:, :n].mean(axis=0)
-                             + run.residual_ms[:, n:].mean(axis=0)).reshape(shape)
+        residual_ms[name] = (run.residual_ms[:, :n].mean(axis=0, dtype=np.float64)
+                             + run.residual_ms[:, n:].mean(axis=0, dtype=np.float64)).reshape(shape)
         runs[name] = run
         step(f"closed loop {name}")
     open_var = _pair_variance(runs["optimised"].turbulence, n, shape)
@@ -256,13 +257,15 @@ def run_demo(config=None, seed=1, progress=None):
     g_rej = max(cfg.constant_gains)
     cl = runs[f"g{g_rej:g}"].measurements
     sel = np.concatenate([controlled.ravel(), controlled.ravel()])
-    f, ratio, median = empirical_rejection(ol.measurements[:, sel], cl[:, sel], cfg.ts)
-    rejection = {"gain": g_rej, "f": f, "ratio": ratio, "median": median, "fit": None,
+    rejection = {"gain": g_rej, "f": None, "ratio": None, "median": None, "fit": None,
                  "error": None}
     if not bool(is_stable(LoopModel(cfg.ts, cfg.delay, Integrator(g_rej), "discrete"))):
+        # a diverging loop has no rejection to measure (its PSD is not even finite)
         rejection["error"] = (f"the g = {g_rej:g} loop is unstable at delay {cfg.delay:g} s: "
-                              "no rejection to fit")
+                              "no rejection to measure")
     else:
+        f, ratio, median = empirical_rejection(ol.measurements[:, sel], cl[:, sel], cfg.ts)
+        rejection.update(f=f, ratio=ratio, median=median)
         try:
             rejection["fit"] = fit_rejection(f, ratio, cfg.ts, g_rej)
         except ValueError as exc:  # a fit refused by its own residual or bounds
@@ -281,4 +284,5 @@ def _pairs(turbulence):
 
 def _pair_variance(x, n, shape):
     """Variance over time of cos plus that of sin, per mode, in the mode layout."""
-    return (x[:, :n].var(axis=0) + x[:, n:].var(axis=0)).reshape(shape)
+    return (x[:, :n].var(axis=0, dtype=np.float64)
+            + x[:, n:].var(axis=0, dtype=np.float64)).reshape(shape)

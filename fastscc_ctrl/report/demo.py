@@ -153,9 +153,14 @@ def write_demo_report(result, out_dir, force=False, command=None):
         save_figure(figure_gain_map(gm, extent=(0, half, -half, half)), tmp / "gain_map.png")
         save_figure(_residual_curves(result), tmp / "residual_vs_separation.png")
         save_figure(_residual_maps(result), tmp / "residual_maps.png")
-        fit = rej["fit"]
-        save_figure(rejection_figure(rej["f"], rej["ratio"], fit, cfg.ts, rej["gain"], 1.0, cfg.delay),
-                    tmp / "rejection.png")
+        if rej["f"] is not None:
+            fig = rejection_figure(rej["f"], rej["ratio"], rej["fit"], cfg.ts, rej["gain"], 1.0,
+                                   cfg.delay)
+        else:  # the loop diverged: say so where the figure would be
+            fig = Figure(figsize=(8, 2))
+            fig.text(0.5, 0.5, f"no empirical rejection: {rej['error']}", ha="center",
+                     va="center", fontsize=10)
+        save_figure(fig, tmp / "rejection.png")
         info = summary(result, "gain_map.fits")
         (tmp / "README.md").write_text(_text(result, info, command))
     return summary(result, out_dir.joinpath("gain_map.fits") if hasattr(out_dir, "joinpath")
