@@ -89,6 +89,9 @@ def test_integrator_written_as_filter_has_the_integrators_margins(model):
     assert_allclose(general.max_stable_scale * g, max_stable_gain(TS, TAU, model=model), rtol=1e-9)
 
 
+# python-control evaluates the loop at its integrator pole z = 1 while searching crossings
+@pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning")
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")
 @pytest.mark.parametrize("delay", [0.001, 0.0045, 0.0107])
 @pytest.mark.parametrize("c", SECOND_ORDER)
 def test_second_order_margins_agree_with_python_control(c, delay):
