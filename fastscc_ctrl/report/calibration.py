@@ -125,7 +125,7 @@ def _bump_figure(bump):
     df, da = f[1] - f[0], a[1] - a[0]
     im = ax.imshow(bump.visibility, origin="lower", aspect="auto", cmap="viridis",
                    extent=[f[0] - df / 2, f[-1] + df / 2, a[0] - da / 2, a[-1] + da / 2])
-    fig.colorbar(im, ax=ax, label="fringe visibility Σ|MTF|m1 / Σ|MTF|m2")
+    fig.colorbar(im, ax=ax, label="fringe visibility: Σ|MTF| side lobe / Σ|MTF| central peak")
     ax.plot(bump.best_fwhm, bump.best_amplitude * 1e6, "r*", ms=14, label="optimum (this model)")
     ax.plot(PAPER["bump_fwhm"], PAPER["bump_amplitude_um"], "wX", ms=10, mec="k", label="paper (its APLC)")
     ax.set_xlabel("bump FWHM (λ₀/D)")

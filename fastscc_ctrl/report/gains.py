@@ -233,6 +233,9 @@ def figure_margin_histograms(gm):
         The figure.
     """
     on = ~np.ravel(gm.masked) & (np.ravel(gm.gains) > 0)
+    floor = on & np.ravel(gm.low_snr)  # on the lower gain bound: huge margins, shown apart
+    n_floor = int(floor.sum())
+    on &= ~floor
     pm = np.ravel(gm.phase_margin_deg)[on]
     gmg = np.ravel(gm.gain_margin)[on]
     fig = Figure(figsize=(10, 4))
@@ -250,7 +253,8 @@ def figure_margin_histograms(gm):
     a2.set_xlabel("gain margin (linear, log scale)")
     a2.set_ylabel("number of modes")
     a2.legend(fontsize=8)
-    fig.suptitle("(d) margins of the optimised loops")
+    fig.suptitle("(d) margins of the optimised loops"
+                 + (f" ({n_floor} modes at the lower gain bound not shown)" if n_floor else ""))
     return fig
 
 
