@@ -348,6 +348,14 @@ def is_stable(loop):
     return np.asarray(inside | (g == 0))
 
 
+def _quadrature(f_n, n_panels, order):
+    """Nodes and weights of composite Gauss-Legendre quadrature on (0, f_n)."""
+    x, w = np.polynomial.legendre.leggauss(order)
+    edges = np.linspace(0.0, f_n, n_panels + 1)
+    half = 0.5 * np.diff(edges)
+    return (edges[:-1, None] + half[:, None] * (x + 1)).ravel(), (half[:, None] * w).ravel()
+
+
 def noise_gain(loop, n_panels=512, order=8):
     """Noise gain (1/f_n) int_0^{f_n} |H_n(f)|^2 df of each loop (stable or not).
 
@@ -368,11 +376,7 @@ def noise_gain(loop, n_panels=512, order=8):
     """
     if not loop.is_integrator:
         return _noise_gain_general(loop, _Rows(loop), n_panels, order)
-    x, w = np.polynomial.legendre.leggauss(order)
-    edges = np.linspace(0.0, loop.nyquist_hz, n_panels + 1)
-    half = 0.5 * np.diff(edges)
-    nodes = (edges[:-1, None] + half[:, None] * (x + 1)).ravel()
-    weights = (half[:, None] * w).ravel()
+    nodes, weights = _quadrature(loop.nyquist_hz, n_panels, order)
     shape = loop.controller.shape
     g = np.broadcast_to(loop.gain, shape).reshape(-1, 1)
     l = np.broadcast_to(loop.leak, shape).reshape(-1, 1)
@@ -510,28 +514,34 @@ def margins(loop, n_grid=4096):
 
 
 def _modulus_and_bandwidth(cols, sl, f, loop, g, l):
-    """Modulus margin and correction bandwidth of one chunk of loops into ``cols[...][sl]``.
-
-    Both use |1 + H_OL| = |d + gP| / |d|: its minimum over f (refined by golden section
-    about the grid minimum, Nyquist end point included), and its first crossing of 1.
-    """
+    """Modulus margin and correction bandwidth of one chunk of integrator loops into
+    ``cols[...][sl]`` (:func:`_modulus_and_bandwidth_from`)."""
     ts, delay, model = loop.ts, loop.delay, loop.model
     d, gp = loop_terms(f, ts, delay, model, g[:, None], l[:, None])
-    ret = np.abs(d + gp) / np.abs(d)
-    n = g.size
+
+    def dist(x, idx):
+        dd, gg = loop_terms(x, ts, delay, model, g[idx], l[idx])
+        return np.abs(dd + gg) / np.abs(dd)
+
+    _modulus_and_bandwidth_from(cols, sl, f, np.abs(d + gp) / np.abs(d), dist)
+
+
+def _modulus_and_bandwidth_from(cols, where, f, ret, dist):
+    """Modulus margin and correction bandwidth from |1 + H_OL| on the grid, into ``cols``.
+
+    Both use |1 + H_OL| = |d + C P| / |d| (``ret``, rows x grid ``f``; ``dist(x, idx)`` its
+    value for rows ``idx`` at frequencies ``x``): its minimum over f (refined by golden
+    section about the grid minimum, Nyquist end point included), and its first crossing of 1.
+    """
+    n = ret.shape[0]
     rows = np.arange(n)
     k = np.argmin(ret, axis=1)
     lo = f[np.maximum(k - 1, 0)]
     hi = f[np.minimum(k + 1, f.size - 1)]
-
-    def dist(x, idx=rows):
-        dd, gg = loop_terms(x, ts, delay, model, g[idx], l[idx])
-        return np.abs(dd + gg) / np.abs(dd)
-
-    fmm, mm = _golden_min(dist, lo, hi)
+    fmm, mm = _golden_min(lambda x: dist(x, rows), lo, hi)
     at_end = ret[:, -1] <= mm  # minimum on the Nyquist end point itself
-    cols["modulus_margin"][sl] = np.where(at_end, ret[:, -1], mm)
-    cols["modulus_margin_hz"][sl] = np.where(at_end, f[-1], fmm)
+    cols["modulus_margin"][where] = np.where(at_end, ret[:, -1], mm)
+    cols["modulus_margin_hz"][where] = np.where(at_end, f[-1], fmm)
 
     # correction bandwidth: first f with |H_rej| = 1, i.e. |1 + H_OL| = 1
     amplifies = ret <= 1.0
@@ -541,7 +551,7 @@ def _modulus_and_bandwidth(cols, sl, f, loop, g, l):
     fb = _bisect(lambda x: np.log(dist(x, ib)), f[jb], f[jb + 1])
     cb = np.full(n, np.nan)
     cb[ib] = fb
-    cols["correction_bandwidth_hz"][sl] = cb
+    cols["correction_bandwidth_hz"][where] = cb
 
 
 def margin_limited_gain(ts, delay, leak=1.0, model="hybrid", min_gain_margin=2.0,
@@ -915,36 +925,18 @@ def _general_margins(loop, n_grid):
 
 def _modulus_and_bandwidth_rows(cols, sel, f, rows, ret):
     """Modulus margin and correction bandwidth of rows ``sel`` of any controller, from
-    |1 + H_OL| ``ret`` on the grid ``f``."""
-    k = np.argmin(ret, axis=1)
-    lo = f[np.maximum(k - 1, 0)]
-    hi = f[np.minimum(k + 1, f.size - 1)]
+    |1 + H_OL| ``ret`` on the grid ``f`` (:func:`_modulus_and_bandwidth_from`)."""
 
-    def dist(x, idx=sel):
-        dd, bb = rows.terms(x, idx)
+    def dist(x, idx):
+        dd, bb = rows.terms(x, sel[idx])
         return np.abs(dd + bb) / np.abs(dd)
 
-    fmm, mm = _golden_min(dist, lo, hi)
-    at_end = ret[:, -1] <= mm
-    cols["modulus_margin"][sel] = np.where(at_end, ret[:, -1], mm)
-    cols["modulus_margin_hz"][sel] = np.where(at_end, f[-1], fmm)
-    amplifies = ret <= 1.0
-    change = amplifies[:, 1:] & ~amplifies[:, :-1]
-    ib = np.nonzero(change.any(axis=1))[0]
-    jb = np.argmax(change[ib], axis=1)
-    fb = _bisect(lambda x: np.log(dist(x, sel[ib])), f[jb], f[jb + 1])
-    cb = np.full(sel.size, np.nan)
-    cb[ib] = fb
-    cols["correction_bandwidth_hz"][sel] = cb
+    _modulus_and_bandwidth_from(cols, sel, f, ret, dist)
 
 
 def _noise_gain_general(loop, rows, n_panels=512, order=8):
     """:func:`noise_gain` for any controller (same quadrature), chunked over rows."""
-    x, w = np.polynomial.legendre.leggauss(order)
-    edges = np.linspace(0.0, loop.nyquist_hz, n_panels + 1)
-    half = 0.5 * np.diff(edges)
-    nodes = (edges[:-1, None] + half[:, None] * (x + 1)).ravel()
-    weights = (half[:, None] * w).ravel()
+    nodes, weights = _quadrature(loop.nyquist_hz, n_panels, order)
     out = np.empty(rows.n)
     for s in range(0, rows.n, _CHUNK):
         sel = np.arange(s, min(s + _CHUNK, rows.n))
