@@ -27,6 +27,8 @@ __all__ = [
     "as_controller",
     "controller_from_dict",
     "polyval_zinv",
+    "fir_columns",
+    "difference_recursion",
 ]
 
 
@@ -228,11 +230,11 @@ class LinearController:
         b = np.broadcast_to(b, mode_shape + b.shape[-1:]).reshape(-1, b.shape[-1])
         a = np.broadcast_to(a, mode_shape + a.shape[-1:]).reshape(-1, a.shape[-1])
         flat = y.reshape(y.shape[0], -1)
-        v = np.zeros_like(flat)
-        for j in range(b.shape[1]):  # FIR part, whole records at once
-            v[j:] += b[:, j] * flat[:flat.shape[0] - j]
-        u = _iir(v / a[:, 0], -a[:, 1:] / a[:, :1])
-        return u.reshape(y.shape)
+        a0 = a[:, 0]
+        pad = a.shape[1] - 1
+        taps = {j: -a[:, j] / a0 for j in range(1, a.shape[1])}
+        u = difference_recursion(fir_columns(b / a0[:, None], flat), 1.0, taps, pad)
+        return u[pad:].reshape(y.shape)
 
     def make_state(self):
         """A per-frame filter for a real-time loop (:class:`FilterState`), zero history.
@@ -245,19 +247,58 @@ class LinearController:
         return FilterState(b, a)
 
 
-def _iir(v, taps):
-    """u_k = v_k + sum_{j>=1} taps[:, j-1] u_{k-j}, over axis 0 of v (n_frames, n_modes).
+def fir_columns(coeffs, x):
+    """v_k = sum_j coeffs[:, j] x_{k-j} for every column (mode) of x, from zero history.
 
-    Python loop over frames only, every mode at once (taps: (n_modes, J)).
+    Parameters
+    ----------
+    coeffs : ndarray (n_modes, J)
+        FIR coefficients of each column.
+    x : ndarray (n_frames, n_modes)
+
+    Returns
+    -------
+    ndarray (n_frames, n_modes) of float
     """
-    u = v.copy()
-    taps = np.ascontiguousarray(taps.T)  # (J, n_modes)
-    live = [j for j in range(taps.shape[0]) if np.any(taps[j] != 0)]
-    for k in range(1, u.shape[0]):
+    v = np.zeros(x.shape)
+    for j in range(coeffs.shape[1]):  # whole records at once, one shift per tap
+        v[j:] += coeffs[:, j] * x[:x.shape[0] - j]
+    return v
+
+
+def difference_recursion(v, g, taps, pad):
+    """u_k = g v_k + sum_j taps[j] u_{k-j}, vectorised over the columns (modes).
+
+    The recursive part of a difference equation (Åström & Wittenmark, ch. 2); a Python loop
+    over frames only, every mode at once.
+
+    Parameters
+    ----------
+    v : ndarray (n_frames, n_modes)
+        Input of each mode.
+    g : float or ndarray (n_modes,)
+        Input scale.
+    taps : dict of int -> ndarray (n_modes,)
+        Coefficient of u_{k-j} for each delay j >= 1, at most ``pad``.
+    pad : int
+        Zero history rows in front of the output (the state before the record).
+
+    Returns
+    -------
+    ndarray (pad + n_frames, n_modes)
+        u with u[pad + k] = u_k and zeros before.
+    """
+    n_frames, n_modes = v.shape
+    u = np.empty((pad + n_frames, n_modes))
+    u[:pad] = 0.0
+    np.multiply(v, g, out=u[pad:])
+    tmp = np.empty(n_modes)
+    items = [(j, np.ascontiguousarray(c)) for j, c in taps.items() if np.any(c != 0)]
+    for k in range(pad, pad + n_frames):
         row = u[k]
-        for j in live:
-            if k - 1 - j >= 0:
-                row += taps[j] * u[k - 1 - j]
+        for j, c in items:
+            np.multiply(c, u[k - j], out=tmp)
+            row += tmp
     return u
 
 

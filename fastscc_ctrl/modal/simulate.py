@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..controllers import (FilterController, Integrator, LeakyIntegrator, LinearController,
-                           controller_from_dict)
+                           controller_from_dict, difference_recursion, fir_columns)
 from ..loop import LoopModel, split_delay
 from .turbulence import TimeSeriesTurbulence
 
@@ -431,30 +431,7 @@ def _commands(controller, measured, n_modes, m, a, open_loop):
     taps = {j: -poly[:, j] / a0 for j in range(1, poly.shape[1])}
     pad = max(m + 2, poly.shape[1] - 1)  # zero history for the longest tap
     if b.shape[1] == 1:  # integrators: B measured is a scaling, done inside the recursion
-        u = _recursion(measured, b[:, 0] / a0, taps, pad)
+        u = difference_recursion(measured, b[:, 0] / a0, taps, pad)
     else:
-        v = np.zeros(measured.shape)
-        for j in range(b.shape[1]):
-            v[j:] += (b[:, j] / a0) * measured[:measured.shape[0] - j]
-        u = _recursion(v, 1.0, taps, pad)
+        u = difference_recursion(fir_columns(b / a0[:, None], measured), 1.0, taps, pad)
     return u[pad - (m + 2):]
-
-
-def _recursion(measured, g, taps, pad):
-    """u_k = g y_k + sum_j taps[j] u_{k-j}, vectorised over the columns (modes).
-
-    Returns the array u of shape (pad + n_frames, n_modes) with u[pad + k] = u_k and zeros
-    before (the DM starts flat).
-    """
-    n_frames, n_modes = measured.shape
-    u = np.empty((pad + n_frames, n_modes))
-    u[:pad] = 0.0
-    np.multiply(measured, g, out=u[pad:])
-    tmp = np.empty(n_modes)
-    items = [(j, np.ascontiguousarray(c)) for j, c in taps.items() if np.any(c != 0)]
-    for k in range(pad, pad + n_frames):
-        row = u[k]
-        for j, c in items:
-            np.multiply(c, u[k - j], out=tmp)
-            row += tmp
-    return u
