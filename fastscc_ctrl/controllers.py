@@ -327,6 +327,33 @@ class FilterState:
         self._y[...] = 0.0
         self._u[...] = 0.0
 
+    def retune(self, b, a):
+        """Switch to new coefficients mid-run, keeping the measured and commanded history.
+
+        The next :meth:`step` applies the new difference equation to the actual past
+        measurements and commands, so the DM is not reset and the command is continuous
+        across the switch (the way an RTC loads new gains between frames). For an integrator
+        (b = [g], a = [1, -1]) this is u_k = u_{k-1} + g' y_k from the next frame on.
+
+        Parameters
+        ----------
+        b, a : array_like
+            New coefficients with this state's mode shape and the same numbers of
+            coefficients (nb, na) as the current ones.
+
+        Raises
+        ------
+        ValueError
+            If the shapes differ or a[..., 0] is zero.
+        """
+        b, a = np.asarray(b, dtype=float), np.asarray(a, dtype=float)
+        if b.shape != self._b.shape or a.shape != self._a.shape:
+            raise ValueError(f"b and a must have the shapes {self._b.shape} and {self._a.shape} of "
+                             f"the running filter, got {b.shape} and {a.shape}")
+        if np.any(a[..., 0] == 0) or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            raise ValueError("a[..., 0] must be non-zero and every coefficient finite")
+        self._b, self._a = b.copy(), a.copy()
+
     def step(self, y):
         """Commands u_k from this frame's measurements y_k.
 

@@ -216,3 +216,28 @@ def test_psd_pseudo_open_loop_divides_by_a_known_rejection_with_its_floor():
     assert ok.any() and (~ok).any()
     assert_allclose(got[ok], psd_ol[ok], rtol=1e-9)
     assert_allclose(got[~ok], psd_cl[~ok, 0] / REJECTION_FLOOR, rtol=1e-9)
+
+
+def test_retune_continues_from_the_actual_history():
+    # scipy.signal.lfiltic builds the direct-form state of the new filter from the past
+    # inputs and outputs; lfilter from that state is what the retuned FilterState must give
+    rng = np.random.default_rng(5)
+    b1, a1 = np.array([0.4, -0.1, 0.05]), np.array([1.0, -0.7, -0.2])
+    b2, a2 = np.array([0.9, 0.3, -0.2]), np.array([1.0, -0.5, -0.4])
+    y = rng.standard_normal(120)
+    state = FilterController(b1, a1).make_state()
+    u = [state.step(v) for v in y[:60]]
+    state.retune(b2, a2)
+    u += [state.step(v) for v in y[60:]]
+    zi = scipy.signal.lfiltic(b2, a2, np.array(u[:60])[::-1], y[:60][::-1])  # (outputs, inputs)
+    ref = scipy.signal.lfilter(b2, a2, y[60:], zi=zi)[0]
+    assert_allclose(np.array(u[60:]), ref, atol=1e-12)
+    # an integrator keeps its accumulated command: u_k = u_{k-1} + g' y_k after the switch
+    s = Integrator(np.full(2, 0.2)).make_state()
+    yy = rng.standard_normal((50, 2))
+    uu = np.array([s.step(v) for v in yy[:30]])
+    s.retune(np.full((2, 1), 0.7), np.tile([1.0, -1.0], (2, 1)))
+    uu2 = np.array([s.step(v) for v in yy[30:]])
+    assert_allclose(uu2, uu[-1] + 0.7 * np.cumsum(yy[30:], axis=0), atol=1e-12)
+    with pytest.raises(ValueError, match="shapes"):
+        s.retune([0.5, 0.1], [1.0, -1.0])
