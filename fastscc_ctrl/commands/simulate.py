@@ -44,14 +44,9 @@ def output_files(config):
     -------
     list of str
     """
-    from ..report.closed_loop import REPORT_FILES
-    from ..scc.closed_loop import OUTPUT_FILES
+    from ..report.closed_loop import report_files
 
-    models = {config.gain_model} | ({config.other_model} if config.compare_models else set())
-    models |= {"closed_loop"} if config.closed_loop_map else set()
-    data = [f for f in OUTPUT_FILES if (not f.startswith("gain_map_") or f[9:-5] in models)
-            and (f != "telemetry_closed_loop.fits" or config.closed_loop_map)]
-    return list(REPORT_FILES) + data
+    return list(report_files(config)) + list(config.data_files)
 
 
 def run(args):

@@ -11,7 +11,7 @@ from matplotlib.patches import Circle, Rectangle
 
 from ._files import save_figure
 
-__all__ = ["REPORT_FILES", "write_closed_loop_figures", "closed_loop_markdown"]
+__all__ = ["REPORT_FILES", "BEYOND_FILE", "report_files", "write_closed_loop_figures", "closed_loop_markdown"]
 
 REPORT_FILES = ("README.md", "contrast_vs_time.png", "contrast_curves.png", "images.png", "gains.png",
                 "rejection.png")
@@ -19,17 +19,89 @@ REPORT_FILES = ("README.md", "contrast_vs_time.png", "contrast_curves.png", "ima
 _LABELS = {"open_loop": "open loop (g = 0)", "optimised": "optimised map", "optimised_discrete":
            "optimised map (discrete model)", "optimised_hybrid": "optimised map (hybrid model)",
            "gain_map": "gain-map file", "optimised_floor": "optimised map, gain floor",
-           "optimised_closed_loop": "map from closed-loop telemetry"}
+           "optimised_closed_loop": "map from closed-loop telemetry", "synthesised": "synthesised controllers",
+           "synthesised_closed_loop": "synthesised from closed-loop telemetry"}
 _COLORS = {"open_loop": "0.35", "optimised": "C2", "optimised_discrete": "C4", "optimised_hybrid": "C4",
-           "gain_map": "C5", "optimised_floor": "C8", "optimised_closed_loop": "C9"}
+           "gain_map": "C5", "optimised_floor": "C8", "optimised_closed_loop": "C9", "synthesised": "C3",
+           "synthesised_closed_loop": "C6"}
+_SUFFIXES = ("_science", "_frame")
+
+#: The figure comparing controllers and objectives, written when the run has them.
+BEYOND_FILE = "beyond_integrator.png"
+
+
+def report_files(config):
+    """Files of the report for a configuration: :data:`REPORT_FILES`, and :data:`BEYOND_FILE`
+    with synthesised controllers or a second objective.
+
+    Parameters
+    ----------
+    config : SimulationConfig
+
+    Returns
+    -------
+    tuple of str
+    """
+    return REPORT_FILES + ((BEYOND_FILE,) if _comparisons(config) else ())
+
+
+def _base(name):
+    """Run name without its objective suffix, and the suffix's objective (or None)."""
+    for sfx in _SUFFIXES:
+        if name.endswith(sfx):
+            return name[: -len(sfx)], sfx[1:]
+    return name, None
 
 
 def _label(name):
-    return _LABELS.get(name, f"g = {name[1:]}" if name.startswith("g") else name)
+    base, obj = _base(name)
+    text = _LABELS.get(base, f"g = {base[1:]}" if base.startswith("g") else base)
+    return f"{text}, {obj} objective" if obj else text
 
 
 def _color(name, i):
-    return _COLORS.get(name, f"C{[0, 1, 3, 6, 7, 8, 9][i % 7]}")
+    return _COLORS.get(_base(name)[0], f"C{[0, 1, 3, 6, 7, 8, 9][i % 7]}")
+
+
+def _style(name):
+    return "-." if _base(name)[1] else "-"
+
+
+def _comparisons(config):
+    """(label, reference run, run) pairs: each synthesis against the integrator map made from the
+    same telemetry for the same objective, and each second-objective run against its first."""
+    names = set(config.run_names)
+    out = []
+    for obj in config.objectives:
+        sfx = config.suffix(obj)
+        for src, tag in (("", "open-loop telemetry"), ("_closed_loop", "closed-loop record")):
+            ref, new = f"optimised{src}{sfx}", f"synthesised{src}{sfx}"
+            if ref in names and new in names:
+                out.append((f"synthesised / integrator map ({tag}, {obj})", ref, new))
+    for obj in config.objectives[1:]:
+        for base in ("optimised", "synthesised", "optimised_closed_loop", "synthesised_closed_loop"):
+            if f"{base}_{obj}" in names and base in names:
+                out.append((f"{obj} / {config.gain_objective} objective ({_label(base)})", base, f"{base}_{obj}"))
+    return out
+
+
+def _beyond_figure(data, config):
+    fig = Figure(figsize=(8, 5), layout="constrained")
+    ax = fig.subplots()
+    for i, (label, ref, new) in enumerate(_comparisons(config)):
+        r, c_new = data["curves"][new]
+        _, c_ref = data["curves"][ref]
+        ax.plot(r, c_new / c_ref, color=f"C{i}", ls="-" if label.startswith("synth") else "--", marker=".",
+                label=label)
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.axvline(config.scc.dark_hole_size, color="0.6", lw=0.8)
+    ax.set_xlabel("separation (λ/D)")
+    ax.set_ylabel("ratio of 5σ contrasts (1 λ/D annuli)")
+    ax.set_title(f"controllers and objectives compared after {config.closed_loop_frames * config.ts:g} s "
+                 "(< 1: the second is better)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    return fig
 
 
 def _time_figure(summary, data):
@@ -39,7 +111,7 @@ def _time_figure(summary, data):
     for i, name in enumerate(data["contrast_t"]):
         col = _color(name, i)
         ax.loglog(t, data["contrast_t"][name], color=col, lw=2 if name == "optimised" else 1.4,
-                  label=_label(name))
+                  ls=_style(name), label=_label(name))
         if name != "open_loop":
             ax.loglog(t, data["limit_t"][name], color=col, ls="--", lw=1)
     ax.loglog(t, data["limit_t"]["open_loop"], color="hotpink", ls="--", lw=1.6,
@@ -58,7 +130,7 @@ def _curves_figure(summary, data, config):
     ax = fig.subplots()
     for i, (name, (r, c)) in enumerate(data["curves"].items()):
         col = _color(name, i)
-        ax.semilogy(r, c, color=col, lw=2 if name == "optimised" else 1.4, label=_label(name))
+        ax.semilogy(r, c, color=col, lw=2 if name == "optimised" else 1.4, ls=_style(name), label=_label(name))
         rl, cl = data["limit_curves"][name]
         ax.semilogy(rl, cl, color="hotpink" if name == "open_loop" else col, ls="--", lw=1)
     rf, cf = data["floor_curve"]
@@ -206,10 +278,51 @@ def write_closed_loop_figures(folder, summary, data, config):
     save_figure(_images_figure(data, config), folder / "images.png")
     save_figure(_gains_figure(summary, data, config), folder / "gains.png")
     save_figure(_rejection_figure(summary, config), folder / "rejection.png")
+    if _comparisons(config):
+        save_figure(_beyond_figure(data, config), folder / BEYOND_FILE)
 
 
 def _e(x):
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.3g}"
+
+
+def _beyond_markdown(summary, config):
+    """The section on synthesised controllers and the second objective (empty without them)."""
+    pairs = _comparisons(config)
+    if not pairs:
+        return []
+    cdh, ann, mr = summary["contrast_dh"], summary["contrast_dh_annular"], summary.get("measured_residual") or {}
+    inner, outer, syn = summary["contrast_inner"], summary["contrast_outer"], summary.get("synthesis") or {}
+    lines = ["", "## Beyond the integrator: synthesised controllers and the two objectives", "",
+             "Synthesised: per pair the controller `fastscc-ctrl synthesize TELEMETRY --order "
+             f"{config.synthesis_order} --min-modulus-margin {config.min_modulus_margin:g} --objective OBJ "
+             f"--nperseg {config.nperseg}` writes (Youla parameter Q_0 + FIR on the discrete plant, integral action "
+             "kept), from the same telemetry as the integrator map beside it. Objectives: 'frame' is this paper's eq. 2 "
+             "(the measured, frame-averaged residual), 'science' the within-frame residual the science image "
+             "integrates (`fastscc_ctrl.science`). Predicted: the objective's value on the telemetry's PSDs, summed "
+             "over the controlled pairs, for the synthesised controllers over that of the optimal integrators under "
+             "the same modulus margin.", "",
+             "| loop | full DH | annuli (G18) | inner | outer | measured residual | predicted cost / integrator's |",
+             "|---|---|---|---|---|---|---|"]
+    shown = [n for n in config.run_names if _base(n)[0].startswith(("optimised", "synthesised"))
+             and not n.startswith(("optimised_hybrid", "optimised_discrete", "optimised_floor"))]
+    for n in shown:
+        pred = (f"{syn[n]['predicted_cost'] / syn[n]['integrator_cost']:.3f}" if n in syn else "")
+        lines.append(f"| {_label(n)} | {_e(cdh[n])} | {_e(ann[n])} | {_e(inner[n])} | {_e(outer[n])} | "
+                     f"{_e(mr.get(n))} | {pred} |")
+    lines += ["", "Ratios (second over first; < 1: the second is better):", "",
+              "| comparison | full DH | annuli | inner | outer | measured residual |", "|---|---|---|---|---|---|"]
+    for label, ref, new in pairs:
+        lines.append(f"| {label} | {cdh[new] / cdh[ref]:.3f} | {ann[new] / ann[ref]:.3f} | "
+                     f"{inner[new] / inner[ref]:.3f} | {outer[new] / outer[ref]:.3f} | "
+                     + (f"{mr[new] / mr[ref]:.3f} |" if ref in mr and new in mr else " |"))
+    if syn:
+        lines += ["", "Synthesis: " + "; ".join(
+            f"{_label(n)}: {s['n_controlled']} pairs, {s['n_fallback']} kept their integrator, smallest modulus "
+            f"margin {s['smallest_modulus_margin']:.3f}, {1e3 * s['solve_s_per_mode']:.1f} ms per conic solve"
+            for n, s in syn.items()) + "."]
+    lines += ["", f"![controllers and objectives compared]({BEYOND_FILE})", ""]
+    return lines
 
 
 def closed_loop_markdown(summary, config, command=None, load=None):
@@ -368,6 +481,9 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         f"({_e(cdh[best_const])}), so its full-dark-hole value is close to that floor, and the annular one "
         "ranks the loops on the speckles themselves.",
         "",
+    ]
+    lines += _beyond_markdown(summary, config)
+    lines += [
         "## Figures",
         "",
         "![contrast vs time](contrast_vs_time.png)",

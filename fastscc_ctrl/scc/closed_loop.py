@@ -48,18 +48,16 @@ from .optics import pupil_support
 from .system import SCCSystem
 
 __all__ = ["SimulationConfig", "simulate", "run_simulation", "write_outputs", "cutoff_scan", "frame_segments",
-           "split_radius", "pair_psd", "jsonable", "JSON_KEYS", "OUTPUT_FILES"]
+           "split_radius", "pair_psd", "jsonable", "JSON_KEYS"]
 
 _MODELS = ("hybrid", "discrete")
 
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular",
              "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "measured_residual", "low_gain_region", "pinhole_floor",
-             "rejection", "gain_map", "calibration", "profile_s", "seed", "config")
+             "rejection", "gain_map", "synthesis", "calibration", "profile_s", "seed", "config")
 
-#: Files :func:`run_simulation` writes into ``out``.
-OUTPUT_FILES = ("results.json", "telemetry.fits", "gain_map_hybrid.fits", "gain_map_discrete.fits", "images.npz",
-                "telemetry_closed_loop.fits", "gain_map_closed_loop.fits")
+_OBJECTIVES = ("frame", "science")
 
 
 def _check_number(name, value, low, high, integer=False, low_open=False):
@@ -107,6 +105,18 @@ class SimulationConfig:
         within-frame residual a science exposure integrates, :mod:`fastscc_ctrl.science`).
     compare_models : bool
         Also run the map optimised in the other model. Default True.
+    compare_objectives : bool
+        Also run the map (and the synthesised controllers, the closed-loop-record ones) made
+        for the other objective, as ``<name>_<objective>`` (e.g. ``optimised_science``).
+        Default False.
+    synthesis_order : int
+        With a value in [1, 64], one more loop, ``synthesised``: per pair the controller
+        ``fastscc-ctrl synthesize TELEMETRY --order N --objective OBJ`` writes from the
+        open-loop telemetry (Youla + FIR of N taps on the discrete plant,
+        :mod:`fastscc_ctrl.synthesis`; ``controllers.fits``), and with ``closed_loop_map``
+        ``synthesised_closed_loop`` from the closed-loop record. 0 (default) for none.
+    min_modulus_margin : float
+        Modulus margin the synthesis requires, in (0, 1). Default 0.5.
     gain_map : str
         A gain-map file (FITS, JSON or ``.npy`` in the pair layout ``(n_ky, n_kx)``) run as
         one more loop, ``"gain_map"``; empty for none. Relative paths are relative to the
@@ -142,6 +152,9 @@ class SimulationConfig:
     gain_model: str = "hybrid"
     gain_objective: str = "frame"
     compare_models: bool = True
+    compare_objectives: bool = False
+    synthesis_order: int = 0
+    min_modulus_margin: float = 0.5
     gain_map: str = ""
     map_gain_floor: float = 0.0
     closed_loop_map: bool = False
@@ -167,11 +180,12 @@ class SimulationConfig:
         object.__setattr__(self, "gains", tuple(float(g) for g in self.gains))
         if len(set(self.gains)) != len(self.gains):
             raise ValueError(f"gains must be distinct, got {list(self.gains)}")
-        if self.gain_objective not in ("frame", "science"):
+        if self.gain_objective not in _OBJECTIVES:
             raise ValueError(f"gain_objective must be 'frame' or 'science', got {self.gain_objective!r}")
         if self.gain_model not in _MODELS:
             raise ValueError(f"gain_model must be one of {_MODELS}, got {self.gain_model!r}")
-        for name in ("compare_models", "photon_noise", "static_aberrations", "closed_loop_map"):
+        for name in ("compare_models", "compare_objectives", "photon_noise", "static_aberrations",
+                     "closed_loop_map"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not isinstance(self.gain_map, str):
@@ -181,8 +195,14 @@ class SimulationConfig:
         _check_number("screen_size", self.screen_size, 0, 64, integer=True)
         _check_number("time_samples", self.time_samples, 2, 1000, integer=True)
         _check_number("map_gain_floor", self.map_gain_floor, 0.0, 4.0)
+        _check_number("synthesis_order", self.synthesis_order, 0, 64, integer=True)
+        _check_number("min_modulus_margin", self.min_modulus_margin, 0.0, 1.0, low_open=True)
+        if self.min_modulus_margin >= 1:
+            raise ValueError(f"min_modulus_margin must be a number in (0, 1), got {self.min_modulus_margin!r}")
+        object.__setattr__(self, "min_modulus_margin", float(self.min_modulus_margin))
         object.__setattr__(self, "map_gain_floor", float(self.map_gain_floor))
-        for name in ("substeps", "nperseg", "open_loop_frames", "closed_loop_frames", "screen_size", "time_samples"):
+        for name in ("substeps", "nperseg", "open_loop_frames", "closed_loop_frames", "screen_size", "time_samples",
+                     "synthesis_order"):
             object.__setattr__(self, name, int(getattr(self, name)))
 
     @property
@@ -191,19 +211,80 @@ class SimulationConfig:
         return self.scc.frame_time
 
     @property
+    def objectives(self):
+        """The objectives of the optimised runs: ``gain_objective`` first (the runs without a
+        suffix), then the other with ``compare_objectives``."""
+        other = _OBJECTIVES[1 - _OBJECTIVES.index(self.gain_objective)]
+        return (self.gain_objective, other) if self.compare_objectives else (self.gain_objective,)
+
+    def suffix(self, objective):
+        """Run-name suffix of an objective: none for ``gain_objective``, else ``_<objective>``.
+
+        Parameters
+        ----------
+        objective : str
+
+        Returns
+        -------
+        str
+        """
+        return "" if objective == self.gain_objective else f"_{objective}"
+
+    @property
     def run_names(self):
-        """Names of the runs: ``open_loop``, ``g<gain>`` for each gain, ``optimised`` (and
-        ``optimised_<other model>``, ``gain_map``, ``optimised_floor``)."""
+        """Names of the runs, in order: ``open_loop``, ``g<gain>`` for each gain, ``optimised``
+        (and ``optimised_<other model>``, ``optimised_<other objective>``, ``synthesised``,
+        ``gain_map``, ``optimised_floor``), then the closed-loop-record runs
+        (:attr:`closed_loop_run_names`)."""
         names = ["open_loop"] + [f"g{g:g}" for g in self.gains] + ["optimised"]
         if self.compare_models:
             names.append(f"optimised_{self.other_model}")
+        for obj in self.objectives[1:]:
+            names.append(f"optimised_{obj}")
+        if self.synthesis_order:
+            names += [f"synthesised{self.suffix(obj)}" for obj in self.objectives]
         if self.gain_map:
             names.append("gain_map")
         if self.map_gain_floor > 0:
             names.append("optimised_floor")
+        return tuple(names) + self.closed_loop_run_names
+
+    @property
+    def closed_loop_run_names(self):
+        """The runs made from the closed-loop record of the highest constant gain (run after the
+        others): ``optimised_closed_loop`` (and ``synthesised_closed_loop``, with the other
+        objective's suffix for each) with ``closed_loop_map``, else none."""
+        if not self.closed_loop_map:
+            return ()
+        kinds = ("optimised", "synthesised") if self.synthesis_order else ("optimised",)
+        return tuple(f"{k}_closed_loop{self.suffix(obj)}" for obj in self.objectives for k in kinds)
+
+    @property
+    def data_files(self):
+        """The data files :func:`run_simulation` writes into its folder for this configuration.
+
+        Returns
+        -------
+        tuple of str
+            ``results.json``, ``telemetry.fits``, ``images.npz``, a gain map per optimised
+            map (``gain_map_<model>[_<objective>].fits``, ``gain_map_closed_loop[...]``), the
+            controllers of each synthesis (``controllers[_closed_loop][_<objective>].fits``) and
+            ``telemetry_closed_loop.fits`` with ``closed_loop_map``.
+        """
+        files = ["results.json", "telemetry.fits", "images.npz"]
+        models = (self.gain_model, self.other_model) if self.compare_models else (self.gain_model,)
+        for obj in self.objectives:
+            sfx = self.suffix(obj)
+            files += [f"gain_map_{m}{sfx}.fits" for m in (models if not sfx else (self.gain_model,))]
+            if self.synthesis_order:
+                files.append(f"controllers{sfx}.fits")
+            if self.closed_loop_map:
+                files.append(f"gain_map_closed_loop{sfx}.fits")
+                if self.synthesis_order:
+                    files.append(f"controllers_closed_loop{sfx}.fits")
         if self.closed_loop_map:
-            names.append("optimised_closed_loop")
-        return tuple(names)
+            files.append("telemetry_closed_loop.fits")
+        return tuple(files)
 
     @property
     def other_model(self):
@@ -380,6 +461,7 @@ class _Run:
         self.cos_state = None if controller is None else controller.make_state()
         self.sin_state = None if controller is None else controller.make_state()
         self.controller = controller
+        self.last_u = None  # the controller's output of the last frame (coefficient units)
         n = system.config.n_pupil
         # DM OPD of u_{k-1}, u_{k-2}, ...: index j holds the command of lag j + 1.
         self.dm_opd = [np.zeros((n, n)) for _ in range(n_lag)]
@@ -391,9 +473,12 @@ class _Run:
         self.limit_t = []
 
 
-def _atmosphere(config, rng):
+def _atmosphere(config, rng, duration=None):
+    """The frozen-flow screen; long enough for ``duration`` seconds of wind (default: the
+    open and closed loops of ``config``)."""
     c = config.scc
-    duration = (config.open_loop_frames + config.closed_loop_frames + 1) * c.frame_time
+    if duration is None:
+        duration = (config.open_loop_frames + config.closed_loop_frames + 1) * c.frame_time
     size = config.screen_size
     if size == 0:
         crossing = c.wind_speed * duration / c.diameter
@@ -403,8 +488,9 @@ def _atmosphere(config, rng):
     return FrozenFlowScreen(c, rng, screen_size=size, dtype=np.float32)
 
 
-def _gain_map(telemetry_path, config, model, path):
-    """What ``fastscc-ctrl gains TELEMETRY --model MODEL --objective OBJ --nperseg N --out PATH`` does."""
+def _gain_map(telemetry_path, config, model, path, objective=None):
+    """What ``fastscc-ctrl gains TELEMETRY --model MODEL --objective OBJ --nperseg N --out PATH`` does
+    (``objective`` defaults to ``config.gain_objective``)."""
     from .. import GainMap, optimize_gains
     from ..gains import GainSearch
     from ..optimize import DEFAULT_LEAKS
@@ -414,9 +500,36 @@ def _gain_map(telemetry_path, config, model, path):
     # a record with GAIN > 0 is closed-loop: the command turns it into pseudo open-loop data
     gm = optimize_gains(tel.series, tel.ts, tel.delay, model, "integrator", config.nperseg, "sum",
                         GainSearch(), DEFAULT_LEAKS, closed_loop_gain=tel.gain or None,
-                        objective=config.gain_objective)
+                        objective=objective or config.gain_objective)
     gm.write(path, force=True)
     return GainMap.read(path)
+
+
+def _synthesis(telemetry_path, config, objective, path, pair_shape):
+    """What ``fastscc-ctrl synthesize TELEMETRY --order N --min-modulus-margin M --objective OBJ
+    --nperseg NPERSEG --out PATH`` does; the controllers as read back from PATH, in the pair
+    layout, and a summary of the synthesis."""
+    from ..controllers import FilterController, Integrator
+    from ..science import spectra_from_telemetry
+    from ..synthesis import SynthesisSpec, read_controllers, synthesize
+    from ..telemetry import load_telemetry
+
+    tel = load_telemetry(telemetry_path)
+    spectra = spectra_from_telemetry(tel.series, tel.ts, tel.delay, config.nperseg,
+                                     Integrator(tel.gain) if tel.gain else None)
+    spec = SynthesisSpec(config.synthesis_order, config.min_modulus_margin, objective=objective)
+    res = synthesize(spectra, spec)
+    res.write(path, force=True, mode_shape=pair_shape)
+    ctrl, _ = read_controllers(path)
+    b, a = ctrl.coefficients()
+    on = ~np.all(b == 0, axis=-1)
+    summary = {"objective": objective, "order": spec.order, "min_modulus_margin": spec.min_modulus_margin,
+               "n_controlled": int(on.sum()), "n_fallback": int((res.fallback & on).sum()),
+               "smallest_modulus_margin": float(np.min(res.modulus_margin[on])),
+               "predicted_cost": float(res.predicted_cost[on].sum()),
+               "integrator_cost": float(res.integrator_cost[on].sum()),
+               "solve_s_per_mode": float(res.timing["solve_s_per_mode"]), "file": Path(path).name}
+    return FilterController(b.reshape(pair_shape + b.shape[-1:]), a.reshape(pair_shape + a.shape[-1:])), summary
 
 
 def _write_telemetry(path, cos, sin, ts, delay, gain=0.0):
@@ -490,7 +603,7 @@ def simulate(config, seed=1, workdir=None, progress=False, controllers=None):
 class _Engine:
     """The instrument, its calibration, the atmosphere and the frame loop shared by all runs."""
 
-    def __init__(self, config, seed):
+    def __init__(self, config, seed, duration=None):
         self.prof = dict.fromkeys(("calibration", "atmosphere", "optics", "photon_noise", "real_time",
                                    "contrast", "gain_maps", "other"), 0.0)
         c = config.scc
@@ -507,7 +620,11 @@ class _Engine:
         self.recon = calibrate(self.system)
         self.prof["calibration"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        self.atm = _atmosphere(config, rng_atm)
+        self.atm = _atmosphere(config, rng_atm, duration)
+        # what the runs of an adaptive scenario change during a run (scc.adaptive_loop): the
+        # screen's time (a wind-speed change is a time warp of frozen flow) and the flux
+        self.atm_time = None
+        self.photon_scale = 1.0
         self.prof["atmosphere"] += time.perf_counter() - t0
         self.mid, self.weight, self.lag = frame_segments(self.ts, config.delay, config.substeps)
         self.n_lag = int(self.lag.max())
@@ -528,14 +645,17 @@ class _Engine:
         system, modes, prof = self.system, self.modes, self.prof
         n_seg, lag = self.mid.size, self.lag
         t1 = time.perf_counter()
-        screens = np.stack([self.atm.opd(k * self.ts + m) for m in self.mid]) + self.static
+        t = [k * self.ts + m for m in self.mid]
+        if self.atm_time is not None:
+            t = [self.atm_time(x) for x in t]
+        screens = np.stack([self.atm.opd(x) for x in t]) + self.static
         t2 = time.perf_counter()
         opd = np.stack([screens[j] + r.dm_opd[lag[j] - 1] for r in runs for j in range(n_seg)])
         imgs = system.optics.image(opd, system.static_amplitude).reshape(len(runs), n_seg, self.n_det, self.n_det)
         clean = np.tensordot(self.weight, imgs, axes=([0], [1]))
         t3 = time.perf_counter()
         if self.config.photon_noise:
-            n_ph = system.n_photons
+            n_ph = system.n_photons * self.photon_scale
             noisy = self.rng_noise.poisson(np.clip(clean, 0, None) * n_ph) / n_ph
         else:
             noisy = clean
@@ -546,7 +666,8 @@ class _Engine:
             out.append(y)
             if r.controller is not None:
                 yc, ys = modes.split_pairs(y)
-                cmd = r.rt.command(modes.join_pairs(r.cos_state.step(yc), r.sin_state.step(ys)))
+                r.last_u = modes.join_pairs(r.cos_state.step(yc), r.sin_state.step(ys))
+                cmd = r.rt.command(r.last_u)
                 r.dm_opd.insert(0, system.dm.opd(cmd))
                 r.dm_opd.pop()
         t5 = time.perf_counter()
@@ -613,6 +734,15 @@ def _simulate(config, seed, workdir, progress, extra):
     if config.compare_models:
         other = config.other_model
         maps[f"optimised_{other}"] = _gain_map(tel_path, config, other, workdir / f"gain_map_{other}.fits")
+    for obj in config.objectives[1:]:
+        maps[f"optimised_{obj}"] = _gain_map(tel_path, config, config.gain_model,
+                                             workdir / f"gain_map_{config.gain_model}_{obj}.fits", obj)
+    synth = {}
+    if config.synthesis_order:
+        for obj in config.objectives:
+            sfx = config.suffix(obj)
+            synth[f"synthesised{sfx}"] = _synthesis(tel_path, config, obj, workdir / f"controllers{sfx}.fits",
+                                                    modes.pair_shape)
     if config.gain_map:
         from ..gainmap import GainMap
 
@@ -622,11 +752,11 @@ def _simulate(config, seed, workdir, progress, extra):
         controlled = modes.split_pairs(modes.active)[0]
         floored = np.where(controlled, np.maximum(np.asarray(gm.gains, float), config.map_gain_floor), 0.0)
         maps["optimised_floor"] = dataclasses.replace(gm, gains=floored, leaks=None)
-    controllers = _controllers(config, modes, maps, extra)
+    controllers = _controllers(config, modes, maps, {**{n: c for n, (c, _) in synth.items()}, **extra})
     prof["gain_maps"] += time.perf_counter() - t0
 
     # Closed loops, with the open loop beside them over the same atmosphere.
-    first = [n for n in config.run_names if n != "optimised_closed_loop"]
+    first = [n for n in config.run_names if n not in config.closed_loop_run_names]
     runs = [eng.new_run(name, controllers[name], rt, n_cl) for name in first + list(extra)]
     samples = set(np.unique(np.geomspace(1, n_cl, config.time_samples).round().astype(int)).tolist())
     with _bar(progress, n_cl, f"closed loops ({len(runs)} runs)") as bar:
@@ -638,18 +768,27 @@ def _simulate(config, seed, workdir, progress, extra):
 
     if config.closed_loop_map:
         # The highest constant gain's closed-loop record -> telemetry file (GAIN = g) -> the gain
-        # map `fastscc-ctrl gains` makes from it (pseudo open loop) -> that map over the same 2 s.
+        # map `fastscc-ctrl gains` (and the controllers `fastscc-ctrl synthesize`) make from it
+        # (pseudo open loop) -> those loops over the same 2 s.
         t0 = time.perf_counter()
         g = max(config.gains)
         src = next(r for r in runs if r.name == f"g{g:g}")
         cl_path = workdir / "telemetry_closed_loop.fits"
         _write_telemetry(cl_path, *modes.split_pairs(src.coeffs), ts, config.delay, gain=g)
-        maps["optimised_closed_loop"] = _gain_map(cl_path, config, config.gain_model,
-                                                  workdir / "gain_map_closed_loop.fits")
-        ctrl = _controllers(config, modes, {"optimised_closed_loop": maps["optimised_closed_loop"]})
+        second_maps, second_synth = {}, {}
+        for obj in config.objectives:
+            sfx = config.suffix(obj)
+            second_maps[f"optimised_closed_loop{sfx}"] = _gain_map(
+                cl_path, config, config.gain_model, workdir / f"gain_map_closed_loop{sfx}.fits", obj)
+            if config.synthesis_order:
+                second_synth[f"synthesised_closed_loop{sfx}"] = _synthesis(
+                    cl_path, config, obj, workdir / f"controllers_closed_loop{sfx}.fits", modes.pair_shape)
+        ctrl = _controllers(config, modes, second_maps, {n: c for n, (c, _) in second_synth.items()})
+        maps.update(second_maps)
+        synth.update(second_synth)
         prof["gain_maps"] += time.perf_counter() - t0
-        again = [eng.new_run("optimised_closed_loop", ctrl["optimised_closed_loop"], rt, n_cl)]
-        with _bar(progress, n_cl, "closed loop with the closed-loop map") as bar:
+        again = [eng.new_run(name, ctrl[name], rt, n_cl) for name in config.closed_loop_run_names]
+        with _bar(progress, n_cl, f"closed loops from the closed-loop record ({len(again)} runs)") as bar:
             for i in range(n_cl):
                 clean, noisy, ys = frame(again, n_ol + i)
                 eng.accumulate(again, i, clean, noisy, ys, i + 1 in samples)
@@ -686,6 +825,7 @@ def _simulate(config, seed, workdir, progress, extra):
                           "contrast_dh_annular": contrast_annular(floor_img, u_det, peak, dh)},
         "rejection": rejection,
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
+        "synthesis": {name: info for name, (_, info) in synth.items()},
         "calibration": {"svd_cutoff": c.svd_cutoff, "n_singular_values_kept": recon.n_kept,
                         "n_active_modes": int(modes.active.sum()), "calibration_s": recon.calibration_s,
                         "photons_per_frame": system.n_photons,
@@ -910,7 +1050,7 @@ def pair_psd(pairs, ts, nperseg):
 
 
 def run_simulation(config, seed=1, out=None, progress=False, controllers=None):
-    """Run :func:`simulate`; with ``out``, write its files there (:data:`OUTPUT_FILES`).
+    """Run :func:`simulate`; with ``out``, write its files there.
 
     Parameters
     ----------
@@ -919,7 +1059,8 @@ def run_simulation(config, seed=1, out=None, progress=False, controllers=None):
         Random seed, >= 0.
     out : str or Path, optional
         Output folder: ``results.json`` (the returned object), ``telemetry.fits``, the gain
-        maps and ``images.npz`` (the 2 s images). Existing files are replaced.
+        maps, the synthesised controllers and ``images.npz`` (the 2 s images)
+        (:attr:`SimulationConfig.data_files`). Existing files are replaced.
     progress : bool
         Progress bars on stderr.
     controllers : dict, optional
