@@ -64,8 +64,8 @@ class DemoConfig:
     n_sub : int
         Turbulence samples per frame in the simulator.
     objective : str
-        What the gain map minimises: ``"science"`` (default, the within-frame residual) or
-        ``"frame"`` (paper eq. 2, the frame-averaged residual).
+        What the gain map minimises: ``"frame"`` (default, paper eq. 2, the frame-averaged
+        residual) or ``"science"`` (the within-frame residual).
     """
 
     ts: float = 0.004
@@ -82,7 +82,7 @@ class DemoConfig:
     snr_index: float = 2.0
     model: str = "discrete"
     n_sub: int = 4
-    objective: str = "science"
+    objective: str = "frame"
 
     def __post_init__(self):
         LoopModel(self.ts, self.delay, Integrator(0.0), self.model)

@@ -84,7 +84,7 @@ def _split(series):
 def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator", nperseg=None,
                    combine="sum", search=None, leaks=DEFAULT_LEAKS, closed_loop_gain=None,
                    closed_loop_leak=1.0, commands=None, pol_method="time", mask=None,
-                   objective="science", n_tapers=DEFAULT_TAPERS, optical_gain=1.0,
+                   objective="frame", n_tapers=DEFAULT_TAPERS, optical_gain=1.0,
                    dropouts="error", max_gap=DEFAULT_MAX_GAP):
     """Optimise a gain (and leak) per mode from telemetry.
 
@@ -121,13 +121,15 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
         (:mod:`fastscc_ctrl.gains`).
     mask : ndarray of bool, optional
         Mode layout; True = not controlled (gain 0).
-    objective : {"science", "frame"}
-        ``science`` (default) minimises the within-frame residual a science exposure
-        integrates, exact in the sampled loop (:mod:`fastscc_ctrl.science`, power-law model
-        above f_n; ``model`` then only bounds the gains); ``frame`` minimises paper eq. 2 in
-        ``model`` (the telemetry's frame-averaged residual). On the demo's dark hole the
-        science objective lowers the within-frame residual by 1.7 % for +1.4 % of
-        frame-averaged residual (``reports/gains``).
+    objective : {"frame", "science"}
+        ``frame`` (default) minimises paper eq. 2 in ``model`` (the telemetry's
+        frame-averaged residual); ``science`` minimises the within-frame residual a science
+        exposure integrates, exact in the sampled loop (:mod:`fastscc_ctrl.science`,
+        power-law model above f_n; ``model`` then only bounds the gains). On the modal
+        demo's dark hole the science objective lowers the within-frame residual by 1.7 %
+        for +1.4 % of frame-averaged residual (``reports/gains``); in the SCC closed loop it
+        picks gains ~12 % lower and loses 4-15 % in annular contrast (``reports/synthesis/scc``),
+        hence eq. 2 is the default.
     n_tapers : int
         Sine tapers of the multitaper PSD.
     optical_gain : float or ndarray

@@ -37,7 +37,8 @@ def demo_models(seed):
     rows, maps = [], {}
     for model, objective in (("discrete", "frame"), ("hybrid", "frame"), ("discrete", "science")):
         res = run_demo(DemoConfig(model=model, objective=objective), seed=seed)
-        name = f"{model}, eq. 2" if objective == "frame" else "science objective (default)"
+        name = (f"{model}, eq. 2" + (" (default)" if model == "discrete" else "") if objective == "frame"
+                else "science objective")
         maps[name] = res.gain_map
         rows.append((name, res.dark_hole_mean(res.residual["optimised"]),
                      res.dark_hole_mean(res.residual_ms["optimised"]),
@@ -115,8 +116,10 @@ if __name__ == "__main__":
     lines += [f"| {m} | {fr:.3f} | {ms:.3f} | {off} |" for m, fr, ms, off in rows]
     lines += ["", "The discrete model is the one in which eq. 2 is the true frame-averaged residual; the "
               "science image integrates the within-frame residual, which the science objective "
-              "minimises (exact in the sampled loop, `fastscc_ctrl.science`): it lowers that "
-              "residual at a small cost in the frame-averaged one, and is the default.", "",
+              "minimises (exact in the sampled loop, `fastscc_ctrl.science`): here, where the PSDs are known, it "
+              "lowers that residual at a small cost in the frame-averaged one. In the SCC closed loop it loses "
+              "(lower gains and worse annular contrast: `reports/synthesis/README.md`, \"Contrast in the SCC closed "
+              "loop\"), so the default is eq. 2 in the discrete model.", "",
               "## The issue's AR(1) case against the truth", "",
               f"200 AR(1) modes, poles 0.9-0.999 x SNR 0.01-100, 4,000 frames, T = 4 ms, tau = 1 ms; true "
               f"residual of each map over the true optimum (mean of {a.records} records):", "",
@@ -126,7 +129,7 @@ if __name__ == "__main__":
     lines += ["", "The worst modes are slow and faint (< 100 correlation times in the record): the record "
               "holds little of their power, and the switch-off rule keeps them near open loop.", ""]
     cmd = "python sims/gains_report.py" + (" --force" if a.force else "")
-    write_gains_report(maps["science objective (default)"], a.out, force=a.force, command=cmd,
+    write_gains_report(maps["discrete, eq. 2 (default)"], a.out, force=a.force, command=cmd,
                        extra_lines=lines)
     print(f"wrote {a.out}/gains.md")
     for m, fr, ms, off in rows:

@@ -18,8 +18,9 @@ frame). From one open-loop record (8192 frames; Welch 1024, the pair's PSDs summ
 
 Residuals of a Fourier pair are proportional to the intensity of its speckles in the science
 image (small phase: the speckle intensity is the squared modulus of the pair's coefficient),
-so each ratio of residuals is also the ratio of contrasts of that mode; the SCC closed loop
-(``fastscc_ctrl.scc``) is not run here.
+so each ratio of residuals is also the ratio of contrasts of that mode. The SCC closed loop
+with such controllers (contrast in the SCC image) is ``sims/scc_synthesis.py``'s; its section is
+added from that script's reports when they exist.
 
 Writes ``reports/synthesis/README.md`` and its figures. Run from the repository root:
 ``python sims/synthesis_report.py --force`` (a few minutes on 2 cores).
@@ -41,6 +42,7 @@ from fastscc_ctrl.report.synthesis import (figure_objectives, figure_synthesis_g
                                            figure_tail_sensitivity)
 from fastscc_ctrl.science import ScienceSpectra, TailModel
 from fastscc_ctrl.synthesis import SynthesisSpec, synthesize
+from scc_synthesis import SEEDS, load_results, scc_section  # sims/ is on the path
 
 OUT = "reports/synthesis"
 FILES = ("README.md", "synthesis_gains.png", "objectives.png", "tail_sensitivity.png")
@@ -247,9 +249,12 @@ def markdown(cfg, n, rows, tails, timing, sets, separation):
                      f"conic solve; {int(res.fallback.sum())} modes kept their integrator; "
                      f"smallest modulus margin {np.min(res.modulus_margin):.3f}.")
     lines += ["", "`python benchmarks/bench_synthesis.py` compares the parametrised re-solve with "
-              "building each mode's problem from scratch.", "",
-              "Not run here: the SCC closed loop with synthesised controllers (contrast in the SCC "
-              "simulator)."]
+              "building each mode's problem from scratch.", ""]
+    scc = load_results()  # the SCC closed loop's section, from sims/scc_synthesis.py's reports
+    if len(scc) == len(SEEDS):
+        lines += scc_section(scc)
+    else:
+        lines += ["The SCC closed loop with these controllers: `python sims/scc_synthesis.py --force`."]
     return "\n".join(lines) + "\n"
 
 

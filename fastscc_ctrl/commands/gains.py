@@ -108,10 +108,10 @@ def add_parser(subparsers):
     p.add_argument("--controller", choices=("integrator", "leaky"), default="integrator",
                    help="integrator g/(1 - z^-1) (default), or leaky g/(1 - l z^-1) with the leak "
                    "chosen per mode")
-    p.add_argument("--objective", choices=OBJECTIVES, default="science",
-                   help="what the gains minimise: the within-frame residual the science camera "
-                   "integrates (default; exact sampled loop, power-law PSD model above Nyquist) "
-                   "or the frame-averaged residual the telemetry sees (paper eq. 2)")
+    p.add_argument("--objective", choices=OBJECTIVES, default="frame",
+                   help="what the gains minimise: the frame-averaged residual the telemetry "
+                   "sees (paper eq. 2, default) or the within-frame residual the science camera "
+                   "integrates (exact sampled loop, power-law PSD model above Nyquist)")
     p.add_argument("--nperseg", type=positive_int,
                    help="Welch PSD with this segment length (frames; 256: the paper's); default: "
                    "whole-record sine multitaper, which resolves slow modes")

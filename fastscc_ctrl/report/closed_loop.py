@@ -9,7 +9,7 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
-from ._files import save_figure
+from ._files import legend_below, save_figure
 
 __all__ = ["REPORT_FILES", "BEYOND_FILE", "report_files", "write_closed_loop_figures", "closed_loop_markdown"]
 
@@ -94,13 +94,13 @@ def _beyond_figure(data, config):
         ax.plot(r, c_new / c_ref, color=f"C{i}", ls="-" if label.startswith("synth") else "--", marker=".",
                 label=label)
     ax.axhline(1.0, color="k", lw=0.8)
-    ax.axvline(config.scc.dark_hole_size, color="0.6", lw=0.8)
+    ax.axvline(config.scc.dark_hole_size, color="0.6", lw=0.8, ls=":", label="dark-hole half-width")
     ax.set_xlabel("separation (λ/D)")
     ax.set_ylabel("ratio of 5σ contrasts (1 λ/D annuli)")
     ax.set_title(f"controllers and objectives compared after {config.closed_loop_frames * config.ts:g} s "
                  "(< 1: the second is better)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    legend_below(fig)
     return fig
 
 

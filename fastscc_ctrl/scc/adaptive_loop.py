@@ -224,8 +224,9 @@ def simulate_adaptive(config, scenario=AdaptiveScenario(), seed=1, progress=Fals
     dict
         ``scenario``, ``blocks`` (per block: ``block``, ``regime``, ``conditions`` and per loop
         ``contrast_dh`` and ``measured_residual``), ``gains`` (per block, after its update: the
-        adaptive gains' median and the median of abs(g / g_target - 1) over the pairs whose
-        target is > 0.01, against the target of the next block's regime), ``targets`` (per
+        adaptive gains' median, the median of abs(g / g_target - 1) over the pairs whose
+        target is > 0.01, against the target of the next block's regime, and the median
+        relative step abs(g_new / g_old - 1) of the update), ``targets`` (per
         regime: the median target gain), ``open_loop_map`` (its median gain), ``adaptive_gains``
         (the pair-layout gain maps after each update, a list), ``rejected`` (per update, the
         pairs that kept their gain), ``wall_s``, ``seed``, ``config``.
@@ -298,7 +299,7 @@ def _simulate_adaptive(config, sc, seed, progress):
         r.commands = np.zeros((n_blk, rt.n_modes), np.float32)
     state = adapter.initial_state(g0[act])
     dh_peak = system.psf_peak
-    blocks, gains_log, rejected, gain_maps, ol_blocks = [], [], [], [], []
+    blocks, gains_log, rejected, gain_maps, ol_blocks, steps = [], [], [], [], [], []
     t0 = time.perf_counter()
     with _bar(progress, sc.n_blocks * n_blk, f"adaptive closed loops ({len(runs)} runs)") as bar:
         for b in range(sc.n_blocks):
@@ -326,7 +327,9 @@ def _simulate_adaptive(config, sc, seed, progress):
             a_run = runs[names.index("adaptive")]
             meas = tuple(x[:, act].astype(float) for x in modes.split_pairs(a_run.coeffs))
             cmds = tuple(x[:, act].astype(float) for x in modes.split_pairs(a_run.commands))
+            g_old = state.gains
             state = adapter.update(state, meas, cmds)
+            steps.append(float(np.median(np.abs(state.gains / g_old - 1))))
             g_new = np.zeros(shape)
             g_new[act] = state.gains
             for st in (a_run.cos_state, a_run.sin_state):
@@ -354,7 +357,8 @@ def _simulate_adaptive(config, sc, seed, progress):
         g = g_map[act]
         on = tgt > 0.01
         gains_log.append({"block": b, "median_gain": float(np.median(g)),
-                          "median_deviation": float(np.median(np.abs(g[on] / tgt[on] - 1)))})
+                          "median_deviation": float(np.median(np.abs(g[on] / tgt[on] - 1))),
+                          "median_step": steps[b]})
     return {"scenario": sc.to_dict(), "blocks": blocks, "gains": gains_log,
             "targets": [{"regime": reg, "median_gain": float(np.median(t)), "n_pairs": int(t.size)}
                         for reg, t in enumerate(targets)],

@@ -55,7 +55,7 @@ _MODELS = ("hybrid", "discrete")
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular",
              "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "measured_residual", "low_gain_region", "pinhole_floor",
-             "rejection", "gain_map", "synthesis", "calibration", "profile_s", "seed", "config")
+             "rejection", "gain_map", "synthesis", "contrast_curve", "calibration", "profile_s", "seed", "config")
 
 _OBJECTIVES = ("frame", "science")
 
@@ -826,6 +826,8 @@ def _simulate(config, seed, workdir, progress, extra):
         "rejection": rejection,
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "synthesis": {name: info for name, (_, info) in synth.items()},
+        "contrast_curve": {"separation": next(iter(curves.values()))[0],
+                           "contrast": {k: c for k, (_, c) in curves.items()}},
         "calibration": {"svd_cutoff": c.svd_cutoff, "n_singular_values_kept": recon.n_kept,
                         "n_active_modes": int(modes.active.sum()), "calibration_s": recon.calibration_s,
                         "photons_per_frame": system.n_photons,

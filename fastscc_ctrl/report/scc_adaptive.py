@@ -1,0 +1,232 @@
+"""Report of an adaptive SCC closed-loop run (:func:`fastscc_ctrl.scc.adaptive_loop.simulate_adaptive`).
+
+Written through :func:`fastscc_ctrl.report._files.staged_dir`: all files or none.
+"""
+
+import json
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ._files import legend_below, save_figure, staged_dir
+
+__all__ = ["REPORT_FILES", "write_scc_adaptive_report", "scc_adaptive_markdown", "figure_scc_adaptive",
+           "settling_block"]
+
+REPORT_FILES = ("README.md", "adaptive_scc.png", "results.json")
+
+_LABELS = {"open_loop": "open loop", "adaptive": "adaptive gains", "adaptive_controllers": "adaptive controllers",
+           "open_loop_map": "open-loop-optimised map, fixed"}
+_COLORS = {"open_loop": "0.35", "adaptive": "C2", "adaptive_controllers": "C3", "open_loop_map": "C0"}
+
+
+def _label(name):
+    return _LABELS.get(name, f"g = {name[1:]}, fixed" if name.startswith("g") else name)
+
+
+def _color(name, i):
+    return _COLORS.get(name, f"C{[1, 4, 5, 6][i % 4]}")
+
+
+def settling_block(result, name, tol=0.1):
+    """First block of each regime from which ``name``'s measured residual stays within ``tol``
+    of its mean over the regime's last two blocks.
+
+    Parameters
+    ----------
+    result : dict
+        From :func:`~fastscc_ctrl.scc.adaptive_loop.simulate_adaptive`.
+    name : str
+        A loop of the run.
+    tol : float
+        Relative band.
+
+    Returns
+    -------
+    list of (int, int or None)
+        (regime, updates after the regime's first block until settled: 0 means its first
+        block is already within the band), None if the regime has fewer than three blocks or
+        never stays within the band.
+    """
+    rows = result["blocks"]
+    out = []
+    for reg in sorted({r["regime"] for r in rows}):
+        blocks = [r for r in rows if r["regime"] == reg]
+        if len(blocks) < 3:
+            out.append((reg, None))
+            continue
+        vals = np.array([r["measured_residual"][name] for r in blocks])
+        final = vals[-2:].mean()
+        inside = np.abs(vals / final - 1) <= tol
+        first = next((i for i in range(len(vals)) if inside[i:].all()), None)
+        out.append((reg, first))
+    return out
+
+
+def figure_scc_adaptive(result):
+    """Measured residual, block contrast and adaptive gains per block.
+
+    Parameters
+    ----------
+    result : dict
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    rows, sc = result["blocks"], result["scenario"]
+    t_blk = sc["block_frames"] * result["config"]["frame_time"]
+    t = (np.arange(len(rows)) + 0.5) * t_blk
+    names = list(rows[0]["measured_residual"])
+    fig = Figure(figsize=(8.5, 9.5), layout="constrained")
+    ax_r, ax_c, ax_g = fig.subplots(3, 1, sharex=True)
+    for i, n in enumerate(names):
+        kw = {"color": _color(n, i), "marker": "o", "ms": 3, "lw": 2 if n.startswith("adaptive") else 1.2}
+        ax_r.semilogy(t, [r["measured_residual"][n] for r in rows], label=_label(n), **kw)
+        ax_c.semilogy(t, [r["contrast_dh"][n] for r in rows], **kw)
+    g = result["gains"]
+    t_upd = (np.arange(len(g)) + 1) * t_blk
+    ax_g.plot(t_upd, [x["median_gain"] for x in g], color="C2", marker="o", ms=3, lw=2,
+              label="adaptive gains: median over the controlled pairs (after each update)")
+    for x in result["targets"]:
+        blocks = [r["block"] for r in rows if r["regime"] == x["regime"]]
+        ax_g.hlines(x["median_gain"], blocks[0] * t_blk, (blocks[-1] + 1) * t_blk, color="k", ls="--", lw=1.2,
+                    label="open-loop-optimised map of the regime (median)" if x["regime"] == 0 else None)
+    ax_g.axhline(result["open_loop_map"]["median_gain"], color="C0", ls=":", lw=1.2,
+                 label="the fixed open-loop-optimised map (median)")
+    for ax in (ax_r, ax_c, ax_g):
+        for b in _changes(rows):
+            ax.axvline(b * t_blk, color="0.5", lw=0.8, ls="-.")
+        ax.grid(True, which="both", alpha=0.3)
+    for b in _changes(rows):
+        ax_r.annotate(rows[b]["conditions"], (b * t_blk, 1.0), xycoords=("data", "axes fraction"),
+                      xytext=(3, -12), textcoords="offset points", fontsize=8, color="0.3")
+    ax_r.set_ylabel("measured residual per pair\n(variance, probe units²)")
+    ax_r.set_title(f"adaptive SCC closed loop: {sc['block_frames']}-frame blocks, an update after each")
+    ax_c.set_ylabel(f"5σ contrast of the block\n({t_blk:.2f} s exposure, full dark hole)")
+    ax_g.set_ylabel("integrator gain")
+    ax_g.set_xlabel("time since the loops closed (s)")
+    legend_below(fig)
+    return fig
+
+
+def _changes(rows):
+    return [r["block"] for prev, r in zip(rows, rows[1:]) if r["regime"] != prev["regime"]]
+
+
+def _e(x):
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.3g}"
+
+
+def scc_adaptive_markdown(result, command=None):
+    """README.md of the report.
+
+    Parameters
+    ----------
+    result : dict
+    command : str, optional
+        The command that made it (provenance line).
+
+    Returns
+    -------
+    str
+    """
+    rows, sc, cfg = result["blocks"], result["scenario"], result["config"]
+    names = list(rows[0]["measured_residual"])
+    t_blk = sc["block_frames"] * cfg["frame_time"]
+    fixed = [n for n in names if n not in ("open_loop", "adaptive", "adaptive_controllers")]
+    lines = ["# Adaptive gains in the SCC closed loop", "",
+             f"Made by `{command}` (seed {result['seed']}; wall time {result['wall_s']:.0f} s)." if command else "", "",
+             f"The paper's SCC set-up (`sims/configs/paper.toml`: {cfg['n_actuators']} x {cfg['n_actuators']} actuators, "
+             f"T_s = {cfg['frame_time'] * 1e3:g} ms, tau = {cfg['delay'] * 1e3:g} ms, m_H = {cfg['star_magnitude']:g}, "
+             f"{result['photons_per_frame']:.3g} photo-electrons per frame, wind {cfg['wind_speed']:g} m/s). After "
+             f"{cfg['open_loop_frames']} open-loop frames (the telemetry of the fixed open-loop-optimised map), the loops "
+             f"close and run {len(rows)} blocks of {sc['block_frames']} frames ({t_blk:.2f} s) in lockstep over the "
+             "same atmosphere. The adaptive loop starts from "
+             f"g = {sc['initial_gain']:g} on every controlled pair; after every block `GainAdapter.update` takes that "
+             "block's measured coefficients and the commands its integrators output, rebuilds the pseudo open loop "
+             f"in the time domain, estimates each pair's PSD (Welch, {sc['nperseg']} frames) and its optimum "
+             f"(objective '{sc['objective']}', discrete model, margin-checked) and moves a damped step "
+             f"(beta = {sc['beta']:g}, at most x{1 + sc['max_rel_step']:g} per update); the new gains are loaded "
+             "between two frames without resetting the DM (`FilterState.retune`)."
+             + (f" The adaptive controllers do the same with `ControllerAdapter` (Youla + FIR of {sc['order']} taps, "
+                "modulus margin >= 0.5, re-synthesised from each block)." if "adaptive_controllers" in names else ""),
+             "",
+             f"Changes: from block {sc['wind_change_block']} the wind is x{sc['wind_factor']:g} faster (the frozen "
+             f"screen's clock runs x{sc['wind_factor']:g}); from block {sc['star_change_block']} the star is "
+             f"{sc['delta_mag']:g} mag fainter (x{10 ** (-0.4 * sc['delta_mag']):.3g} photo-electrons). Target of each "
+             "regime: the map the same rule optimises on the open-loop record of that regime (the open loop runs "
+             "beside the closed loops).", "",
+             "Per block: the measured residual (variance of the measured coefficients per controlled pair, after the "
+             "block's first 16 frames: what eq. 2 minimises) and the 5σ full-dark-hole contrast of the block's "
+             f"{t_blk:.2f} s exposure.", "",
+             "| block | conditions | " + " | ".join(f"residual, {_label(n)}" for n in names)
+             + " | contrast, adaptive gains | contrast, " + ", ".join(_label(n) for n in fixed)
+             + " | adaptive median gain | median step | median abs(g / g_target - 1) |",
+             "|---|---|" + "---|" * len(names) + "---|---|---|---|---|"]
+    for r, g in zip(rows, result["gains"]):
+        lines.append(f"| {r['block']} | {r['conditions']} | "
+                     + " | ".join(_e(r["measured_residual"][n]) for n in names)
+                     + f" | {_e(r['contrast_dh']['adaptive'])} | "
+                     + ", ".join(_e(r["contrast_dh"][n]) for n in fixed)
+                     + f" | {g['median_gain']:.3f} | {g['median_step']:.3f} | {g['median_deviation']:.3f} |")
+    lines += ["", "## Answers", ""]
+    for name in [n for n in names if n.startswith("adaptive")]:
+        settle = settling_block(result, name)
+        lines.append(f"- {_label(name)}: the measured residual settles (stays within 10 % of its level at the "
+                     "end of the regime, block-to-block scatter included) " + "; ".join(
+                         f"regime {reg} ({_regime_text(rows, reg)}): " + ("not within the band" if k is None else f"after {k} updates")
+                         for reg, k in settle) + ".")
+    for reg in sorted({r["regime"] for r in rows}):
+        last = [r for r in rows if r["regime"] == reg][-2:]
+        mean = {n: np.mean([r["measured_residual"][n] for r in last]) for n in names}
+        con = {n: np.mean([r["contrast_dh"][n] for r in last]) for n in names}
+        lines.append(f"- End of regime {reg} ({_regime_text(rows, reg)}), mean of its last two blocks: residual "
+                     + ", ".join(f"{_e(mean[n])} ({_label(n)})" for n in names if n != "open_loop")
+                     + "; contrast " + ", ".join(f"{_e(con[n])} ({_label(n)})" for n in names if n != "open_loop")
+                     + ".")
+    tg = result["targets"]
+    lines += [
+        "- Gains against the open-loop targets (median target gain per regime: "
+        + ", ".join(f"{x['median_gain']:.3f}" for x in tg) + "; the adaptive map's median at the end of each "
+        "regime: " + ", ".join(
+            f"{[g for g, r in zip(result['gains'], rows) if r['regime'] == x['regime']][-1]['median_gain']:.3f}"
+            for x in tg) + "). The adaptive loop settles above the open-loop optimum: the open-loop telemetry "
+        "carries the photon noise of the uncorrected speckles, which a closed loop no longer has "
+        "(`reports/closed_loop`), so the open-loop rule sees more noise and picks lower gains. In the modal "
+        "simulator, where the noise does not depend on the loop, the same adapter converges to its open-loop "
+        "target (`reports/adaptive/README.md`).",
+        f"- Updates that kept a pair's gain after the margin check: {sum(result['rejected'])} in all.",
+        "", "![adaptive SCC closed loop](adaptive_scc.png)", ""]
+    return "\n".join(lines)
+
+
+def _regime_text(rows, reg):
+    return next(r["conditions"] for r in rows if r["regime"] == reg)
+
+
+def write_scc_adaptive_report(out_dir, result, command=None, force=False):
+    """Write README.md, the figure and results.json (the result without its gain maps).
+
+    Parameters
+    ----------
+    out_dir : str or Path
+    result : dict
+        From :func:`~fastscc_ctrl.scc.adaptive_loop.simulate_adaptive`.
+    command : str, optional
+    force : bool
+        Replace existing files.
+
+    Returns
+    -------
+    list of str
+        The files written.
+    """
+    from ..scc.closed_loop import jsonable
+
+    with staged_dir(out_dir, REPORT_FILES, force) as tmp:
+        save_figure(figure_scc_adaptive(result), tmp / "adaptive_scc.png")
+        (tmp / "README.md").write_text(scc_adaptive_markdown(result, command))
+        slim = {k: v for k, v in result.items() if k not in ("adaptive_gains", "target_gains")}
+        (tmp / "results.json").write_text(json.dumps(jsonable(slim), indent=1) + "\n")
+    return list(REPORT_FILES)

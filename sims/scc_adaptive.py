@@ -1,0 +1,64 @@
+"""Adaptive gains (and controllers) in the SCC closed loop: convergence from g = 0.2 and tracking.
+
+The paper's SCC set-up (``sims/configs/paper.toml``) after its 2,000-frame open loop runs 15
+blocks of 512 frames (2.05 s each) with the loops closed in lockstep: integrators adapted
+after every block (:class:`fastscc_ctrl.adaptive.GainAdapter`, from g = 0.2), controllers
+re-synthesised after every block (:class:`fastscc_ctrl.adaptive.ControllerAdapter`), the
+fixed open-loop-optimised map and g = 1.1. The wind doubles at block 5, the star is 1.5 mag
+fainter from block 10 (:mod:`fastscc_ctrl.scc.adaptive_loop`). Writes
+``reports/adaptive/scc/`` (README.md, adaptive_scc.png, results.json); refuses to replace
+an existing report without ``--force``.
+
+Usage::
+
+    python sims/scc_adaptive.py [--out reports/adaptive/scc] [--seed 1] [--quick] [--force]
+
+About ten minutes on 2 cores (``--quick``: the 16 x 16-actuator configuration, 9 blocks of
+256 frames, under a minute).
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+from fastscc_ctrl.report._files import check_report_dir
+from fastscc_ctrl.report.scc_adaptive import REPORT_FILES, write_scc_adaptive_report
+from fastscc_ctrl.scc.adaptive_loop import AdaptiveScenario, simulate_adaptive
+from fastscc_ctrl.scc.closed_loop import SimulationConfig
+
+CONFIGS = Path(__file__).resolve().parent / "configs"
+
+
+def main(argv=None):
+    """Run the scenario and write the report; returns the exit code."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="reports/adaptive/scc", help="report folder")
+    p.add_argument("--seed", type=int, default=1, help="random seed, >= 0")
+    p.add_argument("--quick", action="store_true", help="the small configuration (sims/configs/quick.toml)")
+    p.add_argument("--force", action="store_true", help="replace an existing report")
+    args = p.parse_args(argv)
+    if args.seed < 0:
+        sys.stderr.write(f"--seed must be an integer >= 0, got {args.seed}\n")
+        return 2
+    try:
+        check_report_dir(args.out, REPORT_FILES, args.force)
+    except (FileExistsError, ValueError) as exc:
+        sys.stderr.write(f"{args.out}: {exc} (pass --force to replace it)\n")
+        return 2
+    if args.quick:
+        config = SimulationConfig.from_toml(CONFIGS / "quick.toml")
+        scenario = AdaptiveScenario(block_frames=256, n_blocks=9, nperseg=64, wind_change_block=3,
+                                    star_change_block=6, controllers=True)
+    else:
+        config = SimulationConfig.from_toml(CONFIGS / "paper.toml")
+        scenario = AdaptiveScenario(controllers=True)
+    result = simulate_adaptive(config, scenario, args.seed, progress=True)
+    command = "python sims/scc_adaptive.py" + (" --quick" if args.quick else "") + \
+        (f" --seed {args.seed}" if args.seed != 1 else "") + " --force"
+    write_scc_adaptive_report(args.out, result, command, force=args.force)
+    sys.stdout.write(f"wrote {Path(args.out) / 'README.md'} ({result['wall_s']:.0f} s)\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,159 @@
+"""The SCC closed loop with synthesised controllers, both objectives, and adaptive updates."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from fastscc_ctrl.cli import main
+from fastscc_ctrl.scc.adaptive_loop import AdaptiveScenario, _warp, simulate_adaptive
+from fastscc_ctrl.scc.closed_loop import SimulationConfig, run_simulation
+from fastscc_ctrl.synthesis import read_controllers
+
+ROOT = Path(__file__).resolve().parents[2]
+QUICK = ROOT / "sims" / "configs" / "quick.toml"
+TS, TAU = 0.004, 0.001  # the quick configuration's: m = 0, a = 1/4
+
+
+def _quick(**kw):
+    return dataclasses.replace(SimulationConfig.from_toml(QUICK), **kw)
+
+
+@pytest.fixture(scope="module")
+def beyond(tmp_path_factory):
+    """Quick configuration with order-4 synthesis, both objectives, closed-loop-record runs."""
+    out = tmp_path_factory.mktemp("beyond")
+    cfg = _quick(synthesis_order=4, compare_objectives=True, closed_loop_map=True)
+    return cfg, run_simulation(cfg, seed=1, out=out), out
+
+
+def test_run_names_and_files(beyond):
+    cfg, res, out = beyond
+    assert list(res["contrast_dh"]) == list(cfg.run_names)
+    for name in ("synthesised", "synthesised_science", "optimised_science", "synthesised_closed_loop",
+                 "synthesised_closed_loop_science", "optimised_closed_loop_science"):
+        assert name in res["contrast_dh"]
+    assert sorted(p.name for p in out.iterdir()) == sorted(cfg.data_files)
+    assert set(res["synthesis"]) == {n for n in cfg.run_names if n.startswith("synthesised")}
+
+
+def _independent_checks(b, a):
+    """Closed-loop poles and modulus margin of C = B/A on P = x ((1 - a) + a x), x = z^-1,
+    computed here from the coefficients alone (numpy polynomials, a dense grid)."""
+    plant = np.array([0.0, 0.75, 0.25])  # ascending powers of x
+    n = max(a.size, plant.size + b.size - 1)
+    char = np.zeros(n)
+    char[: a.size] += a
+    pb = np.convolve(plant, b)
+    char[: pb.size] += pb
+    char = np.trim_zeros(char, "b")
+    # roots in x of the characteristic polynomial; the poles are z = 1 / x
+    x_roots = np.roots(char[::-1])
+    z = np.exp(2j * np.pi * np.linspace(1e-6, 0.5, 20001))  # f T; C has its pole at z = 1
+    x = 1 / z
+    loop = np.polyval(b[::-1], x) / np.polyval(a[::-1], x) * np.polyval(plant[::-1], x)
+    return np.max(1 / np.abs(x_roots)) if x_roots.size else 0.0, np.min(np.abs(1 + loop))
+
+
+def test_written_controllers_are_stable_with_the_modulus_margin(beyond):
+    cfg, res, out = beyond
+    for name, info in res["synthesis"].items():
+        ctrl, meta = read_controllers(out / info["file"])
+        assert meta["order"] == 4 and meta["objective"] == info["objective"]
+        b, a = ctrl.coefficients()
+        on = ~np.all(b == 0, axis=1)
+        assert on.sum() == info["n_controlled"] > 0
+        for k in np.nonzero(on)[0]:
+            r_max, mm = _independent_checks(b[k], a[k])
+            assert r_max < 1
+            # the grid's min is above the true minimum; synthesize checks it on a refined
+            # grid to (1 - 1e-9) m_min, so a 20001-point grid cannot fall below m_min
+            assert mm >= cfg.min_modulus_margin * (1 - 1e-6)
+
+
+def test_synthesised_controllers_lower_the_measured_residual(beyond):
+    # Made from the g = 1.1 closed-loop record, the synthesis predicts a 6 % lower eq.-2 cost
+    # than its integrators (summary "synthesis"); its loop and the integrator map's run over
+    # the same atmosphere. Each measured residual is a variance over 240 frames x 224
+    # coefficients; with correlation times of a few frames that is > 10^4 independent
+    # samples, a relative standard error < 1 %, so a 6 % gain cannot vanish by chance.
+    _, res, _ = beyond
+    syn = res["synthesis"]["synthesised_closed_loop"]
+    assert syn["predicted_cost"] / syn["integrator_cost"] < 0.97
+    mr = res["measured_residual"]
+    assert mr["synthesised_closed_loop"] < 0.97 * mr["optimised_closed_loop"]
+
+
+def test_report_has_the_comparison_section(tmp_path):
+    cfg = tmp_path / "q.toml"
+    cfg.write_text(QUICK.read_text().replace("nperseg = 128", "nperseg = 128\nsynthesis_order = 2\n"
+                                                               "compare_objectives = true"))
+    out = tmp_path / "rep"
+    assert main(["simulate", str(cfg), "--out", str(out)]) == 0
+    text = (out / "README.md").read_text()
+    assert "## Beyond the integrator" in text and "beyond_integrator.png" in text
+    assert (out / "beyond_integrator.png").stat().st_size > 10000
+    res = json.loads((out / "results.json").read_text())
+    assert {"synthesised", "synthesised_science", "optimised_science"} <= set(res["contrast_dh"])
+
+
+@pytest.mark.parametrize("kw, words", [
+    ({"synthesis_order": 65}, ["synthesis_order", "[0, 64]"]),
+    ({"synthesis_order": 2.5}, ["synthesis_order", "integer"]),
+    ({"min_modulus_margin": 1.0}, ["min_modulus_margin", "(0, 1)"]),
+    ({"compare_objectives": "yes"}, ["compare_objectives", "true or false"]),
+])
+def test_bad_synthesis_keys(kw, words):
+    with pytest.raises(ValueError) as exc:
+        SimulationConfig.from_dict(kw)
+    assert "\n" not in str(exc.value)
+    for w in words:
+        assert w in str(exc.value)
+
+
+def test_wind_change_is_a_continuous_time_warp():
+    cfg = _quick()
+    sc = AdaptiveScenario(block_frames=256, n_blocks=4, nperseg=64, wind_change_block=2, wind_factor=3.0,
+                          star_change_block=4)
+    warp, t_c = _warp(cfg, sc)
+    assert t_c == pytest.approx((cfg.open_loop_frames + 2 * 256) * cfg.ts)
+    assert warp(t_c - 1e-3) == pytest.approx(t_c - 1e-3)
+    assert warp(t_c + 1e-3) - warp(t_c) == pytest.approx(3e-3)  # frozen flow 3x faster
+    assert sc.change_blocks == (2,) and sc.regime(1) == 0 and sc.regime(3) == 1
+    assert sc.describe(3) == "wind x3"
+
+
+@pytest.mark.parametrize("kw, words", [
+    ({"block_frames": 32}, ["block_frames", "[64, 100000]"]),
+    ({"nperseg": 300}, ["nperseg", "[16, 256]"]),
+    ({"initial_gain": 0.0}, ["initial_gain", "(0.0, 2.0]"]),
+    ({"objective": "contrast"}, ["objective", "frame"]),
+    ({"wind_change_block": 20}, ["wind_change_block", "[0, 15]"]),
+])
+def test_bad_scenario(kw, words):
+    with pytest.raises(ValueError) as exc:
+        AdaptiveScenario(**kw)
+    for w in words:
+        assert w in str(exc.value)
+
+
+@pytest.mark.slow
+def test_adaptive_gains_converge_from_a_poor_map():
+    # From g = 0.2 the measured residual of the quick configuration is ~4x that of g = 1.1
+    # (0.66 against 0.15 in the first block); the adapter, which moves at most x2 per update
+    # and half-way to its estimate (beta = 0.5), must bring it within 30 % of the fixed
+    # g = 1.1 loop after three updates, with no update refused by the margin check.
+    sc = AdaptiveScenario(block_frames=256, n_blocks=4, nperseg=64, wind_change_block=4, star_change_block=4)
+    res = simulate_adaptive(_quick(open_loop_frames=256), sc, seed=1)
+    mr = [b["measured_residual"] for b in res["blocks"]]
+    assert mr[0]["adaptive"] > 2.5 * mr[0]["g1.1"]
+    assert mr[-1]["adaptive"] < 1.3 * mr[-1]["g1.1"]
+    med = [g["median_gain"] for g in res["gains"]]
+    assert med[0] > 0.2 and np.all(np.diff(med) > 0)  # gains climb from the poor start
+    assert sum(res["rejected"]) == 0
+    # the gains are those the loop ran with: the adaptive map after the last update
+    final = res["adaptive_gains"][-1]
+    assert_allclose(np.median(final[final > 0]), med[-1])
