@@ -128,7 +128,7 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
         power-law model above f_n; ``model`` then only bounds the gains). On the modal
         demo's dark hole the science objective lowers the within-frame residual by 1.7 %
         for +1.4 % of frame-averaged residual (``reports/gains``); in the SCC closed loop it
-        picks gains ~12 % lower and loses 4-15 % in annular contrast (``reports/synthesis/scc``),
+        picks gains ~11 % lower and loses 3-15 % in annular contrast (``reports/synthesis/README.md``),
         hence eq. 2 is the default.
     n_tapers : int
         Sine tapers of the multitaper PSD.

@@ -18,6 +18,7 @@ About ten minutes on 2 cores (``--quick``: the 16 x 16-actuator configuration, 9
 """
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -36,10 +37,17 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=1, help="random seed, >= 0")
     p.add_argument("--quick", action="store_true", help="the small configuration (sims/configs/quick.toml)")
     p.add_argument("--force", action="store_true", help="replace an existing report")
+    p.add_argument("--summary-only", action="store_true",
+                   help="only redraw the figure and README from the report's results.json")
     args = p.parse_args(argv)
     if args.seed < 0:
         sys.stderr.write(f"--seed must be an integer >= 0, got {args.seed}\n")
         return 2
+    if args.summary_only:
+        result = json.loads((Path(args.out) / "results.json").read_text())
+        write_scc_adaptive_report(args.out, result, _command(args, result["seed"]), force=True)
+        sys.stdout.write(f"rewrote {Path(args.out) / 'README.md'}\n")
+        return 0
     try:
         check_report_dir(args.out, REPORT_FILES, args.force)
     except (FileExistsError, ValueError) as exc:
@@ -53,11 +61,15 @@ def main(argv=None):
         config = SimulationConfig.from_toml(CONFIGS / "paper.toml")
         scenario = AdaptiveScenario(controllers=True)
     result = simulate_adaptive(config, scenario, args.seed, progress=True)
-    command = "python sims/scc_adaptive.py" + (" --quick" if args.quick else "") + \
-        (f" --seed {args.seed}" if args.seed != 1 else "") + " --force"
-    write_scc_adaptive_report(args.out, result, command, force=args.force)
+    write_scc_adaptive_report(args.out, result, _command(args, args.seed), force=args.force)
     sys.stdout.write(f"wrote {Path(args.out) / 'README.md'} ({result['wall_s']:.0f} s)\n")
     return 0
+
+
+def _command(args, seed):
+    """The command line that makes the report (its provenance line)."""
+    return ("python sims/scc_adaptive.py" + (" --quick" if args.quick else "")
+            + (f" --seed {seed}" if seed != 1 else "") + " --force")
 
 
 if __name__ == "__main__":

@@ -145,17 +145,24 @@ def findings(results):
         f"itself) dominates that metric once the speckles are down. Along the contrast curve (mean ratio over "
         f"the four comparisons and the seeds, `beyond_integrator.png`) the gain is largest at "
         f"{sep[k_best]:g} λ/D ({mean_curve[k_best]:.2f}) and smallest at {sep[inside][np.argmax(mean_curve[inside])]:g} "
-        f"λ/D ({np.max(mean_curve[inside]):.2f}) within the dark hole. Predicted cost ratios {_span(pred, '{:.2f}')}: "
-        "where the measured gain exceeds the predicted one, the filters also reject the static and "
-        "quasi-static speckles the detrended PSDs do not show.",
+        f"λ/D ({np.max(mean_curve[inside]):.2f}) within the dark hole. Predicted cost ratios {_span(pred, '{:.2f}')}; "
+        + ("the measured residual falls by more than predicted in every comparison (not explained here)."
+           if all(r["measured_residual"][new] / r["measured_residual"][ref]
+                  < r["synthesis"][new]["predicted_cost"] / r["synthesis"][new]["integrator_cost"]
+                  for r in results.values() for _, ref, new in synth)
+           else "measured and predicted ratios differ in both directions."),
         f"- The science objective loses here, unlike in the modal simulator above: its gains are "
         + (f"{_span([100 * (1 - g) for g in g_ratio])} % lower than eq. 2's (median over the controlled pairs, "
            "open-loop telemetry) and " if g_ratio else "")
-        + f"the annular contrast is {_span([-x for x in gains('contrast_dh_annular', sci)])} % worse. It rests on a PSD "
-        "model above the frame Nyquist frequency and on a white noise floor fitted to the telemetry; the SCC "
-        "telemetry is photon-noise dominated above ~20 Hz and does not pin that model down. The gain optimisation's "
-        "default objective is therefore paper eq. 2 (`--objective frame`); the science objective stays available "
-        "for telemetry whose spectrum it models well.",
+        + f"the annular contrast is {_span([-x for x in gains('contrast_dh_annular', sci)])} % worse. It also loses on "
+        "its own quantity, the science image's mean over the dark hole (the within-frame residual plus the pinhole "
+        f"floor): {_span([-x for x in gains('mean_intensity_dh', sci)], '{:.1f}')} % higher. So its model of this "
+        "telemetry is off, not the metric: it rests on a white noise floor and a power law above the frame "
+        "Nyquist frequency fitted to the top of the pseudo open-loop PSD, which in this telemetry is photon "
+        "noise above a few tens of hertz (`scc/gains.png`, panel a). The gain optimisation's default objective "
+        "is therefore paper "
+        "eq. 2 (`--objective frame`); the science objective stays available for telemetry whose spectrum it "
+        "models well.",
         "- The map made from the closed-loop record beats the map made from open-loop telemetry (the open loop's "
         "extra photon noise, `reports/closed_loop`); adaptive updates in closed loop make such maps while the loop "
         "runs (`reports/adaptive/scc`).", ""]

@@ -185,6 +185,15 @@ def scc_adaptive_markdown(result, command=None):
                      + ", ".join(f"{_e(mean[n])} ({_label(n)})" for n in names if n != "open_loop")
                      + "; contrast " + ", ".join(f"{_e(con[n])} ({_label(n)})" for n in names if n != "open_loop")
                      + ".")
+    for n in fixed:
+        worse = [b["block"] for b in rows if b["measured_residual"][n] > b["measured_residual"]["open_loop"]]
+        if worse:
+            peak = max(rows, key=lambda b: b["measured_residual"][n])
+            lines.append(f"- {_label(n)}: worse than the open loop in blocks {', '.join(map(str, worse))} (peak "
+                         f"residual {_e(peak['measured_residual'][n])} against {_e(peak['measured_residual']['open_loop'])}, "
+                         f"contrast {_e(peak['contrast_dh'][n])} against {_e(peak['contrast_dh']['open_loop'])} in "
+                         f"block {peak['block']}, {peak['conditions']}): a fixed gain chosen for one star does not "
+                         "survive a fainter one, where the adaptive loops lower their gains.")
     tg = result["targets"]
     lines += [
         "- Gains against the open-loop targets (median target gain per regime: "

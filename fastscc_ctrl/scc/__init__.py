@@ -17,6 +17,7 @@ Typical use::
 from .aberrations import FrozenFlowScreen, power_law_screen, static_aberrations
 from .calibration import Reconstructor, calibrate
 from .config import SCCConfig, load_config
+from .adaptive_loop import AdaptiveScenario, simulate_adaptive
 from .closed_loop import SimulationConfig, run_simulation, simulate
 from .contrast import contrast_5sigma, contrast_annular, contrast_curve, dark_hole_mask, photon_noise_limit
 from .dm import DeformableMirror, FourierModes, fourier_modes
@@ -27,6 +28,8 @@ from .sensing import SideLobeSensor, fringe_visibility, i_minus, mtf
 from .system import SCCSystem
 
 __all__ = [
+    "AdaptiveScenario",
+    "simulate_adaptive",
     "SCCConfig",
     "load_config",
     "SCCSystem",

@@ -132,11 +132,12 @@ class AdaptiveScenario:
 
     @property
     def change_blocks(self):
-        """Blocks at which conditions change (sorted, within the run)."""
+        """Blocks at which conditions change (sorted, within the run; a change at block 0 is
+        the initial condition, not a change)."""
         out = set()
-        if self.wind_factor != 1 and self.wind_change_block < self.n_blocks:
+        if self.wind_factor != 1 and 0 < self.wind_change_block < self.n_blocks:
             out.add(self.wind_change_block)
-        if self.delta_mag != 0 and self.star_change_block < self.n_blocks:
+        if self.delta_mag != 0 and 0 < self.star_change_block < self.n_blocks:
             out.add(self.star_change_block)
         return tuple(sorted(out))
 

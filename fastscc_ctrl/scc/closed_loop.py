@@ -8,7 +8,10 @@ flat; by default 2,000 frames, 8 s) recording the SCC coefficients -> a telemetr
 command's defaults, :meth:`GainMap.write`, :meth:`GainMap.read`) -> closed loops of 2 s
 (500 frames) with each constant gain, the optimised map (and the map of the other loop
 model), beside the open loop over the same 2 s of atmosphere -> 5-sigma contrasts, photon-noise
-limits, contrast curves, images and the measured rejection.
+limits, contrast curves, images and the measured rejection. Optionally (``synthesis_order``,
+``compare_objectives``, ``closed_loop_map``) also the controllers ``fastscc-ctrl synthesize``
+writes from the same telemetry, the maps and controllers of the other objective, and those made
+from the closed-loop record of the highest constant gain.
 
 Frame timing (DESIGN.md, the loop model): frame k integrates the evolving atmosphere over
 ``[k T, (k+1) T)``; its coefficients give the command u_k, which reaches the DM at
@@ -55,7 +58,7 @@ _MODELS = ("hybrid", "discrete")
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular",
              "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "measured_residual", "low_gain_region", "pinhole_floor",
-             "rejection", "gain_map", "synthesis", "contrast_curve", "calibration", "profile_s", "seed", "config")
+             "rejection", "gain_map", "synthesis", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
 
 _OBJECTIVES = ("frame", "science")
 
@@ -826,6 +829,9 @@ def _simulate(config, seed, workdir, progress, extra):
         "rejection": rejection,
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "synthesis": {name: info for name, (_, info) in synth.items()},
+        # the science image's mean over the dark hole: the within-frame residual (plus the
+        # pinhole PSF's floor), the quantity the science objective minimises
+        "mean_intensity_dh": {k: float(im[dh].mean() / peak) for k, im in images.items()},
         "contrast_curve": {"separation": next(iter(curves.values()))[0],
                            "contrast": {k: c for k, (_, c) in curves.items()}},
         "calibration": {"svd_cutoff": c.svd_cutoff, "n_singular_values_kept": recon.n_kept,

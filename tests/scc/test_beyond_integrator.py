@@ -157,3 +157,18 @@ def test_adaptive_gains_converge_from_a_poor_map():
     # the gains are those the loop ran with: the adaptive map after the last update
     final = res["adaptive_gains"][-1]
     assert_allclose(np.median(final[final > 0]), med[-1])
+
+
+def test_mean_intensity_and_contrast_curve_keys(beyond):
+    # Atmospheric speckles add intensity: every closed loop's mean dark-hole intensity is below
+    # the open loop's (the quick run's loops remove more than half the open-loop speckle
+    # variance, test_closed_loop.py), and the annular curves cover the dark hole in 1 lambda/D steps.
+    cfg, res, _ = beyond
+    mean = res["mean_intensity_dh"]
+    for name in cfg.run_names[1:]:
+        assert 0 < mean[name] < mean["open_loop"]
+    r = np.asarray(res["contrast_curve"]["separation"])
+    assert_allclose(np.diff(r), 1.0)
+    assert r[0] == pytest.approx(cfg.scc.effective_iwa + 0.5)
+    for name in cfg.run_names:
+        assert len(res["contrast_curve"]["contrast"][name]) == r.size
