@@ -110,8 +110,11 @@ def test_closed_pipe_before_any_output():
     assert p.returncode == 0 and p.stderr == ""
 
 
+# A process started in the background by a non-interactive shell inherits SIGINT ignored, and
+# Python then installs no KeyboardInterrupt handler: restore it, as an interactive shell has it.
 _INTERRUPTIBLE = """
-import sys, time
+import signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
 import fastscc_ctrl.demo
 def slow(seed, progress=None):
     sys.stderr.write("ready\\n"); sys.stderr.flush()
