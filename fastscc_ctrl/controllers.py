@@ -327,6 +327,16 @@ class FilterState:
         self._y[...] = 0.0
         self._u[...] = 0.0
 
+    def coefficients(self):
+        """The coefficients in use.
+
+        Returns
+        -------
+        b, a : ndarray
+            Copies, (*shape, nb) and (*shape, na).
+        """
+        return self._b.copy(), self._a.copy()
+
     def retune(self, b, a):
         """Switch to new coefficients mid-run, keeping the measured and commanded history.
 

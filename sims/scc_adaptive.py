@@ -1,11 +1,12 @@
 """Adaptive gains (and controllers) in the SCC closed loop: convergence from g = 0.2 and tracking.
 
-The paper's SCC set-up (``sims/configs/paper.toml``) after its 2,000-frame open loop runs 15
+The paper's SCC set-up (``sims/configs/paper.toml``) after its 2,000-frame open loop runs 12
 blocks of 512 frames (2.05 s each) with the loops closed in lockstep: integrators adapted
 after every block (:class:`fastscc_ctrl.adaptive.GainAdapter`, from g = 0.2), controllers
 re-synthesised after every block (:class:`fastscc_ctrl.adaptive.ControllerAdapter`), the
-fixed open-loop-optimised map and g = 1.1. The wind doubles at block 5, the star is 1.5 mag
-fainter from block 10 (:mod:`fastscc_ctrl.scc.adaptive_loop`). Writes
+fixed open-loop-optimised map and g = 1.1. The wind doubles at block 4, the star is 1.5 mag
+fainter from block 8 (:class:`fastscc_ctrl.scc.adaptive_loop.AdaptiveScenario`'s defaults;
+49 s of frozen flow, within the 51 s the largest screen covers at 10 m/s). Writes
 ``reports/adaptive/scc/`` (README.md, adaptive_scc.png, results.json); refuses to replace
 an existing report without ``--force``.
 
@@ -13,7 +14,7 @@ Usage::
 
     python sims/scc_adaptive.py [--out reports/adaptive/scc] [--seed 1] [--quick] [--force]
 
-About ten minutes on 2 cores (``--quick``: the 16 x 16-actuator configuration, 9 blocks of
+About eight minutes on 2 cores (``--quick``: the 16 x 16-actuator configuration, 9 blocks of
 256 frames, under a minute).
 """
 
@@ -31,7 +32,18 @@ CONFIGS = Path(__file__).resolve().parent / "configs"
 
 
 def main(argv=None):
-    """Run the scenario and write the report; returns the exit code."""
+    """Run the scenario and write the report.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit code.
+    """
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="reports/adaptive/scc", help="report folder")
     p.add_argument("--seed", type=int, default=1, help="random seed, >= 0")
@@ -45,7 +57,8 @@ def main(argv=None):
         return 2
     if args.summary_only:
         result = json.loads((Path(args.out) / "results.json").read_text())
-        write_scc_adaptive_report(args.out, result, _command(args, result["seed"]), force=True)
+        write_scc_adaptive_report(args.out, result, _command(args, result["seed"]), force=True,
+                                  setup=_setup(args))
         sys.stdout.write(f"rewrote {Path(args.out) / 'README.md'}\n")
         return 0
     try:
@@ -61,9 +74,14 @@ def main(argv=None):
         config = SimulationConfig.from_toml(CONFIGS / "paper.toml")
         scenario = AdaptiveScenario(controllers=True)
     result = simulate_adaptive(config, scenario, args.seed, progress=True)
-    write_scc_adaptive_report(args.out, result, _command(args, args.seed), force=args.force)
+    write_scc_adaptive_report(args.out, result, _command(args, args.seed), force=args.force, setup=_setup(args))
     sys.stdout.write(f"wrote {Path(args.out) / 'README.md'} ({result['wall_s']:.0f} s)\n")
     return 0
+
+
+def _setup(args):
+    """The configuration file the run uses, as the report names it."""
+    return "sims/configs/quick.toml" if args.quick else "sims/configs/paper.toml"
 
 
 def _command(args, seed):

@@ -57,17 +57,23 @@ def scc_section(results):
         Markdown lines, starting with :data:`MARK`.
     """
     seeds = sorted(results)
+    c = results[seeds[0]]["config"]
+    g_hi = max(c["gains"])
     lines = [MARK, "",
-             "The paper's SCC set-up (`sims/configs/paper_synthesis.toml`: 32 x 32 actuators, m_H = 0, photon noise, "
-             "T_s = 4 ms, tau = 1 ms, 100 nm of frozen flow at 10 m/s, static aberrations) with order-8 synthesised "
-             "controllers (modulus margin >= 0.5, integral action) beside the integrator maps (discrete model) made "
-             "from the same telemetry: the 2,000-frame open loop, and the closed-loop record of g = 1.1 (pseudo open "
-             "loop, the noise the loop really has), each for both objectives; 2 s closed loops over the same "
-             "atmosphere. Made by `python sims/scc_synthesis.py --force`; full reports: [seed 1](scc/README.md), "
+             f"The paper's SCC set-up (`{CONFIG.as_posix()}`: {c['n_actuators']} x {c['n_actuators']} actuators, "
+             f"m_H = {c['star_magnitude']:g}, photon noise {'on' if c['photon_noise'] else 'off'}, "
+             f"T_s = {1e3 * c['frame_time']:g} ms, tau = {1e3 * c['delay']:g} ms, {1e9 * c['atmosphere_rms']:g} nm of "
+             f"frozen flow at {c['wind_speed']:g} m/s, static aberrations {'on' if c['static_aberrations'] else 'off'}) "
+             f"with order-{c['synthesis_order']} synthesised controllers (modulus margin >= {c['min_modulus_margin']:g}, "
+             f"integral action) beside the integrator maps ({c['gain_model']} model) made from the same telemetry: the "
+             f"{c['open_loop_frames']:,}-frame open loop, and the closed-loop record of g = {g_hi:g} (pseudo open loop, "
+             "the noise the loop really has), each for both objectives; "
+             f"{c['closed_loop_frames'] * c['frame_time']:g} s closed loops over the same atmosphere. Made by `python sims/scc_synthesis.py --force`; full reports: [seed 1](scc/README.md), "
              "[seed 2](scc/seed2/README.md). Ratios of 5σ contrasts after 2 s (full dark hole; 1 λ/D annuli, G18's "
              "definition, which leaves out the pinhole PSF's radial slope) and of the measured residual (eq. 2's "
              "quantity); < 1: the second is better. Per seed, " + " / ".join(f"seed {s}" for s in seeds) + ":", "",
-             "| comparison | full DH | annuli | inner (r <= 10.5) | outer | measured residual |",
+             f"| comparison | full DH | annuli | inner (r <= {0.5 * (c['effective_iwa'] + c['dark_hole_size']):g}) | "
+             "outer | measured residual |",
              "|---|---|---|---|---|---|"]
 
     def ratio(key, ref, new):
@@ -85,8 +91,9 @@ def scc_section(results):
                                     "synthesised_closed_loop")) + ".", "",
               "Predicted cost of the synthesised controllers over their integrators' (seed 1): "
               + ", ".join(f"{n} {s['predicted_cost'] / s['integrator_cost']:.3f}" for n, s in syn.items())
-              + "; every pair's controller kept (" + ", ".join(str(s["n_fallback"]) for s in syn.values())
-              + " fell back), smallest modulus margin " + f"{min(s['smallest_modulus_margin'] for s in syn.values()):.3f}.",
+              + "; pairs that kept their integrator: " + ", ".join(f"{s['n_fallback']} of {s['n_controlled']}"
+                                                                   for s in syn.values())
+              + "; smallest modulus margin " + f"{min(s['smallest_modulus_margin'] for s in syn.values()):.3f}.",
               "",
               "What it shows:", ""]
     lines += findings(results)
@@ -136,8 +143,10 @@ def findings(results):
     g_ratio = [_median_gain_ratio(SEEDS[s], "gain_map_discrete.fits", "gain_map_discrete_science.fits")
                for s in results if (SEEDS[s] / "gain_map_discrete_science.fits").is_file()]
     return [
-        f"- The synthesised controllers win in the SCC image on every seed and from either telemetry: "
-        f"{_span(gains('contrast_dh_annular', synth))} % lower annular contrast and "
+        ("- The synthesised controllers win in the SCC image on every seed and from either telemetry: "
+         if min(gains("contrast_dh_annular", synth)) > 0 else
+         "- The synthesised controllers do not win on every seed and telemetry: ")
+        + f"{_span(gains('contrast_dh_annular', synth))} % lower annular contrast and "
         f"{_span(gains('measured_residual', synth))} % lower measured residual than the integrator map made from the "
         f"same data, at both separations (inner {_span(gains('contrast_inner', synth))} %, outer "
         f"{_span(gains('contrast_outer', synth))} %); over the full dark hole the gain is only "
@@ -151,8 +160,9 @@ def findings(results):
                   < r["synthesis"][new]["predicted_cost"] / r["synthesis"][new]["integrator_cost"]
                   for r in results.values() for _, ref, new in synth)
            else "measured and predicted ratios differ in both directions."),
-        f"- The science objective loses here, unlike in the modal simulator above: its gains are "
-        + (f"{_span([100 * (1 - g) for g in g_ratio])} % lower than eq. 2's (median over the controlled pairs, "
+        ("- The science objective loses here, unlike in the modal simulator above: "
+         if max(gains("contrast_dh_annular", sci)) < 0 else "- The science objective does not win everywhere here: ")
+        + (f"its gains are {_span([100 * (1 - g) for g in g_ratio])} % lower than eq. 2's (median over the controlled pairs, "
            "open-loop telemetry) and " if g_ratio else "")
         + f"the annular contrast is {_span([-x for x in gains('contrast_dh_annular', sci)])} % worse. It also loses on "
         "its own quantity, the science image's mean over the dark hole (the within-frame residual plus the pinhole "
@@ -163,9 +173,14 @@ def findings(results):
         "is therefore paper "
         "eq. 2 (`--objective frame`); the science objective stays available for telemetry whose spectrum it "
         "models well.",
-        "- The map made from the closed-loop record beats the map made from open-loop telemetry (the open loop's "
-        "extra photon noise, `reports/closed_loop`); adaptive updates in closed loop make such maps while the loop "
-        "runs (`reports/adaptive/scc`).", ""]
+        ("- The map made from the closed-loop record beats the map made from open-loop telemetry"
+         if all(r["contrast_dh_annular"]["optimised_closed_loop"] < r["contrast_dh_annular"]["optimised"]
+                for r in results.values())
+         else "- The map made from the closed-loop record does not always beat the map made from open-loop telemetry")
+        + " (annular contrast " + ", ".join(
+            f"{r['contrast_dh_annular']['optimised_closed_loop']:.3g} against {r['contrast_dh_annular']['optimised']:.3g}"
+            for r in results.values()) + "; the open loop's extra photon noise, `reports/closed_loop`); adaptive "
+        "updates in closed loop make such maps while the loop runs (`reports/adaptive/scc`).", ""]
 
 
 def write_section(readme, results):

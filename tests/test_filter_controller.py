@@ -239,5 +239,8 @@ def test_retune_continues_from_the_actual_history():
     s.retune(np.full((2, 1), 0.7), np.tile([1.0, -1.0], (2, 1)))
     uu2 = np.array([s.step(v) for v in yy[30:]])
     assert_allclose(uu2, uu[-1] + 0.7 * np.cumsum(yy[30:], axis=0), atol=1e-12)
+    b_now, a_now = s.coefficients()
+    assert_allclose(b_now[:, 0], 0.7)
+    assert_allclose(a_now, [[1.0, -1.0]] * 2)
     with pytest.raises(ValueError, match="shapes"):
         s.retune([0.5, 0.1], [1.0, -1.0])

@@ -118,7 +118,7 @@ def _e(x):
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.3g}"
 
 
-def scc_adaptive_markdown(result, command=None):
+def scc_adaptive_markdown(result, command=None, setup=None):
     """README.md of the report.
 
     Parameters
@@ -126,6 +126,8 @@ def scc_adaptive_markdown(result, command=None):
     result : dict
     command : str, optional
         The command that made it (provenance line).
+    setup : str, optional
+        Where the configuration came from (e.g. ``sims/configs/paper.toml``).
 
     Returns
     -------
@@ -137,7 +139,7 @@ def scc_adaptive_markdown(result, command=None):
     fixed = [n for n in names if n not in ("open_loop", "adaptive", "adaptive_controllers")]
     lines = ["# Adaptive gains in the SCC closed loop", "",
              f"Made by `{command}` (seed {result['seed']}; wall time {result['wall_s']:.0f} s)." if command else "", "",
-             f"The paper's SCC set-up (`sims/configs/paper.toml`: {cfg['n_actuators']} x {cfg['n_actuators']} actuators, "
+             f"The SCC set-up ({'`' + setup + '`: ' if setup else ''}{cfg['n_actuators']} x {cfg['n_actuators']} actuators, "
              f"T_s = {cfg['frame_time'] * 1e3:g} ms, tau = {cfg['delay'] * 1e3:g} ms, m_H = {cfg['star_magnitude']:g}, "
              f"{result['photons_per_frame']:.3g} photo-electrons per frame, wind {cfg['wind_speed']:g} m/s). After "
              f"{cfg['open_loop_frames']} open-loop frames (the telemetry of the fixed open-loop-optimised map), the loops "
@@ -150,16 +152,13 @@ def scc_adaptive_markdown(result, command=None):
              f"(beta = {sc['beta']:g}, at most x{1 + sc['max_rel_step']:g} per update); the new gains are loaded "
              "between two frames without resetting the DM (`FilterState.retune`)."
              + (f" The adaptive controllers do the same with `ControllerAdapter` (Youla + FIR of {sc['order']} taps, "
-                "modulus margin >= 0.5, re-synthesised from each block)." if "adaptive_controllers" in names else ""),
-             "",
-             f"Changes: from block {sc['wind_change_block']} the wind is x{sc['wind_factor']:g} faster (the frozen "
-             f"screen's clock runs x{sc['wind_factor']:g}); from block {sc['star_change_block']} the star is "
-             f"{sc['delta_mag']:g} mag fainter (x{10 ** (-0.4 * sc['delta_mag']):.3g} photo-electrons). Target of each "
-             "regime: the map the same rule optimises on the open-loop record of that regime (the open loop runs "
-             "beside the closed loops).", "",
+                f"modulus margin >= {result['controller_spec']['min_modulus_margin']:g}, re-synthesised from each "
+                "block)." if "adaptive_controllers" in names else ""),
+             "", _changes_text(result) + " Target of each regime: the map the same rule optimises on the open-loop "
+             "record of that regime (the open loop runs beside the closed loops).", "",
              "Per block: the measured residual (variance of the measured coefficients per controlled pair, after the "
-             "block's first 16 frames: what eq. 2 minimises) and the 5σ full-dark-hole contrast of the block's "
-             f"{t_blk:.2f} s exposure.", "",
+             f"block's first {result['settle_frames']} frames: what eq. 2 minimises) and the 5σ full-dark-hole "
+             f"contrast of the block's {t_blk:.2f} s exposure.", "",
              "| block | conditions | " + " | ".join(f"residual, {_label(n)}" for n in names)
              + " | contrast, adaptive gains | contrast, " + ", ".join(_label(n) for n in fixed)
              + " | adaptive median gain | median step | median abs(g / g_target - 1) |",
@@ -195,26 +194,44 @@ def scc_adaptive_markdown(result, command=None):
                          f"block {peak['block']}, {peak['conditions']}): a fixed gain chosen for one star does not "
                          "survive a fainter one, where the adaptive loops lower their gains.")
     tg = result["targets"]
+    ends = [[g for g, r in zip(result["gains"], rows) if r["regime"] == x["regime"]][-1]["median_gain"] for x in tg]
+    above = all(e > x["median_gain"] for e, x in zip(ends, tg))
     lines += [
         "- Gains against the open-loop targets (median target gain per regime: "
         + ", ".join(f"{x['median_gain']:.3f}" for x in tg) + "; the adaptive map's median at the end of each "
-        "regime: " + ", ".join(
-            f"{[g for g, r in zip(result['gains'], rows) if r['regime'] == x['regime']][-1]['median_gain']:.3f}"
-            for x in tg) + "). The adaptive loop settles above the open-loop optimum: the open-loop telemetry "
-        "carries the photon noise of the uncorrected speckles, which a closed loop no longer has "
-        "(`reports/closed_loop`), so the open-loop rule sees more noise and picks lower gains. In the modal "
-        "simulator, where the noise does not depend on the loop, the same adapter converges to its open-loop "
-        "target (`reports/adaptive/README.md`).",
-        f"- Updates that kept a pair's gain after the margin check: {sum(result['rejected'])} in all.",
+        "regime: " + ", ".join(f"{e:.3f}" for e in ends) + ")."
+        + (" The adaptive loop settles above the open-loop optimum in every regime: the open-loop telemetry "
+           "carries the photon noise of the uncorrected speckles, which a closed loop no longer has "
+           "(`reports/closed_loop`), so the open-loop rule sees more noise and picks lower gains. In the modal "
+           "simulator, where the noise does not depend on the loop, the same adapter converges to its open-loop "
+           "target (`reports/adaptive/README.md`)." if above else ""),
+        f"- Updates that kept a pair's gain after the margin check: {sum(result['rejected'])} in all"
+        + (f"; a pair's controller: {sum(result['controller_rejected'])}" if result.get("controller_rejected")
+           else "") + ".",
         "", "![adaptive SCC closed loop](adaptive_scc.png)", ""]
     return "\n".join(lines)
+
+
+def _changes_text(result):
+    """The scenario's changes in words, from its parameters."""
+    sc, rows = result["scenario"], result["blocks"]
+    parts = []
+    if sc["wind_factor"] != 1 and 0 < sc["wind_change_block"] < len(rows):
+        parts.append(f"from block {sc['wind_change_block']} the wind is x{sc['wind_factor']:g} faster (the frozen "
+                     f"screen's clock runs x{sc['wind_factor']:g})")
+    if sc["delta_mag"] != 0 and 0 < sc["star_change_block"] < len(rows):
+        parts.append(f"from block {sc['star_change_block']} the star is {sc['delta_mag']:g} mag fainter "
+                     f"(x{10 ** (-0.4 * sc['delta_mag']):.3g} photo-electrons)")
+    first = rows[0]["conditions"]
+    head = "" if first == "initial" else f"From the start: {first}. "
+    return head + ("Changes: " + "; ".join(parts) + "." if parts else "No change during the run.")
 
 
 def _regime_text(rows, reg):
     return next(r["conditions"] for r in rows if r["regime"] == reg)
 
 
-def write_scc_adaptive_report(out_dir, result, command=None, force=False):
+def write_scc_adaptive_report(out_dir, result, command=None, force=False, setup=None):
     """Write README.md, the figure and results.json (the result without its gain maps).
 
     Parameters
@@ -225,6 +242,8 @@ def write_scc_adaptive_report(out_dir, result, command=None, force=False):
     command : str, optional
     force : bool
         Replace existing files.
+    setup : str, optional
+        Where the configuration came from (shown in the README).
 
     Returns
     -------
@@ -235,7 +254,7 @@ def write_scc_adaptive_report(out_dir, result, command=None, force=False):
 
     with staged_dir(out_dir, REPORT_FILES, force) as tmp:
         save_figure(figure_scc_adaptive(result), tmp / "adaptive_scc.png")
-        (tmp / "README.md").write_text(scc_adaptive_markdown(result, command))
-        slim = {k: v for k, v in result.items() if k not in ("adaptive_gains", "target_gains")}
+        (tmp / "README.md").write_text(scc_adaptive_markdown(result, command, setup))
+        slim = {k: v for k, v in result.items() if k not in ("adaptive_gains", "target_gains", "loaded_gains")}
         (tmp / "results.json").write_text(json.dumps(jsonable(slim), indent=1) + "\n")
     return list(REPORT_FILES)

@@ -48,7 +48,7 @@ class AdaptiveScenario:
     block_frames : int
         Frames per update, in [64, 100000], >= 2 ``nperseg``. Default 512 (2.05 s at 4 ms).
     n_blocks : int
-        Blocks of closed loop, in [1, 1000]. Default 15.
+        Blocks of closed loop, in [1, 1000]. Default 12.
     nperseg : int
         Welch segment length of each update, even, in [16, block_frames / 2]. Default 128.
     initial_gain : float
@@ -61,11 +61,11 @@ class AdaptiveScenario:
         ``"frame"`` (paper eq. 2, default) or ``"science"``.
     wind_change_block : int
         First block with the faster wind, in [0, n_blocks]; n_blocks (or 0 with
-        ``wind_factor`` 1) for none. Default 5.
+        ``wind_factor`` 1) for none. Default 4.
     wind_factor : float
         Wind speed multiplier from then on, in (0, 8]. Default 2.
     star_change_block : int
-        First block with the fainter star, in [0, n_blocks]. Default 10.
+        First block with the fainter star, in [0, n_blocks]. Default 8.
     delta_mag : float
         Magnitudes fainter from then on, in [-5, 10]. Default 1.5.
     fixed_gains : tuple of float
@@ -77,15 +77,15 @@ class AdaptiveScenario:
     """
 
     block_frames: int = 512
-    n_blocks: int = 15
+    n_blocks: int = 12
     nperseg: int = 128
     initial_gain: float = 0.2
     beta: float = 0.5
     max_rel_step: float = 1.0
     objective: str = "frame"
-    wind_change_block: int = 5
+    wind_change_block: int = 4
     wind_factor: float = 2.0
-    star_change_block: int = 10
+    star_change_block: int = 8
     delta_mag: float = 1.5
     fixed_gains: tuple = (1.1,)
     controllers: bool = False
@@ -96,7 +96,7 @@ class AdaptiveScenario:
         _check_number("n_blocks", self.n_blocks, 1, 1000, integer=True)
         _check_number("nperseg", self.nperseg, 16, self.block_frames // 2, integer=True)
         if self.nperseg % 2:
-            raise ValueError(f"nperseg must be even, got {self.nperseg}")
+            raise ValueError(f"nperseg must be an even integer in [16, {self.block_frames // 2}], got {self.nperseg}")
         _check_number("initial_gain", self.initial_gain, 0.0, 2.0, low_open=True)
         _check_number("beta", self.beta, 0.0, 1.0, low_open=True)
         _check_number("max_rel_step", self.max_rel_step, 0.0, 10.0, low_open=True)
@@ -106,11 +106,15 @@ class AdaptiveScenario:
         _check_number("wind_factor", self.wind_factor, 0.0, 8.0, low_open=True)
         _check_number("star_change_block", self.star_change_block, 0, self.n_blocks, integer=True)
         _check_number("delta_mag", self.delta_mag, -5.0, 10.0)
-        if isinstance(self.fixed_gains, (str, bytes)) or len(self.fixed_gains) > 4:
-            raise ValueError(f"fixed_gains must be a list of at most 4 gains in (0, 4], got {self.fixed_gains!r}")
+        if (isinstance(self.fixed_gains, (str, bytes)) or not hasattr(self.fixed_gains, "__len__")
+                or len(self.fixed_gains) > 4):
+            raise ValueError(f"fixed_gains must be a list of at most 4 distinct gains in (0, 4], "
+                             f"got {self.fixed_gains!r}")
         for g in self.fixed_gains:
             _check_number("fixed_gains", g, 0.0, 4.0, low_open=True)
         object.__setattr__(self, "fixed_gains", tuple(float(g) for g in self.fixed_gains))
+        if len({f"{g:g}" for g in self.fixed_gains}) != len(self.fixed_gains):
+            raise ValueError(f"fixed_gains must be distinct, got {list(self.fixed_gains)}")
         if not isinstance(self.controllers, bool):
             raise ValueError(f"controllers must be true or false, got {self.controllers!r}")
         _check_number("order", self.order, 1, 64, integer=True)
@@ -229,8 +233,20 @@ def simulate_adaptive(config, scenario=AdaptiveScenario(), seed=1, progress=Fals
         target is > 0.01, against the target of the next block's regime, and the median
         relative step abs(g_new / g_old - 1) of the update), ``targets`` (per
         regime: the median target gain), ``open_loop_map`` (its median gain), ``adaptive_gains``
-        (the pair-layout gain maps after each update, a list), ``rejected`` (per update, the
-        pairs that kept their gain), ``wall_s``, ``seed``, ``config``.
+        (the pair-layout gain maps after each update, a list), ``target_gains`` (the targets
+        in the pair layout), ``rejected`` and ``controller_rejected`` (per update, the pairs
+        that kept their gains or controllers after the margin check), ``controller_spec`` (the
+        controller adapter's synthesis, or None), ``settle_frames`` (left
+        out at the start of each block's residual), ``loaded_gains`` (the gains the adaptive
+        loop's cosine and sine filters hold at the end), ``photons_per_frame``, ``psf_peak``,
+        ``wind_change_time_s`` (simulation time of the wind change; 0 without), ``loop_s``
+        and ``wall_s`` (seconds), ``seed``, ``config``.
+
+    Raises
+    ------
+    ValueError
+        One line, for a bad argument, or a run longer than the largest frozen-flow screen
+        (64 pupil diameters) covers.
     """
     from threadpoolctl import threadpool_limits
 
@@ -299,8 +315,9 @@ def _simulate_adaptive(config, sc, seed, progress):
     for r in runs:
         r.commands = np.zeros((n_blk, rt.n_modes), np.float32)
     state = adapter.initial_state(g0[act])
+    settle = min(16, n_blk // 8)  # frames of each block left out of its measured residual
     dh_peak = system.psf_peak
-    blocks, gains_log, rejected, gain_maps, ol_blocks, steps = [], [], [], [], [], []
+    blocks, gains_log, rejected, gain_maps, ol_blocks, steps, c_rejected = [], [], [], [], [], [], []
     t0 = time.perf_counter()
     with _bar(progress, sc.n_blocks * n_blk, f"adaptive closed loops ({len(runs)} runs)") as bar:
         for b in range(sc.n_blocks):
@@ -317,7 +334,6 @@ def _simulate_adaptive(config, sc, seed, progress):
                     bar.update(1)
             row = {"block": b, "regime": sc.regime(b), "conditions": sc.describe(b), "contrast_dh": {},
                    "measured_residual": {}}
-            settle = min(16, n_blk // 8)
             for j, r in enumerate(runs):
                 row["contrast_dh"][r.name] = float(system.contrast(sums[j] / n_blk))
                 yc, ysn = (x[settle:, act].astype(float) for x in modes.split_pairs(r.coeffs))
@@ -342,6 +358,7 @@ def _simulate_adaptive(config, sc, seed, progress):
                 meas = tuple(x[:, act].astype(float) for x in modes.split_pairs(c_run.coeffs))
                 cmds = tuple(x[:, act].astype(float) for x in modes.split_pairs(c_run.commands))
                 c_state = c_adapter.update(c_state, meas, cmds)
+                c_rejected.append(int(c_state.rejected.sum()))
                 new = _pair_controller(c_state.controller(ts, config.delay), act)
                 for st in (c_run.cos_state, c_run.sin_state):
                     st.retune(new.b, new.a)
@@ -365,7 +382,10 @@ def _simulate_adaptive(config, sc, seed, progress):
                         for reg, t in enumerate(targets)],
             "open_loop_map": {"median_gain": float(np.median(g_ol[act]))},
             "adaptive_gains": gain_maps, "target_gains": [_scatter(t, act) for t in targets],
-            "rejected": rejected, "photons_per_frame": float(system.n_photons), "psf_peak": float(dh_peak),
+            "rejected": rejected, "controller_rejected": c_rejected, "settle_frames": settle,
+            "controller_spec": None if c_adapter is None else c_adapter.spec.to_dict(),
+            "loaded_gains": [st.coefficients()[0][..., 0].copy() for st in (a_run.cos_state, a_run.sin_state)],
+            "photons_per_frame": float(system.n_photons), "psf_peak": float(dh_peak),
             "wind_change_time_s": t_c, "loop_s": loop_s, "wall_s": time.perf_counter() - t_start,
             "seed": seed, "config": config.to_dict()}
 

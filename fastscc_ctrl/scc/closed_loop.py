@@ -140,8 +140,9 @@ class SimulationConfig:
     static_aberrations : bool
         Include the static phase and amplitude screens of ``scc``. Default True.
     screen_size : int
-        Frozen-flow screen size in pupil diameters, in [0, 64]; 0 picks the smallest power
-        of two that does not repeat during the run. Default 0.
+        Frozen-flow screen size in pupil diameters, in [0, 64]; 0 (default) picks the smallest
+        power of two that does not repeat during the run, and refuses a run that even 64
+        diameters cannot cover (a given size may repeat).
     time_samples : int
         Times at which the contrast of the growing exposure is evaluated, in [2, 1000].
     """
@@ -199,9 +200,9 @@ class SimulationConfig:
         _check_number("time_samples", self.time_samples, 2, 1000, integer=True)
         _check_number("map_gain_floor", self.map_gain_floor, 0.0, 4.0)
         _check_number("synthesis_order", self.synthesis_order, 0, 64, integer=True)
-        _check_number("min_modulus_margin", self.min_modulus_margin, 0.0, 1.0, low_open=True)
-        if self.min_modulus_margin >= 1:
-            raise ValueError(f"min_modulus_margin must be a number in (0, 1), got {self.min_modulus_margin!r}")
+        mm = self.min_modulus_margin
+        if isinstance(mm, bool) or not isinstance(mm, (int, float)) or not 0 < mm < 1:
+            raise ValueError(f"min_modulus_margin must be a number in (0, 1), got {mm!r}")
         object.__setattr__(self, "min_modulus_margin", float(self.min_modulus_margin))
         object.__setattr__(self, "map_gain_floor", float(self.map_gain_floor))
         for name in ("substeps", "nperseg", "open_loop_frames", "closed_loop_frames", "screen_size", "time_samples",
@@ -485,8 +486,12 @@ def _atmosphere(config, rng, duration=None):
     size = config.screen_size
     if size == 0:
         crossing = c.wind_speed * duration / c.diameter
+        if crossing + 1 >= 64:
+            raise ValueError(f"the run needs {duration:.1f} s of frozen flow at wind_speed = {c.wind_speed:g} m/s, "
+                             f"{crossing:.1f} pupil diameters, but the largest screen (64 diameters) repeats "
+                             f"after {64 * c.diameter / c.wind_speed:.1f} s: shorten the run or lower wind_speed")
         size = 2
-        while size < 64 and size <= crossing + 1:
+        while size <= crossing + 1:
             size *= 2
     return FrozenFlowScreen(c, rng, screen_size=size, dtype=np.float32)
 
@@ -614,6 +619,15 @@ class _Engine:
         self.ts = c.frame_time
         ss = np.random.SeedSequence(seed)
         rng_static, rng_atm, self.rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
+        # the atmosphere first (independent random stream): a run too long for the screen
+        # is refused before the calibration's work
+        t0 = time.perf_counter()
+        self.atm = _atmosphere(config, rng_atm, duration)
+        # what the runs of an adaptive scenario change during a run (scc.adaptive_loop): the
+        # screen's time (a wind-speed change is a time warp of frozen flow) and the flux
+        self.atm_time = None
+        self.photon_scale = 1.0
+        self.prof["atmosphere"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         if config.static_aberrations:
             opd0, amp0 = static_aberrations(c, pupil_support(c), rng_static)
@@ -622,13 +636,6 @@ class _Engine:
             self.system = SCCSystem(c)
         self.recon = calibrate(self.system)
         self.prof["calibration"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        self.atm = _atmosphere(config, rng_atm, duration)
-        # what the runs of an adaptive scenario change during a run (scc.adaptive_loop): the
-        # screen's time (a wind-speed change is a time warp of frozen flow) and the flux
-        self.atm_time = None
-        self.photon_scale = 1.0
-        self.prof["atmosphere"] += time.perf_counter() - t0
         self.mid, self.weight, self.lag = frame_segments(self.ts, config.delay, config.substeps)
         self.n_lag = int(self.lag.max())
         sys_ = self.system

@@ -77,8 +77,8 @@ def test_written_controllers_are_stable_with_the_modulus_margin(beyond):
 def test_synthesised_controllers_lower_the_measured_residual(beyond):
     # Made from the g = 1.1 closed-loop record, the synthesis predicts a 6 % lower eq.-2 cost
     # than its integrators (summary "synthesis"); its loop and the integrator map's run over
-    # the same atmosphere. Each measured residual is a variance over 240 frames x 224
-    # coefficients; with correlation times of a few frames that is > 10^4 independent
+    # the same atmosphere. Each measured residual is a variance over 192 frames (256 less 64
+    # settling) x 224 coefficients; with correlation times of a few frames that is > 10^4 independent
     # samples, a relative standard error < 1 %, so a 6 % gain cannot vanish by chance.
     _, res, _ = beyond
     syn = res["synthesis"]["synthesised_closed_loop"]
@@ -104,6 +104,7 @@ def test_report_has_the_comparison_section(tmp_path):
     ({"synthesis_order": 65}, ["synthesis_order", "[0, 64]"]),
     ({"synthesis_order": 2.5}, ["synthesis_order", "integer"]),
     ({"min_modulus_margin": 1.0}, ["min_modulus_margin", "(0, 1)"]),
+    ({"min_modulus_margin": 0}, ["min_modulus_margin", "(0, 1)"]),
     ({"compare_objectives": "yes"}, ["compare_objectives", "true or false"]),
 ])
 def test_bad_synthesis_keys(kw, words):
@@ -131,7 +132,10 @@ def test_wind_change_is_a_continuous_time_warp():
     ({"nperseg": 300}, ["nperseg", "[16, 256]"]),
     ({"initial_gain": 0.0}, ["initial_gain", "(0.0, 2.0]"]),
     ({"objective": "contrast"}, ["objective", "frame"]),
-    ({"wind_change_block": 20}, ["wind_change_block", "[0, 15]"]),
+    ({"wind_change_block": 20}, ["wind_change_block", "[0, 12]"]),
+    ({"fixed_gains": 1.1}, ["fixed_gains", "at most 4 distinct gains"]),
+    ({"fixed_gains": (1.1, 1.1)}, ["fixed_gains", "distinct"]),
+    ({"nperseg": 33}, ["nperseg", "even integer in [16, 256]"]),
 ])
 def test_bad_scenario(kw, words):
     with pytest.raises(ValueError) as exc:
@@ -154,9 +158,11 @@ def test_adaptive_gains_converge_from_a_poor_map():
     med = [g["median_gain"] for g in res["gains"]]
     assert med[0] > 0.2 and np.all(np.diff(med) > 0)  # gains climb from the poor start
     assert sum(res["rejected"]) == 0
-    # the gains are those the loop ran with: the adaptive map after the last update
-    final = res["adaptive_gains"][-1]
-    assert_allclose(np.median(final[final > 0]), med[-1])
+    # the filters of the adaptive loop hold the last update's gains (cosine and sine alike):
+    # FilterState.retune reached the loop, and nothing else changed its coefficients
+    for loaded in res["loaded_gains"]:
+        assert_allclose(loaded, res["adaptive_gains"][-1], rtol=0, atol=0)
+    assert np.median(res["adaptive_gains"][-1][res["adaptive_gains"][-1] > 0]) == pytest.approx(med[-1])
 
 
 def test_mean_intensity_and_contrast_curve_keys(beyond):
@@ -172,3 +178,13 @@ def test_mean_intensity_and_contrast_curve_keys(beyond):
     assert r[0] == pytest.approx(cfg.scc.effective_iwa + 0.5)
     for name in cfg.run_names:
         assert len(res["contrast_curve"]["contrast"][name]) == r.size
+
+
+def test_a_run_longer_than_the_largest_screen_is_refused():
+    # 64 pupil diameters of screen at 10 m/s on 8 m repeat after 51.2 s; 30 blocks of 2.05 s
+    # with the wind x2 from block 4 need ~120 s of screen time
+    cfg = SimulationConfig.from_toml(ROOT / "sims" / "configs" / "paper.toml")
+    with pytest.raises(ValueError) as exc:
+        simulate_adaptive(cfg, AdaptiveScenario(n_blocks=30), seed=1)
+    msg = str(exc.value)
+    assert "\n" not in msg and "51.2 s" in msg and "wind_speed" in msg
