@@ -199,6 +199,9 @@ def _control_margins(loop):
     return gm, pm, np.min(sm), wgc / (2 * np.pi)
 
 
+# python-control evaluates the loop at its integrator pole z = 1 (leak = 1) while searching
+@pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning")
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ts=st.floats(2e-4, 1e-2), ratio=st.floats(0.0, 2.7), frac=st.floats(0.05, 0.95),
        leak=st.floats(0.9, 1.0))
