@@ -153,7 +153,9 @@ def markdown(history, targets, residual, predicted, which, residual_ctrl):
               "The median gain deviation is over the pairs whose target gain is above 0.01 "
               "(below, the gains sit near the lower bound and a ratio means little); it is "
               "computed against the target of the regime of the next block.", "",
-              "![adaptive gains](adaptive_gains.png)", ""]
+              "![adaptive gains](adaptive_gains.png)", "",
+              "The same adapters in the SCC closed loop (photon noise that depends on the loop, a wind change "
+              "and a fainter star): [scc/README.md](scc/README.md), `python sims/scc_adaptive.py --force`.", ""]
     return "\n".join(lines) + "\n"
 
 
