@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..controllers import FilterController
+from ..controllers import FilterController, Integrator
 from .closed_loop import SimulationConfig, _check_number, _Engine
 
 __all__ = ["AdaptiveScenario", "simulate_adaptive", "open_loop_map"]
@@ -199,15 +199,14 @@ def open_loop_map(adapter, cos, sin):
     return adapter.optimum((cos, sin), zero, (np.zeros_like(cos), np.zeros_like(sin)))
 
 
-def _integrator_coefficients(gains_pairs):
-    """(b, a) of integrators of the pair layout, as FilterController holds them."""
-    b = gains_pairs[..., None].astype(float)
-    a = np.broadcast_to(np.array([1.0, -1.0]), gains_pairs.shape + (2,))
-    return b, a
-
-
 def _integrators(gains_pairs):
-    return FilterController(*_integrator_coefficients(np.asarray(gains_pairs, float)))
+    """Integrators of the pair layout as the FilterController the SCC loop steps."""
+    return FilterController(*Integrator(gains_pairs).coefficients())
+
+
+def _controlled(modes, act, series, start=0):
+    """(cos, sin) of the controlled pairs of a (n_frames, n_modes) record, from frame ``start``."""
+    return tuple(x[start:, act].astype(float) for x in modes.split_pairs(series))
 
 
 def simulate_adaptive(config, scenario=AdaptiveScenario(), seed=1, progress=False):
@@ -293,7 +292,7 @@ def _simulate_adaptive(config, sc, seed, progress):
             ol.coeffs[k] = y
             if bar is not None:
                 bar.update(1)
-    cos, sin = (x[:, act].astype(float) for x in modes.split_pairs(ol.coeffs))
+    cos, sin = _controlled(modes, act, ol.coeffs)
     g_ol = np.zeros(shape)
     g_ol[act] = open_loop_map(adapter, cos, sin)
 
@@ -336,28 +335,26 @@ def _simulate_adaptive(config, sc, seed, progress):
                    "measured_residual": {}}
             for j, r in enumerate(runs):
                 row["contrast_dh"][r.name] = float(system.contrast(sums[j] / n_blk))
-                yc, ysn = (x[settle:, act].astype(float) for x in modes.split_pairs(r.coeffs))
+                yc, ysn = _controlled(modes, act, r.coeffs, settle)
                 row["measured_residual"][r.name] = float((np.var(yc, axis=0) + np.var(ysn, axis=0)).mean())
             blocks.append(row)
-            ol_blocks.append(tuple(x[:, act].astype(float) for x in modes.split_pairs(runs[0].coeffs)))
+            ol_blocks.append(_controlled(modes, act, runs[0].coeffs))
             # the updates: this block's measurements and recorded commands -> the next block's loops
             a_run = runs[names.index("adaptive")]
-            meas = tuple(x[:, act].astype(float) for x in modes.split_pairs(a_run.coeffs))
-            cmds = tuple(x[:, act].astype(float) for x in modes.split_pairs(a_run.commands))
             g_old = state.gains
-            state = adapter.update(state, meas, cmds)
+            state = adapter.update(state, _controlled(modes, act, a_run.coeffs),
+                                   _controlled(modes, act, a_run.commands))
             steps.append(float(np.median(np.abs(state.gains / g_old - 1))))
             g_new = np.zeros(shape)
             g_new[act] = state.gains
             for st in (a_run.cos_state, a_run.sin_state):
-                st.retune(*_integrator_coefficients(g_new))
+                st.retune(*Integrator(g_new).coefficients())
             gain_maps.append(g_new)
             rejected.append(int(state.rejected.sum()))
             if c_adapter is not None:
                 c_run = runs[names.index("adaptive_controllers")]
-                meas = tuple(x[:, act].astype(float) for x in modes.split_pairs(c_run.coeffs))
-                cmds = tuple(x[:, act].astype(float) for x in modes.split_pairs(c_run.commands))
-                c_state = c_adapter.update(c_state, meas, cmds)
+                c_state = c_adapter.update(c_state, _controlled(modes, act, c_run.coeffs),
+                                           _controlled(modes, act, c_run.commands))
                 c_rejected.append(int(c_state.rejected.sum()))
                 new = _pair_controller(c_state.controller(ts, config.delay), act)
                 for st in (c_run.cos_state, c_run.sin_state):

@@ -687,6 +687,16 @@ class _Engine:
         prof["real_time"] += t5 - t4
         return clean, noisy, out
 
+    def closed_loops(self, runs, first_frame, n, samples, progress, desc):
+        """Run ``runs`` in lockstep for frames ``first_frame`` .. ``first_frame + n - 1``,
+        accumulating each run's exposure and sampling it after the frame counts in ``samples``."""
+        with _bar(progress, n, desc) as bar:
+            for i in range(n):
+                clean, noisy, ys = self.frame(runs, first_frame + i)
+                self.accumulate(runs, i, clean, noisy, ys, i + 1 in samples)
+                if bar is not None:
+                    bar.update(1)
+
     def accumulate(self, runs, i, clean, noisy, ys, sample):
         """Add frame i of the closed-loop window to each run's exposure (and sample it)."""
         t0 = time.perf_counter()
@@ -769,12 +779,7 @@ def _simulate(config, seed, workdir, progress, extra):
     first = [n for n in config.run_names if n not in config.closed_loop_run_names]
     runs = [eng.new_run(name, controllers[name], rt, n_cl) for name in first + list(extra)]
     samples = set(np.unique(np.geomspace(1, n_cl, config.time_samples).round().astype(int)).tolist())
-    with _bar(progress, n_cl, f"closed loops ({len(runs)} runs)") as bar:
-        for i in range(n_cl):
-            clean, noisy, ys = frame(runs, n_ol + i)
-            eng.accumulate(runs, i, clean, noisy, ys, i + 1 in samples)
-            if bar is not None:
-                bar.update(1)
+    eng.closed_loops(runs, n_ol, n_cl, samples, progress, f"closed loops ({len(runs)} runs)")
 
     if config.closed_loop_map:
         # The highest constant gain's closed-loop record -> telemetry file (GAIN = g) -> the gain
@@ -798,12 +803,8 @@ def _simulate(config, seed, workdir, progress, extra):
         synth.update(second_synth)
         prof["gain_maps"] += time.perf_counter() - t0
         again = [eng.new_run(name, ctrl[name], rt, n_cl) for name in config.closed_loop_run_names]
-        with _bar(progress, n_cl, f"closed loops from the closed-loop record ({len(again)} runs)") as bar:
-            for i in range(n_cl):
-                clean, noisy, ys = frame(again, n_ol + i)
-                eng.accumulate(again, i, clean, noisy, ys, i + 1 in samples)
-                if bar is not None:
-                    bar.update(1)
+        eng.closed_loops(again, n_ol, n_cl, samples, progress,
+                         f"closed loops from the closed-loop record ({len(again)} runs)")
         runs += again
 
     t0 = time.perf_counter()
@@ -911,12 +912,7 @@ def cutoff_scan(config, cutoffs, seed=1, progress=False):
             for g in config.gains:
                 runs.append(eng.new_run(f"{x:g}|g{g:g}", controllers[f"g{g:g}"], rt, config.closed_loop_frames))
         n = config.closed_loop_frames
-        with _bar(progress, n, f"SVD cutoff scan ({len(runs)} loops)") as bar:
-            for i in range(n):
-                clean, noisy, ys = eng.frame(runs, i)
-                eng.accumulate(runs, i, clean, noisy, ys, i == n - 1)
-                if bar is not None:
-                    bar.update(1)
+        eng.closed_loops(runs, 0, n, {n}, progress, f"SVD cutoff scan ({len(runs)} loops)")
     it = iter(runs)
     for m in meta:
         for g in config.gains:
