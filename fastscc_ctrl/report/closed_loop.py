@@ -22,8 +22,8 @@ _LABELS = {"open_loop": "open loop (g = 0)", "optimised": "optimised map", "opti
            "optimised_closed_loop": "map from closed-loop telemetry", "synthesised": "synthesised controllers",
            "synthesised_closed_loop": "synthesised from closed-loop telemetry"}
 _COLORS = {"open_loop": "0.35", "optimised": "C2", "optimised_discrete": "C4", "optimised_hybrid": "C4",
-           "gain_map": "C5", "optimised_floor": "C8", "optimised_closed_loop": "C9", "synthesised": "C3",
-           "synthesised_closed_loop": "C6"}
+           "gain_map": "C5", "optimised_floor": "C8", "optimised_closed_loop": "C9", "synthesised": "navy",
+           "synthesised_closed_loop": "goldenrod"}  # outside the constant gains' cycle (_color)
 _SUFFIXES = ("_science", "_frame")
 
 #: The figure comparing controllers and objectives, written when the run has them.
@@ -121,7 +121,7 @@ def _time_figure(summary, data):
     ax.set_ylabel("5σ contrast over the full dark hole")
     ax.set_title("5σ contrast of the growing exposure (paper fig. 6, upper left)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="lower left")
+    legend_below(fig)
     return fig
 
 
@@ -141,7 +141,7 @@ def _curves_figure(summary, data, config):
     ax.set_ylabel("5σ contrast (1 λ/D annuli)")
     ax.set_title(f"contrast curves after {config.closed_loop_frames * config.ts:g} s (paper fig. 6, upper right)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right", ncol=2)
+    legend_below(fig)
     return fig
 
 
