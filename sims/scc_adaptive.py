@@ -64,7 +64,11 @@ def main(argv=None):
     try:
         check_report_dir(args.out, REPORT_FILES, args.force)
     except (FileExistsError, ValueError) as exc:
-        sys.stderr.write(f"{args.out}: {exc} (pass --force to replace it)\n")
+        from fastscc_ctrl._atomic import OutputExistsError
+
+        if isinstance(exc, OutputExistsError):  # its own text names force=True, for Python callers
+            exc = f"{exc.path} exists; pass --force to overwrite it"
+        sys.stderr.write(f"sims/scc_adaptive.py: {exc}\n")
         return 2
     if args.quick:
         config = SimulationConfig.from_toml(CONFIGS / "quick.toml")
