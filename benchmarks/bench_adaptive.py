@@ -22,6 +22,7 @@ import numpy as np
 from fastscc_ctrl.adaptive import AdaptiveConfig, ControllerAdapter, GainAdapter
 from fastscc_ctrl.controllers import Integrator
 from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
+from fastscc_ctrl.loop import Plant
 
 TS, DELAY = 0.004, 0.001
 
@@ -32,7 +33,7 @@ def block(n_pairs, n_frames, seed=0):
     knee = np.geomspace(0.5, 20.0, n_pairs)
     turb = FrozenFlowTurbulence(np.ones(2 * n_pairs), np.r_[knee, knee])
     noise = np.r_[np.geomspace(0.05, 3.0, n_pairs)] * np.ones(2)[:, None]
-    run = ModalLoop(TS, DELAY, Integrator(np.full(2 * n_pairs, 0.2))).simulate(turb, noise.ravel(), n_frames, rng=rng)
+    run = ModalLoop(Plant(TS, DELAY), Integrator(np.full(2 * n_pairs, 0.2))).simulate(turb, noise.ravel(), n_frames, rng=rng)
     y, u = run.measurements, run.commands
     return (y[:, :n_pairs], y[:, n_pairs:]), (u[:, :n_pairs], u[:, n_pairs:])
 
@@ -46,7 +47,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats of the vectorised update")
     a = ap.parse_args()
     meas, cmds = block(a.pairs, a.frames)
-    adapter = GainAdapter(TS, DELAY, AdaptiveConfig(update_every=a.frames, nperseg=256))
+    adapter = GainAdapter(Plant(TS, DELAY), AdaptiveConfig(update_every=a.frames, nperseg=256))
     state = adapter.initial_state(np.full(a.pairs, 0.2))
     adapter.update(state, meas, cmds)  # warm-up (caches of the margin search)
     times = []
@@ -69,7 +70,7 @@ def main():
     print(f"baseline, one pair at a time ({nb} pairs timed): {1e3 * per_pair:.1f} ms per pair -> "
           f"{per_pair * a.pairs:.2f} s per update")
     print(f"ratio baseline / ours: {per_pair * a.pairs / ours:.0f}x; largest gain difference {diff:.2e}")
-    c_adapter = ControllerAdapter(TS, DELAY, nperseg=256)
+    c_adapter = ControllerAdapter(Plant(TS, DELAY), nperseg=256)
     c_state = c_adapter.initial_state(np.full(a.pairs, 0.2))
     t0 = time.perf_counter()
     c_adapter.update(c_state, meas, cmds)

@@ -28,7 +28,7 @@ import scipy.signal
 from fastscc_ctrl.gains import cost_curves, rejection_coefficients
 from fastscc_ctrl.margins import margin_limited_gain
 from fastscc_ctrl.margins import _phase_crossings_cached
-from fastscc_ctrl.loop import LoopModel
+from fastscc_ctrl.loop import LoopModel, Plant
 from fastscc_ctrl.controllers import Integrator
 from fastscc_ctrl.optimize import optimize_gains
 from fastscc_ctrl.psd import DEFAULT_TAPERS, _fast_record, _log_bands, DEFAULT_BAND_RATIO, welch_psd
@@ -112,10 +112,10 @@ def run(n_frames, n_modes, n_baseline, repeats):
     for _ in range(repeats):
         _phase_crossings_cached.cache_clear()  # each run starts cold
         t0 = time.perf_counter()
-        gm = optimize_gains(y, TS, TAU)
+        gm = optimize_gains(y, Plant(TS, TAU))
         times.append(time.perf_counter() - t0)
     ours = np.median(times)
-    g_hi = min(margin_limited_gain(TS, TAU, 1.0, m) for m in ("discrete", "hybrid"))
+    g_hi = min(margin_limited_gain(Plant(TS, TAU, m), 1.0) for m in ("discrete", "hybrid"))
     pick = np.linspace(0, n_modes - 1, n_baseline).astype(int)
     t0 = time.perf_counter()
     ref = np.array([baseline_mode(y[:, k].astype(float), g_hi) for k in pick])
@@ -125,7 +125,7 @@ def run(n_frames, n_modes, n_baseline, repeats):
     # bounded Brent never lands exactly on a bound: where the optimum is the lower bound it
     # stops a little inside, at a higher J; those modes are counted, not compared
     f, psd, w = gm.diagnostics["f"], gm.diagnostics["psd"][:, pick], gm.diagnostics["weights"]
-    coeffs = rejection_coefficients(f, TS, TAU, "discrete")
+    coeffs = rejection_coefficients(Plant(TS, TAU, "discrete"), f)
     j_ref = np.array([cost_curves(f, psd[:, [i]], [ref[i]], coeffs, w)[0, 0] for i in range(n_baseline)])
     j_ours = np.array([cost_curves(f, psd[:, [i]], [gm.diagnostics["loop_gains"][pick][i]], coeffs, w)[0, 0]
                        for i in range(n_baseline)])

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.fft
 import scipy.signal
 
-from fastscc_ctrl.loop import split_delay
+from fastscc_ctrl.loop import Plant
 from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop, TimeSeriesTurbulence
 
 TS, DELAY, N_MODES, N_FRAMES = 0.004, 0.001, 1000, 10000
@@ -37,7 +37,7 @@ def _loop_filter(g, l, m, a):
 
 def baseline(turb, gains, sigma, n_frames, n_sub, rng, fine=None):
     """Per-mode Python loop with scipy.signal.lfilter; returns (residual, residual_ms)."""
-    m, a = split_delay(TS, DELAY)
+    m, a = (Plant(TS, DELAY).m, Plant(TS, DELAY).a)
     n = n_frames * n_sub
     dt = TS / n_sub
     f = np.arange(n // 2 + 1) / (n * dt)
@@ -71,7 +71,7 @@ def baseline(turb, gains, sigma, n_frames, n_sub, rng, fine=None):
 
 def naive(turb, gains, sigma, n_frames, n_sub, rng):
     """Per-mode, per-frame scalar Python loop; returns (residual, residual_ms)."""
-    m, a = split_delay(TS, DELAY)
+    m, a = (Plant(TS, DELAY).m, Plant(TS, DELAY).a)
     q = int(np.floor(a * n_sub + 1e-9))
     r = a * n_sub - q
     res, res_ms = [], []
@@ -119,13 +119,13 @@ def main():
 
     # Equivalence of the baseline's loop with the simulator on the same turbulence.
     fine = FrozenFlowTurbulence(turb.rms[:8], turb.knee_hz[:8]).sample(2000, TS, 4, 8, rng)
-    ref = ModalLoop(TS, DELAY, gains[:8], n_sub=4).simulate(TimeSeriesTurbulence(fine))
+    ref = ModalLoop(Plant(TS, DELAY), gains[:8], n_sub=4).simulate(TimeSeriesTurbulence(fine))
     b_res, b_ms = baseline(None, gains[:8], np.zeros(8), 2000, 4, rng, fine=fine)
     assert np.allclose(b_res, ref.residual, atol=1e-9)
     assert np.allclose(b_ms, ref.residual_ms, atol=1e-9)
     n_res, n_ms = naive(FrozenFlowTurbulence(turb.rms[:2], turb.knee_hz[:2]), gains[:2],
                         np.zeros(2), 300, 4, np.random.default_rng(3))
-    ref = ModalLoop(TS, DELAY, gains[:1], n_sub=4).simulate(
+    ref = ModalLoop(Plant(TS, DELAY), gains[:1], n_sub=4).simulate(
         FrozenFlowTurbulence(turb.rms[:1], turb.knee_hz[:1]), 0.0, 300,
         rng=np.random.default_rng(3))
     # Same float32 samples; the simulator sums them in float32 (rounding ~1e-7).
@@ -134,7 +134,7 @@ def main():
     print(f"ModalLoop.simulate, {N_MODES} modes x {N_FRAMES} frames, T = {TS} s, tau = {DELAY} s,"
           f" frozen-flow turbulence, noise on; median of {args.repeats}")
     for n_sub in (2, 4):
-        loop = ModalLoop(TS, DELAY, gains, n_sub=n_sub)
+        loop = ModalLoop(Plant(TS, DELAY), gains, n_sub=n_sub)
         t0 = time.perf_counter()
         loop.simulate(turb, sigma, N_FRAMES, rng=rng)
         first = time.perf_counter() - t0

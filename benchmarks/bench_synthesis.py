@@ -15,7 +15,7 @@ import time
 import cvxpy as cp
 import numpy as np
 
-from fastscc_ctrl.loop import plant_discrete
+from fastscc_ctrl.loop import Plant
 from fastscc_ctrl.modal import FrozenFlowTurbulence
 from fastscc_ctrl.science import ScienceSpectra
 from fastscc_ctrl.synthesis import (SynthesisSpec, YoulaProblem, _scaled_factors, _toeplitz_terms,
@@ -29,7 +29,7 @@ def fresh_solve(chol, lin, r0, f, spec):
     n = spec.order
     x = cp.Variable(n)
     zinv = np.exp(-2j * np.pi * f * TS)
-    pa = plant_discrete(f, TS, DELAY)[:, None] * zinv[:, None] ** np.arange(n)
+    pa = Plant(TS, DELAY).response(f)[:, None] * zinv[:, None] ** np.arange(n)
     rej = cp.vstack([r0.real - pa.real @ x, r0.imag - pa.imag @ x])
     cons = [cp.norm(rej, 2, axis=0) <= 1 / spec.min_modulus_margin]
     if spec.integral_action:
@@ -46,20 +46,20 @@ def main():
     args = ap.parse_args()
     m = args.modes
     turb = FrozenFlowTurbulence(np.geomspace(1.0, 0.02, m), np.linspace(2.0, 30.0, m))
-    sp = ScienceSpectra.from_psd(turb.psd, TS, DELAY, 2 * 0.01 * TS, n_freq=512, n_alias=16)
+    sp = ScienceSpectra.from_psd(turb.psd, Plant(TS, DELAY), 2 * 0.01 * TS, n_freq=512, n_alias=16)
     spec = SynthesisSpec(order=args.order)
     cost = sp.cost(spec.objective)
     t0 = time.perf_counter()
     g0, _, j0 = best_integrators(cost, spec)
-    q0 = g0[:, None] / (1 - np.exp(-2j * np.pi * cost.f * TS) + g0[:, None] * cost.plant())
+    q0 = g0[:, None] / (1 - np.exp(-2j * np.pi * cost.f * TS) + g0[:, None] * cost.plant_response())
     chol, lin = _scaled_factors(*_toeplitz_terms(cost, q0, spec.order), np.abs(j0))
     setup = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    prob = YoulaProblem(TS, DELAY, spec)
+    prob = YoulaProblem(Plant(TS, DELAY), spec)
     f = prob.f_constraint
     zinv = np.exp(-2j * np.pi * f * TS)
-    r0 = (1 - zinv) / (1 - zinv + g0[:, None] * plant_discrete(f, TS, DELAY))
+    r0 = (1 - zinv) / (1 - zinv + g0[:, None] * Plant(TS, DELAY).response(f))
     prob.solve_one(chol[0], lin[0], r0[0])  # the first solve compiles the DPP problem
     compile_s = time.perf_counter() - t0
     ours, base, diff = [], [], 0.0

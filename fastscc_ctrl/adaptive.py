@@ -5,7 +5,7 @@ recorded (and, if it has them, the DM commands) to :meth:`GainAdapter.update`, w
 
 1. rebuilds pseudo open-loop data in the time domain, POL_k = y_k + (DM average over frame
    k), with the recorded or rebuilt commands (:func:`fastscc_ctrl.pol.pseudo_open_loop`;
-   exact for frame-averaged measurements, ``DESIGN.md``) -- the time-domain route, not
+   exact for frame-averaged measurements) -- the time-domain route, not
    PSD_CL / |H_rej|^2, which amplifies estimation errors where |H_rej| is small (MagAO-X
    PR #381);
 2. estimates each mode's PSD (Welch, :func:`fastscc_ctrl.psd.welch_psd`) and the gain g_opt
@@ -40,7 +40,7 @@ import numpy as np
 
 from .controllers import Integrator
 from .gains import GainSearch, minimize_cost, rejection_coefficients
-from .loop import LoopModel
+from .loop import LoopModel, as_plant
 from .margins import crossover_margins, is_stable, margin_limited_gain, margins
 from .pol import pseudo_open_loop
 from .psd import welch_psd
@@ -155,27 +155,28 @@ class GainAdapter:
 
     Parameters
     ----------
-    ts, delay : float
-        Frame period and delay (s).
+    plant : Plant
+        Frame period and delay (the sampled loop: its discrete model; the gains are bounded
+        in both models).
     config : AdaptiveConfig
         Update rule.
 
     Examples
     --------
     >>> import numpy as np
-    >>> adapter = GainAdapter(0.004, 0.001, AdaptiveConfig(update_every=512, nperseg=128))
+    >>> from fastscc_ctrl.loop import Plant
+    >>> adapter = GainAdapter(Plant(0.004, 0.001), AdaptiveConfig(update_every=512, nperseg=128))
     >>> state = adapter.initial_state(np.full(3, 0.2))
     >>> state.gains
     array([0.2, 0.2, 0.2])
     """
 
-    def __init__(self, ts, delay, config=None):
+    def __init__(self, plant, config=None):
         self.config = config or AdaptiveConfig()
-        LoopModel(ts, delay, Integrator(0.0), "discrete")  # validates ts and delay
-        self.ts, self.delay = float(ts), float(delay)
+        self.plant = as_plant(plant, "discrete")
         s = self.config.search
         self.gain_max = s.gain_max or min(
-            margin_limited_gain(ts, delay, 1.0, m, s.min_gain_margin, s.min_phase_margin)
+            margin_limited_gain(self.plant.with_model(m), 1.0, s.min_gain_margin, s.min_phase_margin)
             for m in ("hybrid", "discrete"))
 
     def initial_state(self, gains):
@@ -214,15 +215,15 @@ class GainAdapter:
         cmds = commands if isinstance(commands, tuple) else (commands,) * len(parts)
         psd = 0.0
         for y, u in zip(parts, cmds):  # a Fourier pair's cosine and sine share one gain
-            pol = pseudo_open_loop(np.asarray(y, dtype=float), self.ts, self.delay,
-                                   Integrator(gains) if u is None else None, u)
-            f, p = welch_psd(pol, self.ts, cfg.nperseg)
+            loop = self.plant if u is not None else LoopModel(self.plant, Integrator(gains))
+            pol = pseudo_open_loop(np.asarray(y, dtype=float), loop, u)
+            f, p = welch_psd(pol, self.plant.ts, cfg.nperseg)
             psd = psd + np.asarray(p, dtype=float).reshape(f.size, -1)
         g_lo = cfg.search.gain_min
         if cfg.objective == "frame":
-            coeffs = rejection_coefficients(f, self.ts, self.delay, "discrete")
+            coeffs = rejection_coefficients(self.plant, f)
             return minimize_cost(f, psd, coeffs, g_lo, self.gain_max, cfg.search.n_grid)[0]
-        spectra = ScienceSpectra.from_measured(f, psd, self.ts, self.delay)
+        spectra = ScienceSpectra.from_measured(f, psd, self.plant)
         return minimize_science_cost(spectra, 1.0, g_lo, self.gain_max, cfg.search.n_grid)[0]
 
     def step(self, gains, g_opt):
@@ -254,7 +255,7 @@ class GainAdapter:
         s = self.config.search
         ok = np.ones(gains.size, bool)
         for model in ("discrete", "hybrid"):
-            loop = LoopModel(self.ts, self.delay, Integrator(gains), model)
+            loop = LoopModel(self.plant.with_model(model), Integrator(gains))
             cm = crossover_margins(loop)
             ok &= (gains == 0) | ((cm["gain_margin"] >= s.min_gain_margin * (1 - 1e-9))
                                   & (cm["phase_margin_deg"] >= s.min_phase_margin - 1e-6))
@@ -318,20 +319,20 @@ class ControllerState:
         object.__setattr__(self, "gains", g)
         object.__setattr__(self, "taps", t)
 
-    def controller(self, ts, delay):
+    def controller(self, plant):
         """The controllers C(z) of the state.
 
         Parameters
         ----------
-        ts, delay : float
-            Frame period and delay (s).
+        plant : Plant
+            Frame period and delay.
 
         Returns
         -------
         FilterController
             :func:`~fastscc_ctrl.synthesis.youla_controller` of (g_0, theta).
         """
-        return youla_controller(ts, delay, self.gains, self.taps)
+        return youla_controller(plant, self.gains, self.taps)
 
 
 class ControllerAdapter:
@@ -339,8 +340,8 @@ class ControllerAdapter:
 
     Parameters
     ----------
-    ts, delay : float
-        Frame period and delay (s).
+    plant : Plant
+        Frame period and delay (the sampled, discrete-model loop).
     spec : SynthesisSpec
         What to synthesise (order, modulus margin, objective).
     nperseg : int
@@ -349,11 +350,10 @@ class ControllerAdapter:
         Damping in (0, 1].
     """
 
-    def __init__(self, ts, delay, spec=None, nperseg=256, beta=0.5):
-        LoopModel(ts, delay, Integrator(0.0), "discrete")  # validates ts and delay
+    def __init__(self, plant, spec=None, nperseg=256, beta=0.5):
+        self.plant = as_plant(plant, "discrete")
         if not 0 < beta <= 1:
             raise ValueError(f"beta must be in (0, 1], got {beta}")
-        self.ts, self.delay = float(ts), float(delay)
         self.spec = spec or SynthesisSpec()
         self.nperseg, self.beta = int(nperseg), float(beta)
 
@@ -388,15 +388,14 @@ class ControllerAdapter:
         -------
         ControllerState
         """
-        ctrl = state.controller(self.ts, self.delay)
-        spectra = spectra_from_telemetry(measurements, self.ts, self.delay, self.nperseg,
+        ctrl = state.controller(self.plant)
+        spectra = spectra_from_telemetry(measurements, self.plant, self.nperseg,
                                          closed_loop=ctrl, commands=commands)
         res = synthesize(spectra, self.spec)
         b = self.beta
         g_new = (1 - b) * state.gains + b * res.integrator_gain
         taps_new = (1 - b) * state.taps + b * res.taps
-        mar = margins(LoopModel(self.ts, self.delay, youla_controller(self.ts, self.delay, g_new,
-                                                                      taps_new), "discrete"))
+        mar = margins(LoopModel(self.plant, youla_controller(self.plant, g_new, taps_new)))
         ok = np.asarray(mar.stable) & (np.asarray(mar.modulus_margin)
                                        >= self.spec.min_modulus_margin * (1 - 1e-9))
         return ControllerState(np.where(ok, g_new, state.gains),

@@ -1,6 +1,6 @@
 """Modal controllers of the DM loop: any linear filter, with integrators as special cases.
 
-A controller is a discrete transfer function per mode (DESIGN.md, "Layers"),
+A controller is a discrete transfer function per mode,
 
     C(z) = B(z^-1) / A(z^-1) = (b_0 + b_1 z^-1 + ... ) / (a_0 + a_1 z^-1 + ...),
 
@@ -83,10 +83,51 @@ class LinearController:
     Subclasses define the properties ``b`` and ``a`` (coefficient arrays, mode axes first).
     """
 
+    def __eq__(self, other):
+        """Same class and the same coefficients on every mode (a bool, never an array)."""
+        if type(self) is not type(other):
+            return NotImplemented
+        if self.shape != other.shape or self.order != other.order:
+            return False
+        return all(np.array_equal(x, y) for x, y in zip(self.coefficients(), other.coefficients()))
+
+    def __hash__(self):
+        b, a = self.coefficients()
+        return hash((type(self).__name__, b.shape, a.shape, np.ascontiguousarray(b).tobytes(),
+                     np.ascontiguousarray(a).tobytes()))
+
     @property
     def shape(self):
         """Broadcast mode shape of the coefficients (``()`` for one controller)."""
         return np.broadcast_shapes(np.shape(self.b)[:-1], np.shape(self.a)[:-1])
+
+    def integrator_form(self):
+        """The same controller as an (leaky) integrator, if its transfer function is one.
+
+        The structure is read from the coefficients, not from the class: every mode's
+        C(z) = b_0 / (a_0 + a_1 z^-1) (trailing zero coefficients ignored) with
+        l = -a_1 / a_0 in (0, 1] is g / (1 - l z^-1), g = b_0 / a_0 >= 0. The loop core uses
+        the integrators' closed forms (margins, maximum stable gain) whenever this holds.
+
+        Returns
+        -------
+        Integrator or LeakyIntegrator or None
+            An ``Integrator`` when every leak is 1, a ``LeakyIntegrator`` otherwise; None
+            when some mode is not of that form.
+        """
+        b, a = self.coefficients()
+        nb = max(1, int(np.flatnonzero(np.any(b != 0, axis=tuple(range(b.ndim - 1)))).max(initial=0)) + 1)
+        na = int(np.flatnonzero(np.any(a != 0, axis=tuple(range(a.ndim - 1)))).max(initial=0)) + 1
+        if nb != 1 or na != 2:
+            return None
+        gain = b[..., 0] / a[..., 0]
+        leak = -a[..., 1] / a[..., 0]
+        if np.any(gain < 0) or np.any(leak <= 0) or np.any(leak > 1):
+            return None
+        gain = float(gain) if gain.ndim == 0 else np.array(gain)
+        if np.all(leak == 1.0):
+            return Integrator(gain)
+        return LeakyIntegrator(gain, float(leak) if leak.ndim == 0 else np.array(leak))
 
     @property
     def order(self):
@@ -387,7 +428,7 @@ class FilterState:
         return u
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FilterController(LinearController):
     """Any linear controller C(z) = B(z^-1) / A(z^-1), one per mode.
 
@@ -494,6 +535,15 @@ class FilterController(LinearController):
 class _IntegratorBase(LinearController):
     """Shared behaviour of the C(z) = g / (1 - l z^-1) controllers (closed forms)."""
 
+    def integrator_form(self):
+        """This controller itself (it is an integrator).
+
+        Returns
+        -------
+        Integrator or LeakyIntegrator
+        """
+        return self
+
     @property
     def shape(self):
         """Broadcast shape of gain and leak (``()`` for scalars)."""
@@ -584,7 +634,7 @@ class _IntegratorBase(LinearController):
         }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Integrator(_IntegratorBase):
     """Pure integrator C(z) = g / (1 - z^-1).
 
@@ -636,7 +686,7 @@ class Integrator(_IntegratorBase):
         return cls(d["gain"])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class LeakyIntegrator(_IntegratorBase):
     """Leaky integrator C(z) = g / (1 - l z^-1).
 
@@ -688,19 +738,40 @@ class LeakyIntegrator(_IntegratorBase):
         return cls(d["gain"], d["leak"])
 
 
-def as_controller(gain, leak=None):
-    """Integrator for ``leak is None``, else LeakyIntegrator(gain, leak).
+def as_controller(value, leak=None):
+    """The one converter to a controller: a controller, gains, coefficients or a dict.
 
     Parameters
     ----------
-    gain : float or array_like
+    value : LinearController or float or array_like or tuple or dict
+        A controller (returned as it is), integrator gains g >= 0 (one per mode if an
+        array), a tuple (b, a) of the coefficients of C(z) = B(z^-1) / A(z^-1) (ascending
+        powers of z^-1, mode axes first), or a dict written by a controller's ``to_dict``.
     leak : float or array_like, optional
+        With gains: the leak l in (0, 1] of a ``LeakyIntegrator``; without, an ``Integrator``.
 
     Returns
     -------
-    Integrator or LeakyIntegrator
+    LinearController
+
+    Examples
+    --------
+    >>> as_controller(0.5)
+    Integrator(gain=0.5)
+    >>> as_controller(0.5, 0.99)
+    LeakyIntegrator(gain=0.5, leak=0.99)
     """
-    return Integrator(gain) if leak is None else LeakyIntegrator(gain, leak)
+    if isinstance(value, LinearController):
+        if leak is not None:
+            raise ValueError("leak applies to integrator gains, not to a controller")
+        return value
+    if isinstance(value, dict):
+        return controller_from_dict(value)
+    if isinstance(value, tuple) and len(value) == 2:
+        return FilterController(*value)
+    if value is None:
+        raise ValueError("controller must be given (a controller, integrator gains or a dict)")
+    return Integrator(value) if leak is None else LeakyIntegrator(value, leak)
 
 
 def controller_from_dict(d):

@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .controllers import Integrator
-from .loop import LoopModel
+from .loop import LoopModel, Plant
 from .margins import is_stable, margins
 from .modal import ModalLoop, make_mode_set
 from .optimize import OBJECTIVES, optimize_gains
@@ -85,7 +85,7 @@ class DemoConfig:
     objective: str = "frame"
 
     def __post_init__(self):
-        LoopModel(self.ts, self.delay, Integrator(0.0), self.model)
+        Plant(self.ts, self.delay, self.model)  # validates ts, delay and model
         for name in ("n_actuators", "n_open", "n_closed", "n_sub"):
             v = getattr(self, name)
             if int(v) != v or v < (2 if name == "n_actuators" else 1):
@@ -97,6 +97,11 @@ class DemoConfig:
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
         if self.n_open < 256:
             raise ValueError(f"n_open must be >= 256 frames (one Welch segment), got {self.n_open}")
+
+    @property
+    def plant(self):
+        """The loop's :class:`~fastscc_ctrl.loop.Plant` (ts, delay, model)."""
+        return Plant(self.ts, self.delay, self.model)
 
     def to_dict(self):
         """Parameters as a plain dict.
@@ -224,18 +229,18 @@ def run_demo(config=None, seed=1, progress=None):
     sigma2 = np.concatenate([modes.noise_sigma, modes.noise_sigma])
     n = s.size
 
-    loops = [LoopModel(cfg.ts, cfg.delay, Integrator(np.asarray(cfg.constant_gains)), m)
+    loops = [LoopModel(cfg.plant.with_model(m), Integrator(np.asarray(cfg.constant_gains)))
              for m in ("hybrid", "discrete")]
     records = [r for lp in loops for r in margins(lp).to_records(lp)]
     step("margins")
 
-    ol = ModalLoop(cfg.ts, cfg.delay, n_sub=cfg.n_sub).simulate(
+    ol = ModalLoop(cfg.plant, n_sub=cfg.n_sub).simulate(
         turb2, sigma2, cfg.n_open, open_loop=True, rng=rng)
     cos, sin = (ol.measurements[:, :n].reshape((-1,) + shape),
                 ol.measurements[:, n:].reshape((-1,) + shape))
     step("open-loop telemetry")
 
-    gm = optimize_gains((cos, sin), cfg.ts, cfg.delay, model=cfg.model, mask=~controlled,
+    gm = optimize_gains((cos, sin), cfg.plant, mask=~controlled,
                         objective=cfg.objective)
     step("gain map")
 
@@ -245,7 +250,7 @@ def run_demo(config=None, seed=1, progress=None):
     cl_seed = rng.integers(2 ** 32)
     for name, g in cases.items():
         g = np.where(controlled.ravel(), g, 0.0)
-        run = ModalLoop(cfg.ts, cfg.delay, np.concatenate([g, g]), n_sub=cfg.n_sub).simulate(
+        run = ModalLoop(cfg.plant, np.concatenate([g, g]), n_sub=cfg.n_sub).simulate(
             turb2, sigma2, cfg.n_closed, rng=np.random.default_rng(cl_seed))
         residual[name] = _pair_variance(run.residual, n, shape)
         residual_ms[name] = (run.residual_ms[:, :n].mean(axis=0, dtype=np.float64)
@@ -259,7 +264,7 @@ def run_demo(config=None, seed=1, progress=None):
     sel = np.concatenate([controlled.ravel(), controlled.ravel()])
     rejection = {"gain": g_rej, "f": None, "ratio": None, "median": None, "fit": None,
                  "error": None}
-    if not bool(is_stable(LoopModel(cfg.ts, cfg.delay, Integrator(g_rej), "discrete"))):
+    if not bool(is_stable(LoopModel(cfg.plant.with_model("discrete"), Integrator(g_rej)))):
         # a diverging loop has no rejection to measure (its PSD is not even finite)
         rejection["error"] = (f"the g = {g_rej:g} loop is unstable at delay {cfg.delay:g} s: "
                               "no rejection to measure")

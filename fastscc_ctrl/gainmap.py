@@ -55,7 +55,7 @@ _COMMENTS = {"TS": "frame period (s)", "DELAY": "loop delay (s)", "MODEL": "loop
              "VERSION": "fastscc_ctrl version"}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class GainMap:
     """A per-mode gain map and what it was made from.
 
@@ -88,6 +88,32 @@ class GainMap:
     meta: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict, compare=False, repr=False)
     optical_gain: np.ndarray = None
+
+    def __eq__(self, other):
+        """Same arrays (NaN equal to NaN) and the same metadata (a bool; diagnostics ignored)."""
+        if not isinstance(other, GainMap):
+            return NotImplemented
+        names = ("gains", "leaks", "phase_margin_deg", "gain_margin", "flags", "optical_gain")
+        for name in names:
+            x, y = getattr(self, name), getattr(other, name)
+            if (x is None) != (y is None):
+                return False
+            if x is not None and not (np.shape(x) == np.shape(y)
+                                      and np.array_equal(x, y, equal_nan=np.asarray(x).dtype.kind == "f")):
+                return False
+        return self.meta == other.meta
+
+    __hash__ = None  # mutable arrays inside: not hashable
+
+    @property
+    def plant(self):
+        """The loop's :class:`~fastscc_ctrl.loop.Plant` (from ``meta``: ts, delay, model)."""
+        from .loop import Plant
+
+        missing = [k for k in ("ts", "delay") if k not in self.meta]
+        if missing:
+            raise ValueError(f"gain map meta lacks {', '.join(missing)}: no plant")
+        return Plant(self.meta["ts"], self.meta["delay"], self.meta.get("model", "discrete"))
 
     @property
     def low_snr(self):

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .loop import loop_terms
 from .psd import psd_weights
 
 __all__ = [
@@ -92,17 +91,15 @@ class GainSearch:
             raise ValueError(f"min_significance must be finite and >= 0, got {self.min_significance}")
 
 
-def rejection_coefficients(f, ts, delay, model, leak=1.0):
+def rejection_coefficients(plant, f, leak=1.0):
     """A, B, C with |H_rej(f; g)|^2 = A / (A + 2 g B + g^2 C) (module docstring).
 
     Parameters
     ----------
+    plant : Plant
+        Frame period, delay and loop model (:class:`~fastscc_ctrl.loop.Plant`).
     f : ndarray (K,)
         Frequencies (Hz).
-    ts, delay : float
-        Frame period and loop delay (s).
-    model : {"discrete", "hybrid"}
-        Loop model (:mod:`fastscc_ctrl.loop`).
     leak : float
         Leak of C(z) = g / (1 - l z^-1).
 
@@ -111,7 +108,7 @@ def rejection_coefficients(f, ts, delay, model, leak=1.0):
     a, b, c : ndarray (K,)
         |d|^2, Re(conj(d) P), |P|^2 with d = 1 - l z^-1 and P the plant.
     """
-    d, p = loop_terms(f, ts, delay, model, 1.0, leak)
+    d, p = plant.integrator_terms(f, 1.0, leak)
     return np.abs(d) ** 2, (np.conj(d) * p).real, np.abs(p) ** 2
 
 

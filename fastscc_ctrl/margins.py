@@ -3,8 +3,9 @@
 Every quantity is computed for all loops of a :class:`~fastscc_ctrl.loop.LoopModel` whose
 controller holds arrays of gains (and leaks) in one call. Crossings are first bracketed on
 a frequency grid over (0, f_n] and then refined by vectorised bisection to machine
-precision, never read off the nearest grid point (python-control issues #465 and #523);
-a phase crossing exactly at the Nyquist frequency is detected explicitly (issue #87).
+precision, never read off the nearest grid point (a known pitfall of python-control's
+``stability_margins``); a phase crossing exactly at the Nyquist frequency is detected
+explicitly.
 
 Definitions (Skogestad & Postlethwaite, *Multivariable Feedback Control*, 2nd ed., sec. 2.4):
 
@@ -41,9 +42,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .controllers import Integrator, LeakyIntegrator  # noqa: F401 (Integrator: doctests)
-from .loop import LoopModel, loop_terms, plant_discrete, plant_hybrid, split_delay
-
-_PLANTS = {"hybrid": plant_hybrid, "discrete": plant_discrete}
+from .loop import LoopModel, Plant, as_loop, as_plant  # noqa: F401 (LoopModel, Plant: doctests)
 
 __all__ = [
     "Margins",
@@ -211,7 +210,7 @@ def closed_loop_poles(loop):
     """Closed-loop poles of the discrete model, shape ``controller.shape + (N,)``.
 
     Roots of the characteristic polynomial (:func:`characteristic_polynomial`); for an
-    integrator (z - l) z^(m+1) + g ((1 - a) z + a) (DESIGN.md, the discrete model). Computed
+    integrator (z - l) z^(m+1) + g ((1 - a) z + a) (the discrete model). Computed
     for all loops at once as eigenvalues of stacked companion matrices.
 
     Parameters
@@ -228,35 +227,35 @@ def closed_loop_poles(loop):
     return poles.reshape(loop.controller.shape + poles.shape[-1:])
 
 
-def _phase_crossings_unit(ts, delay, leaks, model, n_grid):
+def _phase_crossings_unit(plant, leaks, n_grid):
     """Phase crossover of largest |P/d| of the unit-gain loop, for each leak in ``leaks``.
 
     Returns ``(max |L1| over the crossings, its frequency)``, (0, NaN) without a crossing;
     L1 = P/d is the loop with g = 1, whose phase does not depend on the gain. Cached: a gain
     map asks for the same few leaks several times (bound, margins, stability).
     """
-    peak, f180 = _phase_crossings_cached(float(ts), float(delay), tuple(np.asarray(leaks, float).tolist()),
-                                         model, int(n_grid))
+    peak, f180 = _phase_crossings_cached(plant, tuple(np.asarray(leaks, float).tolist()),
+                                         int(n_grid))
     return peak.copy(), f180.copy()
 
 
 @functools.lru_cache(maxsize=64)
-def _phase_crossings_cached(ts, delay, leaks, model, n_grid):
+def _phase_crossings_cached(plant, leaks, n_grid):
     leaks = np.asarray(leaks, dtype=float)
-    f = _grid(0.5 / ts, n_grid)
+    f = _grid(plant.nyquist_hz, n_grid)
     peak = np.zeros(leaks.size)
     f180 = np.full(leaks.size, np.nan)
     for s in range(0, leaks.size, _CHUNK):
         l = leaks[s:s + _CHUNK, None]
-        d, p = loop_terms(f, ts, delay, model, 1.0, l)
-        (mags, fx), owner = _phase_crossings(p / d, f, ts, delay, model, 1.0, l)
+        d, p = plant.integrator_terms(f, 1.0, l)
+        (mags, fx), owner = _phase_crossings(p / d, f, plant, 1.0, l)
         best, at = _pick_by_min(-mags, owner, fx, l.shape[0])
         peak[s:s + _CHUNK] = np.where(np.isfinite(best), -best, 0.0)
         f180[s:s + _CHUNK] = at
     return peak, f180
 
 
-def _phase_crossings(h, f, ts, delay, model, g, l):
+def _phase_crossings(h, f, plant, g, l):
     """Phase crossovers (H real and negative) of loops ``h`` (n, F) on grid ``f``.
 
     Returns ``((|H| at crossings, crossing frequencies), owner index)``.
@@ -274,7 +273,7 @@ def _phase_crossings(h, f, ts, delay, model, g, l):
     i, j = np.nonzero((np.signbit(im[:, :-1]) != np.signbit(im[:, 1:])) & neg[:, :-1] & neg[:, 1:])
 
     def fun(x):
-        d, gp = loop_terms(x, ts, delay, model, g[i], l[i])
+        d, gp = plant.integrator_terms(x, g[i], l[i])
         hh = gp / d
         return hh.imag / np.abs(hh)
 
@@ -282,20 +281,19 @@ def _phase_crossings(h, f, ts, delay, model, g, l):
     at_ny = np.nonzero(at_ny_mask)[0]
     owner = np.concatenate([i, at_ny])
     fx = np.concatenate([fx, np.full(at_ny.size, f[-1])])
-    d, gp = loop_terms(fx, ts, delay, model, g[owner], l[owner])
+    d, gp = plant.integrator_terms(fx, g[owner], l[owner])
     return (np.abs(gp / d), fx), owner
 
 
-def max_stable_gain(ts, delay, leak=1.0, model="hybrid", n_grid=4096):
-    """Largest gain for which the loop is stable.
+def max_stable_gain(plant, leak=1.0, n_grid=4096):
+    """Largest integrator gain for which the loop is stable.
 
     Parameters
     ----------
-    ts, delay : float
-        Frame period and delay (s).
+    plant : Plant or LoopModel
+        Frame period, delay and model (a loop's plant is used; its controller is ignored).
     leak : float or array_like
         Leak factor(s) in (0, 1]; 1 is the integrator.
-    model : {"hybrid", "discrete"}
     n_grid : int
         Bracketing grid size over (0, f_n].
 
@@ -307,16 +305,25 @@ def max_stable_gain(ts, delay, leak=1.0, model="hybrid", n_grid=4096):
 
     Examples
     --------
-    >>> round(float(max_stable_gain(0.004, 0.001, model="discrete")), 6)
+    >>> round(float(max_stable_gain(Plant(0.004, 0.001, "discrete"))), 6)
     4.0
+    >>> round(float(max_stable_gain(Plant(0.004, 0.001, "hybrid"))), 3)
+    2.533
     """
-    LoopModel(ts, delay, LeakyIntegrator(0.0, leak), model)  # validates the arguments
+    plant = as_plant(plant)
+    LeakyIntegrator(0.0, leak)  # validates the leak
     leaks = np.atleast_1d(np.asarray(leak, dtype=float)).ravel()
     ul, inv = np.unique(leaks, return_inverse=True)
-    peak, _ = _phase_crossings_unit(ts, delay, ul, model, n_grid)
+    peak, _ = _phase_crossings_unit(plant, ul, n_grid)
     with np.errstate(divide="ignore"):
         out = (1.0 / peak)[inv]
     return float(out[0]) if np.ndim(leak) == 0 else out.reshape(np.shape(leak))
+
+
+def _integrator_loop(loop):
+    """The loop with its controller in integrator form, or None (the general path)."""
+    integ = loop.controller.integrator_form()
+    return None if integ is None else loop.with_controller(integ)
 
 
 def is_stable(loop):
@@ -334,16 +341,18 @@ def is_stable(loop):
     -------
     ndarray of bool
     """
-    if not loop.is_integrator:
+    loop = as_loop(loop)
+    fast = _integrator_loop(loop)
+    if fast is None:
         return _stable_general(loop)
+    loop = fast
     shape = loop.controller.shape
     g = np.broadcast_to(loop.gain, shape)
-    m, _ = split_delay(loop.ts, loop.delay)
-    if loop.model == "discrete" and m <= _MAX_POLE_DEGREE:
+    if loop.model == "discrete" and loop.plant.m <= _MAX_POLE_DEGREE:
         poles = closed_loop_poles(loop)
         inside = np.max(np.abs(poles), axis=-1) < 1.0
     else:
-        gmax = max_stable_gain(loop.ts, loop.delay, np.broadcast_to(loop.leak, shape), loop.model)
+        gmax = max_stable_gain(loop.plant, np.broadcast_to(loop.leak, shape))
         inside = g < gmax
     return np.asarray(inside | (g == 0))
 
@@ -374,15 +383,17 @@ def noise_gain(loop, n_panels=512, order=8):
     -------
     ndarray, shape ``controller.shape``
     """
-    if not loop.is_integrator:
+    fast = _integrator_loop(loop)
+    if fast is None:
         return _noise_gain_general(loop, _Rows(loop), n_panels, order)
+    loop = fast
     nodes, weights = _quadrature(loop.nyquist_hz, n_panels, order)
     shape = loop.controller.shape
     g = np.broadcast_to(loop.gain, shape).reshape(-1, 1)
     l = np.broadcast_to(loop.leak, shape).reshape(-1, 1)
     # |H_n|^2 = g^2 |P|^2 / |d + g P|^2 in real arithmetic (d = 1 - l z^-1): no complex
     # temporaries of size n_loops x n_nodes
-    p = loop.plant(nodes)
+    p = loop.plant.response(nodes)
     w = 2 * np.pi * nodes * loop.ts
     re = (1.0 - l * np.cos(w)) + g * p.real
     im = l * np.sin(w) + g * p.imag
@@ -428,21 +439,23 @@ def crossover_margins(loop, n_grid=4096):
         ``delay_margin_s`` (NaN where undefined; not yet masked for unstable loops) and
         ``max_stable_gain``.
     """
-    if not loop.is_integrator:
+    fast = _integrator_loop(loop)
+    if fast is None:
         raise ValueError("crossover_margins is the integrators' fast path; use margins() for "
                          f"a {type(loop.controller).__name__}")
+    loop = fast
     shape = loop.controller.shape
     g = np.broadcast_to(loop.gain, shape).ravel().astype(float)
     l = np.broadcast_to(loop.leak, shape).ravel().astype(float)
-    ts, delay, model, f_n = loop.ts, loop.delay, loop.model, loop.nyquist_hz
+    plant, f_n = loop.plant, loop.nyquist_hz
     ul, inv = np.unique(l, return_inverse=True)
-    peak, f180 = _phase_crossings_unit(ts, delay, ul, model, n_grid)
+    peak, f180 = _phase_crossings_unit(plant, ul, n_grid)
     with np.errstate(divide="ignore"):
         gmax = (1.0 / peak)[inv]
         gm = gmax / g
 
     def logmag(f, idx):
-        d, gp = loop_terms(f, ts, delay, model, g[idx], l[idx])
+        d, gp = plant.integrator_terms(f, g[idx], l[idx])
         return np.log(np.abs(gp)) - np.log(np.abs(d))
 
     f_lo = f_n * 1e-12
@@ -451,7 +464,7 @@ def crossover_margins(loop, n_grid=4096):
                          & (logmag(np.full(g.size, f_n), slice(None)) < 0))[0]
     fc = np.full(g.size, np.nan)
     fc[idx] = _log_bisect(lambda f: logmag(f, idx), np.full(idx.size, f_lo), np.full(idx.size, f_n))
-    d, gp = loop_terms(fc[idx], ts, delay, model, g[idx], l[idx])
+    d, gp = plant.integrator_terms(fc[idx], g[idx], l[idx])
     pm = np.full(g.size, np.nan)
     pm[idx] = np.remainder(np.angle(gp / d, deg=True), 360.0) - 180.0
     dm = np.remainder(pm, 360.0) / (360.0 * fc)
@@ -483,12 +496,18 @@ def margins(loop, n_grid=4096):
 
     Examples
     --------
-    >>> m = margins(LoopModel(0.004, 0.001, Integrator(1.1)))
+    >>> m = margins(LoopModel(Plant(0.004, 0.001, "hybrid"), Integrator(1.1)))
     >>> round(float(m.phase_margin_deg), 2)  # the paper's "45 deg"
     44.87
+    >>> same = margins(LoopModel(Plant(0.004, 0.001, "hybrid"), Integrator(1.1).as_filter()))
+    >>> float(same.phase_margin_deg) == float(m.phase_margin_deg)  # fast path by structure
+    True
     """
-    if not loop.is_integrator:
+    loop = as_loop(loop)
+    fast = _integrator_loop(loop)
+    if fast is None:
         return _general_margins(loop, n_grid)
+    loop = fast
     shape = loop.controller.shape
     cm = {k: v.ravel() for k, v in crossover_margins(loop, n_grid).items()}
     g_all = np.broadcast_to(loop.gain, shape).ravel().astype(float)
@@ -516,11 +535,11 @@ def margins(loop, n_grid=4096):
 def _modulus_and_bandwidth(cols, sl, f, loop, g, l):
     """Modulus margin and correction bandwidth of one chunk of integrator loops into
     ``cols[...][sl]`` (:func:`_modulus_and_bandwidth_from`)."""
-    ts, delay, model = loop.ts, loop.delay, loop.model
-    d, gp = loop_terms(f, ts, delay, model, g[:, None], l[:, None])
+    plant = loop.plant
+    d, gp = plant.integrator_terms(f, g[:, None], l[:, None])
 
     def dist(x, idx):
-        dd, gg = loop_terms(x, ts, delay, model, g[idx], l[idx])
+        dd, gg = plant.integrator_terms(x, g[idx], l[idx])
         return np.abs(dd + gg) / np.abs(dd)
 
     _modulus_and_bandwidth_from(cols, sl, f, np.abs(d + gp) / np.abs(d), dist)
@@ -554,7 +573,7 @@ def _modulus_and_bandwidth_from(cols, where, f, ret, dist):
     cols["correction_bandwidth_hz"][where] = cb
 
 
-def margin_limited_gain(ts, delay, leak=1.0, model="hybrid", min_gain_margin=2.0,
+def margin_limited_gain(plant, leak=1.0, min_gain_margin=2.0,
                         min_phase_margin=30.0, n_grid=4096):
     """Largest gain with gain margin >= ``min_gain_margin`` and PM >= ``min_phase_margin``.
 
@@ -568,11 +587,10 @@ def margin_limited_gain(ts, delay, leak=1.0, model="hybrid", min_gain_margin=2.0
 
     Parameters
     ----------
-    ts, delay : float
-        Frame period and delay (s).
+    plant : Plant or LoopModel
+        Frame period, delay and model (a loop's plant is used).
     leak : float or array_like
         Leak factor(s) in (0, 1].
-    model : {"hybrid", "discrete"}
     min_gain_margin : float
         Required gain margin (linear, >= 1).
     min_phase_margin : float
@@ -589,11 +607,12 @@ def margin_limited_gain(ts, delay, leak=1.0, model="hybrid", min_gain_margin=2.0
     ----------
     Skogestad & Postlethwaite, *Multivariable Feedback Control*, sec. 2.4.
     """
+    plant = as_plant(plant)
     leak = np.asarray(leak, dtype=float)
     lk = np.atleast_1d(leak).ravel()
-    gcrit = np.atleast_1d(max_stable_gain(ts, delay, lk, model))
-    f = (0.5 / ts) * np.arange(1, n_grid + 1) / n_grid
-    d, p = loop_terms(f, ts, delay, model, 1.0, lk[:, None])
+    gcrit = np.atleast_1d(max_stable_gain(plant, lk))
+    f = plant.frequencies(n_grid)
+    d, p = plant.integrator_terms(f, 1.0, lk[:, None])
     l1 = p / d
     phase = np.unwrap(np.angle(l1), axis=1)
     below = 180.0 + np.degrees(phase) < min_phase_margin
@@ -604,7 +623,7 @@ def margin_limited_gain(ts, delay, leak=1.0, model="hybrid", min_gain_margin=2.0
     ref = phase[rows, j[rows] - 1]
 
     def pm_excess(x):
-        dd, pp = loop_terms(x, ts, delay, model, 1.0, lk[rows])
+        dd, pp = plant.integrator_terms(x, 1.0, lk[rows])
         ang = np.angle(pp / dd)
         ang = ang + 2 * np.pi * np.round((ref - ang) / (2 * np.pi))  # continue the unwrap
         return 180.0 + np.degrees(ang) - min_phase_margin
@@ -614,7 +633,7 @@ def margin_limited_gain(ts, delay, leak=1.0, model="hybrid", min_gain_margin=2.0
         pos = pm_excess(mid) > 0
         lo, hi = np.where(pos, mid, lo), np.where(pos, hi, mid)
     g_pm = np.full(lk.size, np.inf)
-    dd, pp = loop_terms(0.5 * (lo + hi), ts, delay, model, 1.0, lk[rows])
+    dd, pp = plant.integrator_terms(0.5 * (lo + hi), 1.0, lk[rows])
     g_pm[rows] = np.abs(dd) / np.abs(pp)
     g_pm[has & (j == 0)] = 0.0
     out = np.minimum(gcrit / min_gain_margin, g_pm)
@@ -633,7 +652,7 @@ class _Rows:
     """
 
     def __init__(self, loop):
-        self.ts, self.delay, self.model = loop.ts, loop.delay, loop.model
+        self.plant, self.ts = loop.plant, loop.ts
         b, a = loop.controller.coefficients()
         self.b = np.asarray(b, dtype=float).reshape(-1, b.shape[-1])
         self.a = np.asarray(a, dtype=float).reshape(-1, a.shape[-1])
@@ -644,7 +663,7 @@ class _Rows:
         zinv = np.exp(-2j * np.pi * x * self.ts)
         num = _rows_polyval(self.b[idx], zinv)
         den = _rows_polyval(self.a[idx], zinv)
-        return den, num * _PLANTS[self.model](x, self.ts, self.delay)
+        return den, num * self.plant.response(x)
 
     def grid_terms(self, f, idx):
         """(A, B P) of rows ``idx`` on one frequency grid ``f`` (F,): shape (k, F), with
@@ -652,7 +671,7 @@ class _Rows:
         zinv = np.exp(-2j * np.pi * f * self.ts)
         num = _grid_polyval(self.b[idx], zinv)
         den = _grid_polyval(self.a[idx], zinv)
-        return den, num * _PLANTS[self.model](f, self.ts, self.delay)
+        return den, num * self.plant.response(f)
 
 
 def _grid_polyval(c, zinv):
@@ -673,11 +692,9 @@ def _rows_polyval(c, zinv):
 
 
 def characteristic_polynomial(loop):
-    """Closed-loop characteristic polynomial of the discrete model, in descending powers of z.
+    """Closed-loop characteristic polynomial of the sampled loop, in descending powers of z.
 
-    With x = z^-1 and tau = (m + a) T, 1 + C P = 0 reads A(x) + x^(1+m) ((1 - a) + a x) B(x)
-    = 0 (DESIGN.md, the discrete model); its coefficients c_0..c_N in ascending powers of x are
-    those of z^N (...) in descending powers of z, c_0 = a_0 != 0.
+    :meth:`LoopModel.characteristic_polynomial <fastscc_ctrl.loop.LoopModel.characteristic_polynomial>`.
 
     Parameters
     ----------
@@ -688,17 +705,7 @@ def characteristic_polynomial(loop):
     -------
     ndarray (*controller.shape, N + 1)
     """
-    m, a = split_delay(loop.ts, loop.delay)
-    bb, aa = loop.controller.coefficients()
-    plant = np.array([1.0 - a, a]) if a > 0 else np.array([1.0])
-    bp = np.zeros(bb.shape[:-1] + (bb.shape[-1] + plant.size - 1 + 1 + m,))
-    for j, pj in enumerate(plant):
-        bp[..., 1 + m + j:1 + m + j + bb.shape[-1]] += pj * bb
-    n = max(bp.shape[-1], aa.shape[-1])
-    out = np.zeros(np.broadcast_shapes(bp.shape[:-1], aa.shape[:-1]) + (n,))
-    out[..., :aa.shape[-1]] += aa
-    out[..., :bp.shape[-1]] += bp
-    return out
+    return as_loop(loop).characteristic_polynomial()
 
 
 def _roots_batched(coeffs):

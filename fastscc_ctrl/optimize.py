@@ -55,7 +55,7 @@ from .dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES, fill_dropouts
 from .gainmap import (FLAG_LOW_SNR, FLAG_MARGIN_BOUND, FLAG_MASKED, FLAG_NO_SIGNAL, FLAG_SWITCHED_OFF,
                       GainMap, now_utc)
 from .gains import GainSearch, improvement_standard_error, minimize_cost, rejection_coefficients
-from .loop import LoopModel
+from .loop import LoopModel, Plant
 from .margins import crossover_margins, is_stable, margin_limited_gain
 from .pol import check_closed_loop_controller, pseudo_open_loop, pseudo_open_loop_psd
 from .psd import DEFAULT_TAPERS, mode_psd
@@ -81,7 +81,7 @@ def _split(series):
     return series if isinstance(series, tuple) else (series,)
 
 
-def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator", nperseg=None,
+def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
                    combine="sum", search=None, leaks=DEFAULT_LEAKS, closed_loop_gain=None,
                    closed_loop_leak=1.0, commands=None, pol_method="time", mask=None,
                    objective="frame", n_tapers=DEFAULT_TAPERS, optical_gain=1.0,
@@ -92,11 +92,10 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
     ----------
     coeffs : ndarray (n_frames, ...) or tuple (cos, sin)
         Modal telemetry, time on axis 0; a (cos, sin) tuple for Fourier-mode pairs.
-    ts, delay : float
-        Frame period and loop delay (s).
-    model : {"discrete", "hybrid"}
-        Loop model of the optimisation and the margins (module docstring: the discrete
-        model, the default, is the one in which eq. 2 is the true residual).
+    plant : Plant
+        Frame period, loop delay and the loop model of the optimisation and the reported
+        margins (module docstring: the discrete model, :class:`~fastscc_ctrl.loop.Plant`'s
+        default, is the one in which eq. 2 is the true residual).
     controller : {"integrator", "leaky"}
         ``leaky`` optimises gain and leak jointly (leak on ``leaks``).
     nperseg : int, optional
@@ -159,7 +158,10 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
     criterion is stated in. Reported margins are those of ``model``.
     """
     search = search or GainSearch()
-    LoopModel(ts, delay, LeakyIntegrator(0.0), model)  # validates ts, delay, model
+    if not isinstance(plant, Plant):
+        raise ValueError(f"plant must be a Plant, got {type(plant).__name__}")
+    ts, delay, model = plant.ts, plant.delay, plant.model
+    sampled = plant.with_model("discrete")
     if controller not in ("integrator", "leaky"):
         raise ValueError(f"controller must be 'integrator' or 'leaky', got {controller!r}")
     if pol_method not in POL_METHODS:
@@ -203,21 +205,21 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
         else:
             ctrl_cl = LeakyIntegrator(og_modes * _mode_array(closed_loop_gain, mode_shape, "closed-loop gain"),
                                       _mode_array(closed_loop_leak, mode_shape, "closed-loop leak"))
-        check_closed_loop_controller(ts, delay, ctrl_cl, "discrete")  # the real sampled loop
+        check_closed_loop_controller(LoopModel(sampled, ctrl_cl))  # the real sampled loop
         if commands is not None:
             cmd = _split(commands)
             if len(cmd) != len(parts):
                 raise ValueError("commands must be pairs (cos, sin) exactly when the telemetry is")
-            parts = tuple(pseudo_open_loop(y, ts, delay, commands=c) for y, c in zip(parts, cmd))
+            parts = tuple(pseudo_open_loop(y, sampled, commands=c) for y, c in zip(parts, cmd))
             path = "pseudo-open-loop (time domain, recorded DM commands)"
         elif pol_method == "time":
-            parts = tuple(pseudo_open_loop(y, ts, delay, ctrl_cl) for y in parts)
+            parts = tuple(pseudo_open_loop(y, LoopModel(sampled, ctrl_cl)) for y in parts)
             path = "pseudo-open-loop (time domain, DM commands rebuilt from the measurements)"
     series = parts if len(parts) == 2 else parts[0]
     spec = mode_psd(series, ts, nperseg, combine, n_tapers)
     f, w = spec.f, spec.weights
     if closed_loop_gain is not None and commands is None and pol_method == "psd":
-        spec = spec.with_psd(pseudo_open_loop_psd(f, spec.psd, ts, delay, ctrl_cl))
+        spec = spec.with_psd(pseudo_open_loop_psd(f, spec.psd, LoopModel(sampled, ctrl_cl)))
         path = "pseudo-open-loop (PSD_CL / |H_rej|^2, floored)"
     psd2 = spec.flat()
     n_modes = psd2.shape[1]
@@ -232,24 +234,25 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
     # the margins hold in the chosen model and in the exact sampled-data (discrete) one: the
     # hybrid model is not conservative everywhere (at tau = 0 it allows g < 4.93 where the
     # real loop is unstable above 2)
-    check_models = tuple(dict.fromkeys((model, "discrete", "hybrid")))  # DESIGN.md: bound with both
+    check_models = tuple(dict.fromkeys((model, "discrete", "hybrid")))
     best_j = np.full(active.sum(), np.inf)
     gains_a = np.zeros(active.sum())
     leaks_a = np.ones(active.sum())
     low_a = np.zeros(active.sum(), bool)
     highs = []
-    spectra = (ScienceSpectra.from_measured(f, psd2[:, active], ts, delay, weights=w)
+    spectra = (ScienceSpectra.from_measured(f, psd2[:, active], sampled, weights=w)
                if objective == "science" else None)
     up_a = np.zeros(active.sum(), bool)
     for lk in leak_grid:  # a loop over candidate leaks, each vectorised over all modes
         g_hi = search.gain_max or min(margin_limited_gain(
-            ts, delay, lk, mdl, search.min_gain_margin, search.min_phase_margin) for mdl in check_models)
+            plant.with_model(mdl), lk, search.min_gain_margin, search.min_phase_margin)
+            for mdl in check_models)
         if g_hi <= search.gain_min:
             raise ValueError(f"gain bound {g_hi:.4g} (from the margins at leak {lk}) is not above "
                              f"gain_min = {search.gain_min}")
         highs.append(g_hi)
         if spectra is None:
-            g, j, low = minimize_cost(f, psd2[:, active], rejection_coefficients(f, ts, delay, model, lk),
+            g, j, low = minimize_cost(f, psd2[:, active], rejection_coefficients(plant, f, lk),
                                       search.gain_min, g_hi, search.n_grid, weights=w)
         else:
             g, j, low = minimize_science_cost(spectra, lk, search.gain_min, g_hi, search.n_grid)
@@ -265,7 +268,7 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
     for lk in np.unique(leaks_a):  # the few distinct leaks chosen
         sel = leaks_a == lk
         gain_saved, sd = improvement_standard_error(
-            f, psd2[:, active][:, sel], rejection_coefficients(f, ts, delay, model, lk),
+            f, psd2[:, active][:, sel], rejection_coefficients(plant, f, lk),
             gains_a[sel], spec.dof, w)
         off_a[sel] = ((gain_saved < search.min_improvement * j_open[sel])
                       | (gain_saved <= search.min_significance * sd))
@@ -279,10 +282,10 @@ def optimize_gains(coeffs, ts, delay, model="discrete", controller="integrator",
     flags[on[low_a]] |= FLAG_LOW_SNR
     flags[on[off_a]] |= FLAG_SWITCHED_OFF
     flags[on[up_a & ~off_a]] |= FLAG_MARGIN_BOUND
-    loop = LoopModel(ts, delay, LeakyIntegrator(gains, lks), model)
+    loop = LoopModel(plant, LeakyIntegrator(gains, lks))
     cm = crossover_margins(loop)
     for mdl in check_models:
-        lm = loop if mdl == model else LoopModel(ts, delay, loop.controller, mdl)
+        lm = loop.with_model(mdl)
         _check_margins(gains, cm if mdl == model else crossover_margins(lm),
                        np.asarray(is_stable(lm)), search, mdl)
     uniform_og = bool(np.all(og_modes == og_modes.flat[0]))
@@ -327,7 +330,7 @@ def _check_margins(gains, cm, stable, search, model):
                f"{search.min_phase_margin} deg")
         raise ValueError(
             f"{int(bad.sum())} modes would violate the margins of the {model} model (e.g. mode {k}: "
-            f"gain {gains[k]:.4g}, {why}); lower --gain-max or relax --min-gain-margin / "
-            "--min-phase-margin")
+            f"gain {gains[k]:.4g}, {why}); lower search.gain_max or relax "
+            "search.min_gain_margin / search.min_phase_margin")
 
 

@@ -473,7 +473,20 @@ def _welch_spectrum(x, ts, nperseg, name):
 
 
 def psd_weights(f):
-    """Quadrature weights of the Welch bins f_k = k df, k = 1..K (half weight at Nyquist)."""
+    """Quadrature weights of the Welch bins f_k = k df, k = 1..K (half weight at Nyquist).
+
+    Parameters
+    ----------
+    f : ndarray, shape (K,)
+        Bin frequencies (Hz) ``k df`` for ``k = 1 .. K``, the last one at Nyquist, as
+        returned by :func:`welch_psd`.
+
+    Returns
+    -------
+    ndarray, shape (K,)
+        ``df`` for every bin, ``df / 2`` for the Nyquist bin: ``sum(w * psd)`` is the
+        trapezoid rule over 0..f_n, the DC bin excluded.
+    """
     w = np.full(f.size, f[0])
     w[-1] *= 0.5
     return w

@@ -29,8 +29,7 @@ import numpy as np
 import scipy.optimize
 
 from .psd import mode_psd
-from .loop import LoopModel, loop_terms
-from .controllers import LeakyIntegrator
+from .loop import Plant
 
 __all__ = ["empirical_rejection", "fit_rejection", "RejectionFit", "model_rejection_db"]
 
@@ -72,27 +71,25 @@ def empirical_rejection(open_loop, closed_loop, ts, nperseg=256, combine="sum"):
     return f, ratio, np.nanmedian(ratio, axis=1)
 
 
-def model_rejection_db(f, ts, delay, gain, leak=1.0, model="discrete"):
+def model_rejection_db(plant, f, gain, leak=1.0):
     """10 log10 |H_rej(f)|^2 with gains broadcast as (M, 1) against f (K,).
 
     Parameters
     ----------
+    plant : Plant
+        Frame period, delay and loop model (:class:`~fastscc_ctrl.loop.Plant`).
     f : ndarray (K,)
         Frequencies (Hz).
-    ts, delay : float
-        Frame period and delay (s).
     gain, leak : float or ndarray (M,)
         Controller gains and leaks.
-    model : {"discrete", "hybrid"}
-        Loop model (:mod:`fastscc_ctrl.loop`).
 
     Returns
     -------
     ndarray (M, K) or (K,)
         The rejection in dB.
     """
-    d, gp = loop_terms(f, ts, delay, model, np.asarray(gain, float)[..., None],
-                       np.asarray(leak, float)[..., None])
+    d, gp = plant.integrator_terms(f, np.asarray(gain, float)[..., None],
+                                   np.asarray(leak, float)[..., None])
     return 20 * np.log10(np.abs(d) / np.abs(d + gp))
 
 
@@ -161,7 +158,7 @@ def _grid_start(data, fk, ts, g, l, model, taus, scales, n_seed=64):
     sg = np.asarray(scales, float)[:, None, None] * g[None, :, None]  # (S, M, 1)
     best = (np.inf, 0.0, 1.0)
     for tau in taus:  # a loop over the candidate delays, vectorised over scales, modes, bins
-        coef = [rejection_coefficients(fk, ts, tau, model, lk) for lk in leaks]
+        coef = [rejection_coefficients(Plant(ts, tau, model), fk, lk) for lk in leaks]
         a, b, c = (np.stack([cf[i] for cf in coef])[inv][None] for i in range(3))  # (1, M, K)
         with np.errstate(divide="ignore", invalid="ignore"):  # |H_rej| = 0 (or 0/0): no minimum there
             r = data[None] - 10 * np.log10(a / (a + 2 * sg * b + sg * sg * c))
@@ -235,7 +232,7 @@ def fit_rejection(f, ratio, ts, gain, leak=1.0, model="discrete", fit_gain_scale
 
     def resid(x):
         tau, s = x[0], (x[1] if fit_gain_scale else 1.0)
-        return (data - model_rejection_db(fk, ts, tau, s * g, l, model)).ravel()
+        return (data - model_rejection_db(Plant(ts, tau, model), fk, s * g, l)).ravel()
 
     taus = np.linspace(0, max_delay, int(np.ceil(24 * max_delay / ts)) + 1)  # T/24 steps
     scales = np.geomspace(0.25, 4, 41) if fit_gain_scale else np.array([1.0])
@@ -248,16 +245,16 @@ def fit_rejection(f, ratio, ts, gain, leak=1.0, model="discrete", fit_gain_scale
     s = float(sol.x[1]) if fit_gain_scale else 1.0
     if tau >= max_delay * (1 - 1e-6):
         raise ValueError(f"the fitted delay reached the search bound {max_delay:g} s "
-                         "(--max-delay); the loop delay may be longer: raise the bound")
+                         "(max_delay); the loop delay may be longer: raise the bound")
     if fit_gain_scale and (s <= lb[1] * (1 + 1e-6) or s >= ub[1] * (1 - 1e-6)):
         raise ValueError(f"the fitted gain scale reached its bound ({s:.3g}); the closed-loop "
                          "gain or the data do not fit this loop model")
-    LoopModel(ts, tau, LeakyIntegrator(s * float(g[0]), float(l[0])), model)  # validate
+    plant = Plant(ts, tau, model)
     med = 10 * np.log10(np.nanmedian(ratio[use][:, cols], axis=1))
     gm = np.median(g) if np.ptp(g) else g[0]
     lm = np.median(l) if np.ptp(l) else l[0]
-    r_med = med - model_rejection_db(fk, ts, tau, s * gm, lm, model)
-    r_all = data_all - model_rejection_db(fk, ts, tau, s * g_all[cols], l_all[cols], model)
+    r_med = med - model_rejection_db(plant, fk, s * gm, lm)
+    r_all = data_all - model_rejection_db(plant, fk, s * g_all[cols], l_all[cols])
     nu = welch_dof(14) if dof is None else float(np.median(dof))
     n_fit = int(cols.sum())
     expected = 10 / np.log(10) * np.sqrt(4 / nu) * np.sqrt(np.pi / (2 * n_fit))

@@ -15,7 +15,7 @@ mean square is (derivation and assumptions: ``docs/science_residual.rst``)
 with S the one-sided continuous PSD of phi, S_n that of the measurement noise, k over all
 integers, f_n = 1/(2T), and H_u = C / (1 + P C) the commands per unit of frame-averaged
 disturbance in the exact discrete model, P(z) = z^-(1+m) ((1 - a) + a z^-1), tau = (m + a) T
-(``DESIGN.md``, "The loop model"). Every controller enters only through H_u, so the residual is a
+(:doc:`/loop_models`). Every controller enters only through H_u, so the residual is a
 quadratic form in H_u; for an integrator family it is the ratio of quadratics in the gain used
 by :func:`minimize_science_cost`.
 
@@ -38,14 +38,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import FilterController, LinearController
-from .loop import plant_discrete, split_delay
+from .controllers import as_controller
+from .loop import LoopModel, Plant
 from .pol import pseudo_open_loop
 from .psd import psd_weights, welch_psd
 
 __all__ = [
-    "as_linear_controller",
-    "commands_response",
     "TailModel",
     "fit_tail",
     "QuadraticCost",
@@ -55,51 +53,6 @@ __all__ = [
     "integrator_cost_curves",
     "minimize_science_cost",
 ]
-
-
-def as_linear_controller(controller):
-    """Any accepted controller description as a :class:`~fastscc_ctrl.controllers.LinearController`.
-
-    Parameters
-    ----------
-    controller : LinearController or tuple (b, a)
-        A controller of :mod:`fastscc_ctrl.controllers` (``FilterController``,
-        ``Integrator``, ``LeakyIntegrator``), or the coefficient arrays of
-        C(z) = B(z^-1) / A(z^-1) in ascending powers of z^-1 (mode axes first).
-
-    Returns
-    -------
-    LinearController
-    """
-    if isinstance(controller, LinearController):
-        return controller
-    if isinstance(controller, tuple) and len(controller) == 2:
-        return FilterController(*controller)
-    raise ValueError("controller must be a FilterController, Integrator, LeakyIntegrator or a "
-                     f"tuple (b, a), got {type(controller).__name__}")
-
-
-def commands_response(f, ts, delay, controller):
-    """H_u(f) = C / (1 + P C): commands per unit of frame-averaged disturbance, discrete model.
-
-    Parameters
-    ----------
-    f : array_like
-        Frequencies (Hz).
-    ts, delay : float
-        Frame period T and delay tau (s).
-    controller : LinearController or tuple (b, a)
-        See :func:`as_linear_controller`.
-
-    Returns
-    -------
-    ndarray of complex, shape ``controller.shape + f.shape``
-        B / (A + P B) with P(z) = z^-(1+m) ((1 - a) + a z^-1) (DESIGN.md, "The loop model";
-        finite at f = 0 for an integrator, where it is 1 / P(1) = 1).
-    """
-    f = np.asarray(f, dtype=float)
-    num, den = as_linear_controller(controller).num_den(np.exp(-2j * np.pi * f * ts))
-    return num / (den + plant_discrete(f, ts, delay) * num)
 
 
 @dataclass(frozen=True)
@@ -177,7 +130,7 @@ def fit_tail(f, psd, ts, tail=TailModel(), noise_psd=None):
     """Fit S_y(f) = S_n + A g_p(f) to the top of the measured band, every mode at once.
 
     g_p(f) = sum_k |f + k/T|^-p sinc^2((f + k/T) T) is the frame-averaged (aliased) PSD of a
-    unit power law (DESIGN.md, "The loop model"; the box average of a frame is sinc(f T), the
+    unit power law (:doc:`/loop_models`; the box average of a frame is sinc(f T), the
     sampling folds every band k/T onto f). The fit is a weighted linear least-squares fit on
     the bins f >= ``tail.fit_from`` f_n with weights 1/model^2 (Welch estimates have a
     relative scatter, Welch 1967), iteratively reweighted: the first pass weights by the data,
@@ -251,15 +204,14 @@ def _weighted_fit(g, y, model, noise=None):
 
 
 class _OnGrid:
-    """Loop pieces on the frame-band grid ``f`` of a cost or spectra (``ts``, ``delay``)."""
+    """Loop pieces on the frame-band grid ``f`` of a cost or spectra (its ``plant``)."""
 
     def _validate(self, power):
-        """Check ts, delay, the grid, ``cross`` and the non-negative density ``power``."""
-        for name in ("ts", "delay"):
-            v = float(getattr(self, name))
-            if not np.isfinite(v) or v < 0 or (name == "ts" and v == 0):
-                raise ValueError(f"{name} must be {'> 0' if name == 'ts' else '>= 0'} (s), got {v}")
-            object.__setattr__(self, name, v)
+        """Check the plant, the grid, ``cross`` and the non-negative density ``power``."""
+        if not isinstance(self.plant, Plant):
+            raise ValueError(f"plant must be a Plant, got {type(self.plant).__name__}")
+        # the sampled loop: these spectra are those of the frame-averaged measurements
+        object.__setattr__(self, "plant", self.plant.with_model("discrete"))
         f = np.asarray(self.f, dtype=float)
         if f.ndim != 1 or np.shape(self.weights) != f.shape:
             raise ValueError("f and weights must be 1-d arrays of one length")
@@ -269,28 +221,39 @@ class _OnGrid:
         if np.any(np.asarray(getattr(self, power)) < 0) or not np.all(np.isfinite(getattr(self, power))):
             raise ValueError(f"{power} must be finite and >= 0")
 
-    def plant(self):
-        """Discrete plant P on the grid.
+    @property
+    def ts(self):
+        """Frame period T (s)."""
+        return self.plant.ts
+
+    @property
+    def delay(self):
+        """Delay tau (s)."""
+        return self.plant.delay
+
+    def plant_response(self):
+        """Discrete plant P on the grid (:meth:`~fastscc_ctrl.loop.Plant.response`).
 
         Returns
         -------
         ndarray of complex (K,)
             z^-(1+m) ((1 - a) + a z^-1) at z = exp(2 pi i f T).
         """
-        return plant_discrete(self.f, self.ts, self.delay)
+        return self.plant.response(self.f)
 
     def commands(self, controller):
-        """H_u of a controller on the grid (:func:`commands_response`).
+        """H_u = B / (A + P B) of a controller on the grid (:meth:`~fastscc_ctrl.loop.LoopModel.h_u`).
 
         Parameters
         ----------
         controller : LinearController or tuple (b, a)
+            Any controller (:func:`~fastscc_ctrl.controllers.as_controller`).
 
         Returns
         -------
         ndarray of complex, shape ``controller.shape + (K,)``
         """
-        return commands_response(self.f, self.ts, self.delay, controller)
+        return LoopModel(self.plant, as_controller(controller)).h_u(self.f)
 
 
 @dataclass(frozen=True)
@@ -304,8 +267,8 @@ class QuadraticCost(_OnGrid):
 
     Parameters
     ----------
-    ts, delay : float
-        Frame period T and delay tau (s).
+    plant : Plant
+        Frame period T and delay tau (the discrete model is used).
     f : ndarray (K,)
         Grid on [0, f_n] (Hz).
     weights : ndarray (K,)
@@ -318,8 +281,7 @@ class QuadraticCost(_OnGrid):
         The cost of H_u = 0 (the open loop).
     """
 
-    ts: float
-    delay: float
+    plant: Plant
     f: np.ndarray
     weights: np.ndarray
     s_uu: np.ndarray
@@ -375,8 +337,8 @@ class ScienceSpectra(_OnGrid):
 
     Parameters
     ----------
-    ts, delay : float
-        Frame period T and delay tau (s).
+    plant : Plant
+        Frame period T and delay tau (the discrete model is used).
     f : ndarray (K,)
         Grid on [0, f_n] (Hz).
     weights : ndarray (K,)
@@ -391,8 +353,7 @@ class ScienceSpectra(_OnGrid):
         One-sided white noise PSD S_n in ``s_y`` (for the frame-averaged residual).
     """
 
-    ts: float
-    delay: float
+    plant: Plant
     f: np.ndarray
     weights: np.ndarray
     s_y: np.ndarray
@@ -422,7 +383,7 @@ class ScienceSpectra(_OnGrid):
         QuadraticCost
             s_uu = S_y, cross = X, constant = E[phi^2].
         """
-        return QuadraticCost(self.ts, self.delay, self.f, self.weights, self.s_y, self.cross,
+        return QuadraticCost(self.plant, self.f, self.weights, self.s_y, self.cross,
                              self.variance)
 
     def frame_cost(self):
@@ -438,8 +399,8 @@ class ScienceSpectra(_OnGrid):
         QuadraticCost
             s_uu = S_y |P|^2, cross = S_y P, constant = sum w S_y.
         """
-        p = self.plant()
-        return QuadraticCost(self.ts, self.delay, self.f, self.weights,
+        p = self.plant_response()
+        return QuadraticCost(self.plant, self.f, self.weights,
                              self.s_y * np.abs(p) ** 2, self.s_y * p,
                              np.sum(self.weights * self.s_y, axis=-1))
 
@@ -486,14 +447,14 @@ class ScienceSpectra(_OnGrid):
             sum w [|H_rej|^2 (S_y - S_n) + |H_n|^2 S_n] with H_rej = 1 - P H_u, H_n = P H_u
             (paper eq. 1 in the discrete model).
         """
-        hn = self.plant() * self.commands(controller)
+        hn = self.plant_response() * self.commands(controller)
         hr = 1.0 - hn
         sn = np.asarray(self.noise_psd)[..., None]
         return np.sum(self.weights * (np.abs(hr) ** 2 * (self.s_y - sn) + np.abs(hn) ** 2 * sn),
                       axis=-1)
 
     @classmethod
-    def from_psd(cls, psd, ts, delay, noise_psd=0.0, variance=None, n_freq=2048, n_alias=32):
+    def from_psd(cls, psd, plant, noise_psd=0.0, variance=None, n_freq=2048, n_alias=32):
         """Exact spectra for a known continuous turbulence PSD.
 
         Parameters
@@ -501,8 +462,8 @@ class ScienceSpectra(_OnGrid):
         psd : callable
             ``psd(f)`` -> one-sided continuous PSD (units^2/Hz), shape ``mode shape + f.shape``
             for an array f >= 0 (e.g. ``FrozenFlowTurbulence(...).psd``).
-        ts, delay : float
-            Frame period T and delay tau (s).
+        plant : Plant
+            Frame period T and delay tau.
         noise_psd : float or array_like (...)
             One-sided white noise PSD S_n per mode (2 sigma^2 T for noise rms sigma).
         variance : float or array_like (...), optional
@@ -524,7 +485,9 @@ class ScienceSpectra(_OnGrid):
             raise ValueError(f"n_freq must be an integer >= 16, got {n_freq!r}")
         if int(n_alias) != n_alias or n_alias < 0:
             raise ValueError(f"n_alias must be an integer >= 0, got {n_alias!r}")
-        ts, delay = float(ts), float(delay)
+        if not isinstance(plant, Plant):
+            raise ValueError(f"plant must be a Plant, got {type(plant).__name__}")
+        ts, delay = plant.ts, plant.delay
         df = 0.5 / ts / int(n_freq)
         f = (np.arange(int(n_freq)) + 0.5) * df
         s_bar, cross, total = 0.0, 0.0, 0.0
@@ -540,11 +503,11 @@ class ScienceSpectra(_OnGrid):
         if not np.all(np.isfinite(sn)) or np.any(sn < 0):
             raise ValueError(f"noise_psd must be finite and >= 0, got {noise_psd!r}")
         var = total if variance is None else np.broadcast_to(np.asarray(variance, float), shape)
-        return cls(ts, delay, f, np.full(f.size, df), s_bar + sn[..., None], cross,
+        return cls(plant, f, np.full(f.size, df), s_bar + sn[..., None], cross,
                    np.asarray(var, dtype=float), np.asarray(sn, dtype=float))
 
     @classmethod
-    def from_measured(cls, f, psd, ts, delay, noise_psd=None, tail=TailModel(), weights=None):
+    def from_measured(cls, f, psd, plant, noise_psd=None, tail=TailModel(), weights=None):
         """Spectra from measured (pseudo) open-loop PSDs and a power-law model above f_n.
 
         Parameters
@@ -554,8 +517,8 @@ class ScienceSpectra(_OnGrid):
         psd : ndarray (K, ...)
             Measured one-sided PSD of each mode, noise included (frequency first, as
             :func:`~fastscc_ctrl.psd.welch_psd` returns it).
-        ts, delay : float
-            Frame period T and delay tau (s).
+        plant : Plant
+            Frame period T and delay tau.
         noise_psd : float or array_like (...), optional
             Known white noise PSD per mode; fitted with the tail if not given (:func:`fit_tail`).
         tail : TailModel
@@ -579,13 +542,16 @@ class ScienceSpectra(_OnGrid):
         if f.ndim != 1 or s_y.shape[-1] != f.size:
             raise ValueError(f"psd must have the frequencies ({f.size}) on its first axis, "
                              f"got shape {np.shape(psd)}")
+        if not isinstance(plant, Plant):
+            raise ValueError(f"plant must be a Plant, got {type(plant).__name__}")
+        plant = plant.with_model("discrete")
+        ts, m, a = plant.ts, plant.m, plant.a
         amp, sn = fit_tail(f, psd, ts, tail, noise_psd)
-        m, a = split_delay(ts, delay)
         theta = 2 * np.pi * f * ts
         zm = np.exp(-1j * theta * (1 + m))
         s_turb = s_y - sn[..., None]  # not clipped: an unbiased estimate, negative in places
         kappa = np.exp(-1j * theta * a) - (1 - a) - a * np.exp(-1j * theta)
-        cross = plant_discrete(f, ts, delay) * s_y + zm * kappa * s_turb
+        cross = plant.response(f) * s_y + zm * kappa * s_turb
         if a > 0:
             alias = _aliased_power_law(f, ts, tail.slope, skip_zero=True, phase_a=a)
             cross = cross + zm * np.exp(-1j * theta * a) * amp[..., None] * alias
@@ -594,10 +560,10 @@ class ScienceSpectra(_OnGrid):
         s_low = (s_turb - amp[..., None] * folded) / np.sinc(f * ts) ** 2
         f_n = 0.5 / ts
         variance = np.sum(w * s_low, axis=-1) + amp * f_n ** (1 - tail.slope) / (tail.slope - 1)
-        return cls(ts, delay, f, w, s_y, cross, variance, sn)
+        return cls(plant, f, w, s_y, cross, variance, sn)
 
 
-def spectra_from_telemetry(series, ts, delay, nperseg=1024, closed_loop=None, commands=None,
+def spectra_from_telemetry(series, plant, nperseg=1024, closed_loop=None, commands=None,
                            noise_psd=None, tail=TailModel()):
     """:class:`ScienceSpectra` of every mode of a telemetry record (Welch PSDs).
 
@@ -606,8 +572,8 @@ def spectra_from_telemetry(series, ts, delay, nperseg=1024, closed_loop=None, co
     series : ndarray (n_frames, ...) or tuple (cos, sin)
         Modal telemetry, time on axis 0; the PSDs of a (cos, sin) pair are summed (the pair
         shares one controller). Modes are flattened in C order.
-    ts, delay : float
-        Frame period and delay (s).
+    plant : Plant
+        Frame period and delay of the loop.
     nperseg : int
         Welch segment length (:func:`~fastscc_ctrl.psd.welch_psd`).
     closed_loop : LinearController or float or ndarray, optional
@@ -629,22 +595,21 @@ def spectra_from_telemetry(series, ts, delay, nperseg=1024, closed_loop=None, co
     for y, u in zip(parts, cmds):
         y = np.asarray(y, dtype=float)
         if closed_loop is not None or u is not None:
-            y = pseudo_open_loop(y, ts, delay, closed_loop if u is None else None, u)
-        f, p = welch_psd(y, ts, nperseg)
+            loop = plant if u is not None else LoopModel(plant, as_controller(closed_loop))
+            y = pseudo_open_loop(y, loop, u)
+        f, p = welch_psd(y, plant.ts, nperseg)
         psd = psd + np.asarray(p, dtype=float).reshape(f.size, -1)
-    return ScienceSpectra.from_measured(f, psd, ts, delay, noise_psd, tail)
+    return ScienceSpectra.from_measured(f, psd, plant, noise_psd, tail)
 
 
-def science_residual(ts, delay, controller, psd, noise_psd=0.0, variance=None, n_freq=2048,
-                     n_alias=32):
+def science_residual(loop, psd, noise_psd=0.0, variance=None, n_freq=2048, n_alias=32):
     """Exact within-frame mean square of the residual for a known continuous turbulence PSD.
 
     Parameters
     ----------
-    ts, delay : float
-        Frame period T and delay tau (s).
-    controller : LinearController or tuple (b, a)
-        Any linear controller C(z); its shape broadcasts against the modes.
+    loop : LoopModel
+        The loop: frame period, delay and any linear controller C(z) (its shape broadcasts
+        against the modes); the sampled loop is the discrete model's.
     psd : callable
         One-sided continuous PSD, ``psd(f)`` of shape ``mode shape + f.shape``.
     noise_psd : float or array_like
@@ -660,13 +625,16 @@ def science_residual(ts, delay, controller, psd, noise_psd=0.0, variance=None, n
     Examples
     --------
     >>> import numpy as np
-    >>> from fastscc_ctrl import Integrator
+    >>> from fastscc_ctrl import Integrator, LoopModel
     >>> psd = lambda f: 1e-2 / (1 + (f / 5.0) ** 2)   # an Ornstein-Uhlenbeck-like mode
-    >>> float(science_residual(0.004, 0.0, Integrator(0.0), psd, variance=1e-2 * 5 * np.pi / 2))
+    >>> loop = LoopModel(0.004, 0.0, Integrator(0.0))
+    >>> float(science_residual(loop, psd, variance=1e-2 * 5 * np.pi / 2))
     0.07853981633974483
     """
-    spectra = ScienceSpectra.from_psd(psd, ts, delay, noise_psd, variance, n_freq, n_alias)
-    return spectra.residual(controller)[()]
+    if not isinstance(loop, LoopModel):
+        raise ValueError(f"loop must be a LoopModel, got {type(loop).__name__}")
+    spectra = ScienceSpectra.from_psd(psd, loop.plant, noise_psd, variance, n_freq, n_alias)
+    return spectra.residual(loop.controller)[()]
 
 
 def _integrator_terms(cost, leak):
@@ -677,7 +645,7 @@ def _integrator_terms(cost, leak):
     J(g) = constant + sum_j w_j N_j(g) / D_j(g).
     """
     d = 1.0 - leak * np.exp(-2j * np.pi * cost.f * cost.ts)
-    p = cost.plant()
+    p = cost.plant_response()
     dd, bb, cc = np.abs(d) ** 2, (np.conj(d) * p).real, np.abs(p) ** 2
     x = cost.cross
     r1 = (x * np.conj(d)).real

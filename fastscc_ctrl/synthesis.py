@@ -1,7 +1,7 @@
 """Per-mode controllers beyond the integrator: Youla parametrisation and convex optimisation.
 
-The discrete plant P(z) = z^-(1+m) ((1 - a) + a z^-1) (tau = (m + a) T, ``DESIGN.md``, "The
-loop model") is stable, so every controller that stabilises the loop is
+The discrete plant P(z) = z^-(1+m) ((1 - a) + a z^-1) (tau = (m + a) T,
+:class:`~fastscc_ctrl.loop.Plant`) is stable, so every controller that stabilises the loop is
 C = Q / (1 - P Q) with Q stable (the Youla-Kucera parametrisation for a stable plant;
 Zhou, Doyle & Glover, *Robust and Optimal Control*, sec. 12.1; Boyd & Barratt, *Linear
 Controller Design: Limits of Performance*, ch. 7). Q is the commands response H_u of the loop,
@@ -32,7 +32,7 @@ With Q_0 = N_0 / D_0, N_0 = g_0, D_0 = 1 - z^-1 + g_0 P and F = sum theta_j z^-j
 whose loop has the characteristic polynomial A + P B = D_0: the closed-loop poles are those of
 the integrator's loop, whatever theta.
 
-cvxpy is imported only here (the layer rule of ``DESIGN.md``).
+cvxpy is imported only here and in :mod:`fastscc_ctrl.adaptive` (the layer rule of :doc:`/architecture`).
 """
 
 import time
@@ -42,8 +42,8 @@ import numpy as np
 
 from ._atomic import atomic_path
 from ._version import __version__
-from .controllers import FilterController
-from .loop import LoopModel, plant_discrete, split_delay
+from .controllers import FilterController, Integrator
+from .loop import LoopModel, Plant, as_plant
 from .margins import margins
 from .science import QuadraticCost, minimize_science_cost
 
@@ -52,7 +52,6 @@ __all__ = [
     "SynthesisResult",
     "modulus_limited_gain",
     "best_integrators",
-    "plant_coefficients",
     "youla_controller",
     "YoulaProblem",
     "synthesize",
@@ -152,7 +151,7 @@ class SynthesisSpec:
         return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
 
 
-def modulus_limited_gain(ts, delay, min_modulus_margin, leak=1.0, n_grid=16384):
+def modulus_limited_gain(plant, min_modulus_margin, leak=1.0, n_grid=16384):
     """Largest gain of C = g / (1 - l z^-1) with modulus margin >= m (discrete model).
 
     |1 + g P / d| >= m at f  <=>  q(g) = |P|^2 g^2 + 2 Re(d* P) g + (1 - m^2) |d|^2 >= 0
@@ -163,8 +162,8 @@ def modulus_limited_gain(ts, delay, min_modulus_margin, leak=1.0, n_grid=16384):
 
     Parameters
     ----------
-    ts, delay : float
-        Frame period and delay (s).
+    plant : Plant
+        Frame period and delay; the sampled (discrete-model) loop is used.
     min_modulus_margin : float
         m in (0, 1).
     leak : float
@@ -177,9 +176,9 @@ def modulus_limited_gain(ts, delay, min_modulus_margin, leak=1.0, n_grid=16384):
     -------
     float
     """
-    f = (0.5 / ts) * np.arange(1, n_grid + 1) / n_grid
-    d = 1.0 - leak * np.exp(-2j * np.pi * f * ts)
-    p = plant_discrete(f, ts, delay)
+    plant = as_plant(plant, "discrete")
+    f = plant.frequencies(n_grid)
+    d, p = plant.integrator_terms(f, 1.0, leak)
     cc, bb, aa = np.abs(p) ** 2, (np.conj(d) * p).real, (1 - min_modulus_margin**2) * np.abs(d) ** 2
     disc = bb * bb - cc * aa
     ok = (bb < 0) & (disc >= 0)
@@ -206,7 +205,7 @@ def best_integrators(cost, spec, leaks=(1.0,)):
     best = np.full(cost.shape, np.inf)
     g_best, l_best = np.zeros(cost.shape), np.ones(cost.shape)
     for lk in leaks:  # a loop over candidate leaks, each vectorised over all modes
-        g_hi = modulus_limited_gain(cost.ts, cost.delay, spec.min_modulus_margin, lk)
+        g_hi = modulus_limited_gain(cost.plant, spec.min_modulus_margin, lk)
         if not g_hi > spec.gain_min:
             raise ValueError(f"the modulus margin {spec.min_modulus_margin} allows no gain above "
                              f"gain_min = {spec.gain_min} at leak {lk}")
@@ -214,23 +213,6 @@ def best_integrators(cost, spec, leaks=(1.0,)):
         better = j < best
         best[better], g_best[better], l_best[better] = j[better], g[better], lk
     return g_best, l_best, best
-
-
-def plant_coefficients(ts, delay):
-    """Coefficients of P(z^-1) = z^-(1+m) ((1 - a) + a z^-1) in ascending powers of z^-1.
-
-    Parameters
-    ----------
-    ts, delay : float
-        Frame period and delay (s).
-
-    Returns
-    -------
-    ndarray
-        ``m + 1`` zeros, then 1 - a (and a if a > 0) (DESIGN.md, "The loop model").
-    """
-    m, a = split_delay(ts, delay)
-    return np.r_[np.zeros(m + 1), 1.0 - a, [a] if a > 0 else []]
 
 
 def _conv_rows(x, y):
@@ -242,13 +224,14 @@ def _conv_rows(x, y):
     return out
 
 
-def youla_controller(ts, delay, g0, taps):
+def youla_controller(plant, g0, taps):
     """C(z) = (g_0 + D_0 F) / ((1 - z^-1) - P D_0 F) of each mode (module docstring).
 
     Parameters
     ----------
-    ts, delay : float
-        Frame period and delay (s).
+    plant : Plant
+        Frame period and delay (the discrete plant's coefficients,
+        :meth:`~fastscc_ctrl.loop.Plant.coefficients`).
     g0 : ndarray (M,)
         Integrator gains of Q_0.
     taps : ndarray (M, n)
@@ -261,7 +244,7 @@ def youla_controller(ts, delay, g0, taps):
     """
     g0 = np.atleast_1d(np.asarray(g0, dtype=float))
     taps = np.atleast_2d(np.asarray(taps, dtype=float))
-    p = plant_coefficients(ts, delay)
+    p = as_plant(plant, "discrete").coefficients()
     d0 = g0[:, None] * p[None, :]
     d0[:, 0] += 1.0
     d0[:, 1] -= 1.0
@@ -291,8 +274,8 @@ class YoulaProblem:
 
     Parameters
     ----------
-    ts, delay : float
-        Frame period and delay (s).
+    plant : Plant
+        Frame period and delay (the sampled, discrete-model loop).
     spec : SynthesisSpec
         Order, constraints and grid.
 
@@ -306,14 +289,14 @@ class YoulaProblem:
     integral action sum theta = 0.
     """
 
-    def __init__(self, ts, delay, spec):
+    def __init__(self, plant, spec):
         import cvxpy as cp
 
-        self.ts, self.delay, self.spec = float(ts), float(delay), spec
+        self.plant, self.spec = as_plant(plant, "discrete"), spec
         n = spec.order
-        f = (0.5 / ts) * np.arange(spec.n_constraint + 1) / spec.n_constraint  # 0 .. f_n
+        f = self.plant.nyquist_hz * np.arange(spec.n_constraint + 1) / spec.n_constraint  # 0 .. f_n
         self.f_constraint = f
-        pa = plant_discrete(f, ts, delay)[:, None] * np.exp(-2j * np.pi * f[:, None] * ts * np.arange(n))
+        pa = self.plant.response(f)[:, None] * self.plant.zinv(f)[:, None] ** np.arange(n)
         self.theta = cp.Variable(n)
         self.chol = cp.Parameter((n, n))
         self.lin = cp.Parameter(n)
@@ -379,8 +362,8 @@ class SynthesisResult:
         controller is C = 0 (b = 0, a = 1).
     taps : ndarray (M, n)
         Youla FIR taps (0 where ``fallback``).
-    ts, delay : float
-        Frame period and delay (s).
+    plant : Plant
+        Frame period and delay of the loop.
     spec : SynthesisSpec
         What was synthesised.
     timing : dict
@@ -398,8 +381,7 @@ class SynthesisResult:
     modulus_margin: np.ndarray
     fallback: np.ndarray
     taps: np.ndarray
-    ts: float
-    delay: float
+    plant: Plant
     spec: SynthesisSpec
     timing: dict = field(default_factory=dict)
 
@@ -408,6 +390,16 @@ class SynthesisResult:
         if self.controller.shape != (n,):
             raise ValueError(f"controller must hold one controller per mode ({n}), got shape "
                              f"{self.controller.shape}")
+
+    @property
+    def ts(self):
+        """Frame period T (s)."""
+        return self.plant.ts
+
+    @property
+    def delay(self):
+        """Delay tau (s)."""
+        return self.plant.delay
 
     @property
     def n_modes(self):
@@ -535,17 +527,17 @@ def synthesize(spectra, spec=SynthesisSpec(), leaks=DEFAULT_LEAKS):
     active = np.sum(full.s_uu, axis=-1) > 0  # a mode without signal gets no controller
     if not active.any():
         raise ValueError("no mode has a non-zero PSD: nothing to control")
-    cost = QuadraticCost(full.ts, full.delay, full.f, full.weights, full.s_uu[active],
+    cost = QuadraticCost(full.plant, full.f, full.weights, full.s_uu[active],
                          full.cross[active], np.broadcast_to(full.constant, full.shape)[active])
     t0 = time.perf_counter()
     g0, _, j0 = best_integrators(cost, spec)
     gl, ll, jl = best_integrators(cost, spec, leaks)
-    q0 = g0[:, None] / (1.0 - np.exp(-2j * np.pi * cost.f * cost.ts) + g0[:, None] * cost.plant())
+    q0 = LoopModel(cost.plant, Integrator(g0)).h_u(cost.f)
     hmat, c = _toeplitz_terms(cost, q0, spec.order)
     scale = np.where(np.abs(j0) > 0, np.abs(j0), 1.0)
     chol, lin = _scaled_factors(hmat, c, scale)
     setup = time.perf_counter() - t0
-    taps, solve_s = _solve_all(cost.ts, cost.delay, spec, g0, chol, lin)
+    taps, solve_s = _solve_all(cost.plant, spec, g0, chol, lin)
     _, _, _, bad = _check(cost, spec, g0, j0, taps)
     if bad.any():  # re-solve the failing modes with a 2 % tighter modulus bound
         tight = SynthesisSpec(spec.order, min(0.999, spec.min_modulus_margin * 1.02),
@@ -553,7 +545,7 @@ def synthesize(spectra, spec=SynthesisSpec(), leaks=DEFAULT_LEAKS):
                               spec.objective, spec.n_constraint, spec.gain_min,
                               spec.integral_action)
         idx = np.nonzero(bad)[0]
-        taps[idx] = _solve_all(cost.ts, cost.delay, tight, g0[idx], chol[idx], lin[idx])[0]
+        taps[idx] = _solve_all(cost.plant, tight, g0[idx], chol[idx], lin[idx])[0]
         taps[_check(cost, spec, g0, j0, taps)[3]] = 0.0  # still failing: the integrator
     # every mode in the output; one without signal gets C = 0 (b = 0, a = 1: the open loop)
     n = full.shape[0]
@@ -562,23 +554,21 @@ def synthesize(spectra, spec=SynthesisSpec(), leaks=DEFAULT_LEAKS):
     j0_all, jl_all, taps_all = const.copy(), const.copy(), np.zeros((n, spec.order))
     g_all[active], gl_all[active], ll_all[active] = g0, gl, ll
     j0_all[active], jl_all[active], taps_all[active] = j0, jl, taps
-    b, a = youla_controller(full.ts, full.delay, g_all, taps_all).coefficients()
+    b, a = youla_controller(full.plant, g_all, taps_all).coefficients()
     a = a.copy()
     a[~active] = 0.0
     a[~active, 0] = 1.0
     ctrl = FilterController(b, a)
     pred, mm, _ = _evaluate(full, ctrl)
     return SynthesisResult(ctrl, pred, g_all, j0_all, gl_all, ll_all, jl_all, mm,
-                           ~np.any(taps_all != 0, axis=1), taps_all, full.ts, full.delay, spec,
+                           ~np.any(taps_all != 0, axis=1), taps_all, full.plant, spec,
                            {"setup_s": setup, "solve_s_per_mode": solve_s, "n_active": int(active.sum())})
 
 
-def _solve_all(ts, delay, spec, g0, chol, lin):
+def _solve_all(plant, spec, g0, chol, lin):
     """Taps of every mode by re-solving one parametrised problem; time per solve (s)."""
-    prob = YoulaProblem(ts, delay, spec)
-    f = prob.f_constraint
-    pf = plant_discrete(f, ts, delay)
-    r0 = (1.0 - np.exp(-2j * np.pi * f * ts)) / (1.0 - np.exp(-2j * np.pi * f * ts) + g0[:, None] * pf)
+    prob = YoulaProblem(plant, spec)
+    r0 = LoopModel(prob.plant, Integrator(g0)).h_rej(prob.f_constraint)
     taps = np.zeros((g0.size, spec.order))
     t0 = time.perf_counter()
     for i in range(g0.size):  # one small conic solve per mode (the solver is the hot path)
@@ -590,20 +580,20 @@ def _solve_all(ts, delay, spec, g0, chol, lin):
 
 def _evaluate(cost, ctrl):
     """Cost, modulus margin and stability of controllers, from their (b, a)."""
-    mar = margins(LoopModel(cost.ts, cost.delay, ctrl, "discrete"))
+    mar = margins(LoopModel(cost.plant, ctrl))
     return (cost.of(ctrl), np.asarray(mar.modulus_margin, dtype=float),
             np.asarray(mar.stable, dtype=bool))
 
 
 def _check(cost, spec, g0, j0, taps):
     """Controllers from taps, their cost and modulus margin, and which modes fail the checks."""
-    ctrl = youla_controller(cost.ts, cost.delay, g0, taps)
+    ctrl = youla_controller(cost.plant, g0, taps)
     pred, mm, stable = _evaluate(cost, ctrl)
     has_taps = np.any(taps != 0, axis=1)
     bad = has_taps & ((pred > j0) | ~(mm >= spec.min_modulus_margin * (1 - 1e-9)) | ~stable)
     if spec.max_noise_gain is not None:  # |H_n| on a grid 16x finer than the constraints'
-        f = (0.5 / cost.ts) * np.arange(16 * spec.n_constraint + 1) / (16 * spec.n_constraint)
-        hn = np.abs(LoopModel(cost.ts, cost.delay, ctrl, "discrete").h_n(f)).max(axis=-1)
+        f = cost.plant.nyquist_hz * np.arange(16 * spec.n_constraint + 1) / (16 * spec.n_constraint)
+        hn = np.abs(LoopModel(cost.plant, ctrl).h_n(f)).max(axis=-1)
         bad |= has_taps & (hn > spec.max_noise_gain * (1 + 1e-3))
     return ctrl, pred, mm, bad
 

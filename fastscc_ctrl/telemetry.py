@@ -1,6 +1,6 @@
 """Reading modal telemetry: ``.npy``, ``.npz`` and FITS, single modes or cosine/sine pairs.
 
-Layouts (DESIGN.md, conventions): time on axis 0, then the mode layout, ``(n_frames,
+Layouts (the package's conventions, :doc:`/architecture`): time on axis 0, then the mode layout, ``(n_frames,
 n_modes)`` or ``(n_frames, ny, nx)``. A Fourier mode's cosine and sine coefficients share one
 gain; they come as the ``cos`` and ``sin`` arrays of an ``.npz`` file.
 
@@ -50,6 +50,31 @@ class Telemetry:
     delay: float = None
     gain: float = None
     source: str = ""
+
+    def plant(self, model="discrete"):
+        """The :class:`~fastscc_ctrl.loop.Plant` of the stored frame period and delay.
+
+        Parameters
+        ----------
+        model : {"discrete", "hybrid"}
+            Loop model.
+
+        Returns
+        -------
+        Plant
+
+        Raises
+        ------
+        ValueError
+            The file stores no frame period or no delay.
+        """
+        from .loop import Plant
+
+        missing = [k for k in ("ts", "delay") if getattr(self, k) is None]
+        if missing:
+            raise ValueError(f"{self.source or 'telemetry'}: no {' and no '.join(missing)} stored "
+                             "with the data")
+        return Plant(self.ts, self.delay, model)
 
     @property
     def is_pair(self):

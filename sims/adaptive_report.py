@@ -33,6 +33,7 @@ from fastscc_ctrl.report._files import save_figure, staged_dir
 from fastscc_ctrl.report.synthesis import figure_adaptive
 from fastscc_ctrl.science import ScienceSpectra
 from fastscc_ctrl.synthesis import SynthesisSpec, synthesize
+from fastscc_ctrl.loop import Plant
 from synthesis_report import may_write, mode_set, pair_controller  # sims/ is on the path
 
 OUT = "reports/adaptive"
@@ -61,19 +62,19 @@ def main():
         return 1
     cfg = DemoConfig()
     conf = AdaptiveConfig(update_every=BLOCK, nperseg=256, beta=0.5, max_rel_step=1.0)
-    ad = GainAdapter(cfg.ts, cfg.delay, conf)
+    ad = GainAdapter(Plant(cfg.ts, cfg.delay), conf)
     rng = np.random.default_rng(SEED)
     targets, predicted, setups = [], [], []
     for _, _, wind, nf in REGIMES:
         s, t, sigma, turb2, sigma2 = regime(cfg, wind, nf)
         n = s.size
-        ol = ModalLoop(cfg.ts, cfg.delay, n_sub=N_SUB).simulate(turb2, sigma2, 32768, open_loop=True, rng=rng)
+        ol = ModalLoop(Plant(cfg.ts, cfg.delay), n_sub=N_SUB).simulate(turb2, sigma2, 32768, open_loop=True, rng=rng)
         f, pc = welch_psd(ol.measurements[:, :n], cfg.ts, 256)
         _, ps = welch_psd(ol.measurements[:, n:], cfg.ts, 256)
         g_t = minimize_cost(f, np.asarray(pc, float) + np.asarray(ps, float),
-                            rejection_coefficients(f, cfg.ts, cfg.delay, "discrete"),
+                            rejection_coefficients(Plant(cfg.ts, cfg.delay, "discrete"), f),
                             conf.search.gain_min, ad.gain_max)[0]
-        exact = ScienceSpectra.from_psd(t.psd, cfg.ts, cfg.delay, 2 * sigma**2 * cfg.ts, n_freq=2048, n_alias=16)
+        exact = ScienceSpectra.from_psd(t.psd, Plant(cfg.ts, cfg.delay), 2 * sigma**2 * cfg.ts, n_freq=2048, n_alias=16)
         targets.append(g_t)
         best = synthesize(exact, SPEC).controller
         predicted.append((float(np.mean(2 * exact.frame_residual(Integrator(g_t)))),
@@ -86,7 +87,7 @@ def main():
         r = max(i for i, (start, *_) in enumerate(REGIMES) if k >= start)
         turb2, sigma2 = setups[r]
         g2 = np.r_[state.gains, state.gains]
-        run = ModalLoop(cfg.ts, cfg.delay, g2, n_sub=N_SUB).simulate(turb2, sigma2, BLOCK, rng=rng)
+        run = ModalLoop(Plant(cfg.ts, cfg.delay), g2, n_sub=N_SUB).simulate(turb2, sigma2, BLOCK, rng=rng)
         res = np.mean(run.residual[300:].astype(float) ** 2, axis=0)
         residual.append(float(np.mean(res[:n] + res[n:])))
         y = run.measurements
@@ -95,11 +96,11 @@ def main():
         which.append(r)
     history = np.array(history)
     # the same scenario with synthesised controllers re-synthesised after every block
-    cad = ControllerAdapter(cfg.ts, cfg.delay, SPEC, nperseg=256, beta=0.5)
+    cad = ControllerAdapter(Plant(cfg.ts, cfg.delay), SPEC, nperseg=256, beta=0.5)
     cstate, residual_ctrl = cad.initial_state(np.full(s.size, 0.2)), []
     for k in range(N_BLOCKS):
         turb2, sigma2 = setups[which[k]]
-        run = ModalLoop(cfg.ts, cfg.delay, pair_controller(cstate.controller(cfg.ts, cfg.delay)),
+        run = ModalLoop(Plant(cfg.ts, cfg.delay), pair_controller(cstate.controller(Plant(cfg.ts, cfg.delay))),
                         n_sub=N_SUB).simulate(turb2, sigma2, BLOCK, rng=rng)
         res = np.mean(run.residual[300:].astype(float) ** 2, axis=0)
         residual_ctrl.append(float(np.mean(res[:n] + res[n:])))

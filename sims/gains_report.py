@@ -24,6 +24,7 @@ import argparse
 import sys
 
 import numpy as np
+from fastscc_ctrl.loop import Plant
 
 __all__ = []
 
@@ -55,7 +56,7 @@ def ar1_study(n_records):
 
     n_f = 2000
     f = (np.arange(n_f) + 0.5) * (0.5 / TS) / n_f
-    a, b, c = rejection_coefficients(f, TS, TAU, "discrete")
+    a, b, c = rejection_coefficients(Plant(TS, TAU, "discrete"), f)
     pole, snr = np.meshgrid(1 - np.geomspace(0.1, 0.001, 20), np.geomspace(0.01, 100, 10))
     pole, snr = pole.ravel(), snr.ravel()
     s_phi = 2 * TS * (1 - pole ** 2)[:, None] / np.abs(1 - pole[:, None] * np.exp(-2j * np.pi * f * TS)) ** 2
@@ -66,7 +67,7 @@ def ar1_study(n_records):
         d = a + 2 * g * b + g * g * c
         return (np.einsum("mk,mgk->mg", s_phi, a / d) + s_n[:, None] * np.sum(g * g * c / d, -1)) * (0.5 / TS) / n_f
 
-    g_hi = min(margin_limited_gain(TS, TAU, 1.0, m) for m in ("discrete", "hybrid"))
+    g_hi = min(margin_limited_gain(Plant(TS, TAU, m), 1.0) for m in ("discrete", "hybrid"))
     grid = np.concatenate([[0.0], np.geomspace(1e-4, g_hi, 400)])
     best = true(np.broadcast_to(grid, (pole.size, grid.size))).min(axis=1)
     frame = {"objective": "frame"}
@@ -80,7 +81,8 @@ def ar1_study(n_records):
         phi = np.stack([scipy.signal.lfilter([1.0], [1.0, -p], w[:, j]) for j, p in enumerate(pole)], 1)[8000:]
         y = phi + rng.standard_normal(phi.shape) / np.sqrt(snr)
         for name, kw in settings.items():
-            gm = optimize_gains(y, TS, TAU, **kw)
+            kw = dict(kw)
+            gm = optimize_gains(y, Plant(TS, TAU, kw.pop("model", "discrete")), **kw)
             r = true(gm.diagnostics["loop_gains"][:, None])[:, 0] / best
             out[name].append((np.sum(r * best) / best.sum(), np.median(r), np.percentile(r, 90), r.max()))
     return {k: np.mean(v, axis=0) for k, v in out.items()}

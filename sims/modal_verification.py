@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 
 from fastscc_ctrl._atomic import OutputExistsError  # noqa: E402
 from fastscc_ctrl.controllers import Integrator  # noqa: E402
-from fastscc_ctrl.loop import LoopModel  # noqa: E402
+from fastscc_ctrl.loop import LoopModel, Plant  # noqa: E402
 from fastscc_ctrl.margins import closed_loop_poles, max_stable_gain  # noqa: E402
 from fastscc_ctrl.report._files import check_report_dir, staged_dir  # noqa: E402
 from fastscc_ctrl.modal import (  # noqa: E402
@@ -60,12 +60,12 @@ def burn_in(loop):
 
 
 def run_case(delay, knee, fractions, rng):
-    gd, gh = max_stable_gain(TS, delay, model="discrete"), max_stable_gain(TS, delay, model="hybrid")
+    gd, gh = max_stable_gain(Plant(TS, delay, "discrete")), max_stable_gain(Plant(TS, delay, "hybrid"))
     turb = FrozenFlowTurbulence(1.0, knee)
     rows = []
     for frac in fractions:
         g = frac * gd
-        run = ModalLoop(TS, delay, np.full(N_MODES, g), n_sub=N_SUB).simulate(
+        run = ModalLoop(Plant(TS, delay), np.full(N_MODES, g), n_sub=N_SUB).simulate(
             turb, SIGMA, N_FRAMES, rng=rng)
         disc = LoopModel(TS, delay, Integrator(g), "discrete")
         b = burn_in(disc)

@@ -1,4 +1,4 @@
-"""Synthesised controllers and both objectives in the SCC closed loop: contrast (issue: beyond the integrator).
+"""Synthesised controllers and both objectives in the SCC closed loop: contrast beyond the integrator.
 
 Runs ``fastscc-ctrl simulate sims/configs/paper_synthesis.toml`` for seeds 1 and 2 (the paper's
 SCC set-up; integrator maps and order-8 synthesised controllers, from the open-loop telemetry and

@@ -42,6 +42,7 @@ from fastscc_ctrl.report.synthesis import (figure_objectives, figure_synthesis_g
                                            figure_tail_sensitivity)
 from fastscc_ctrl.science import ScienceSpectra, TailModel
 from fastscc_ctrl.synthesis import SynthesisSpec, synthesize
+from fastscc_ctrl.loop import Plant
 from scc_synthesis import SEEDS, load_results, scc_section  # sims/ is on the path
 
 OUT = "reports/synthesis"
@@ -74,7 +75,7 @@ def pair_controller(ctrl):
 
 def closed_loop(cfg, turb2, sigma2, ctrl, n):
     """Per-pair frame-averaged and within-frame residuals of one controller set (seed SEED)."""
-    run = ModalLoop(cfg.ts, cfg.delay, pair_controller(ctrl), n_sub=N_SUB).simulate(
+    run = ModalLoop(Plant(cfg.ts, cfg.delay), pair_controller(ctrl), n_sub=N_SUB).simulate(
         turb2, sigma2, N_CLOSED, rng=np.random.default_rng(SEED + 1))
     frame = np.mean(run.residual[BURN:].astype(float) ** 2, axis=0)
     ms = np.mean(run.residual_ms[BURN:].astype(float), axis=0)
@@ -122,20 +123,20 @@ def main():
     turb2 = FrozenFlowTurbulence(np.concatenate([turb.rms, turb.rms]),
                                  np.concatenate([turb.knee_hz, turb.knee_hz]), turb.slope)
     sigma2 = np.concatenate([sigma, sigma])
-    ol = ModalLoop(cfg.ts, cfg.delay, n_sub=N_SUB).simulate(
+    ol = ModalLoop(Plant(cfg.ts, cfg.delay), n_sub=N_SUB).simulate(
         turb2, sigma2, N_OPEN, open_loop=True, rng=np.random.default_rng(SEED))
     cos, sin = ol.measurements[:, :n], ol.measurements[:, n:]
     f, pc = welch_psd(cos, cfg.ts, NPERSEG)
     _, ps = welch_psd(sin, cfg.ts, NPERSEG)
     psd = np.asarray(pc, float) + np.asarray(ps, float)
-    measured = ScienceSpectra.from_measured(f, psd, cfg.ts, cfg.delay)
+    measured = ScienceSpectra.from_measured(f, psd, Plant(cfg.ts, cfg.delay))
     # exact spectra of one coefficient; a pair is twice that (same statistics for cos and sin)
-    exact = ScienceSpectra.from_psd(turb.psd, cfg.ts, cfg.delay, 2 * sigma**2 * cfg.ts,
+    exact = ScienceSpectra.from_psd(turb.psd, Plant(cfg.ts, cfg.delay), 2 * sigma**2 * cfg.ts,
                                     n_freq=2048, n_alias=32)
 
     sets, timing = {}, {}
     for obj in ("frame", "science"):
-        gm = optimize_gains((cos, sin), cfg.ts, cfg.delay, model="discrete", nperseg=NPERSEG,
+        gm = optimize_gains((cos, sin), Plant(cfg.ts, cfg.delay, "discrete"), nperseg=NPERSEG,
                             objective=obj)
         sets[f"integrator map ({obj})"] = Integrator(np.ravel(gm.gains))
         t0 = time.perf_counter()
@@ -158,9 +159,9 @@ def main():
     ctrl_ref = sets["integrator map (science)"]
     truth = 2 * exact.residual(ctrl_ref)
     for tail in TAILS:
-        sp = ScienceSpectra.from_measured(f, psd, cfg.ts, cfg.delay, tail=tail)
+        sp = ScienceSpectra.from_measured(f, psd, Plant(cfg.ts, cfg.delay), tail=tail)
         tails[f"p = {tail.slope:.3g}, fit from {tail.fit_from:g} f_n"] = sp.residual(ctrl_ref) / truth
-    sp = ScienceSpectra.from_measured(f, psd, cfg.ts, cfg.delay, noise_psd=2 * 2 * sigma**2 * cfg.ts)
+    sp = ScienceSpectra.from_measured(f, psd, Plant(cfg.ts, cfg.delay), noise_psd=2 * 2 * sigma**2 * cfg.ts)
     tails["p = 5.67, known noise"] = sp.residual(ctrl_ref) / truth
 
     with staged_dir(OUT, FILES, force=True) as tmp:

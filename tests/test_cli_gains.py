@@ -11,6 +11,7 @@ from astropy.io import fits
 
 from fastscc_ctrl.cli import main
 from fastscc_ctrl.gainmap import GainMap
+from fastscc_ctrl.loop import Plant
 
 TS, TAU = 0.004, 0.001
 
@@ -71,7 +72,7 @@ def test_pairs_and_report(files, tmp_path, capsys):
 def _sampled_loop(n=2048, n_modes=12, gain=0.5, seed=3):
     """Open- and closed-loop records of the same AR(1) turbulence and noise, and the commands.
 
-    An independent few-line simulation of the exact sampled loop (DESIGN.md, discrete model)
+    An independent few-line simulation of the exact sampled loop (docs/loop_models.rst, discrete model)
     at tau = T/4 (m = 0, a = 1/4): y_k = phi_k + n_k - d_k, d_k = (1 - a) u_{k-1} + a u_{k-2},
     u_k = u_{k-1} + g y_k; open loop: y_k = phi_k + n_k.
     """
@@ -138,9 +139,9 @@ def test_psd_pseudo_open_loop_is_the_library_estimate(loop_files, tmp_path):
     got = _gains_json(str(d / "cl.npy"), "--closed-loop-gain", "0.5", "--pol-method", "psd",
                       "--out", str(tmp_path / "p.json"))
     assert got["path"] == "pseudo-open-loop (PSD_CL / |H_rej|^2, floored)"
-    ref = optimize_gains(np.load(d / "cl.npy"), TS, TAU, closed_loop_gain=0.5, pol_method="psd")
+    ref = optimize_gains(np.load(d / "cl.npy"), Plant(TS, TAU), closed_loop_gain=0.5, pol_method="psd")
     np.testing.assert_allclose(got["gains"], ref.gains, rtol=1e-12)
-    truth = optimize_gains(np.load(d / "ol.npy"), TS, TAU)
+    truth = optimize_gains(np.load(d / "ol.npy"), Plant(TS, TAU))
     assert not np.allclose(got["gains"], truth.gains, rtol=1e-3)
 
 
@@ -163,7 +164,7 @@ def test_leaky_controller_map(loop_files, tmp_path):
         assert np.all(m.stable)
         assert np.all(m.gain_margin >= 2.0 * (1 - 1e-6))
         assert np.all(m.phase_margin_deg >= 30.0 - 1e-6)
-    ref = optimize_gains(np.load(d / "ol.npy"), TS, TAU, controller="leaky")
+    ref = optimize_gains(np.load(d / "ol.npy"), Plant(TS, TAU), controller="leaky")
     np.testing.assert_allclose(gm.gains, ref.gains, rtol=1e-12)
     np.testing.assert_allclose(gm.leaks, ref.leaks, rtol=1e-12)
 
@@ -174,7 +175,9 @@ def _run(*argv):
 
 
 @pytest.mark.parametrize("case", ["nan", "short", "onedim", "no_ts", "unstable", "mask", "ts"])
-def test_bad_input_one_line_no_file(case, files, tmp_path):
+def test_bad_input_one_line_no_file(case, files, tmp_path, run_cli):
+    # In process (the console script's exit code and streams, tests/conftest.py); the
+    # installed script is run end to end in test_bad_input_through_the_console_script.
     y = _telemetry()
     tel = tmp_path / "t.npy"
     args = ["--ts", str(TS), "--delay", str(TAU)]
@@ -195,23 +198,44 @@ def test_bad_input_one_line_no_file(case, files, tmp_path):
         args = ["--ts", "-0.004", "--delay", str(TAU)]
     np.save(tel, y)
     out = tmp_path / "g.fits"
-    r = _run("gains", str(tel), *args, "--out", str(out))
-    assert r.returncode == 2, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in r.stderr
+    r = run_cli("gains", tel, *args, "--out", out)
+    assert r.code == 2, r.err
+    lines = r.err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.err
     expect = {"nan": "NaN", "short": "too few", "onedim": "1-d", "no_ts": "--ts",
               "unstable": "unstable", "mask": "mask", "ts": "--ts"}[case]
     assert expect in lines[0]
     assert not out.exists()
 
 
-def test_existing_output_needs_force(files, tmp_path):
+def test_bad_input_through_the_console_script(tmp_path):
+    # End to end: the installed ``fastscc-ctrl`` script (``sys.exit(main())``) in its own
+    # process exits with 2, one line on stderr naming the problem, nothing on stdout, no file.
+    import sysconfig
+    from pathlib import Path
+
+    script = Path(sysconfig.get_path("scripts")) / "fastscc-ctrl"
+    assert script.exists(), f"{script}: the package's console script is not installed"
+    y = _telemetry()
+    y[10, 1, 1] = np.nan
+    np.save(tmp_path / "t.npy", y)
+    out = tmp_path / "g.fits"
+    r = subprocess.run([str(script), "gains", str(tmp_path / "t.npy"), "--ts", str(TS),
+                        "--delay", str(TAU), "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "NaN" in lines[0] and "Traceback" not in r.stderr
+    assert lines[0].startswith("fastscc-ctrl gains: error:") and r.stdout == ""
+    assert not out.exists()
+
+
+def test_existing_output_needs_force(files, tmp_path, run_cli):
     out = tmp_path / "g.npy"
     out.write_bytes(b"keep me")
-    r = _run("gains", str(files / "ol.npz"), "--out", str(out))
-    assert r.returncode == 2 and "--force" in r.stderr
+    r = run_cli("gains", files / "ol.npz", "--out", out)
+    assert r.code == 2 and "--force" in r.err
     assert out.read_bytes() == b"keep me"
-    assert _run("gains", str(files / "ol.npz"), "--out", str(out), "--force").returncode == 0
+    assert run_cli("gains", files / "ol.npz", "--out", out, "--force").code == 0
     assert np.load(out).shape == (4, 5)
 
 
@@ -219,8 +243,8 @@ def test_rejection_command(tmp_path, capsys):
     from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
 
     turb = FrozenFlowTurbulence(np.ones(50), np.full(50, 8.0))
-    ol = ModalLoop(TS, TAU).simulate(turb, 0.02, 2048, open_loop=True, rng=np.random.default_rng(1))
-    cl = ModalLoop(TS, TAU, np.full(50, 0.8)).simulate(turb, 0.02, 2048, rng=np.random.default_rng(2))
+    ol = ModalLoop(Plant(TS, TAU)).simulate(turb, 0.02, 2048, open_loop=True, rng=np.random.default_rng(1))
+    cl = ModalLoop(Plant(TS, TAU), np.full(50, 0.8)).simulate(turb, 0.02, 2048, rng=np.random.default_rng(2))
     np.save(tmp_path / "ol.npy", ol.measurements)
     np.savez(tmp_path / "cl.npz", coeffs=cl.measurements, ts=TS, gain=0.8)
     rep = tmp_path / "rep"
@@ -246,11 +270,11 @@ def test_rejection_command(tmp_path, capsys):
     assert np.median(np.abs(np.array(g2["gains"]) - np.array(g["gains"]))) < 0.01
 
 
-def test_no_mode_to_control_writes_nothing(tmp_path):
+def test_no_mode_to_control_writes_nothing(tmp_path, run_cli):
     np.save(tmp_path / "zero.npy", np.zeros((512, 4)))
     out = tmp_path / "g.json"
-    r = _run("gains", str(tmp_path / "zero.npy"), "--ts", str(TS), "--delay", str(TAU), "--out", str(out))
-    assert r.returncode == 2 and "no mode to control" in r.stderr and len(r.stderr.splitlines()) == 1
+    r = run_cli("gains", tmp_path / "zero.npy", "--ts", TS, "--delay", TAU, "--out", out)
+    assert r.code == 2 and "no mode to control" in r.err and len(r.err.splitlines()) == 1
     assert not out.exists()
 
 
@@ -260,7 +284,7 @@ def test_closed_loop_stability_is_judged_on_the_sampled_loop(tmp_path):
     from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
 
     turb = FrozenFlowTurbulence(np.ones(8), np.full(8, 5.0))
-    cl = ModalLoop(TS, TAU, np.full(8, 3.0)).simulate(turb, 0.05, 1024, rng=np.random.default_rng(0))
+    cl = ModalLoop(Plant(TS, TAU), np.full(8, 3.0)).simulate(turb, 0.05, 1024, rng=np.random.default_rng(0))
     np.save(tmp_path / "cl.npy", cl.measurements)
     out = tmp_path / "g.json"
     r = _run("gains", str(tmp_path / "cl.npy"), "--ts", str(TS), "--delay", str(TAU),
@@ -268,26 +292,26 @@ def test_closed_loop_stability_is_judged_on_the_sampled_loop(tmp_path):
     assert r.returncode == 0, r.stderr
     from fastscc_ctrl.margins import margin_limited_gain
 
-    bound = min(margin_limited_gain(TS, TAU, 1.0, m) for m in ("discrete", "hybrid"))
+    bound = min(margin_limited_gain(Plant(TS, TAU, m), 1.0) for m in ("discrete", "hybrid"))
     assert GainMap.read(out).gains.max() <= bound * (1 + 1e-9)  # the new map respects the margins
 
 
-def test_fits_need_a_positive_gain_and_a_delay_within_bounds(tmp_path):
+def test_fits_need_a_positive_gain_and_a_delay_within_bounds(tmp_path, run_cli):
     from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
 
     turb = FrozenFlowTurbulence(np.ones(40), np.full(40, 8.0))
     delay = 16 * TS
-    ol = ModalLoop(TS, delay).simulate(turb, 0.02, 2048, open_loop=True, rng=np.random.default_rng(1))
-    cl = ModalLoop(TS, delay, np.full(40, 0.1)).simulate(turb, 0.02, 2048, rng=np.random.default_rng(2))
+    ol = ModalLoop(Plant(TS, delay)).simulate(turb, 0.02, 2048, open_loop=True, rng=np.random.default_rng(1))
+    cl = ModalLoop(Plant(TS, delay), np.full(40, 0.1)).simulate(turb, 0.02, 2048, rng=np.random.default_rng(2))
     np.save(tmp_path / "ol.npy", ol.measurements)
     np.save(tmp_path / "cl.npy", cl.measurements)
     base = ["rejection", "--open-loop", str(tmp_path / "ol.npy"), "--closed-loop",
             str(tmp_path / "cl.npy"), "--ts", str(TS)]
-    r = _run(*base, "--gain", "0")
-    assert r.returncode == 2 and "--gain must be > 0" in r.stderr
+    r = run_cli(*base, "--gain", "0")
+    assert r.code == 2 and "--gain must be > 0" in r.err
     # a delay beyond the search bound is an error, not a silent bound value
-    r = _run(*base, "--gain", "0.1", "--max-delay", str(10 * TS))
-    assert r.returncode == 2 and "search bound" in r.stderr
+    r = run_cli(*base, "--gain", "0.1", "--max-delay", 10 * TS)
+    assert r.code == 2 and "search bound" in r.err
     r = _run(*base, "--gain", "0.1", "--max-delay", str(24 * TS), "--json")
     assert r.returncode == 0, r.stderr
     assert abs(json.loads(r.stdout)["delay_fit_s"] / delay - 1) < 0.05

@@ -1,8 +1,6 @@
 """The ``fastscc-ctrl margins`` command: JSON contract, bad input, report files."""
 
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -26,16 +24,19 @@ def test_json_one_object_per_model_and_gain(capsys):
 
 
 @pytest.mark.parametrize("argv, name", [
-    (["--ts", "0"], "--ts"), (["--ts", "-0.004"], "--ts"), (["--delay", "-1e-3"], "--delay"),
+    (["--ts", "0"], "--ts"), (["--ts", "-0.004"], "--ts"), (["--delay=-1e-3"], "--delay"),
     (["--gain", "-0.1"], "--gain"), (["--leak", "0"], "--leak"), (["--leak", "1.2"], "--leak"),
     (["--ts", "abc"], "--ts"), (["--gain", "nan"], "--gain"), (["--model", "fancy"], "--model")])
-def test_bad_input_is_one_line_exit_2(argv, name):
-    r = subprocess.run([sys.executable, "-m", "fastscc_ctrl.cli", "margins", *argv],
-                       capture_output=True, text=True)
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and name in lines[0] and "Traceback" not in r.stderr
-    assert r.stdout == ""
+def test_bad_input_is_one_line_exit_2(argv, name, run_cli):
+    # In process (the console script's exit code and streams, tests/conftest.py); the real
+    # entry point's exit code is checked end to end in test_cli_plumbing and test_cli_gains.
+    # "--delay=-1e-3": as two words argparse would read "-1e-3" as an option, and the case
+    # would never reach the range check.
+    r = run_cli("margins", *argv)
+    assert r.code == 2
+    lines = r.err.strip().splitlines()
+    assert len(lines) == 1 and name in lines[0] and "Traceback" not in r.err
+    assert r.out == ""
 
 
 def test_report_written_and_not_overwritten(tmp_path, capsys):

@@ -85,9 +85,12 @@ def test_seed_rule_is_one_for_all_commands(capsys):
         assert seed.type("0") == 0
         with pytest.raises(argparse.ArgumentTypeError, match=">= 0"):
             seed.type("-1")
+    # end to end through ``python -m fastscc_ctrl`` (argparse's error path, SystemExit(2));
+    # the other bad-input tests call cli.main in process
     r = subprocess.run([sys.executable, "-m", "fastscc_ctrl", "demo", "--seed", "-1"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "--seed" in r.stderr and ">= 0" in r.stderr
+    assert len(r.stderr.splitlines()) == 1 and r.stdout == ""
 
 
 def test_closed_pipe_ends_quietly():

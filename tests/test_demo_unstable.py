@@ -9,6 +9,7 @@ from fastscc_ctrl.cli import main
 from fastscc_ctrl.demo import DemoConfig, run_demo
 from fastscc_ctrl.margins import max_stable_gain
 from fastscc_ctrl.report.demo import summary
+from fastscc_ctrl.loop import Plant
 
 # the unstable loop diverges: its float32 outputs overflow to inf, the honest value
 DIVERGES = pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
@@ -17,7 +18,7 @@ DIVERGES = pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarnin
 @DIVERGES
 def test_unstable_high_gain_keeps_the_figures_and_records_why_there_is_no_fit(tmp_path, capsys):
     delay = 0.006  # the discrete model's maximum stable gain is below 1.1 here:
-    assert max_stable_gain(0.004, delay, model="discrete") < 1.1
+    assert max_stable_gain(Plant(0.004, delay, "discrete")) < 1.1
     cfg = DemoConfig(delay=delay, n_actuators=8, iwa_lod=1.0, n_open=512, n_closed=512)
     result = run_demo(cfg, seed=3)
     assert result.rejection["fit"] is None

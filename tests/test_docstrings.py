@@ -1,13 +1,15 @@
 """numpydoc sections on every public callable, checked with numpydoc's own validator.
 
-Every module's ``__all__`` is walked; each function and class defined there, and each public
-method or property of such a class, goes through :func:`numpydoc.validate.validate`. Only the
-checks in :data:`ENFORCED` fail the test (numpydoc has many more, about style).
+Every module of the package (every ``.py`` file under it, so a module that fails to import
+fails its case instead of dropping out of the list) has its ``__all__`` walked; each
+function and class named there goes through :func:`numpydoc.validate.validate` where it is
+defined, with each public method or property of such a class. Only the checks in
+:data:`ENFORCED` fail the test (numpydoc has many more, about style).
 """
 
 import importlib
 import inspect
-import pkgutil
+from pathlib import Path
 
 import pytest
 from numpydoc.validate import validate
@@ -24,11 +26,46 @@ ENFORCED = {
     "YD01": "no Yields section (generators)",
 }
 
-MODULES = sorted(m.name for m in pkgutil.walk_packages(fastscc_ctrl.__path__, "fastscc_ctrl."))
+PACKAGE = Path(fastscc_ctrl.__file__).parent
+
+
+def _module_name(path):
+    """Dotted name of a source file of the package (a package's ``__init__`` is the package)."""
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+#: Every module, from the files on disk: ``pkgutil.walk_packages`` would silently skip a
+#: subpackage that raises ImportError, and with it all of its modules.
+SOURCES = sorted(PACKAGE.rglob("*.py"))
+MODULES = [_module_name(path) for path in SOURCES]
+PACKAGES = {_module_name(path) for path in SOURCES if path.name == "__init__.py"}
+#: Leaf modules that define no public callable: the ``python -m`` entry point (it only calls
+#: ``cli.main``) and the version string. Every other leaf module must define at least one.
+NO_CALLABLES = {"fastscc_ctrl.__main__", "fastscc_ctrl._version"}
+
+
+def _home(obj):
+    """Dotted name of a function or class where it is defined."""
+    return f"{obj.__module__}.{obj.__qualname__}"
+
+
+def _exported(module_name):
+    """The functions and classes of the package named in the ``__all__`` of ``module_name``."""
+    mod = importlib.import_module(module_name)
+    objs = [getattr(mod, name) for name in getattr(mod, "__all__", ())]
+    return [obj for obj in objs if (inspect.isfunction(obj) or inspect.isclass(obj))
+            and obj.__module__.split(".")[0] == "fastscc_ctrl"]
+
+
+def _listed_at_home(obj):
+    """Whether ``obj`` is named in the ``__all__`` of the module that defines it."""
+    home = importlib.import_module(obj.__module__)
+    return obj.__name__ in getattr(home, "__all__", ())
 
 
 def public_callables(module_name):
-    """Dotted names of the public callables defined in ``module_name``.
+    """Dotted names of the public callables checked in the case of ``module_name``.
 
     Parameters
     ----------
@@ -38,19 +75,19 @@ def public_callables(module_name):
     Returns
     -------
     list of str
-        Functions and classes named in its ``__all__`` and defined there (re-exports are
-        checked where they are defined), then the public methods and properties of those
-        classes.
+        The functions and classes named in its ``__all__`` and defined there, and those it
+        re-exports from a module whose own ``__all__`` does not name them (each is checked
+        once, in its defining module's case where that module lists it), each under the
+        name of the module that defines it; then the public methods and properties of
+        those classes.
     """
-    mod = importlib.import_module(module_name)
     names = []
-    for name in getattr(mod, "__all__", ()):
-        obj = getattr(mod, name)
-        if not (inspect.isfunction(obj) or inspect.isclass(obj)) or obj.__module__ != module_name:
+    for obj in _exported(module_name):
+        if obj.__module__ != module_name and _listed_at_home(obj):
             continue
-        names.append(f"{module_name}.{name}")
+        names.append(_home(obj))
         if inspect.isclass(obj):
-            names += [f"{module_name}.{name}.{attr}" for attr, value in vars(obj).items()
+            names += [f"{_home(obj)}.{attr}" for attr, value in vars(obj).items()
                       if not attr.startswith("_")
                       and (inspect.isfunction(value) or isinstance(value, (classmethod, staticmethod, property)))]
     return names
@@ -74,8 +111,35 @@ def enforced_errors(dotted):
 
 @pytest.mark.parametrize("module_name", MODULES)
 def test_public_callables_have_numpydoc_sections(module_name):
-    bad = {name: errs for name in public_callables(module_name) if (errs := enforced_errors(name))}
+    names = public_callables(module_name)
+    # A leaf module with nothing to check is a module whose ``__all__`` lost its callables
+    # (or never had them): the case would pass without validating anything.
+    if module_name not in PACKAGES | NO_CALLABLES:
+        assert names, f"{module_name}: no public function or class in __all__ to validate"
+    bad = {name: errs for name in names if (errs := enforced_errors(name))}
     assert not bad, "\n".join(f"{name}: {'; '.join(errs)}" for name, errs in bad.items())
+
+
+def test_every_exported_callable_is_validated():
+    # The cases above together validate every function and class that any ``__all__`` of
+    # the package names (re-exports included, under their defining module), and at least
+    # one per leaf module: a filter that dropped objects would leave some unchecked.
+    checked = {name for module_name in MODULES for name in public_callables(module_name)}
+    exported = {_home(obj) for module_name in MODULES for obj in _exported(module_name)}
+    assert exported <= checked, sorted(exported - checked)
+    leaves = [m for m in MODULES if m not in PACKAGES | NO_CALLABLES]
+    homes = {name.rsplit(".", 1)[0] for name in exported}
+    assert set(leaves) <= homes, sorted(set(leaves) - homes)
+    assert len(exported) >= len(leaves) > 10
+
+
+def test_the_module_list_is_the_files_on_disk():
+    # The subpackages and their modules are all there (a walk that skipped a subpackage
+    # would miss these), and nothing is listed twice.
+    for name in ("fastscc_ctrl", "fastscc_ctrl.loop", "fastscc_ctrl.scc.optics",
+                 "fastscc_ctrl.modal.simulate", "fastscc_ctrl.report.margins", "fastscc_ctrl.commands.gains"):
+        assert name in MODULES
+    assert len(MODULES) == len(set(MODULES))
 
 
 def _documented(x, y):

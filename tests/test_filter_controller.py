@@ -12,6 +12,7 @@ from fastscc_ctrl.margins import (characteristic_polynomial, closed_loop_poles, 
                                   max_stable_gain, max_stable_scale)
 from fastscc_ctrl.modal import ModalLoop, TimeSeriesTurbulence
 from fastscc_ctrl.pol import REJECTION_FLOOR, pseudo_open_loop, pseudo_open_loop_psd
+from fastscc_ctrl.loop import Plant
 
 TS, TAU = 0.004, 0.001
 
@@ -86,7 +87,7 @@ def test_integrator_written_as_filter_has_the_integrators_margins(model):
                  "max_stable_scale"):
         assert_allclose(getattr(general, name), getattr(fast, name), rtol=1e-8, atol=1e-12,
                         err_msg=name)
-    assert_allclose(general.max_stable_scale * g, max_stable_gain(TS, TAU, model=model), rtol=1e-9)
+    assert_allclose(general.max_stable_scale * g, max_stable_gain(Plant(TS, TAU, model)), rtol=1e-9)
 
 
 # python-control evaluates the loop at its integrator pole z = 1 while searching crossings
@@ -156,8 +157,8 @@ def test_modal_run_of_integrator_as_filter_equals_the_integrators():
     rng = np.random.default_rng(5)
     x = rng.standard_normal((4 * 300, 3)).cumsum(axis=0) * 0.1
     g = np.array([0.3, 0.9, 1.6])
-    a = ModalLoop(TS, TAU, Integrator(g)).simulate(TimeSeriesTurbulence(x))
-    b = ModalLoop(TS, TAU, FilterController(g[:, None], [1.0, -1.0])).simulate(TimeSeriesTurbulence(x))
+    a = ModalLoop(Plant(TS, TAU), Integrator(g)).simulate(TimeSeriesTurbulence(x))
+    b = ModalLoop(Plant(TS, TAU), FilterController(g[:, None], [1.0, -1.0])).simulate(TimeSeriesTurbulence(x))
     assert_allclose(b.residual, a.residual, atol=1e-12)
     assert_allclose(b.commands, a.commands, atol=1e-12)
     assert_allclose(b.residual_ms, a.residual_ms, atol=1e-12)
@@ -174,7 +175,7 @@ def test_modal_simulator_runs_any_controller_exactly(delay):
     ctrl = FilterController([[0.6, 0.0], [0.9, -0.45], [0.4, 0.1]],
                             [np.convolve([1, -1], [1, -0.5]), np.convolve([1, -1], [1, -0.3]),
                              np.convolve([1, -0.98], [1, 0.2])])
-    run = ModalLoop(TS, delay, ctrl, n_sub).simulate(TimeSeriesTurbulence(x))
+    run = ModalLoop(Plant(TS, delay), ctrl, n_sub).simulate(TimeSeriesTurbulence(x))
     phibar = x.reshape(n_frames, n_sub, 3).mean(axis=1)
     m = int(np.floor(delay / TS + 1e-9))
     a = delay / TS - m
@@ -196,9 +197,9 @@ def test_pseudo_open_loop_inverts_any_controllers_closed_loop():
     x = rng.standard_normal((n_sub * n_frames, 3)).cumsum(axis=0) * 0.05
     ctrl = FilterController(np.array([[0.6], [0.5], [0.3]]),
                             [np.convolve([1, -1], [1, -0.5])] * 3)
-    run = ModalLoop(TS, TAU, ctrl, n_sub).simulate(TimeSeriesTurbulence(x))
+    run = ModalLoop(Plant(TS, TAU), ctrl, n_sub).simulate(TimeSeriesTurbulence(x))
     # POL = y + DM average = the frame-averaged turbulence, exactly (no noise here)
-    assert_allclose(pseudo_open_loop(run.measurements, TS, TAU, ctrl), run.turbulence, atol=1e-9)
+    assert_allclose(pseudo_open_loop(run.measurements, LoopModel(Plant(TS, TAU), ctrl)), run.turbulence, atol=1e-9)
 
 
 def test_psd_pseudo_open_loop_divides_by_a_known_rejection_with_its_floor():
@@ -211,7 +212,7 @@ def test_psd_pseudo_open_loop_divides_by_a_known_rejection_with_its_floor():
     rej2 = np.abs(rej(np.exp(2j * np.pi * f * TS))) ** 2
     psd_ol = (1 + (f / 5.0) ** 2) ** -1.0
     psd_cl = (rej2 * psd_ol)[:, None]
-    got = pseudo_open_loop_psd(f, psd_cl, TS, TAU, c)[:, 0]
+    got = pseudo_open_loop_psd(f, psd_cl, LoopModel(Plant(TS, TAU), c))[:, 0]
     ok = rej2 >= REJECTION_FLOOR
     assert ok.any() and (~ok).any()
     assert_allclose(got[ok], psd_ol[ok], rtol=1e-9)

@@ -7,6 +7,7 @@ from numpy.testing import assert_array_equal
 
 from fastscc_ctrl.gainmap import FLAG_LOW_SNR, GainMap
 from fastscc_ctrl.optimize import optimize_gains
+from fastscc_ctrl.loop import Plant
 
 TS, TAU = 0.004, 0.001
 
@@ -15,7 +16,7 @@ TS, TAU = 0.004, 0.001
 def gain_map():
     rng = np.random.default_rng(0)
     y = rng.standard_normal((1024, 4, 6)).cumsum(axis=0) * 0.05 + rng.standard_normal((1024, 4, 6)) * np.linspace(0.1, 8, 24).reshape(4, 6)
-    return optimize_gains(y, TS, TAU, controller="leaky")
+    return optimize_gains(y, Plant(TS, TAU), controller="leaky")
 
 
 def test_fits_round_trip_and_header(gain_map, tmp_path):

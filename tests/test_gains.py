@@ -10,7 +10,7 @@ from fastscc_ctrl.controllers import Integrator, LeakyIntegrator
 from fastscc_ctrl.gains import GainSearch, cost_curves, minimize_cost, rejection_coefficients
 from fastscc_ctrl.margins import margin_limited_gain
 from fastscc_ctrl.pol import pseudo_open_loop
-from fastscc_ctrl.loop import LoopModel
+from fastscc_ctrl.loop import LoopModel, Plant
 from fastscc_ctrl.margins import margins
 from fastscc_ctrl.optimize import optimize_gains
 from fastscc_ctrl.psd import welch_psd
@@ -27,7 +27,7 @@ def _ar1_telemetry(rng, n, a, turb_sigma, noise_sigma):
 def test_rejection_coefficients_reproduce_h_rej():
     f = np.linspace(0.5, 125, 300)
     for model in ("hybrid", "discrete"):
-        a, b, c = rejection_coefficients(f, TS, 0.0031, model, 0.97)
+        a, b, c = rejection_coefficients(Plant(TS, 0.0031, model), f, 0.97)
         for g in (0.1, 0.9, 1.7):
             h = LoopModel(TS, 0.0031, LeakyIntegrator(g, 0.97), model).h_rej(f)
             assert_allclose(a / (a + 2 * g * b + g * g * c), np.abs(h) ** 2, rtol=1e-12)
@@ -37,8 +37,8 @@ def test_minimiser_matches_scalar_minimisation_of_discretised_cost():
     rng = np.random.default_rng(5)
     _, y = _ar1_telemetry(rng, 2000, 0.97, 1.0, np.geomspace(0.05, 20, 60))
     f, p = welch_psd(y, TS)
-    coeffs = rejection_coefficients(f, TS, TAU, "hybrid")
-    g_hi = margin_limited_gain(TS, TAU, 1.0, "hybrid")
+    coeffs = rejection_coefficients(Plant(TS, TAU, "hybrid"), f)
+    g_hi = margin_limited_gain(Plant(TS, TAU, "hybrid"), 1.0)
     g, j, low = minimize_cost(f, p, coeffs, 1e-3, g_hi)
     for k in range(0, 60, 7):
         ref = scipy.optimize.minimize_scalar(
@@ -53,7 +53,7 @@ def test_minimiser_matches_scalar_minimisation_of_discretised_cost():
 @pytest.mark.parametrize("model", ["hybrid", "discrete"])
 @pytest.mark.parametrize("leak", [1.0, 0.93])
 def test_margin_limited_gain_meets_both_margins(model, leak):
-    g = margin_limited_gain(TS, TAU, leak, model, min_gain_margin=2.0, min_phase_margin=30.0)
+    g = margin_limited_gain(Plant(TS, TAU, model), leak, min_gain_margin=2.0, min_phase_margin=30.0)
     m = margins(LoopModel(TS, TAU, LeakyIntegrator(np.array([g, 1.002 * g]), leak), model))
     ok = (m.gain_margin >= 2 - 1e-9) & (m.phase_margin_deg >= 30 - 1e-6)
     assert ok.tolist() == [True, False]  # the bound is tight: 0.2 % more breaks a margin
@@ -85,7 +85,7 @@ def test_gendron_lena_gains_minimise_true_residual():
     a, turb = 0.98, 0.2  # turbulence variance turb^2 / (1 - a^2) = 1.0
     noise = np.geomspace(0.1, 3.0, 40)  # SNR = 1 / noise^2 from 100 down to 0.11
     _, y = _ar1_telemetry(rng, 4096, a, turb, noise)
-    gm = optimize_gains(y, TS, TAU, model="discrete", search=GainSearch(gain_max=1.5),
+    gm = optimize_gains(y, Plant( Plant(TS, TAU, "discrete"), search=GainSearch(gain_max=1.5)),
                         objective="frame")  # paper eq. 2: the frame-averaged truth
     grid = np.linspace(1e-3, 1.5, 1500)
     best = _true_variance_discrete(grid, a, turb, noise).min(axis=1)
@@ -103,8 +103,8 @@ def test_gendron_lena_gains_minimise_true_residual():
 def test_leaky_is_never_worse_than_integrator_and_meets_margins():
     rng = np.random.default_rng(2)
     _, y = _ar1_telemetry(rng, 2048, 0.9, 1.0, np.geomspace(0.2, 5, 30))
-    gi = optimize_gains(y, TS, TAU)
-    gl = optimize_gains(y, TS, TAU, controller="leaky")
+    gi = optimize_gains(y, Plant(TS, TAU))
+    gl = optimize_gains(y, Plant(TS, TAU), controller="leaky")
     # the leak grid contains 1, so the joint optimum cannot cost more than the integrator's
     assert np.all(gl.diagnostics["cost"] <= gi.diagnostics["cost"] * (1 + 1e-9))
     assert set(np.unique(gl.leaks)) <= set(np.round(np.linspace(0.9, 1, 11), 10))
@@ -119,22 +119,22 @@ def test_mask_and_silent_modes_get_zero_gain():
     y[:, 2, 3] = 0.0  # no signal
     mask = np.zeros((3, 4), bool)
     mask[0, 0] = True
-    gm = optimize_gains(y, TS, TAU, mask=mask)
+    gm = optimize_gains(y, Plant(TS, TAU), mask=mask)
     assert gm.gains.shape == (3, 4)
     assert gm.gains[0, 0] == 0 and gm.gains[2, 3] == 0
     assert gm.masked.sum() == 2 and np.all(gm.gains[~gm.masked] > 0.1)
     with pytest.raises(ValueError, match="mask has shape"):
-        optimize_gains(y, TS, TAU, mask=np.zeros((4, 3), bool))
+        optimize_gains(y, Plant(TS, TAU), mask=np.zeros((4, 3), bool))
 
 
 def test_pairs_sum_and_amplitude():
     rng = np.random.default_rng(6)
     phi, c = _ar1_telemetry(rng, 2048, 0.97, 0.3, np.full(10, 0.5))
     _, s = _ar1_telemetry(rng, 2048, 0.97, 0.3, np.full(10, 0.5))
-    g_sum = optimize_gains((c, s), TS, TAU, combine="sum")
-    g_cos = optimize_gains(c, TS, TAU)
+    g_sum = optimize_gains((c, s), Plant(TS, TAU), combine="sum")
+    g_cos = optimize_gains(c, Plant(TS, TAU))
     with pytest.warns(UserWarning, match="amplitude"):  # fastscc_ctrl.optimize: a biased PSD
-        g_amp = optimize_gains((c, s), TS, TAU, combine="amplitude")
+        g_amp = optimize_gains((c, s), Plant(TS, TAU), combine="amplitude")
     assert g_sum.gains.shape == (10,) and g_amp.gains.shape == (10,)
     # cos and sin have the same statistics: the pair's gain is the cos gain, less noisy
     assert abs(np.median(g_sum.gains) - np.median(g_cos.gains)) < 0.05
@@ -146,8 +146,8 @@ def test_explicit_gain_max_beyond_margins_is_refused():
     # a random walk measured with little noise wants g ~ 1, a gain margin of 2.5 < 3
     y = rng.standard_normal((1024, 4)).cumsum(axis=0) + 0.01 * rng.standard_normal((1024, 4))
     with pytest.raises(ValueError, match="violate the margins"):  # hybrid: g_crit 2.53
-        optimize_gains(y, TS, TAU, "hybrid", search=GainSearch(gain_max=2.4, min_gain_margin=3.0))
-    ok = optimize_gains(y, TS, TAU, search=GainSearch(min_gain_margin=3.0))  # default bound
+        optimize_gains(y, Plant( Plant(TS, TAU, "hybrid"), search=GainSearch(gain_max=2.4, min_gain_margin=3.0)))
+    ok = optimize_gains(y, Plant(TS, TAU), search=GainSearch(min_gain_margin=3.0))  # default bound
     assert np.all(ok.gain_margin >= 3 - 1e-9)
 
 
@@ -163,8 +163,8 @@ def test_pseudo_open_loop_inverts_a_discrete_closed_loop_exactly():
         dm = (1 - a) * (u[k - 1 - m] if k >= 1 + m else 0) + a * (u[k - 2 - m] if k >= 2 + m else 0)
         y[k] = phi[k] - dm
         u[k] = l * (u[k - 1] if k else 0) + g * y[k]
-    assert_allclose(pseudo_open_loop(y, TS, delay, LeakyIntegrator(g, l)), phi, atol=1e-9)
-    assert_allclose(pseudo_open_loop(y, TS, delay, commands=u), phi[m + 2:], atol=1e-9)
+    assert_allclose(pseudo_open_loop(y, LoopModel(Plant(TS, delay), LeakyIntegrator(g, l))), phi, atol=1e-9)
+    assert_allclose(pseudo_open_loop(y, Plant(TS, delay), commands=u), phi[m + 2:], atol=1e-9)
 
 
 def test_hybrid_gain_map_is_also_safe_for_the_real_sampled_loop():
@@ -173,11 +173,11 @@ def test_hybrid_gain_map_is_also_safe_for_the_real_sampled_loop():
     # bound must follow the stricter discrete margins.
     from fastscc_ctrl.margins import max_stable_gain
 
-    assert max_stable_gain(TS, 0.0, model="discrete") == pytest.approx(2.0, rel=1e-12)
-    assert max_stable_gain(TS, 0.0, model="hybrid") > 4.9
+    assert max_stable_gain(Plant(TS, 0.0, "discrete")) == pytest.approx(2.0, rel=1e-12)
+    assert max_stable_gain(Plant(TS, 0.0, "hybrid")) > 4.9
     rng = np.random.default_rng(8)
     y = rng.standard_normal((1024, 4)).cumsum(axis=0) + 0.01 * rng.standard_normal((1024, 4))
-    gm = optimize_gains(y, TS, 0.0, model="hybrid")
+    gm = optimize_gains(y, Plant(TS, 0.0, "hybrid"))
     assert gm.meta["gain_max"] == pytest.approx(1.0, rel=1e-9)  # discrete GM >= 2: g <= 2 / 2
     m = margins(LoopModel(TS, 0.0, Integrator(gm.gains), "discrete"))
     assert np.all(m.stable) and np.all(m.gain_margin >= 2 - 1e-9)

@@ -11,6 +11,7 @@ from numpy.testing import assert_allclose
 
 from fastscc_ctrl.dropouts import fill_dropouts
 from fastscc_ctrl.optimize import optimize_gains
+from fastscc_ctrl.loop import Plant
 
 TS, TAU = 0.004, 0.001
 
@@ -27,16 +28,16 @@ def test_optical_gain_scales_the_map_not_the_loop():
     # margins (of the loop) are the same: an identity, per mode too
     rng = np.random.default_rng(1)
     _, y = _ar1(rng, 3000, np.linspace(0.9, 0.995, 12), np.geomspace(0.05, 2, 12))
-    ref = optimize_gains(y, TS, TAU)
+    ref = optimize_gains(y, Plant(TS, TAU))
     og = np.linspace(0.5, 2.0, 12)
-    gm = optimize_gains(y, TS, TAU, optical_gain=og)
+    gm = optimize_gains(y, Plant(TS, TAU), optical_gain=og)
     assert_allclose(gm.gains * og, ref.gains, rtol=1e-12)
     assert_allclose(gm.phase_margin_deg, ref.phase_margin_deg, rtol=1e-12)
     assert_allclose(gm.optical_gain, og) and gm.meta["optical_gain"] == pytest.approx(np.median(og))
-    one = optimize_gains(y, TS, TAU, optical_gain=0.8)
+    one = optimize_gains(y, Plant(TS, TAU), optical_gain=0.8)
     assert_allclose(one.gains * 0.8, ref.gains, rtol=1e-12) and one.optical_gain is None
     with pytest.raises(ValueError, match="optical gain"):
-        optimize_gains(y, TS, TAU, optical_gain=-1.0)
+        optimize_gains(y, Plant(TS, TAU), optical_gain=-1.0)
 
 
 def test_optical_gain_rebuilds_closed_loop_with_the_loop_gain():
@@ -47,9 +48,9 @@ def test_optical_gain_rebuilds_closed_loop_with_the_loop_gain():
 
     turb = FrozenFlowTurbulence(np.ones(6), np.linspace(1, 10, 6))
     k_cl, G = 0.6, 1.5
-    run = ModalLoop(TS, TAU, np.full(6, k_cl)).simulate(turb, 0.1, 2048, rng=np.random.default_rng(2))
-    a = optimize_gains(run.measurements, TS, TAU, closed_loop_gain=k_cl)
-    b = optimize_gains(run.measurements, TS, TAU, closed_loop_gain=k_cl / G, optical_gain=G)
+    run = ModalLoop(Plant(TS, TAU), np.full(6, k_cl)).simulate(turb, 0.1, 2048, rng=np.random.default_rng(2))
+    a = optimize_gains(run.measurements, Plant(TS, TAU), closed_loop_gain=k_cl)
+    b = optimize_gains(run.measurements, Plant(TS, TAU), closed_loop_gain=k_cl / G, optical_gain=G)
     assert_allclose(b.gains * G, a.gains, rtol=1e-9)
 
 
@@ -74,9 +75,9 @@ def test_dropouts_error_names_the_option_and_fill_barely_moves_the_gains():
     drop = rng.choice(4000, 40, replace=False)  # 1 % of the frames, isolated
     bad[drop, 7] = np.nan
     with pytest.raises(ValueError, match=r"frame \d+, mode 7.*--dropouts fill"):
-        optimize_gains(bad, TS, TAU)
-    ref = optimize_gains(y, TS, TAU)
-    gm = optimize_gains(bad, TS, TAU, dropouts="fill")
+        optimize_gains(bad, Plant(TS, TAU))
+    ref = optimize_gains(y, Plant(TS, TAU))
+    gm = optimize_gains(bad, Plant(TS, TAU), dropouts="fill")
     assert gm.meta["n_filled"] == 40
     # an interpolated sample keeps the turbulence (correlated over ~50 frames) and half the
     # noise variance: mode 7's white floor falls by ~ 1 % x 1/2, which moves its gain by a
@@ -90,7 +91,7 @@ def _pair_residual(g, pole, noise, n_f=4000):
     from fastscc_ctrl.gains import rejection_coefficients
 
     f = (np.arange(n_f) + 0.5) * (0.5 / TS) / n_f
-    a, b, c = rejection_coefficients(f, TS, TAU, "discrete")
+    a, b, c = rejection_coefficients(Plant(TS, TAU, "discrete"), f)
     s_phi = 2 * TS * (1 - pole ** 2)[:, None] / np.abs(1 - pole[:, None] * np.exp(-2j * np.pi * f * TS)) ** 2
     g = np.asarray(g)[:, None]
     d = a + 2 * g * b + g * g * c
@@ -106,9 +107,9 @@ def test_amplitude_pairs_warn_and_lose_against_the_sum():
     pole, noise = np.full(16, 0.97), np.geomspace(0.3, 3.0, 16)  # SNR 11 .. 0.11 per component
     _, c = _ar1(rng, 4000, pole, noise)
     _, s = _ar1(rng, 4000, pole, noise)
-    g_sum = optimize_gains((c, s), TS, TAU)
+    g_sum = optimize_gains((c, s), Plant(TS, TAU))
     with pytest.warns(UserWarning, match="amplitude"):
-        g_amp = optimize_gains((c, s), TS, TAU, combine="amplitude")
+        g_amp = optimize_gains((c, s), Plant(TS, TAU), combine="amplitude")
     faint = noise >= 1.0
     assert np.all(g_amp.gains[faint] < g_sum.gains[faint])
     r_sum, r_amp = _pair_residual(g_sum.gains, pole, noise), _pair_residual(g_amp.gains, pole, noise)
@@ -139,8 +140,8 @@ def test_rejection_cli_masked_map_and_failed_fit(tmp_path):
 
     turb = FrozenFlowTurbulence(np.ones(40), np.linspace(1, 10, 40))
     gains = np.where(np.arange(40) < 5, 0.0, 0.5)  # 5 masked modes, as in every demo map
-    ol = ModalLoop(TS, TAU).simulate(turb, 0.05, 2048, open_loop=True, rng=np.random.default_rng(1))
-    cl = ModalLoop(TS, TAU, gains).simulate(turb, 0.05, 2048, rng=np.random.default_rng(2))
+    ol = ModalLoop(Plant(TS, TAU)).simulate(turb, 0.05, 2048, open_loop=True, rng=np.random.default_rng(1))
+    cl = ModalLoop(Plant(TS, TAU), gains).simulate(turb, 0.05, 2048, rng=np.random.default_rng(2))
     np.save(tmp_path / "ol.npy", ol.measurements)
     np.save(tmp_path / "cl.npy", cl.measurements)
     GainMap(gains, flags=(gains == 0).astype(np.uint8)).write(tmp_path / "map.json")
@@ -177,11 +178,11 @@ def test_gendron_lena_identity_holds_in_the_discrete_model_only():
     f = (np.arange(n_f) + 0.5) * (0.5 / TS) / n_f
     for delay in (0.0, TAU):
         g = np.array([0.05, 0.5, 0.9])
-        a, b, c = (v[:, None] for v in rejection_coefficients(f, TS, delay, "discrete"))
+        a, b, c = (v[:, None] for v in rejection_coefficients(Plant(TS, delay, "discrete"), f))
         d = a + 2 * g * b + g * g * c
         ident = np.mean((a - g * g * c) / d, axis=0)  # (1 / f_n) integral
         assert_allclose(ident, 1.0, atol=1e-4)
-    a, b, c = (v[:, None] for v in rejection_coefficients(f, TS, 0.0, "hybrid"))
+    a, b, c = (v[:, None] for v in rejection_coefficients(Plant(TS, 0.0, "hybrid"), f))
     g = np.array([0.5, 1.9])
     d = a + 2 * g * b + g * g * c
     drift = np.mean((a - g * g * c) / d, axis=0)

@@ -37,6 +37,7 @@ from fastscc_ctrl.gains import (GainSearch, gain_standard_error, improvement_sta
                                 rejection_coefficients)
 from fastscc_ctrl.margins import margin_limited_gain
 from fastscc_ctrl.optimize import optimize_gains
+from fastscc_ctrl.loop import Plant
 
 TS, TAU = 0.004, 0.001
 N_FREQ = 2000
@@ -46,7 +47,7 @@ DF = (0.5 / TS) / N_FREQ
 
 def _residual(gains, s_phi, s_n):
     """True frame-averaged residual R(g), discrete model; gains (M, G), s_phi (M, N_FREQ)."""
-    a, b, c = rejection_coefficients(F_MID, TS, TAU, "discrete")
+    a, b, c = rejection_coefficients(Plant(TS, TAU, "discrete"), F_MID)
     g = np.asarray(gains, float)[..., None]
     d = a + 2 * g * b + g * g * c
     turb = np.einsum("mk,mgk->mg", s_phi, a / d) * DF
@@ -55,7 +56,7 @@ def _residual(gains, s_phi, s_n):
 
 
 def _truth(s_phi, s_n):
-    g_hi = min(margin_limited_gain(TS, TAU, 1.0, m) for m in ("discrete", "hybrid"))
+    g_hi = min(margin_limited_gain(Plant(TS, TAU, m), 1.0) for m in ("discrete", "hybrid"))
     grid = np.concatenate([[0.0], np.geomspace(1e-4, g_hi, 400)])
     r = _residual(np.broadcast_to(grid, (s_phi.shape[0], grid.size)), s_phi, s_n)
     i = np.argmin(r, axis=1)
@@ -66,7 +67,7 @@ def _excess_scale(gm, psd_true_at, s_phi, s_n, g_best):
     """mu = R''(g*) sd(g)^2 / 2 and the improvement's sd s per mode (module docstring)."""
     spec = gm.diagnostics["spectrum"]
     p_true = psd_true_at(spec.f)  # (K, M)
-    coeffs = rejection_coefficients(spec.f, TS, TAU, "discrete")
+    coeffs = rejection_coefficients(Plant(TS, TAU, "discrete"), spec.f)
     g0 = np.maximum(g_best, 1e-4)
     sd = gain_standard_error(spec.f, p_true, coeffs, g0, spec.dof, spec.weights)
     h = 1e-2 * g0
@@ -110,7 +111,7 @@ def test_ar1_modes_near_the_true_optimum(seed):
     y, pole, psd_phi, s_n = _ar1_case(seed)
     s_phi = psd_phi(F_MID)
     g_best, r_best, r_open = _truth(s_phi, s_n)
-    gm = optimize_gains(y, TS, TAU, objective="frame")  # judged by the frame-averaged truth
+    gm = optimize_gains(y, Plant(TS, TAU), objective="frame")  # judged by the frame-averaged truth
     g = gm.diagnostics["loop_gains"]
     r = _residual(g[:, None], s_phi, s_n)[:, 0]
     mu, s_imp = _excess_scale(gm, lambda f: (psd_phi(f) + s_n[:, None]).T, s_phi, s_n, g_best)
@@ -118,7 +119,7 @@ def test_ar1_modes_near_the_true_optimum(seed):
     _check_modes(gm, r, r_best, r_open, mu, s_imp, well)
     total = r.sum() / r_best.sum()
     assert total <= 1.06
-    welch = optimize_gains(y, TS, TAU, nperseg=256, objective="frame")
+    welch = optimize_gains(y, Plant(TS, TAU), nperseg=256, objective="frame")
     r_welch = _residual(welch.diagnostics["loop_gains"][:, None], s_phi, s_n)[:, 0]
     assert r_welch.sum() / r_best.sum() >= total + 0.08
 
@@ -134,12 +135,12 @@ def test_frozen_flow_modes_near_the_true_optimum():
     n = 4096
     # spectral synthesis is periodic over the run: simulate 8 x longer and keep the last n
     # frames, so that the record holds the power below 1 / (n T) as a stationary process does
-    run = ModalLoop(TS, TAU).simulate(turb, sigma, 8 * n, open_loop=True, rng=np.random.default_rng(7))
+    run = ModalLoop(Plant(TS, TAU)).simulate(turb, sigma, 8 * n, open_loop=True, rng=np.random.default_rng(7))
     s_n = 2 * TS * sigma ** 2
     s_phi = turb.psd_frame(F_MID, TS, 4)
     g_best, r_best, r_open = _truth(s_phi, s_n)
     y = run.measurements[-n:]
-    gm = optimize_gains(y, TS, TAU, objective="frame")  # judged by the frame-averaged truth
+    gm = optimize_gains(y, Plant(TS, TAU), objective="frame")  # judged by the frame-averaged truth
     g = gm.diagnostics["loop_gains"]
     r = _residual(g[:, None], s_phi, s_n)[:, 0]
     mu, s_imp = _excess_scale(gm, lambda f: (turb.psd_frame(f, TS, 4) + s_n[:, None]).T, s_phi, s_n, g_best)
@@ -148,7 +149,7 @@ def test_frozen_flow_modes_near_the_true_optimum():
     _check_modes(gm, r, r_best, r_open, mu, s_imp, well)
     total = r.sum() / r_best.sum()
     assert total <= 1.06
-    welch = optimize_gains(y, TS, TAU, nperseg=256, objective="frame")
+    welch = optimize_gains(y, Plant(TS, TAU), nperseg=256, objective="frame")
     r_welch = _residual(welch.diagnostics["loop_gains"][:, None], s_phi, s_n)[:, 0]
     assert r_welch.sum() / r_best.sum() >= total + 0.08
 
@@ -161,11 +162,11 @@ def test_switched_off_modes_are_those_control_cannot_help():
     rng = np.random.default_rng(3)
     y = rng.standard_normal((4000, 6))
     y[:, 0] = rng.standard_normal(4000).cumsum() + 0.01 * rng.standard_normal(4000)
-    gm = optimize_gains(y, TS, TAU, search=GainSearch(min_gain_margin=3.0))
+    gm = optimize_gains(y, Plant(TS, TAU), search=GainSearch(min_gain_margin=3.0))
     assert gm.gains[0] > 0 and np.all(gm.gains[1:] == 0)
     assert gm.switched_off.tolist() == [False] + [True] * 5
     assert gm.margin_bounded.tolist() == [True] + [False] * 5
-    g_hi = min(margin_limited_gain(TS, TAU, 1.0, m, min_gain_margin=3.0) for m in ("discrete", "hybrid"))
+    g_hi = min(margin_limited_gain(Plant(TS, TAU, m), 1.0, min_gain_margin=3.0) for m in ("discrete", "hybrid"))
     assert gm.gains[0] == pytest.approx(g_hi, rel=1e-9)
     # the switched-off modes' flag is not the low-SNR bit unless the optimum sat on gain_min
     assert np.all((gm.flags[1:] & 8) > 0)

@@ -1,4 +1,4 @@
-"""The layer plan of DESIGN.md, checked statically over the package's import graph.
+"""The layer plan of docs/architecture.rst, checked statically over the package's import graph.
 
 Every ``import`` statement of every module is read with :mod:`ast` (also those inside
 functions, which a run-time check would miss): a module may import only modules of its own
@@ -14,8 +14,8 @@ import fastscc_ctrl
 
 PACKAGE = Path(fastscc_ctrl.__file__).parent
 
-#: Layer of each top-level module or subpackage of ``fastscc_ctrl`` (DESIGN.md "Layers",
-#: bottom = 0). A new module must be placed here.
+#: Layer of each top-level module or subpackage of ``fastscc_ctrl`` (docs/architecture.rst,
+#: "Layers", bottom = 0). A new module must be placed here.
 LAYERS = {
     "_version": 0, "_atomic": 0, "controllers": 0, "loop": 0, "margins": 0,  # transfer functions
     "psd": 1, "pol": 1, "telemetry": 1, "gainmap": 1, "dropouts": 1,  # data in and out
@@ -72,7 +72,7 @@ def layer_violations(module, is_package, source):
     """Messages for every import of ``source`` that breaks the layer plan."""
     key = _key(module)
     if key not in LAYERS:
-        return [f"{module} is not in the layer plan (tests/test_layers.py LAYERS, DESIGN.md)"]
+        return [f"{module} is not in the layer plan (tests/test_layers.py LAYERS, docs/architecture.rst)"]
     rank = LAYERS[key]
     bad = []
     for name in imports_of(module, is_package, source):
@@ -100,7 +100,7 @@ def test_module_keeps_to_its_layer(path):
 
 
 def test_core_modules_exist_in_the_plan():
-    # the core named by DESIGN.md is where the plan says
+    # the core named by docs/architecture.rst is where the plan says
     for name in ("loop", "controllers", "margins", "psd", "pol", "telemetry", "gainmap", "gains"):
         assert LAYERS[name] <= CORE_TOP and (PACKAGE / f"{name}.py").exists()
     assert LAYERS["modal"] > CORE_TOP and LAYERS["scc"] > LAYERS["modal"]

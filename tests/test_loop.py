@@ -5,7 +5,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from fastscc_ctrl.controllers import Integrator, LeakyIntegrator
-from fastscc_ctrl.loop import LoopModel, split_delay
+from fastscc_ctrl.loop import LoopModel, Plant
 
 TS, TAU = 0.004, 0.001
 F = np.linspace(0.0, 125.0, 257)
@@ -39,7 +39,7 @@ def test_dc_rejection(model):
 def test_hybrid_phase_is_integrator_plus_pure_delay():
     # integrator: arg 1/(1 - e^{-iwT}) = wT/2 - pi/2; plant: -w(tau + T); total -pi/2 - w(tau + T/2)
     f = np.linspace(1.0, 124.0, 50)
-    h = LoopModel(TS, TAU, Integrator(1.0)).h_ol(f)
+    h = LoopModel(TS, TAU, Integrator(1.0), "hybrid").h_ol(f)
     expect = -np.pi / 2 - 2 * np.pi * f * (TAU + TS / 2)
     assert_allclose(np.unwrap(np.angle(h)), expect, atol=1e-12)
     # |H_OL| = g sinc^2(fT) / (2 sin(pi f T))
@@ -80,7 +80,7 @@ def test_hybrid_to_control_is_the_frd_of_an_independent_evaluation():
     import control
 
     g = 1.1
-    loop = LoopModel(TS, TAU, Integrator(g))
+    loop = LoopModel(TS, TAU, Integrator(g), "hybrid")
     frd = loop.to_control(n=1000)
     assert isinstance(frd, control.FrequencyResponseData)
     assert_allclose(frd.omega[-1], 2 * np.pi * 125.0)
@@ -97,10 +97,10 @@ def test_discrete_delay_convention_is_dm_average_over_frame():
     # tau = (m + a) T: a sample of the DM average is (1 - a) u[k-1-m] + a u[k-2-m]; an impulse
     # u[0] = 1 therefore shows up as (1 - a) at k = 1 + m and a at k = 2 + m.
     for delay, (m, a) in [(0.001, (0, 0.25)), (0.004, (1, 0.0)), (0.010, (2, 0.5))]:
-        assert split_delay(TS, delay) == (m, pytest.approx(a))
+        assert (Plant(TS, delay).m, Plant(TS, delay).a) == (m, pytest.approx(a))
         loop = LoopModel(TS, delay, Integrator(1.0), "discrete")
         f = np.fft.rfftfreq(64, TS)
-        p = loop.plant(f)
+        p = loop.plant.response(f)
         taps = np.fft.irfft(p, 64)
         expect = np.zeros(64)
         expect[1 + m] += 1 - a

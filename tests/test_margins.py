@@ -10,7 +10,7 @@ import scipy.optimize
 from scipy.signal import lfilter
 
 from fastscc_ctrl.controllers import Integrator, LeakyIntegrator
-from fastscc_ctrl.loop import LoopModel
+from fastscc_ctrl.loop import LoopModel, Plant
 from fastscc_ctrl.margins import closed_loop_poles, is_stable, margins, max_stable_gain
 
 TS, TAU = 0.004, 0.001
@@ -36,7 +36,7 @@ def test_hybrid_integrator_closed_forms():
     # phase = -90 deg - 360 f (tau + T/2) deg, so f_180 = 1 / (4 (tau + T/2)), and
     # |H_OL| = g sinc^2(fT) / (2 sin(pi f T)): GM = 2 sin(pi f T) / (g sinc^2(f T)) at f_180.
     g = 0.7
-    m = margins(LoopModel(TS, TAU, Integrator(g)))
+    m = margins(LoopModel(TS, TAU, Integrator(g), model="hybrid"))
     f180 = 1 / (4 * (TAU + TS / 2))
     assert_allclose(m.phase_crossover_hz, f180, rtol=1e-12)
     gm = 2 * np.sin(np.pi * f180 * TS) / (g * np.sinc(f180 * TS) ** 2)
@@ -79,16 +79,16 @@ def _jury_gmax_two_frames(a):
 
 @pytest.mark.parametrize("a", [0.0, 0.1, 0.25, 0.4, 0.5, 0.6, 0.9])
 def test_discrete_max_stable_gain_matches_jury(a):
-    gmax = max_stable_gain(TS, a * TS, model="discrete")
+    gmax = max_stable_gain(Plant(TS, a * TS, "discrete"))
     assert_allclose(gmax, _jury_gmax_one_frame(a), rtol=1e-9)
-    gmax2 = max_stable_gain(TS, (1 + a) * TS, model="discrete")
+    gmax2 = max_stable_gain(Plant(TS,  (1 + a) * TS, "discrete"))
     assert_allclose(gmax2, _jury_gmax_two_frames(a), rtol=1e-9)
 
 
 @pytest.mark.parametrize("model", ["hybrid", "discrete"])
 @pytest.mark.parametrize("delay, leak", [(0.001, 1.0), (0.0061, 1.0), (0.001, 0.9), (0.0143, 0.97)])
 def test_stability_changes_at_max_stable_gain(model, delay, leak):
-    gmax = max_stable_gain(TS, delay, leak, model)
+    gmax = max_stable_gain(Plant(TS, delay, model), leak)
     # at the critical gain the Nyquist curve passes through -1 (independent of is_stable)
     crit = LoopModel(TS, delay, LeakyIntegrator(gmax, leak), model)
     assert abs(complex(crit.h_ol(float(margins(crit).phase_crossover_hz))) + 1) < 1e-9
@@ -108,10 +108,10 @@ def test_stability_changes_at_max_stable_gain(model, delay, leak):
 
 
 def test_paper_case_max_stable_gains_of_design_note():
-    assert_allclose(max_stable_gain(TS, TAU, model="discrete"), 4.0, rtol=1e-12)
+    assert_allclose(max_stable_gain(Plant(TS, TAU, "discrete")), 4.0, rtol=1e-12)
     # hybrid, tau = T/4: arg H_OL = -90 - 360 f (tau + T/2) = -180 deg at f T = 1/3, where
     # |P / (1 - z^-1)| = sinc^2(1/3) / (2 sin(pi/3)), so g_max = 2 (pi/3)^2 / sin(pi/3)
-    assert_allclose(max_stable_gain(TS, TAU, model="hybrid"),
+    assert_allclose(max_stable_gain(Plant(TS, TAU, "hybrid")),
                     2 * (np.pi / 3) ** 2 / np.sin(np.pi / 3), rtol=1e-10)
 
 
@@ -209,7 +209,7 @@ def test_discrete_margins_agree_with_python_control(ts, ratio, frac, leak):
     # python-control solves the discrete polynomial crossing problems exactly: reliable here
     # apart from the two cases filtered in _control_margins.
     delay = ratio * ts
-    gain = frac * max_stable_gain(ts, delay, leak, "discrete")
+    gain = frac * max_stable_gain(Plant(ts, delay, "discrete"), leak)
     loop = LoopModel(ts, delay, LeakyIntegrator(gain, leak), "discrete")
     m = margins(loop)
     gm, pm, sm, fc = _control_margins(loop)
@@ -239,7 +239,7 @@ def test_hybrid_margins_agree_with_python_control_frd(ratio, frac, leak):
     # grid; on a 20,000-point grid to Nyquist that is reliable to ~1e-3 unless a crossing sits
     # right at the last grid point, which these gains (<= 0.9 g_max, tau <= 1.5 T) avoid.
     delay = ratio * TS
-    gain = frac * max_stable_gain(TS, delay, leak, "hybrid")
+    gain = frac * max_stable_gain(Plant(TS, delay, "hybrid"), leak)
     loop = LoopModel(TS, delay, LeakyIntegrator(gain, leak), "hybrid")
     m = margins(loop)
     gm, pm, sm, fc = _control_margins(loop)
@@ -254,10 +254,10 @@ def test_tiny_gains_are_stable_and_long_delays_are_fast():
     assert is_stable(loop).all()
     # 250 frames of delay: the critical-gain criterion, no 252 x 252 eigenproblem per loop;
     # it agrees with the poles where both apply (62 frames)
-    long = LoopModel(TS, 250 * TS, Integrator(np.array([0.5, 1.5]) * max_stable_gain(TS, 250 * TS, model="discrete")), "discrete")
+    long = LoopModel(TS, 250 * TS, Integrator(np.array([0.5, 1.5]) * max_stable_gain(Plant(TS, 250 * TS, "discrete"))), "discrete")
     assert is_stable(long).tolist() == [True, False]
     mid = 62 * TS + 0.3 * TS
-    g = np.array([0.99, 1.01]) * max_stable_gain(TS, mid, model="discrete")
+    g = np.array([0.99, 1.01]) * max_stable_gain(Plant(TS, mid, "discrete"))
     r = np.max(np.abs(closed_loop_poles(LoopModel(TS, mid, Integrator(g), "discrete"))), axis=-1)
     assert (r < 1).tolist() == [True, False]
     with pytest.raises(ValueError, match="delay must be in"):

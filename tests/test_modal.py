@@ -15,7 +15,7 @@ import pytest
 import scipy.signal
 
 from fastscc_ctrl.controllers import Integrator, LeakyIntegrator
-from fastscc_ctrl.loop import LoopModel, split_delay
+from fastscc_ctrl.loop import LoopModel, Plant
 from fastscc_ctrl.modal import (
     AR1Turbulence,
     AR2Turbulence,
@@ -34,7 +34,7 @@ TS = 0.004
 
 def _rejection_filter(ts, delay, g, l):
     """(b, a) of H_rej(z) = (1 - l z^-1) / ((1 - l z^-1) + g z^-(1+m) ((1-a) + a z^-1))."""
-    m, a = split_delay(ts, delay)
+    m, a = (Plant(ts, delay).m, Plant(ts, delay).a)
     den = np.zeros(m + 3)
     den[0], den[1] = 1.0, -l
     den[1 + m] += g * (1 - a)
@@ -88,7 +88,7 @@ def test_frame_residual_variance_matches_discrete_model(delay, g, l, turb, sigma
     burn = _burn_in(TS, delay, g, l)
     ctrl = LeakyIntegrator(g, l) if l < 1 else Integrator(g)
     loop = LoopModel(TS, delay, ctrl, model="discrete")
-    run = ModalLoop(TS, delay, LeakyIntegrator(np.full(n_modes, g), l), n_sub).simulate(
+    run = ModalLoop(Plant(TS, delay), LeakyIntegrator(np.full(n_modes, g), l), n_sub).simulate(
         turb, sigma, n_frames, rng=np.random.default_rng(11)
     )
     measured = np.mean(run.residual[burn:] ** 2)
@@ -108,8 +108,8 @@ def test_maximum_stable_gain_is_the_discrete_models():
     # |pole| = sqrt(0.25 g) (poles of z^2 + (0.75 g - 1) z + 0.25 g): 0.975 at g = 3.8, so
     # a step's transient is below 1e-9 after 1000 frames; 1.025 at g = 4.2.
     turb = TimeSeriesTurbulence(np.ones(4 * 1000))
-    grow = ModalLoop(TS, 0.001, 4.2).simulate(turb).residual[:, 0]
-    keep = ModalLoop(TS, 0.001, 3.8).simulate(turb).residual[:, 0]
+    grow = ModalLoop(Plant(TS, 0.001), 4.2).simulate(turb).residual[:, 0]
+    keep = ModalLoop(Plant(TS, 0.001), 3.8).simulate(turb).residual[:, 0]
     assert np.abs(grow[-20:]).max() > 1e3 * np.abs(grow[:20]).max()
     assert np.abs(keep[-20:]).max() < 1e-9
 
@@ -123,7 +123,7 @@ def test_continuous_mean_square_matches_hybrid_model_at_low_gain():
     # errors.
     n_modes, n_frames, n_sub, g, sigma = 96, 16384, 4, 0.2, 0.1
     turb = FrozenFlowTurbulence(1.0, 2.0)
-    run = ModalLoop(TS, 0.001, np.full(n_modes, g), n_sub=n_sub).simulate(
+    run = ModalLoop(Plant(TS, 0.001), np.full(n_modes, g), n_sub=n_sub).simulate(
         turb, sigma, n_frames, rng=np.random.default_rng(5)
     )
     burn = _burn_in(TS, 0.001, g, 1.0)
@@ -154,7 +154,7 @@ def _deterministic_inputs(n_frames, n_sub):
 def test_deterministic_residual_equals_lfilter_of_discrete_model(delay, g, l):
     n_frames, n_sub = 300, 5
     x = _deterministic_inputs(n_frames, n_sub)
-    run = ModalLoop(TS, delay, LeakyIntegrator(g, l), n_sub).simulate(TimeSeriesTurbulence(x))
+    run = ModalLoop(Plant(TS, delay), LeakyIntegrator(g, l), n_sub).simulate(TimeSeriesTurbulence(x))
     phibar = x.reshape(n_frames, n_sub, 2).mean(axis=1)
     b, a = _rejection_filter(TS, delay, g, l)
     expected = scipy.signal.lfilter(b, a, phibar, axis=0)
@@ -171,7 +171,7 @@ def test_deterministic_residual_equals_python_control_response(delay, g, l):
 
     n_frames, n_sub = 200, 4
     x = _deterministic_inputs(n_frames, n_sub)
-    run = ModalLoop(TS, delay, LeakyIntegrator(g, l), n_sub).simulate(TimeSeriesTurbulence(x))
+    run = ModalLoop(Plant(TS, delay), LeakyIntegrator(g, l), n_sub).simulate(TimeSeriesTurbulence(x))
     ctrl = LeakyIntegrator(g, l) if l < 1 else Integrator(g)
     rejection = control.feedback(1, LoopModel(TS, delay, ctrl, "discrete").to_control())
     phibar = x.reshape(n_frames, n_sub, 2).mean(axis=1)
@@ -187,8 +187,8 @@ def test_within_frame_mean_square_equals_brute_force(delay):
     # samples per frame, each split into 100 (a T = 0.25 T or 0.325 T falls on it).
     n_frames, n_sub, up, g = 60, 4, 100, 0.8
     x = _deterministic_inputs(n_frames, n_sub)
-    run = ModalLoop(TS, delay, g, n_sub=n_sub).simulate(TimeSeriesTurbulence(x))
-    m, a = split_delay(TS, delay)
+    run = ModalLoop(Plant(TS, delay), g, n_sub=n_sub).simulate(TimeSeriesTurbulence(x))
+    m, a = (Plant(TS, delay).m, Plant(TS, delay).a)
     fine = np.repeat(x, up, axis=0).reshape(n_frames, n_sub * up, 2)
     u = np.vstack([np.zeros((m + 2, 2)), run.commands])
     switch = int(round(a * n_sub * up))
@@ -202,7 +202,7 @@ def test_within_frame_mean_square_equals_brute_force(delay):
 # Test 4 -- signs and conventions.
 def test_zero_gain_residual_is_the_turbulence():
     rng = np.random.default_rng(3)
-    run = ModalLoop(TS, 0.001, np.zeros(5)).simulate(AR1Turbulence(1.0, 4.0), 0.3, 500, rng=rng)
+    run = ModalLoop(Plant(TS, 0.001), np.zeros(5)).simulate(AR1Turbulence(1.0, 4.0), 0.3, 500, rng=rng)
     np.testing.assert_array_equal(run.residual, run.turbulence)
     np.testing.assert_array_equal(run.commands, 0.0)
     # The measurement noise has the requested rms (SE of a variance from 2500 white samples
@@ -219,7 +219,7 @@ def test_zero_gain_residual_is_the_turbulence():
 def test_constant_turbulence_rejection(delay):
     phi0, l, g = 0.7, 0.9, 0.5
     turb = TimeSeriesTurbulence(np.full((4 * 3000, 2), phi0))
-    run = ModalLoop(TS, delay, LeakyIntegrator([g, g], [1.0, l])).simulate(turb)
+    run = ModalLoop(Plant(TS, delay), LeakyIntegrator([g, g], [1.0, l])).simulate(turb)
     # Integrator: rejected to 0. Leaky: u = l u + g (phi0 - u) in steady state, so the
     # residual is phi0 (1 - l) / (1 - l + g).
     assert run.residual[-1, 0] == pytest.approx(0.0, abs=1e-12)
@@ -231,12 +231,12 @@ def test_constant_turbulence_rejection(delay):
 def test_open_loop_telemetry():
     rng = np.random.default_rng(4)
     turb = FrozenFlowTurbulence(1.0, 3.0)
-    run = ModalLoop(TS, 0.001).simulate(turb, 0.2, 400, open_loop=True, rng=rng)
+    run = ModalLoop(Plant(TS, 0.001)).simulate(turb, 0.2, 400, open_loop=True, rng=rng)
     assert run.open_loop and run.commands is None
     np.testing.assert_array_equal(run.residual, run.turbulence)
     assert np.std(run.noise) == pytest.approx(0.2, rel=0.3)  # 400 samples: SE 7 %
     # With gains the would-be commands integrate the open-loop measurements (DM flat).
-    run = ModalLoop(TS, 0.001, LeakyIntegrator(0.5, 0.9)).simulate(turb, 0.2, 400, open_loop=True, rng=rng)
+    run = ModalLoop(Plant(TS, 0.001), LeakyIntegrator(0.5, 0.9)).simulate(turb, 0.2, 400, open_loop=True, rng=rng)
     expected = scipy.signal.lfilter([0.5], [1, -0.9], run.measurements, axis=0)
     np.testing.assert_allclose(run.commands, expected, atol=1e-12)
     np.testing.assert_array_equal(run.residual, run.turbulence)
@@ -247,7 +247,7 @@ def test_noise_statistics_and_psd_convention():
     # and zero gain the measurements are the noise. Relative SE of a variance estimate of
     # N = 2e5 white samples is sqrt(2 / N) = 0.32 %; tolerance 2 % > 6 SE.
     sigma = np.array([0.1, 0.5, 2.0, 0.0])
-    run = ModalLoop(TS, 0.001, np.zeros(4)).simulate(
+    run = ModalLoop(Plant(TS, 0.001), np.zeros(4)).simulate(
         FrozenFlowTurbulence(0.0, 1.0), sigma, 50000, rng=np.random.default_rng(8)
     )
     np.testing.assert_allclose(np.var(run.measurements[:, :3], axis=0), sigma[:3] ** 2, rtol=0.02)
@@ -294,7 +294,7 @@ def test_sampled_sequence_has_the_psd():
     # variance sqrt(2 sum rho^2 / (N M)) ~ 0.6 % (from the PSD, as above); tolerance 4 %.
     ts, n_sub, n_frames, n_modes = TS, 4, 8192, 64
     turb = FrozenFlowTurbulence(1.0, 10.0)
-    run = ModalLoop(ts, 0.0).simulate(turb, 0.0, n_frames, open_loop=True, n_modes=n_modes,
+    run = ModalLoop(Plant(ts, 0.0)).simulate(turb, 0.0, n_frames, open_loop=True, n_modes=n_modes,
                                       rng=np.random.default_rng(9))
     assert run.turbulence.shape == (n_frames, n_modes)
     loop = LoopModel(ts, 0.0, Integrator(0.0), "discrete")
@@ -355,7 +355,7 @@ def test_gain_map_like_objects_are_flattened_in_c_order():
     assert g.tolist() == [0.3] and l.tolist() == [0.95]
     # A 2 x 3 map drives 6 modes; mode 4 (row 1, column 1) has gain 0.5.
     x = np.ones((4 * 200, 6))
-    run = ModalLoop(TS, 0.0, _GainMap(gains, np.full((2, 3), 0.9))).simulate(TimeSeriesTurbulence(x))
+    run = ModalLoop(Plant(TS, 0.0), _GainMap(gains, np.full((2, 3), 0.9))).simulate(TimeSeriesTurbulence(x))
     assert run.residual.shape == (200, 6)
     assert run.residual[-1, 4] == pytest.approx(0.1 / (0.1 + 0.5), rel=1e-9)
 
@@ -365,7 +365,7 @@ def test_to_dict_round_trip():
                 AR2Turbulence(1.0, 5.0, 0.2)]:
         back = type(obj).from_dict(obj.to_dict())
         assert back.to_dict() == obj.to_dict()
-    loop = ModalLoop(TS, 0.001, LeakyIntegrator([0.1, 0.2], 0.9), 3)
+    loop = ModalLoop(Plant(TS, 0.001), LeakyIntegrator([0.1, 0.2], 0.9), 3)
     assert ModalLoop.from_dict(loop.to_dict()).to_dict() == loop.to_dict()
     with pytest.raises(ValueError, match="type"):
         AR1Turbulence.from_dict(AR2Turbulence(1.0, 5.0).to_dict())
@@ -402,7 +402,7 @@ def test_modal_loop_validation(kwargs, name):
 
 
 def test_simulate_validation():
-    loop = ModalLoop(TS, 0.0, np.full(3, 0.5))
+    loop = ModalLoop(Plant(TS, 0.0), np.full(3, 0.5))
     turb = FrozenFlowTurbulence(1.0, 1.0)
     rng = np.random.default_rng(0)
     with pytest.raises(ValueError, match="rng"):
@@ -418,7 +418,7 @@ def test_simulate_validation():
     with pytest.raises(ValueError, match="values"):
         loop.simulate(TimeSeriesTurbulence(np.ones((10, 3))))  # not whole frames of 4
     with pytest.raises(ValueError, match="controller"):
-        ModalLoop(TS, 0.0).simulate(turb, 0.1, 10, rng=rng)
+        ModalLoop(Plant(TS, 0.0)).simulate(turb, 0.1, 10, rng=rng)
 
 
 @pytest.mark.parametrize("cls, kwargs, name", [

@@ -5,18 +5,18 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from fastscc_ctrl.controllers import FilterController, Integrator, LeakyIntegrator
+from fastscc_ctrl.controllers import FilterController, Integrator, LeakyIntegrator, as_controller
 from fastscc_ctrl.gains import minimize_cost, rejection_coefficients
 from fastscc_ctrl.modal import AR1Turbulence, FrozenFlowTurbulence, ModalLoop, TimeSeriesTurbulence
 from fastscc_ctrl.science import (
     ScienceSpectra,
     TailModel,
-    commands_response,
     fit_tail,
     minimize_science_cost,
     integrator_cost_curves,
     science_residual,
 )
+from fastscc_ctrl.loop import LoopModel, Plant
 
 TS, DELAY = 0.004, 0.001
 #: a stable 2nd-order controller (integrator with a lead term and a low-pass pole)
@@ -43,8 +43,8 @@ def test_commands_response_matches_python_control():
     f = np.linspace(1.0, 125.0, 7)
     plant = control.TransferFunction([0.75, 0.25], [1, 0, 0], dt=TS)  # tau = T/4: z^-1 (0.75 + 0.25 z^-1)
     ref = control.feedback(LEAD.to_control(TS), plant)(np.exp(2j * np.pi * f * TS))
-    assert_allclose(commands_response(f, TS, DELAY, LEAD), ref, rtol=1e-12)
-    assert_allclose(commands_response(f, TS, DELAY, (LEAD.b, LEAD.a)), ref, rtol=1e-12)
+    assert_allclose(LoopModel(Plant(TS, DELAY), as_controller(LEAD)).h_u(f), ref, rtol=1e-12)
+    assert_allclose(LoopModel(Plant(TS, DELAY), as_controller( (LEAD.b, LEAD.a))).h_u(f), ref, rtol=1e-12)
 
 
 @pytest.mark.parametrize("controller", [Integrator(np.array([0.3, 1.5])), LEAD,
@@ -53,7 +53,7 @@ def test_integer_delay_science_is_frame_plus_constant(controller):
     # docs, "Checks": with tau = m T the science residual is the frame-averaged residual plus
     # the turbulence's within-frame variance E[phi^2] - E[phibar^2], whatever the controller
     turb = FrozenFlowTurbulence(1.0, 8.0)
-    sp = ScienceSpectra.from_psd(turb.psd, TS, 2 * TS, noise_psd=2e-3, n_freq=1024)
+    sp = ScienceSpectra.from_psd(turb.psd, Plant(TS, 2 * TS), noise_psd=2e-3, n_freq=1024)
     within = sp.variance - np.sum(sp.weights * (sp.s_y - sp.noise_psd[..., None]), axis=-1)
     assert within > 0
     assert_allclose(sp.residual(controller) - sp.frame_residual(controller), within, rtol=1e-9)
@@ -63,9 +63,9 @@ def test_open_loop_is_the_variance_and_noise_does_not_correlate():
     # g = 0: E[e^2] = E[phi^2]; the cross term with white noise vanishes (P strictly causal):
     # integral S_n Re(H_u P) df = 0, so adding the noise to X changes nothing
     turb = FrozenFlowTurbulence(1.0, 8.0)
-    sp = ScienceSpectra.from_psd(turb.psd, TS, DELAY, noise_psd=0.0, n_freq=2048)
+    sp = ScienceSpectra.from_psd(turb.psd, Plant(TS, DELAY), noise_psd=0.0, n_freq=2048)
     assert_allclose(sp.residual(Integrator(0.0)), sp.variance, rtol=1e-14)
-    h_p = sp.commands(LEAD) * sp.plant()
+    h_p = sp.commands(LEAD) * sp.plant_response()
     assert abs(np.sum(sp.weights * h_p.real)) < 1e-6 * np.sum(sp.weights * np.abs(h_p))
 
 
@@ -82,11 +82,11 @@ def test_matches_modal_simulator_within_frame(turb, seed):
     # > 1 Hz). Every gain gets its own seed (independent errors).
     n_sub, sigma, m = 4, 0.3, 48
     gains = np.array([0.3, 1.1, 2.0, 3.0])  # 3.0 is close to the stability limit, 4.0
-    sp = ScienceSpectra.from_psd(_piecewise_psd(turb, n_sub), TS, DELAY, 2 * sigma**2 * TS,
+    sp = ScienceSpectra.from_psd(_piecewise_psd(turb, n_sub), Plant(TS, DELAY), 2 * sigma**2 * TS,
                                  turb.variance(TS, n_sub), n_freq=4096, n_alias=n_sub)
     pred = sp.residual(Integrator(gains))
     for i, g in enumerate(gains):
-        run = ModalLoop(TS, DELAY, np.full(m, g), n_sub=n_sub).simulate(
+        run = ModalLoop(Plant(TS, DELAY), np.full(m, g), n_sub=n_sub).simulate(
             turb, sigma, 8192, n_modes=m, rng=np.random.default_rng(seed * 10 + i))
         per_mode = run.residual_ms[300:].mean(axis=0)  # after the transient from a flat DM
         se = per_mode.std(ddof=1) / np.sqrt(m)
@@ -140,7 +140,7 @@ def test_sinusoids_deterministic():
         shape = np.exp(-0.5 * ((f[..., None] - freqs) / width) ** 2) / (width * np.sqrt(2 * np.pi))
         return np.sum(shape * amps**2 / 2, axis=-1)
 
-    pred = science_residual(TS, DELAY, LEAD, psd, variance=np.sum(amps**2) / 2, n_freq=16384,
+    pred = science_residual(LoopModel(Plant(TS, DELAY), LEAD), psd, variance=np.sum(amps**2) / 2, n_freq=16384,
                             n_alias=3)
     assert_allclose(measured, pred, rtol=1e-3)
 
@@ -152,13 +152,13 @@ def test_design_claim_forty_sub_steps():
     # piecewise-constant, band-limited one (deterministic, from the two exact predictions).
     turb, n_sub, sigma, m = FrozenFlowTurbulence(1.0, 10.0), 40, 0.1, 32
     gains = np.array([0.5, 2.5])
-    cont = ScienceSpectra.from_psd(turb.psd, TS, DELAY, 2 * sigma**2 * TS, n_freq=2048,
+    cont = ScienceSpectra.from_psd(turb.psd, Plant(TS, DELAY), 2 * sigma**2 * TS, n_freq=2048,
                                    n_alias=64).residual(Integrator(gains))
-    piece = ScienceSpectra.from_psd(_piecewise_psd(turb, n_sub), TS, DELAY, 2 * sigma**2 * TS,
+    piece = ScienceSpectra.from_psd(_piecewise_psd(turb, n_sub), Plant(TS, DELAY), 2 * sigma**2 * TS,
                                     turb.variance(TS, n_sub), n_freq=2048,
                                     n_alias=n_sub).residual(Integrator(gains))
     for i, g in enumerate(gains):
-        run = ModalLoop(TS, DELAY, np.full(m, g), n_sub=n_sub).simulate(
+        run = ModalLoop(Plant(TS, DELAY), np.full(m, g), n_sub=n_sub).simulate(
             turb, sigma, 4096, n_modes=m, rng=np.random.default_rng(40 + i))
         per_mode = run.residual_ms[300:].mean(axis=0)
         se = per_mode.std(ddof=1) / np.sqrt(m)
@@ -184,8 +184,8 @@ def test_telemetry_path_exact_on_power_law_tail(delay):
     p = 17.0 / 3.0
     assert_allclose(amp, (p - 1) / (p * 20.0) * 20.0**p, rtol=1e-6)
     assert_allclose(noise, s_n, rtol=1e-6)
-    measured = ScienceSpectra.from_measured(f, s_y, TS, delay)
-    exact = ScienceSpectra.from_psd(turb.psd, TS, delay, s_n, n_freq=4096, n_alias=64)
+    measured = ScienceSpectra.from_measured(f, s_y, Plant(TS, delay))
+    exact = ScienceSpectra.from_psd(turb.psd, Plant(TS, delay), s_n, n_freq=4096, n_alias=64)
     for c in (Integrator(np.array([0.2, 0.8, 1.5])), LEAD):  # stable: g_max = 1.74 at 2.3 ms
         assert_allclose(measured.residual(c), exact.residual(c), rtol=1e-4)
 
@@ -198,7 +198,7 @@ def test_integer_delay_telemetry_is_independent_of_the_tail_model():
     c1, c2 = Integrator(0.4), LEAD
     diffs = []
     for tail in (TailModel(11 / 3), TailModel(23 / 3, 0.7)):
-        sp = ScienceSpectra.from_measured(f, s_y, TS, TS, tail=tail)
+        sp = ScienceSpectra.from_measured(f, s_y, Plant(TS, TS), tail=tail)
         diffs.append(sp.residual(c1) - sp.residual(c2))
     assert_allclose(diffs[0], diffs[1], rtol=1e-12)
 
@@ -209,7 +209,7 @@ def test_cost_curves_minimiser_and_frame_objective_at_integer_delay():
     # point; for a = 0 it coincides with the frame objective's gain (discrete model, eq. 2)
     f = np.arange(1, 257) / (512 * TS)
     s_y = 1e-2 / (1 + (f[:, None] / np.array([2.0, 8.0, 30.0])) ** 2) + np.array([1e-3, 1e-5, 1e-4])
-    sp = ScienceSpectra.from_measured(f, s_y, TS, DELAY)
+    sp = ScienceSpectra.from_measured(f, s_y, Plant(TS, DELAY))
     grid = np.linspace(0.01, 2.0, 2000)
     curves = integrator_cost_curves(sp, grid)
     assert_allclose(curves[:, ::400], sp.residual(Integrator(grid[::400][:, None])).T, rtol=1e-12)
@@ -218,9 +218,9 @@ def test_cost_curves_minimiser_and_frame_objective_at_integer_delay():
     eps = 1e-4
     left, right = (sp.residual(Integrator(g * (1 + s * eps))) for s in (-1, 1))
     assert np.all(left >= cost) and np.all(right >= cost)
-    sp0 = ScienceSpectra.from_measured(f, s_y, TS, 2 * TS)
+    sp0 = ScienceSpectra.from_measured(f, s_y, Plant(TS, 2 * TS))
     g_sci = minimize_science_cost(sp0, 1.0, 0.01, 1.0)[0]
-    g_frame = minimize_cost(f, s_y, rejection_coefficients(f, TS, 2 * TS, "discrete"), 0.01, 1.0)[0]
+    g_frame = minimize_cost(f, s_y, rejection_coefficients(Plant(TS, 2 * TS, "discrete"), f), 0.01, 1.0)[0]
     assert_allclose(g_sci, g_frame, rtol=1e-4)
 
 
@@ -231,8 +231,8 @@ def test_frame_cost_is_paper_eq2():
 
     f = np.arange(1, 257) / (512 * TS)
     s_y = 1e-2 / (1 + (f[:, None] / np.array([2.0, 8.0, 30.0])) ** 2) + np.array([1e-3, 1e-5, 1e-4])
-    cost = ScienceSpectra.from_measured(f, s_y, TS, DELAY).frame_cost()
-    coeffs = rejection_coefficients(f, TS, DELAY, "discrete")
+    cost = ScienceSpectra.from_measured(f, s_y, Plant(TS, DELAY)).frame_cost()
+    coeffs = rejection_coefficients(Plant(TS, DELAY, "discrete"), f)
     grid = np.linspace(0.05, 2.0, 9)
     assert_allclose(integrator_cost_curves(cost, grid), cost_curves(f, s_y, grid, coeffs), rtol=1e-12)
     assert_allclose(minimize_science_cost(cost, 1.0, 0.01, 2.0)[0],

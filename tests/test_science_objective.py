@@ -7,6 +7,7 @@ from fastscc_ctrl import optimize_gains
 from fastscc_ctrl.controllers import Integrator
 from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
 from fastscc_ctrl.science import ScienceSpectra
+from fastscc_ctrl.loop import Plant
 
 TS, DELAY, N_SUB = 0.004, 0.001, 8
 
@@ -28,11 +29,11 @@ def maps():
     m = 48
     turb = FrozenFlowTurbulence(np.geomspace(1.0, 0.05, m), np.linspace(2.0, 30.0, m))
     sigma = np.full(m, 0.1)
-    ol = ModalLoop(TS, DELAY, n_sub=N_SUB).simulate(turb, sigma, 16384, open_loop=True,
+    ol = ModalLoop(Plant(TS, DELAY), n_sub=N_SUB).simulate(turb, sigma, 16384, open_loop=True,
                                                    rng=np.random.default_rng(3))
-    frame = optimize_gains(ol.measurements, TS, DELAY, model="discrete", nperseg=1024,
+    frame = optimize_gains(ol.measurements, Plant( Plant(TS, DELAY, "discrete"), nperseg=1024),
                            objective="frame")
-    science = optimize_gains(ol.measurements, TS, DELAY, model="discrete", nperseg=1024,
+    science = optimize_gains(ol.measurements, Plant( Plant(TS, DELAY, "discrete"), nperseg=1024),
                              objective="science")
     return turb, sigma, frame, science
 
@@ -54,12 +55,12 @@ def test_science_gains_lower_the_simulated_science_residual(maps):
     # be a gain (science map lower). Each map's own total must match its prediction within
     # 4.5 SE of its batch means.
     turb, sigma, frame, science = maps
-    sp = ScienceSpectra.from_psd(turb.psd, TS, DELAY, 2 * sigma**2 * TS, n_freq=2048, n_alias=32)
+    sp = ScienceSpectra.from_psd(turb.psd, Plant(TS, DELAY), 2 * sigma**2 * TS, n_freq=2048, n_alias=32)
     pred = {k: sp.residual(Integrator(gm.gains)).sum() for k, gm in
             (("frame", frame), ("science", science))}
     series = {}
     for key, gm in (("frame", frame), ("science", science)):
-        run = ModalLoop(TS, DELAY, gm.gains, n_sub=N_SUB).simulate(
+        run = ModalLoop(Plant(TS, DELAY), gm.gains, n_sub=N_SUB).simulate(
             turb, sigma, 16384, rng=np.random.default_rng(4))
         series[key] = run.residual_ms[300:].astype(float).sum(axis=1)
         assert abs(series[key].mean() - pred[key]) < 4.5 * _batch_se(series[key]), key
@@ -76,13 +77,13 @@ def test_cli_objective_science(tmp_path, capsys):
     from fastscc_ctrl.cli import main
 
     rng = np.random.default_rng(8)
-    y = ModalLoop(TS, DELAY).simulate(FrozenFlowTurbulence(np.geomspace(1, 0.1, 6), 5.0), 0.1, 2048,
+    y = ModalLoop(Plant(TS, DELAY)).simulate(FrozenFlowTurbulence(np.geomspace(1, 0.1, 6), 5.0), 0.1, 2048,
                                       open_loop=True, rng=rng).measurements
     np.save(tmp_path / "ol.npy", y)
     assert main(["gains", str(tmp_path / "ol.npy"), "--ts", str(TS), "--delay", str(DELAY),
                  "--model", "discrete", "--nperseg", "256", "--objective", "science",
                  "--out", str(tmp_path / "g.json"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    ref = optimize_gains(y, TS, DELAY, model="discrete", nperseg=256, objective="science")
+    ref = optimize_gains(y, Plant( Plant(TS, DELAY, "discrete"), nperseg=256), objective="science")
     assert out["objective"] == "science"
     np.testing.assert_allclose(out["gains"], np.ravel(ref.gains), rtol=1e-12)

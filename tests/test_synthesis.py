@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from fastscc_ctrl.controllers import Integrator
-from fastscc_ctrl.loop import LoopModel, plant_discrete
+from fastscc_ctrl.controllers import Integrator, as_controller
+from fastscc_ctrl.loop import LoopModel, Plant
 from fastscc_ctrl.margins import margins
 from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
-from fastscc_ctrl.science import ScienceSpectra, commands_response
+from fastscc_ctrl.science import ScienceSpectra
 from fastscc_ctrl.synthesis import (
     SynthesisSpec,
     YoulaProblem,
@@ -31,7 +31,7 @@ def _modes(m=10):
 @pytest.fixture(scope="module")
 def results():
     turb, sigma = _modes()
-    sp = ScienceSpectra.from_psd(turb.psd, TS, DELAY, 2 * sigma**2 * TS, n_freq=1024, n_alias=16)
+    sp = ScienceSpectra.from_psd(turb.psd, Plant(TS, DELAY), 2 * sigma**2 * TS, n_freq=1024, n_alias=16)
     return sp, {obj: synthesize(sp, SynthesisSpec(order=8, objective=obj, n_constraint=256))
                 for obj in ("frame", "science")}
 
@@ -42,12 +42,12 @@ def test_youla_controller_identities():
     rng = np.random.default_rng(0)
     g0, taps = np.array([0.3, 1.0]), rng.standard_normal((2, 5)) * 0.1
     for delay in (DELAY, 0.0, 0.0061):
-        c = youla_controller(TS, delay, g0, taps)
+        c = youla_controller(Plant(TS, delay), g0, taps)
         f = np.linspace(0.5, 125.0, 11)
         zinv = np.exp(-2j * np.pi * f * TS)
-        q0 = g0[:, None] / (1 - zinv + g0[:, None] * plant_discrete(f, TS, delay))
+        q0 = g0[:, None] / (1 - zinv + g0[:, None] * Plant(TS, delay).response(f))
         fir = np.sum(taps[:, :, None] * zinv ** np.arange(5)[:, None], axis=1)
-        assert_allclose(commands_response(f, TS, delay, c), q0 + fir, rtol=1e-10, atol=1e-12)
+        assert_allclose(LoopModel(Plant(TS, delay), as_controller(c)).h_u(f), q0 + fir, rtol=1e-10, atol=1e-12)
         p = plant_coefficients(TS, delay)
         char = np.zeros((2, c.a.shape[1] + p.size))
         char[:, :c.a.shape[1]] += c.a
@@ -63,7 +63,7 @@ def test_youla_controller_identities():
 def test_modulus_limited_gain_is_the_margin_boundary(delay):
     # at the bound the integrator's modulus margin (margins(), refined independently) is
     # m_min; 1 % above it is below m_min
-    g = modulus_limited_gain(TS, delay, M_MIN)
+    g = modulus_limited_gain(Plant(TS, delay), M_MIN)
     mm = margins(LoopModel(TS, delay, Integrator(np.array([g, 1.01 * g])), "discrete")).modulus_margin
     assert_allclose(mm[0], M_MIN, rtol=1e-5)
     assert mm[1] < M_MIN
@@ -97,16 +97,16 @@ def test_parametrised_problem_equals_a_fresh_one(results):
 
     sp, res = results
     spec = SynthesisSpec(order=8, objective="frame", n_constraint=256)
-    prob = YoulaProblem(TS, DELAY, spec)
+    prob = YoulaProblem(Plant(TS, DELAY), spec)
     rng = np.random.default_rng(1)
     chol = np.triu(rng.standard_normal((8, 8))) + 3 * np.eye(8)
     lin = rng.standard_normal(8)
     f = prob.f_constraint
     zinv = np.exp(-2j * np.pi * f * TS)
-    r0 = (1 - zinv) / (1 - zinv + 0.8 * plant_discrete(f, TS, DELAY))
+    r0 = (1 - zinv) / (1 - zinv + 0.8 * Plant(TS, DELAY).response(f))
     theta = prob.solve_one(chol, lin, r0)
     x = cp.Variable(8)
-    pa = plant_discrete(f, TS, DELAY)[:, None] * zinv[:, None] ** np.arange(8)
+    pa = Plant(TS, DELAY).response(f)[:, None] * zinv[:, None] ** np.arange(8)
     rej = cp.vstack([r0.real - pa.real @ x, r0.imag - pa.imag @ x])
     cp.Problem(cp.Minimize(cp.sum_squares(chol @ x - lin)),
                [cp.norm(rej, 2, axis=0) <= 1 / M_MIN, cp.sum(x) == 0]).solve(solver=cp.CLARABEL)
@@ -133,7 +133,7 @@ def test_modal_simulator_reaches_the_prediction(results, objective):
     predict = sp.frame_residual if objective == "frame" else sp.residual
     out = {}
     for name, ctrl in (("synth", r.controller), ("integ", Integrator(r.integrator_gain))):
-        run = ModalLoop(TS, DELAY, ctrl, n_sub=N_SUB).simulate(
+        run = ModalLoop(Plant(TS, DELAY), ctrl, n_sub=N_SUB).simulate(
             turb, sigma, 16384, rng=np.random.default_rng(7))
         series = (run.residual_ms if objective == "science" else run.residual ** 2)[300:]
         out[name] = series.astype(float).sum(axis=1)
@@ -151,7 +151,7 @@ def test_noise_gain_bound_holds_on_the_written_controllers():
     # (unbounded, the synthesis raises |H_n| to 1.26-1.29 on the brightest modes), so the
     # bounded optimum costs more there, never less (a smaller feasible set)
     turb, sigma = _modes(6)
-    sp = ScienceSpectra.from_psd(turb.psd, TS, DELAY, 2 * sigma**2 * TS, n_freq=512, n_alias=8)
+    sp = ScienceSpectra.from_psd(turb.psd, Plant(TS, DELAY), 2 * sigma**2 * TS, n_freq=512, n_alias=8)
     h = 1.2
     r = synthesize(sp, SynthesisSpec(order=6, max_noise_gain=h))
     free = synthesize(sp, SynthesisSpec(order=6))

@@ -1,8 +1,6 @@
 """The ``fastscc-ctrl synthesize`` command: JSON contract, written files, bad input."""
 
 import json
-import subprocess
-import sys
 
 import control
 import numpy as np
@@ -11,6 +9,7 @@ import pytest
 from fastscc_ctrl.cli import main
 from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
 from fastscc_ctrl.synthesis import read_controllers
+from fastscc_ctrl.loop import Plant
 
 TS, DELAY = 0.004, 0.001
 KEYS = {"b", "a", "predicted_cost", "integrator_cost", "modulus_margin"}
@@ -20,7 +19,7 @@ KEYS = {"b", "a", "predicted_cost", "integrator_cost", "modulus_margin"}
 def telemetry(tmp_path_factory):
     m = 6
     turb = FrozenFlowTurbulence(np.geomspace(1.0, 0.05, m), np.linspace(3.0, 25.0, m))
-    run = ModalLoop(TS, DELAY, n_sub=4).simulate(turb, 0.1, 4096, open_loop=True,
+    run = ModalLoop(Plant(TS, DELAY), n_sub=4).simulate(turb, 0.1, 4096, open_loop=True,
                                                  rng=np.random.default_rng(5))
     path = tmp_path_factory.mktemp("tel") / "ol.npy"
     np.save(path, run.measurements)
@@ -61,15 +60,17 @@ def test_json_and_files_agree_and_pass_independent_checks(telemetry, tmp_path, c
     (["--min-modulus-margin", "1"], "--min-modulus-margin"), (["--ts", "-1"], "--ts"),
     (["--objective", "contrast"], "--objective"), (["--nperseg", "7"], "--nperseg"),
     (["--out", "c.txt"], "--out")])
-def test_bad_input_is_one_line_exit_2_and_no_file(telemetry, tmp_path, extra, name):
+def test_bad_input_is_one_line_exit_2_and_no_file(telemetry, tmp_path, extra, name, run_cli, monkeypatch):
+    # In process (the console script's exit code and streams, tests/conftest.py), from
+    # tmp_path so that the relative "c.txt" would land there.
+    monkeypatch.chdir(tmp_path)
     args = ["synthesize", str(telemetry), "--ts", str(TS), "--delay", str(DELAY)]
     if "--out" not in extra:
         extra = extra + ["--out", str(tmp_path / "c.json")]
-    r = subprocess.run([sys.executable, "-m", "fastscc_ctrl.cli", *args, *extra],
-                       capture_output=True, text=True, cwd=tmp_path)
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and name in lines[0] and "Traceback" not in r.stderr
+    r = run_cli(*args, *extra)
+    assert r.code == 2
+    lines = r.err.strip().splitlines()
+    assert len(lines) == 1 and name in lines[0] and "Traceback" not in r.err
     assert not (tmp_path / "c.json").exists() and not (tmp_path / "c.txt").exists()
 
 
@@ -80,7 +81,7 @@ def test_closed_loop_record_gives_the_open_loop_result(telemetry, tmp_path, caps
     # float32 rounding of the simulator's outputs propagated through the solver (1e-4)
     m = 6
     turb = FrozenFlowTurbulence(np.geomspace(1.0, 0.05, m), np.linspace(3.0, 25.0, m))
-    run = ModalLoop(TS, DELAY, np.full(m, 0.4), n_sub=4).simulate(turb, 0.1, 4096,
+    run = ModalLoop(Plant(TS, DELAY), np.full(m, 0.4), n_sub=4).simulate(turb, 0.1, 4096,
                                                                   rng=np.random.default_rng(5))
     np.savez(tmp_path / "cl.npz", coeffs=run.measurements, ts=TS, delay=DELAY, gain=0.4)
     out = []

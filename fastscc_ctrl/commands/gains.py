@@ -9,6 +9,7 @@ import numpy as np
 
 from .._atomic import check_writable
 from ..gains import GainSearch
+from ..loop import Plant
 from ..gainmap import read_gains
 from ..dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES
 from ..optimize import DEFAULT_LEAKS, OBJECTIVES, optimize_gains
@@ -221,7 +222,7 @@ def run(args):
                         min_improvement=args.min_improvement)
     with warnings.catch_warnings(record=True) as caught:  # each warning: one line on stderr
         warnings.simplefilter("always", UserWarning)
-        gm = optimize_gains(tel.series, ts, delay, args.model, args.controller, args.nperseg,
+        gm = optimize_gains(tel.series, Plant(ts, delay, args.model), args.controller, args.nperseg,
                             args.combine, search, DEFAULT_LEAKS, g_cl, l_cl, commands,
                             args.pol_method, mask, objective=args.objective, n_tapers=args.tapers,
                             optical_gain=optical, dropouts=args.dropouts, max_gap=args.max_gap)

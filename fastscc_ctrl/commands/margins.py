@@ -5,7 +5,7 @@ import sys
 import numpy as np
 
 from ..controllers import as_controller
-from ..loop import LoopModel
+from ..loop import LoopModel, Plant
 from ..margins import margins
 from ._common import (add_common_options, command_line, nonnegative_float, positive_float,
                       print_json, unit_interval_leak)
@@ -59,7 +59,7 @@ def build_loops(args):
     """
     models = ("hybrid", "discrete") if args.model == "both" else (args.model,)
     ctrl = as_controller(np.asarray(args.gain, dtype=float), args.leak)
-    return [LoopModel(args.ts, args.delay, ctrl, model) for model in models]
+    return [LoopModel(Plant(args.ts, args.delay, model), ctrl) for model in models]
 
 
 def loop_records(loops):

@@ -7,6 +7,7 @@ import numpy as np
 
 from .._atomic import check_writable
 from ..controllers import Integrator
+from ..loop import Plant
 from ..science import spectra_from_telemetry
 from ..synthesis import SynthesisSpec, synthesize
 from ..telemetry import FITS_SUFFIXES, load_telemetry
@@ -110,7 +111,7 @@ def run(args):
         raise ValueError(f"--nperseg must be an even number in [8, {tel.n_frames}] (the record's "
                          f"frames), got {args.nperseg}")
     g_cl = args.closed_loop_gain if args.closed_loop_gain is not None else (tel.gain or None)
-    spectra = spectra_from_telemetry(tel.series, ts, delay, args.nperseg,
+    spectra = spectra_from_telemetry(tel.series, Plant(ts, delay), args.nperseg,
                                      Integrator(g_cl) if g_cl else None)
     spec = SynthesisSpec(args.order, args.min_modulus_margin, args.max_noise_gain,
                          args.objective, integral_action=not args.no_integral_action)

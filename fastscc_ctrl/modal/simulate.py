@@ -1,6 +1,6 @@
 """Time-domain simulator of many independent modal control loops at once, any controller.
 
-Sampling (the exact sampled-data loop of ``DESIGN.md``, "The loop model"): frame k integrates
+Sampling (the exact sampled-data loop, :class:`fastscc_ctrl.loop.Plant`): frame k integrates
 over [kT, (k+1)T) and measures
 
     y_k = (1/T) integral_{kT}^{(k+1)T} (phi(t) - dm(t)) dt + n_k,
@@ -8,7 +8,7 @@ over [kT, (k+1)T) and measures
 the controller computes u_k from sum_j a_j u_{k-j} = sum_j b_j y_{k-j} (C(z) = B(z^-1)/A(z^-1),
 :mod:`fastscc_ctrl.controllers`; u_k = l u_{k-1} + g y_k for a leaky integrator), and u_k is
 applied (zero-order hold) at
-(k+1)T + tau. With tau = (m + a) T (:func:`fastscc_ctrl.loop.split_delay`) the DM holds
+(k+1)T + tau. With tau = (m + a) T (:attr:`fastscc_ctrl.loop.Plant.m`, ``.a``) the DM holds
 u_{k-2-m} on [kT, kT + aT) and u_{k-1-m} on [kT + aT, (k+1)T), so its frame average is
 (1 - a) u_{k-1-m} + a u_{k-2-m}: H_OL(z) = C(z) z^-(1+m) ((1 - a) + a z^-1), the
 ``discrete`` model of :class:`fastscc_ctrl.loop.LoopModel`. The DM starts flat (u_k = 0 for
@@ -40,7 +40,7 @@ import numpy as np
 
 from ..controllers import (FilterController, Integrator, LeakyIntegrator, LinearController,
                            controller_from_dict, difference_recursion, fir_columns)
-from ..loop import LoopModel, split_delay
+from ..loop import LoopModel, Plant, as_plant
 from .turbulence import TimeSeriesTurbulence
 
 __all__ = ["ModalLoop", "ModalRun", "as_gain_arrays", "as_mode_controller"]
@@ -128,8 +128,8 @@ class ModalRun:
         Within-frame mean square of phi - dm (what a science exposure integrates).
     turbulence : ndarray
         Frame average of phi.
-    ts, delay : float
-        Frame period and delay (s).
+    plant : Plant
+        Frame period and delay of the loop.
     n_sub : int
         Fine samples per frame.
     open_loop : bool
@@ -141,10 +141,19 @@ class ModalRun:
     residual: np.ndarray
     residual_ms: np.ndarray
     turbulence: np.ndarray
-    ts: float
-    delay: float
+    plant: Plant
     n_sub: int
     open_loop: bool
+
+    @property
+    def ts(self):
+        """Frame period T (s)."""
+        return self.plant.ts
+
+    @property
+    def delay(self):
+        """Delay tau (s)."""
+        return self.plant.delay
 
     @property
     def noise(self):
@@ -251,10 +260,10 @@ class ModalLoop:
 
     Parameters
     ----------
-    ts : float
-        Frame period T (s), > 0.
-    delay : float
-        Delay tau (s) from the end of a frame to the DM update, >= 0 (any length).
+    plant : Plant or LoopModel
+        Frame period T and delay tau (any length); its model is irrelevant, the simulator is
+        the exact sampled-data loop. A loop gives its plant and, unless ``controller`` is
+        given, its controller.
     controller : LinearController, float, array_like or gain-map-like object, optional
         One controller per mode (:func:`as_mode_controller`): any controller of
         :mod:`fastscc_ctrl.controllers`, or integrator gains (an array, or an object with
@@ -269,22 +278,21 @@ class ModalLoop:
     --------
     >>> import numpy as np
     >>> from fastscc_ctrl.modal import FrozenFlowTurbulence
-    >>> loop = ModalLoop(0.004, 0.001, np.full(3, 0.5))
+    >>> from fastscc_ctrl.loop import Plant
+    >>> loop = ModalLoop(Plant(0.004, 0.001), np.full(3, 0.5))
     >>> run = loop.simulate(FrozenFlowTurbulence(1.0, 2.0), 0.1, 500, rng=np.random.default_rng(1))
     >>> run.residual.shape
     (500, 3)
     """
 
-    ts: float
-    delay: float
+    plant: Plant
     controller: object = None
     n_sub: int = 4
 
     def __post_init__(self):
-        # LoopModel validates ts and delay with the package's messages.
-        LoopModel(self.ts, self.delay)
-        object.__setattr__(self, "ts", float(self.ts))
-        object.__setattr__(self, "delay", float(self.delay))
+        if isinstance(self.plant, LoopModel) and self.controller is None:
+            object.__setattr__(self, "controller", self.plant.controller)
+        object.__setattr__(self, "plant", as_plant(self.plant, "discrete"))
         if int(self.n_sub) != self.n_sub or self.n_sub < 1:
             raise ValueError(f"n_sub must be an integer >= 1, got {self.n_sub!r}")
         object.__setattr__(self, "n_sub", int(self.n_sub))
@@ -293,7 +301,7 @@ class ModalLoop:
 
     @classmethod
     def from_loop_model(cls, loop, n_sub=4):
-        """The simulator of a :class:`~fastscc_ctrl.loop.LoopModel`'s ts, delay and controller.
+        """The simulator of a :class:`~fastscc_ctrl.loop.LoopModel`'s plant and controller.
 
         Parameters
         ----------
@@ -306,7 +314,17 @@ class ModalLoop:
         -------
         ModalLoop
         """
-        return cls(loop.ts, loop.delay, loop.controller, n_sub)
+        return cls(loop.plant, loop.controller, n_sub)
+
+    @property
+    def ts(self):
+        """Frame period T (s)."""
+        return self.plant.ts
+
+    @property
+    def delay(self):
+        """Delay tau (s)."""
+        return self.plant.delay
 
     def to_dict(self):
         """Parameters as a plain dict (arrays as lists).
@@ -332,7 +350,7 @@ class ModalLoop:
         ModalLoop
         """
         c = d.get("controller")
-        return cls(d["ts"], d["delay"], None if c is None else controller_from_dict(c),
+        return cls(Plant(d["ts"], d["delay"]), None if c is None else controller_from_dict(c),
                    d.get("n_sub", 4))
 
     def _n_modes(self, turbulence, sigma, n_modes):
@@ -394,39 +412,40 @@ class ModalLoop:
         if (not deterministic or np.any(sigma > 0)) and not isinstance(rng, np.random.Generator):
             raise ValueError("rng must be a numpy.random.Generator (random turbulence or noise)")
         n_modes = self._n_modes(turbulence, sigma, n_modes)
-        m, a = split_delay(self.ts, self.delay)
+        m, a = self.plant.m, self.plant.a
 
         phibar, residual_ms, a_dev, measured = _inputs(turbulence, sigma, n_frames, self.ts,
                                                        self.n_sub, n_modes, a, rng)
         commands = None
         if self.controller is not None:
-            u = _commands(self.controller, measured, n_modes, m, a, open_loop)
+            u = _commands(self.controller, measured, n_modes, self.plant, open_loop)
             commands = u[m + 2:]
         if open_loop:
             residual_ms += np.square(phibar)
             return ModalRun(measured, commands, phibar.copy(), residual_ms, phibar,
-                            self.ts, self.delay, self.n_sub, True)
+                            self.plant, self.n_sub, True)
         residual = _closed_loop_outputs(u, phibar, residual_ms, a_dev, measured, a)
         return ModalRun(measured, commands, residual, residual_ms, phibar,
-                        self.ts, self.delay, self.n_sub, False)
+                        self.plant, self.n_sub, False)
 
 
-def _commands(controller, measured, n_modes, m, a, open_loop):
+def _commands(controller, measured, n_modes, plant, open_loop):
     """Commands of every mode, u[m + 2 + k] = u_k and zeros before (the DM starts flat).
 
-    With the frame-averaged DM D(q^-1) u, D = q^-(1+m) ((1 - a) + a q^-1), the closed loop
+    With the frame-averaged DM D(q^-1) u, D = q^-(1+m) ((1 - a) + a q^-1) (the discrete
+    plant, :meth:`~fastscc_ctrl.loop.Plant.coefficients`), the closed loop
     A u = B (measured - D u) is (A + B D) u = B measured (measured = phibar + n); open loop
     A u = B measured. Solved as u_k = v_k + sum_j taps_j u_{k-j}, v = B measured / a_0.
     """
     b, a_coef = controller.coefficients()
     b = np.broadcast_to(b, (n_modes, b.shape[-1]))
     a_coef = np.broadcast_to(a_coef, (n_modes, a_coef.shape[-1]))
+    m, dm = plant.m, plant.coefficients()
     poly = np.zeros((n_modes, max(a_coef.shape[1], b.shape[1] + m + 2)))
     poly[:, :a_coef.shape[1]] = a_coef
     if not open_loop:
-        poly[:, 1 + m:1 + m + b.shape[1]] += (1.0 - a) * b
-        if a > 0:
-            poly[:, 2 + m:2 + m + b.shape[1]] += a * b
+        for j in np.flatnonzero(dm):
+            poly[:, j:j + b.shape[1]] += dm[j] * b
     a0 = poly[:, 0]
     taps = {j: -poly[:, j] / a0 for j in range(1, poly.shape[1])}
     pad = max(m + 2, poly.shape[1] - 1)  # zero history for the longest tap

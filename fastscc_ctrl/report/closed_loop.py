@@ -202,14 +202,14 @@ def _gains_figure(summary, data, config):
     fig = Figure(figsize=(15, 4.2), layout="constrained")
     ax_psd, ax_cost, ax_map = fig.subplots(1, 3)
     g_grid = np.geomspace(1e-3, float(gm.meta.get("gain_max", 2.0)), 200)
-    lm = LoopModel(config.ts, config.delay, Integrator(g_grid), model)
+    lm = LoopModel(config.plant.with_model(model), Integrator(g_grid))
     rej2 = np.abs(lm.h_rej(f)) ** 2  # (n_g, n_f)
     df = f[1] - f[0]
     for i, (which, (kx, ky)) in enumerate(figure5_pairs(config).items()):
         iy, ix = _pair_index(modes, kx, ky)
         p = psd[:, iy, ix].astype(float)
         g_opt = float(gm.gains[iy, ix])
-        h_opt = np.abs(LoopModel(config.ts, config.delay, Integrator(g_opt), model).h_rej(f)) ** 2
+        h_opt = np.abs(LoopModel(config.plant.with_model(model), Integrator(g_opt)).h_rej(f)) ** 2
         col = f"C{i}"
         ax_psd.loglog(f, p, color=col, label=f"{which} pair ({kx:g}, {ky:g}) cycles/D: open-loop PSD")
         ax_psd.loglog(f, p * h_opt, color=col, ls=":", label=f"× |H_rej|² at g = {g_opt:.2f}")

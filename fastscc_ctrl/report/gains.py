@@ -110,13 +110,13 @@ def figure_psd_rejection(gm, modes, labels):
         The figure.
     """
     f, psd = gm.diagnostics["f"], gm.diagnostics["psd"]
-    ts, delay, model = gm.meta["ts"], gm.meta["delay"], gm.meta["model"]
+    plant = gm.plant
     fig = Figure(figsize=(8, 5))
     ax = fig.subplots()
     ax2 = ax.twinx()
     for c, (k, lab) in enumerate(zip(modes, labels)):
         g = _loop_gain(gm, k)
-        a, b, cc = rejection_coefficients(f, ts, delay, model, _leak(gm, k))
+        a, b, cc = rejection_coefficients(plant, f, _leak(gm, k))
         ax.loglog(f, psd[:, k], color=f"C{c}", label=f"PSD, {lab}")
         ax2.loglog(f, a / (a + 2 * g * b + g * g * cc), color=f"C{c}", ls="--",
                    label=f"|H_rej|², {lab}, loop gain {g:.3g}")
@@ -150,7 +150,7 @@ def figure_cost_curves(gm, modes, labels):
         The figure.
     """
     f, psd = gm.diagnostics["f"], gm.diagnostics["psd"]
-    ts, delay, model = gm.meta["ts"], gm.meta["delay"], gm.meta["model"]
+    plant = gm.plant
     fig = Figure(figsize=(7, 5))
     ax = fig.subplots()
     w = _weights(gm)
@@ -163,7 +163,7 @@ def figure_cost_curves(gm, modes, labels):
         g = _loop_gain(gm, k)
         at = np.r_[grid, max(g, grid[0])]
         if spectra is None:
-            j = cost_curves(f, psd[:, [k]], at, rejection_coefficients(f, ts, delay, model, lk), w)[0]
+            j = cost_curves(f, psd[:, [k]], at, rejection_coefficients(plant, f, lk), w)[0]
         else:
             j = integrator_cost_curves(spectra, at, lk)[row[k]]
         ax.loglog(grid, j[:-1] / j[-1], color=f"C{c}", label=f"{lab}: loop gain {g:.3g}")
@@ -287,18 +287,18 @@ def estimator_study(gm, modes):
     shape = np.shape(parts[0])
     sub = tuple(np.asarray(p).reshape(shape[0], -1)[:, modes] for p in parts)
     sub = sub if len(sub) == 2 else sub[0]
-    ts, delay, model = gm.meta["ts"], gm.meta["delay"], gm.meta["model"]
+    plant = gm.plant
     n = shape[0]
     settings = [(L, None) for L in (256 * 2 ** i for i in range(12)) if 2 * L <= n]
     settings += [(None, k) for k in (1, 2, 3, 5, 8, 16)]
     out = []
     for nperseg, k in settings:  # a loop over a dozen estimator settings, vectorised over modes
-        spec = mode_psd(sub, ts, nperseg, gm.diagnostics.get("combine", "sum"), k or DEFAULT_TAPERS)
+        spec = mode_psd(sub, plant.ts, nperseg, gm.diagnostics.get("combine", "sum"), k or DEFAULT_TAPERS)
         psd = spec.flat().astype(float)
         g, sd = np.empty(len(modes)), np.empty(len(modes))
         for i, m in enumerate(modes):  # two modes, each its own leak and bound
             lk = _leak(gm, m)
-            coeffs = rejection_coefficients(spec.f, ts, delay, model, lk)
+            coeffs = rejection_coefficients(plant, spec.f, lk)
             gi, _, _ = minimize_cost(spec.f, psd[:, [i]], coeffs, gm.diagnostics["gain_min"],
                                      gm.diagnostics["gain_max_by_leak"][lk], weights=spec.weights)
             g[i] = gi[0]

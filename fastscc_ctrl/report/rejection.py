@@ -3,6 +3,7 @@
 import numpy as np
 from matplotlib.figure import Figure
 
+from ..loop import Plant
 from ..rejection import model_rejection_db
 from ._files import save_figure, staged_dir
 
@@ -45,11 +46,11 @@ def rejection_figure(f, ratio, fit, ts, gain, leak, delay_nominal=None):
     ax.semilogx(f, med, "k.", ms=4, label="median over modes (paper eq. 3)")
     model = "discrete" if fit is None else fit.model
     if fit is not None:
-        ax.semilogx(f, model_rejection_db(f, ts, fit.delay_s, fit.gain_scale * gm, lm, fit.model),
+        ax.semilogx(f, model_rejection_db(Plant(ts, fit.delay_s, fit.model), f, fit.gain_scale * gm, lm),
                     "C3", label=f"fit ({fit.model}): tau = {fit.delay_s * 1e3:.3f} ms, "
                     f"gain x {fit.gain_scale:.3f}; residual {fit.residual_db:.2f} dB")
     if delay_nominal is not None:
-        ax.semilogx(f, model_rejection_db(f, ts, delay_nominal, gm, lm, model), "C0--",
+        ax.semilogx(f, model_rejection_db(Plant(ts, delay_nominal, model), f, gm, lm), "C0--",
                     label=f"nominal: tau = {delay_nominal * 1e3:.3f} ms, g = {gm:.3g}")
     ax.axhline(0, color="k", lw=0.6, ls=":")
     ax.set_xlabel("temporal frequency (Hz)")

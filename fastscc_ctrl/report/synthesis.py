@@ -79,7 +79,7 @@ def figure_loop_shapes(result, spectra):
     for ax, k, name in zip(axes, _bright_faint(result), ("bright", "faint")):
         for ctrl, lab, ls in ((result.controller[k], "synthesised", "-"),
                               (Integrator(result.integrator_gain[k]), "integrator", "--")):
-            loop = LoopModel(result.ts, result.delay, ctrl, "discrete")
+            loop = LoopModel(result.plant, ctrl)
             ax.loglog(f, np.abs(loop.h_rej(f)) ** 2, ls, color="tab:blue", label=f"|H_rej|^2 {lab}")
             ax.loglog(f, np.abs(loop.h_n(f)) ** 2, ls, color="tab:red", label=f"|H_n|^2 {lab}")
         s = spectra.s_y[k]

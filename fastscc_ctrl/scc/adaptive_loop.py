@@ -178,7 +178,7 @@ class AdaptiveScenario:
 def _adapter(config, sc):
     from ..adaptive import AdaptiveConfig, GainAdapter
 
-    return GainAdapter(config.ts, config.delay,
+    return GainAdapter(config.plant,
                        AdaptiveConfig(sc.block_frames, sc.nperseg, sc.beta, sc.max_rel_step, sc.objective))
 
 
@@ -306,10 +306,10 @@ def _simulate_adaptive(config, sc, seed, progress):
         from ..adaptive import ControllerAdapter
         from ..synthesis import SynthesisSpec
 
-        c_adapter = ControllerAdapter(ts, config.delay, SynthesisSpec(sc.order, objective=sc.objective),
+        c_adapter = ControllerAdapter(config.plant, SynthesisSpec(sc.order, objective=sc.objective),
                                       sc.nperseg, sc.beta)
         c_state = c_adapter.initial_state(g0[act])
-        ctrl["adaptive_controllers"] = _pair_controller(c_state.controller(ts, config.delay), act)
+        ctrl["adaptive_controllers"] = _pair_controller(c_state.controller(config.plant), act)
     runs = [eng.new_run(n, ctrl[n], rt, n_blk) for n in names]
     for r in runs:
         r.commands = np.zeros((n_blk, rt.n_modes), np.float32)
@@ -356,7 +356,7 @@ def _simulate_adaptive(config, sc, seed, progress):
                 c_state = c_adapter.update(c_state, _controlled(modes, act, c_run.coeffs),
                                            _controlled(modes, act, c_run.commands))
                 c_rejected.append(int(c_state.rejected.sum()))
-                new = _pair_controller(c_state.controller(ts, config.delay), act)
+                new = _pair_controller(c_state.controller(config.plant), act)
                 for st in (c_run.cos_state, c_run.sin_state):
                     st.retune(new.b, new.a)
     loop_s = time.perf_counter() - t0

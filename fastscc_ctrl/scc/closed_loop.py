@@ -13,7 +13,7 @@ limits, contrast curves, images and the measured rejection. Optionally (``synthe
 writes from the same telemetry, the maps and controllers of the other objective, and those made
 from the closed-loop record of the highest constant gain.
 
-Frame timing (DESIGN.md, the loop model): frame k integrates the evolving atmosphere over
+Frame timing (the discrete loop model of docs/loop_models.rst): frame k integrates the evolving atmosphere over
 ``[k T, (k+1) T)``; its coefficients give the command u_k, which reaches the DM at
 ``(k+1) T + tau`` and stays until the next one. Each frame is split into ``substeps``
 equal sub-steps, and once more at the DM update instant, so every segment has one DM
@@ -215,6 +215,13 @@ class SimulationConfig:
         return self.scc.frame_time
 
     @property
+    def plant(self):
+        """The loop's :class:`~fastscc_ctrl.loop.Plant` (T, tau; the sampled, discrete model)."""
+        from ..loop import Plant
+
+        return Plant(self.ts, self.delay)
+
+    @property
     def objectives(self):
         """The objectives of the optimised runs: ``gain_objective`` first (the runs without a
         suffix), then the other with ``compare_objectives``."""
@@ -385,15 +392,13 @@ class SimulationConfig:
             raise ValueError(f"CONFIG {path}: {exc}") from None
 
 
-def frame_segments(ts, delay, substeps):
+def frame_segments(plant, substeps):
     """Segments of one frame with one DM shape each (module docstring).
 
     Parameters
     ----------
-    ts : float
-        Frame period T (s).
-    delay : float
-        Loop delay tau (s), >= 0.
+    plant : Plant
+        Frame period T and loop delay tau.
     substeps : int
         Equal sub-steps per frame.
 
@@ -407,6 +412,7 @@ def frame_segments(ts, delay, substeps):
         The DM holds u_{k - lag} during that segment of frame k:
         ``lag = 1 - floor((mid - tau) / T)`` (the latest u_j with (j + 1) T + tau <= t).
     """
+    ts, delay = plant.ts, plant.delay
     edges = np.linspace(0.0, ts, substeps + 1)
     cut = math.fmod(delay, ts)
     if cut > 1e-12 * ts and np.min(np.abs(edges - cut)) > 1e-12 * ts:
@@ -506,7 +512,7 @@ def _gain_map(telemetry_path, config, model, path, objective=None):
 
     tel = load_telemetry(telemetry_path)
     # a record with GAIN > 0 is closed-loop: the command turns it into pseudo open-loop data
-    gm = optimize_gains(tel.series, tel.ts, tel.delay, model, "integrator", config.nperseg, "sum",
+    gm = optimize_gains(tel.series, tel.plant(model), "integrator", config.nperseg, "sum",
                         GainSearch(), DEFAULT_LEAKS, closed_loop_gain=tel.gain or None,
                         objective=objective or config.gain_objective)
     gm.write(path, force=True)
@@ -523,7 +529,7 @@ def _synthesis(telemetry_path, config, objective, path, pair_shape):
     from ..telemetry import load_telemetry
 
     tel = load_telemetry(telemetry_path)
-    spectra = spectra_from_telemetry(tel.series, tel.ts, tel.delay, config.nperseg,
+    spectra = spectra_from_telemetry(tel.series, tel.plant(), config.nperseg,
                                      Integrator(tel.gain) if tel.gain else None)
     spec = SynthesisSpec(config.synthesis_order, config.min_modulus_margin, objective=objective)
     res = synthesize(spectra, spec)
@@ -636,7 +642,7 @@ class _Engine:
             self.system = SCCSystem(c)
         self.recon = calibrate(self.system)
         self.prof["calibration"] = time.perf_counter() - t0
-        self.mid, self.weight, self.lag = frame_segments(self.ts, config.delay, config.substeps)
+        self.mid, self.weight, self.lag = frame_segments(config.plant, config.substeps)
         self.n_lag = int(self.lag.max())
         sys_ = self.system
         self.static = sys_.static_opd if sys_.static_opd is not None else np.zeros((c.n_pupil,) * 2)
@@ -1030,7 +1036,7 @@ def _rejection(runs, modes, config):
         name = f"g{g:g}"
         _, p_cl = pair_psd(modes.split_pairs(by_name[name].coeffs[settle:]), ts, nperseg)
         p_cl = p_cl.reshape(f.size, -1)[:, bright].astype(float).sum(axis=1)
-        model = 20 * np.log10(np.abs(LoopModel(ts, config.delay, Integrator(g), "discrete").h_rej(f)))
+        model = 20 * np.log10(np.abs(LoopModel(config.plant, Integrator(g)).h_rej(f)))
         out[name] = {"f_hz": f.tolist(), "measured_db": (10 * np.log10(p_cl / p_ol)).tolist(),
                      "model_db": model.tolist(), "n_pairs": int(bright.size), "nperseg": nperseg,
                      "settle_frames": settle}

@@ -11,6 +11,7 @@ from numpy.testing import assert_allclose
 
 from fastscc_ctrl.cli import main
 from fastscc_ctrl.scc.closed_loop import SimulationConfig, frame_segments, run_simulation, simulate
+from fastscc_ctrl.loop import Plant
 
 ROOT = Path(__file__).resolve().parents[2]
 QUICK = ROOT / "sims" / "configs" / "quick.toml"
@@ -22,7 +23,7 @@ PAPER = ROOT / "sims" / "configs" / "paper.toml"
 def test_segments_reproduce_the_discrete_loop_model(delay_frames, substeps):
     # Discrete model (DESIGN.md): tau = (m + a) T, frame k sees (1 - a) u_{k-1-m} + a u_{k-2-m}.
     ts = 0.004
-    mid, weight, lag = frame_segments(ts, delay_frames * ts, substeps)
+    mid, weight, lag = frame_segments(Plant(ts, delay_frames * ts), substeps)
     m, a = math.floor(delay_frames), delay_frames - math.floor(delay_frames)
     assert weight.sum() == pytest.approx(1.0, abs=1e-12)
     assert np.all((mid > 0) & (mid < ts))
@@ -34,7 +35,7 @@ def test_segments_reproduce_the_discrete_loop_model(delay_frames, substeps):
 
 
 def test_paper_timing_is_four_one_millisecond_segments():
-    mid, weight, lag = frame_segments(0.004, 0.001, 4)
+    mid, weight, lag = frame_segments(Plant(0.004, 0.001), 4)
     assert_allclose(mid, [0.0005, 0.0015, 0.0025, 0.0035])
     assert_allclose(weight, 0.25)
     assert lag.tolist() == [2, 1, 1, 1]

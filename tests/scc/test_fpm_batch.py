@@ -4,7 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose, assert_array_equal
+from numpy.testing import assert_allclose
 from scipy.special import j1
 
 from fastscc_ctrl.scc import SCCConfig, fringe_visibility
@@ -56,17 +56,44 @@ def test_band_weights_and_fringe_visibilities_match_the_simulator(train):
     assert_allclose(fringe_visibilities(imgs, ot), [fringe_visibility(i, ot) for i in imgs], rtol=1e-12)
 
 
+def _rounding_bound(image, unocculted_peak, n_pupil, n_f):
+    """Largest rounding difference between two float64 evaluations of the same SCC image.
+
+    Each detector field is a chain of three separable MFTs (pupil -> mask, mask -> Lyot,
+    Lyot -> detector), i.e. six matrix products with inner lengths n_pupil, n_pupil, n_f,
+    n_f, n_pupil, n_pupil: N = 2 (2 n_pupil + n_f) terms in all. A length-n sum errs by at
+    most n eps times the size of its terms (Higham 2002, section 3.1), and inside the dark
+    hole the masked field is the difference of two terms as large as the unocculted field
+    sqrt(I_0), so a field differs by dE <= N eps sqrt(I_0) however BLAS orders its sums
+    (blocking, SIMD width, threads differ between machines). I = |E|^2 then differs by
+    2 |E| dE <= 2 sqrt(I_peak I_0) N eps. Here that is ~1.6e-12 of the image's peak, while
+    a 1 pm mask surface error already moves the image by ~3.5e-6 of its peak: any real
+    change of the mask fails the comparison.
+    """
+    n_terms = 2 * (2 * n_pupil + n_f)
+    return 2 * np.sqrt(image.max() * unocculted_peak) * n_terms * np.finfo(float).eps
+
+
 def test_zero_wfe_map_leaves_the_image_unchanged(train):
-    # Adding a zero surface map to the mask OPD is an exact identity (x + 0 == x).
+    # Adding a zero surface map to the mask OPD is an exact identity (x + 0 == x), so the
+    # images agree to the rounding of the products that form them (_rounding_bound), not
+    # bit for bit: the same sums may be ordered differently by BLAS on two arrays.
     ot, opd, amp = train
-    zero = np.zeros((ot.fpm_u.size,) * 2)
+    n_f = ot.fpm_u.size
+    zero = np.zeros((n_f, n_f))
     with_map = OpticalTrain(SMALL, apodizer=ot.apodizer, fpm_surface_error=zero, dtype=np.complex128)
-    assert_array_equal(with_map.image(opd, amp), ot.image(opd, amp))
+    ref = ot.image(opd, amp)
+    atol = _rounding_bound(ref, ot.reference_psf().max(), SMALL.n_pupil, n_f)
+    assert_allclose(with_map.image(opd, amp), ref, rtol=0, atol=atol)
     imager = MaskImager(ot, ot.lams, opd, amp, dtype=np.complex128)
     args = (ot.fpm_u, ot.fpm_u, SMALL)
     masks = np.stack([scc_fpm_opd(*args, None, ot.pinhole_separation), scc_fpm_opd(*args, zero, ot.pinhole_separation)])
     img = imager.images(masks)
-    assert_array_equal(img[0], img[1])
+    atol = _rounding_bound(img[0], imager.reference_psf().max(), SMALL.n_pupil, n_f)
+    assert_allclose(img[1], img[0], rtol=0, atol=atol)
+    # The bound is tight enough to see a real change: a 1 pm rms mask surface error.
+    pm = scc_fpm_opd(*args, _surface(ot, 1e-12), ot.pinhole_separation)
+    assert np.abs(imager.images(pm[None])[0] - img[0]).max() > 1e3 * atol
 
 
 def test_mask_plane_field_is_the_airy_pattern_rescaled_by_lambda0_over_lambda():

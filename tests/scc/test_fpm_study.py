@@ -90,7 +90,7 @@ def test_quick_study_physics(quick):
     # Every surface map degrades the mask eventually: half visibility is reached inside the scan.
     assert np.all(np.isfinite(quick.surface.wfe_at_half))
     # The bump read as an OPD sends more light to the pinhole, read as a reflective surface
-    # (twice the OPD) less (the audit of issue 13).
+    # (twice the OPD) less.
     c = quick.convention
     assert c["opd"]["pinhole"] > 2 * c["none"]["pinhole"] > 2 * c["surface"]["pinhole"]
     # Nested pinholes: a larger disk collects at least the light of a smaller one.

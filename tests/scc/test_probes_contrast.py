@@ -40,7 +40,7 @@ def test_unnormalised_probes_are_low_passed_by_the_influence_functions():
     for kx, ky in [(15.5, 0.5), (15.5, 15.5)]:
         i = int(np.flatnonzero((m.kx == kx) & (m.ky == ky) & ~m.is_sine)[0])
         assert np.all(m.scale == 1.0)
-        # the numbers: 0.31 at (15.5, 0.5), 0.08-0.09 in the corner, = t(kx) t(ky) to 5 %
+        # expected: 0.31 at (15.5, 0.5), 0.08-0.09 in the corner, = t(kx) t(ky) to 5 %
         assert _pupil_amplitude(system, i) == pytest.approx(float(t(kx) * t(ky)), rel=0.05)
     assert float(t(15.5)) == pytest.approx(0.30, abs=0.01)
 

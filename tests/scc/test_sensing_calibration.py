@@ -168,7 +168,7 @@ def test_cli_json_and_report(tmp_path, capsys):
     rep = tmp_path / "rep"
     assert main(["calibrate", str(cfg), "--json", "--report", str(rep), "--timing-frames", "5"]) == 0
     out = json.loads(capsys.readouterr().out)
-    # The keys, first and in its order (extras follow).
+    # The summary's keys, first and in this order (extras follow).
     assert list(out)[:10] == ["fringe_visibility", "pinhole_to_pupil_intensity", "contrast_before", "contrast_after",
                               "contrast_after_pinhole_blocked", "contrast_after_amplitude_fpm", "n_modes",
                               "calibration_s", "frame_ms", "reconstruct_us"]
@@ -190,7 +190,8 @@ def test_cli_json_and_report(tmp_path, capsys):
     assert out["contrast_before"] == pytest.approx(scc.contrast(before), rel=1e-9)
     assert out["n_modes"] == scc.modes.n_modes == 16**2
     # The speckles (seen with the pinhole blocked) fall with one correction; with the pinhole
-    # open the pinhole's own PSF adds its light, before and after (DESIGN.md, SCC audit).
+    # open the pinhole's own PSF adds its light, before and after: after the correction the
+    # contrast with the pinhole open is the pinhole PSF's floor.
     assert out["contrast_after_pinhole_blocked"] < out["contrast_before_pinhole_blocked"]
     assert out["contrast_after"] < out["contrast_before"]
     assert out["contrast_after_pinhole_blocked"] < out["contrast_after"]

@@ -1,0 +1,60 @@
+"""Shared fixtures: the console script run in process."""
+
+import warnings
+from typing import NamedTuple
+
+import pytest
+
+#: Categories the interpreter hides by default (outside ``__main__``); every other warning
+#: it prints to stderr, once per place.
+_HIDDEN = (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning)
+
+
+class CliResult(NamedTuple):
+    """Exit code and captured output of one run of :func:`fastscc_ctrl.cli.main`."""
+
+    code: int
+    out: str
+    err: str
+
+
+@pytest.fixture
+def run_cli(capsys):
+    """Run ``fastscc-ctrl ARGV`` in this process, as the console script would.
+
+    The console script is ``sys.exit(main())``: its exit code is what :func:`main` returns
+    or, for argparse's own errors (and ``--help``, ``--version``), the code of the
+    ``SystemExit`` it raises; both are returned here. Any other exception propagates, so a
+    traceback fails the test. Standard output and error are those captured by ``capsys``
+    during the call only; the warnings the interpreter would print to the script's stderr
+    (with its default filters, not pytest's) are appended to ``err`` as it would print
+    them, so "one line on stderr" means the same as for the script.
+
+    Parameters
+    ----------
+    capsys : pytest.CaptureFixture
+        pytest's capture of ``sys.stdout`` and ``sys.stderr``.
+
+    Returns
+    -------
+    callable
+        ``run(*argv) -> CliResult(code, out, err)``.
+    """
+    from fastscc_ctrl import cli
+
+    def run(*argv):
+        capsys.readouterr()  # drop what earlier calls printed
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.resetwarnings()
+            for category in _HIDDEN:
+                warnings.simplefilter("ignore", category)
+            try:
+                code = cli.main([str(a) for a in argv])
+            except SystemExit as exc:
+                code = exc.code
+        cap = capsys.readouterr()
+        shown = "".join(warnings.formatwarning(w.message, w.category, w.filename, w.lineno, w.line)
+                        for w in caught)
+        return CliResult(code, cap.out, cap.err + shown)
+
+    return run
