@@ -9,7 +9,7 @@ from ._version import __version__
 from .controllers import FilterController, Integrator, LeakyIntegrator
 from .gainmap import GainMap
 from .gains import GainSearch
-from .loop import LoopModel
+from .loop import LoopModel, Plant
 from .margins import Margins, is_stable, margins, max_stable_gain, max_stable_scale
 from .optimize import optimize_gains
 from .rejection import empirical_rejection, fit_rejection
@@ -20,6 +20,7 @@ __all__ = [
     "FilterController",
     "Integrator",
     "LeakyIntegrator",
+    "Plant",
     "LoopModel",
     "Margins",
     "margins",

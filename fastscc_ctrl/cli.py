@@ -11,6 +11,7 @@ here and nowhere else) is the provenance line quoted in reports.
 import argparse
 import importlib
 import os
+import re
 import sys
 
 from ._atomic import OutputExistsError
@@ -116,8 +117,42 @@ def main(argv=None):
         sys.stderr.write(f"{_prog(args)}: error: {exc.path} exists; pass --force to overwrite it\n")
         return 2
     except (ValueError, OSError) as exc:  # bad input, unreadable or existing files
-        sys.stderr.write(f"{_prog(args)}: error: {exc}\n")
+        sys.stderr.write(f"{_prog(args)}: error: {as_options(str(exc))}\n")
         return 2
+
+
+#: The library's argument names in its messages and the command-line options that set them.
+OPTION_OF = {
+    "dropouts='fill'": "--dropouts fill",
+    "search.gain_max": "--gain-max",
+    "search.min_gain_margin": "--min-gain-margin",
+    "search.min_phase_margin": "--min-phase-margin",
+    "max_gap": "--max-gap",
+    "max_delay": "--max-delay",
+    "nperseg": "--nperseg",
+}
+
+
+def as_options(message):
+    """A library error message in the command line's words: argument names become options.
+
+    Parameters
+    ----------
+    message : str
+        The text of a ``ValueError`` raised below the command layer, which names arguments.
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> as_options("record more frames or lower nperseg")
+    'record more frames or lower --nperseg'
+    """
+    for name, option in OPTION_OF.items():
+        message = re.sub(r"(?<![\w.'-])" + re.escape(name) + r"(?![\w'])", option, message)
+    return message
 
 
 def _prog(args):

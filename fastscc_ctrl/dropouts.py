@@ -77,7 +77,7 @@ def fill_dropouts(x, max_gap=DEFAULT_MAX_GAP, name="telemetry"):
     if run.max() > max_gap:
         t, k = np.unravel_index(np.argmax(run), run.shape)
         raise ValueError(f"{name}: a gap of {int(run[t, k])} frames (mode {_mode(int(k), shape)}, "
-                         f"from frame {int(prev[t, k]) + 1}) is longer than --max-gap {max_gap}")
+                         f"from frame {int(prev[t, k]) + 1}) is longer than max_gap = {max_gap}")
     cols = np.broadcast_to(np.arange(x2.shape[1]), x2.shape)
     lo = np.where(prev < 0, nxt, prev)
     hi = np.where(nxt >= n, prev, nxt)

@@ -163,13 +163,13 @@ class GainMap:
             writer = self._write_fits
         elif name.endswith(".npy"):
             if self.leaks is not None:
-                raise ValueError(f"--out {path.name!r}: a .npy file holds the gains alone and would "
+                raise ValueError(f"path {path.name!r}: a .npy file holds the gains alone and would "
                                  "drop the leaks of this leaky-integrator map; use .fits or .json")
             writer = self._write_npy
         elif name.endswith(".json"):
             writer = self._write_json
         else:
-            raise ValueError(f"--out must end in .fits, .npy or .json, got {path.name!r}")
+            raise ValueError(f"path must end in .fits, .npy or .json, got {path.name!r}")
         with atomic_path(path, force) as tmp:
             writer(tmp)
         return path

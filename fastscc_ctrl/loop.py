@@ -292,6 +292,8 @@ class LoopModel:
 
     Parameters
     ----------
+    *args
+        ``(plant[, controller])`` or ``(ts, delay[, controller[, model]])``, positionally.
     plant : Plant
         Frame period, delay and model (validated there).
     controller : LinearController or float or array_like, optional

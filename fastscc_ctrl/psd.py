@@ -89,7 +89,7 @@ def check_series(x, nperseg, name="telemetry", finite=True):
         raise ValueError(f"nperseg must be an even number >= 8, got {nperseg}")
     if x.shape[0] < nperseg:
         raise ValueError(f"{name} has {x.shape[0]} frames, fewer than nperseg = {nperseg}; "
-                         "record more frames or lower --nperseg")
+                         "record more frames or lower nperseg")
     return x
 
 
@@ -99,7 +99,7 @@ def _check_finite(x, name):
         idx = [int(i) for i in np.unravel_index(np.argmax(bad), x.shape)]
         mode = idx[1] if len(idx) == 2 else tuple(idx[1:])
         raise ValueError(f"{name} contains NaN or inf values ({int(bad.sum())} of them, first at "
-                         f"frame {idx[0]}, mode {mode}); --dropouts fill (dropouts='fill') "
+                         f"frame {idx[0]}, mode {mode}); dropouts='fill' "
                          "interpolates short gaps")
 
 

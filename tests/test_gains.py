@@ -85,7 +85,7 @@ def test_gendron_lena_gains_minimise_true_residual():
     a, turb = 0.98, 0.2  # turbulence variance turb^2 / (1 - a^2) = 1.0
     noise = np.geomspace(0.1, 3.0, 40)  # SNR = 1 / noise^2 from 100 down to 0.11
     _, y = _ar1_telemetry(rng, 4096, a, turb, noise)
-    gm = optimize_gains(y, Plant( Plant(TS, TAU, "discrete"), search=GainSearch(gain_max=1.5)),
+    gm = optimize_gains(y, Plant(TS, TAU, "discrete"), search=GainSearch(gain_max=1.5),
                         objective="frame")  # paper eq. 2: the frame-averaged truth
     grid = np.linspace(1e-3, 1.5, 1500)
     best = _true_variance_discrete(grid, a, turb, noise).min(axis=1)
@@ -146,7 +146,7 @@ def test_explicit_gain_max_beyond_margins_is_refused():
     # a random walk measured with little noise wants g ~ 1, a gain margin of 2.5 < 3
     y = rng.standard_normal((1024, 4)).cumsum(axis=0) + 0.01 * rng.standard_normal((1024, 4))
     with pytest.raises(ValueError, match="violate the margins"):  # hybrid: g_crit 2.53
-        optimize_gains(y, Plant( Plant(TS, TAU, "hybrid"), search=GainSearch(gain_max=2.4, min_gain_margin=3.0)))
+        optimize_gains(y, Plant(TS, TAU, "hybrid"), search=GainSearch(gain_max=2.4, min_gain_margin=3.0))
     ok = optimize_gains(y, Plant(TS, TAU), search=GainSearch(min_gain_margin=3.0))  # default bound
     assert np.all(ok.gain_margin >= 3 - 1e-9)
 

@@ -64,7 +64,7 @@ def test_fill_dropouts_interpolates_and_counts():
     assert n == 6
     assert_allclose(filled[:, 0], x[:, 0])  # a straight line is interpolated exactly
     assert filled[0, 1] == x[1, 1] and filled[49, 2] == x[48, 2]
-    with pytest.raises(ValueError, match=r"gap of 3 frames \(mode 0, from frame 20\).*--max-gap 2"):
+    with pytest.raises(ValueError, match=r"gap of 3 frames \(mode 0, from frame 20\).*max_gap = 2"):
         fill_dropouts(y, max_gap=2)
 
 
@@ -74,7 +74,7 @@ def test_dropouts_error_names_the_option_and_fill_barely_moves_the_gains():
     bad = y.copy()
     drop = rng.choice(4000, 40, replace=False)  # 1 % of the frames, isolated
     bad[drop, 7] = np.nan
-    with pytest.raises(ValueError, match=r"frame \d+, mode 7.*--dropouts fill"):
+    with pytest.raises(ValueError, match=r"frame \d+, mode 7.*dropouts='fill'"):
         optimize_gains(bad, Plant(TS, TAU))
     ref = optimize_gains(y, Plant(TS, TAU))
     gm = optimize_gains(bad, Plant(TS, TAU), dropouts="fill")
@@ -123,9 +123,9 @@ def test_rejection_grid_start_equals_brute_force():
     f = np.arange(1, 129) / (256 * TS)
     g = rng.uniform(0.2, 1.0, 30)
     l = np.where(np.arange(30) % 2, 1.0, 0.97)
-    data = model_rejection_db(f, TS, 0.0013, 1.3 * g, l) + rng.normal(0, 1, (30, f.size))
+    data = model_rejection_db(Plant(TS, 0.0013), f, 1.3 * g, l) + rng.normal(0, 1, (30, f.size))
     taus, scales = np.linspace(0, 0.01, 21), np.geomspace(0.5, 2, 9)
-    best = min((np.sum((data - model_rejection_db(f, TS, t, s * g, l)) ** 2), t, s)
+    best = min((np.sum((data - model_rejection_db(Plant(TS, t), f, s * g, l)) ** 2), t, s)
                for t in taus for s in scales)
     assert _grid_start(data, f, TS, g, l, "discrete", taus, scales) == pytest.approx(best[1:], rel=1e-12)
 

@@ -397,8 +397,12 @@ def test_from_loop_model():
     (dict(ts=TS, delay=0.0, controller=_GainMap([0.1, 0.2], [0.9, 0.9, 0.9])), "leaks"),
 ])
 def test_modal_loop_validation(kwargs, name):
+    kwargs = dict(kwargs)
+    ts, delay = kwargs.pop("ts"), kwargs.pop("delay")
     with pytest.raises(ValueError, match=name):
-        ModalLoop(**kwargs)
+        ModalLoop(Plant(ts, delay), **kwargs)
+    with pytest.raises(ValueError, match="plant must be a Plant"):
+        ModalLoop((ts, delay))
 
 
 def test_simulate_validation():

@@ -156,7 +156,7 @@ def test_nan_message_names_frame_mode_and_the_option():
 
     x = np.zeros((500, 3)) + np.arange(500)[:, None] ** 0.5
     x[37, 2] = np.nan
-    with pytest.raises(ValueError, match=r"frame 37, mode 2.*--dropouts fill"):
+    with pytest.raises(ValueError, match=r"frame 37, mode 2.*dropouts='fill'"):
         multitaper_psd(x, TS)
 
 

@@ -98,7 +98,7 @@ def _fine_loop(x, n_sub, controller):
 
     x: phi on sub-samples of T / n_sub (piecewise constant); frame k measures the mean of
     x - d over its n_sub samples, the controller's FilterState gives u_k, and u_k holds the
-    DM from sample (k + 1 + m + a) n_sub on (DESIGN.md, "The loop model"). Returns x - d.
+    DM from sample (k + 1 + m + a) n_sub on (the discrete model, :class:`fastscc_ctrl.loop.Plant`). Returns x - d.
     """
     m, a = DELAY / TS // 1, DELAY / TS % 1
     start = int(round((1 + m + a) * n_sub))
@@ -146,7 +146,7 @@ def test_sinusoids_deterministic():
 
 
 def test_design_claim_forty_sub_steps():
-    # DESIGN.md: the exact formula with the model's own continuous PSD against a 40-sub-step
+    # the exact formula with the model's own continuous PSD against a 40-sub-step
     # loop, "1-2 %". Tolerance: 4.5 standard errors of the replica mean (as above) plus the
     # computed difference between the continuous process and the simulator's
     # piecewise-constant, band-limited one (deterministic, from the two exact predictions).
@@ -163,7 +163,7 @@ def test_design_claim_forty_sub_steps():
         per_mode = run.residual_ms[300:].mean(axis=0)
         se = per_mode.std(ddof=1) / np.sqrt(m)
         assert abs(per_mode.mean() - cont[i]) < 4.5 * se + abs(piece[i] - cont[i])
-        assert abs(per_mode.mean() / cont[i] - 1) < 0.02  # the DESIGN.md figure
+        assert abs(per_mode.mean() / cont[i] - 1) < 0.02  # the 1-2 % of docs/science_residual.rst
 
 
 def _aliased(psd, f, n=200):

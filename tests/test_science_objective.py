@@ -31,9 +31,9 @@ def maps():
     sigma = np.full(m, 0.1)
     ol = ModalLoop(Plant(TS, DELAY), n_sub=N_SUB).simulate(turb, sigma, 16384, open_loop=True,
                                                    rng=np.random.default_rng(3))
-    frame = optimize_gains(ol.measurements, Plant( Plant(TS, DELAY, "discrete"), nperseg=1024),
+    frame = optimize_gains(ol.measurements, Plant(TS, DELAY, "discrete"), nperseg=1024,
                            objective="frame")
-    science = optimize_gains(ol.measurements, Plant( Plant(TS, DELAY, "discrete"), nperseg=1024),
+    science = optimize_gains(ol.measurements, Plant(TS, DELAY, "discrete"), nperseg=1024,
                              objective="science")
     return turb, sigma, frame, science
 
@@ -84,6 +84,6 @@ def test_cli_objective_science(tmp_path, capsys):
                  "--model", "discrete", "--nperseg", "256", "--objective", "science",
                  "--out", str(tmp_path / "g.json"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    ref = optimize_gains(y, Plant( Plant(TS, DELAY, "discrete"), nperseg=256), objective="science")
+    ref = optimize_gains(y, Plant(TS, DELAY, "discrete"), nperseg=256, objective="science")
     assert out["objective"] == "science"
     np.testing.assert_allclose(out["gains"], np.ravel(ref.gains), rtol=1e-12)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from fastscc_ctrl.controllers import Integrator, as_controller
+from fastscc_ctrl.controllers import Integrator
 from fastscc_ctrl.loop import LoopModel, Plant
 from fastscc_ctrl.margins import margins
 from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
@@ -14,7 +14,6 @@ from fastscc_ctrl.synthesis import (
     SynthesisSpec,
     YoulaProblem,
     modulus_limited_gain,
-    plant_coefficients,
     synthesize,
     youla_controller,
 )
@@ -47,8 +46,8 @@ def test_youla_controller_identities():
         zinv = np.exp(-2j * np.pi * f * TS)
         q0 = g0[:, None] / (1 - zinv + g0[:, None] * Plant(TS, delay).response(f))
         fir = np.sum(taps[:, :, None] * zinv ** np.arange(5)[:, None], axis=1)
-        assert_allclose(LoopModel(Plant(TS, delay), as_controller(c)).h_u(f), q0 + fir, rtol=1e-10, atol=1e-12)
-        p = plant_coefficients(TS, delay)
+        assert_allclose(LoopModel(Plant(TS, delay), c).h_u(f), q0 + fir, rtol=1e-10, atol=1e-12)
+        p = Plant(TS, delay).coefficients()
         char = np.zeros((2, c.a.shape[1] + p.size))
         char[:, :c.a.shape[1]] += c.a
         for j, pj in enumerate(p):

@@ -36,7 +36,7 @@ def test_gendron_lena_with_simulated_telemetry():
                                       rng=np.random.default_rng(3))
     # the same search range for both (no margin constraint: this checks the optimisation)
     search = GainSearch(gain_max=2.0, min_gain_margin=1.0, min_phase_margin=0.0)
-    gm = optimize_gains(run.measurements, Plant( Plant(TS, TAU, "discrete"), search=search),
+    gm = optimize_gains(run.measurements, Plant(TS, TAU, "discrete"), search=search,
                         objective="frame")  # Gendron-Léna: eq. 2 and the frame-averaged truth
     loop = LoopModel(TS, TAU, Integrator(0.5), "discrete")
     grid = np.linspace(1e-3, 2.0, 800)[:, None]

@@ -182,6 +182,9 @@ def run(args):
     """
     if not args.out.lower().endswith(FITS_SUFFIXES + (".npy", ".json")):
         raise ValueError(f"--out must end in .fits, .npy or .json, got {args.out!r}")
+    if args.controller == "leaky" and args.out.lower().endswith(".npy"):
+        raise ValueError(f"--out {args.out!r}: a .npy file holds the gains alone and would drop "
+                         "the leaks of a leaky-integrator map; use .fits or .json")
     check_writable(args.out, args.force)
     tel = load_telemetry(args.telemetry)
     ts = args.ts if args.ts is not None else tel.ts

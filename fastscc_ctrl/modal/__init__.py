@@ -9,7 +9,7 @@
   and :func:`continuous_residual_variance` (within-frame mean square, hybrid model).
 - :func:`make_mode_set`: Fourier modes with SNR falling with separation.
 
-Loop convention: ``DESIGN.md``, "The loop model", and :mod:`fastscc_ctrl.loop`.
+Loop convention: :doc:`/loop_models` and :class:`fastscc_ctrl.loop.Plant`.
 """
 
 from .modes import ModeSet, make_mode_set

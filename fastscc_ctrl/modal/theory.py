@@ -9,7 +9,7 @@
   residual (what a science exposure integrates) as the hybrid model predicts it,
   integral_0^inf PSD_phi |H_rej|^2 df + integral_0^{f_n} PSD_n |H_n|^2 df with PSD_phi the
   continuous PSD (``psd_continuous``); the hybrid model neglects aliasing, so this is an
-  approximation (DESIGN.md, "The loop model").
+  approximation (:doc:`/loop_models`).
 
 Both integrate on a uniform midpoint grid (which never hits f = k/T, where the hybrid
 model's H_rej is 0/0) and vectorise over modes and gains: the result has the broadcast shape

@@ -21,7 +21,7 @@ PAPER = ROOT / "sims" / "configs" / "paper.toml"
 @pytest.mark.parametrize("delay_frames", [0.0, 0.25, 0.5, 0.999, 1.0, 1.25, 2.7])
 @pytest.mark.parametrize("substeps", [1, 2, 4, 7])
 def test_segments_reproduce_the_discrete_loop_model(delay_frames, substeps):
-    # Discrete model (DESIGN.md): tau = (m + a) T, frame k sees (1 - a) u_{k-1-m} + a u_{k-2-m}.
+    # Discrete model: tau = (m + a) T, frame k sees (1 - a) u_{k-1-m} + a u_{k-2-m}.
     ts = 0.004
     mid, weight, lag = frame_segments(Plant(ts, delay_frames * ts), substeps)
     m, a = math.floor(delay_frames), delay_frames - math.floor(delay_frames)
