@@ -42,9 +42,8 @@ from .controllers import Integrator
 from .gains import GainSearch, minimize_cost, rejection_coefficients
 from .loop import LoopModel, as_plant
 from .margins import crossover_margins, is_stable, margin_limited_gain, margins
-from .pol import pseudo_open_loop
-from .psd import welch_psd
 from .science import ScienceSpectra, minimize_science_cost, spectra_from_telemetry
+from .spectra import Estimator, open_loop_spectrum
 from .synthesis import SynthesisSpec, synthesize, youla_controller
 
 __all__ = ["AdaptiveConfig", "AdaptiveState", "GainAdapter", "ControllerState", "ControllerAdapter"]
@@ -58,9 +57,11 @@ class AdaptiveConfig:
     ----------
     update_every : int
         Frames per update (the block of telemetry passed to :meth:`GainAdapter.update`),
-        >= ``nperseg``.
-    nperseg : int
-        Welch segment length (even, >= 8).
+        >= ``nperseg`` (>= 16 for the multitaper estimate).
+    nperseg : int or None
+        The block's PSD estimate (:class:`~fastscc_ctrl.spectra.Estimator`): Welch segments
+        of this length (even, >= 8), or None (default) for the whole-block multitaper
+        estimate, the package's (:data:`~fastscc_ctrl.spectra.DEFAULT_ESTIMATOR`).
     beta : float
         Damping in (0, 1]: the fraction of the way to the new optimum taken per update.
     max_rel_step : float
@@ -73,24 +74,29 @@ class AdaptiveConfig:
     """
 
     update_every: int = 2048
-    nperseg: int = 256
+    nperseg: int = None
     beta: float = 0.5
     max_rel_step: float = 1.0
     objective: str = "frame"
     search: GainSearch = field(default_factory=GainSearch)
 
     def __post_init__(self):
-        if int(self.nperseg) != self.nperseg or self.nperseg < 8 or self.nperseg % 2:
-            raise ValueError(f"nperseg must be an even integer >= 8, got {self.nperseg!r}")
-        if int(self.update_every) != self.update_every or self.update_every < self.nperseg:
-            raise ValueError(f"update_every must be an integer >= nperseg = {self.nperseg}, "
-                             f"got {self.update_every!r}")
+        est = Estimator(self.nperseg)  # validates nperseg
+        shortest = 16 if est.nperseg is None else est.nperseg
+        if int(self.update_every) != self.update_every or self.update_every < shortest:
+            raise ValueError(f"update_every must be an integer >= {shortest} (nperseg = "
+                             f"{self.nperseg}), got {self.update_every!r}")
         if not 0 < self.beta <= 1:
             raise ValueError(f"beta must be in (0, 1], got {self.beta}")
         if not self.max_rel_step > 0:
             raise ValueError(f"max_rel_step must be > 0, got {self.max_rel_step}")
         if self.objective not in ("frame", "science"):
             raise ValueError(f"objective must be 'frame' or 'science', got {self.objective!r}")
+
+    @property
+    def estimator(self):
+        """The block's PSD estimator (:class:`~fastscc_ctrl.spectra.Estimator`)."""
+        return Estimator(self.nperseg)
 
     def to_dict(self):
         """Parameters as a plain dict (``search`` as a dict of its fields).
@@ -211,19 +217,16 @@ class GainAdapter:
         ndarray (M,)
         """
         cfg = self.config
-        parts = measurements if isinstance(measurements, tuple) else (measurements,)
-        cmds = commands if isinstance(commands, tuple) else (commands,) * len(parts)
-        psd = 0.0
-        for y, u in zip(parts, cmds):  # a Fourier pair's cosine and sine share one gain
-            loop = self.plant if u is not None else LoopModel(self.plant, Integrator(gains))
-            pol = pseudo_open_loop(np.asarray(y, dtype=float), loop, u)
-            f, p = welch_psd(pol, self.plant.ts, cfg.nperseg)
-            psd = psd + np.asarray(p, dtype=float).reshape(f.size, -1)
+        # a Fourier pair's cosine and sine share one gain: their PSDs are summed
+        spec = open_loop_spectrum(measurements, LoopModel(self.plant, Integrator(gains)), commands,
+                                  cfg.estimator, pair_sum_dtype=np.float64).spectrum
+        f, psd = spec.f, spec.flat().astype(float)
         g_lo = cfg.search.gain_min
         if cfg.objective == "frame":
             coeffs = rejection_coefficients(self.plant, f)
-            return minimize_cost(f, psd, coeffs, g_lo, self.gain_max, cfg.search.n_grid)[0]
-        spectra = ScienceSpectra.from_measured(f, psd, self.plant)
+            return minimize_cost(f, psd, coeffs, g_lo, self.gain_max, cfg.search.n_grid,
+                                 weights=spec.weights)[0]
+        spectra = ScienceSpectra.from_measured(f, psd, self.plant, weights=spec.weights)
         return minimize_science_cost(spectra, 1.0, g_lo, self.gain_max, cfg.search.n_grid)[0]
 
     def step(self, gains, g_opt):
@@ -344,18 +347,19 @@ class ControllerAdapter:
         Frame period and delay (the sampled, discrete-model loop).
     spec : SynthesisSpec
         What to synthesise (order, modulus margin, objective).
-    nperseg : int
-        Welch segment length of each block's PSDs.
+    nperseg : int or None
+        Each block's PSD estimate: Welch segments of this length, or None (default) for the
+        whole-block multitaper estimate (:class:`~fastscc_ctrl.spectra.Estimator`).
     beta : float
         Damping in (0, 1].
     """
 
-    def __init__(self, plant, spec=None, nperseg=256, beta=0.5):
+    def __init__(self, plant, spec=None, nperseg=None, beta=0.5):
         self.plant = as_plant(plant, "discrete")
         if not 0 < beta <= 1:
             raise ValueError(f"beta must be in (0, 1], got {beta}")
         self.spec = spec or SynthesisSpec()
-        self.nperseg, self.beta = int(nperseg), float(beta)
+        self.estimator, self.beta = Estimator(nperseg), float(beta)
 
     def initial_state(self, gains):
         """Integrators (no FIR part) as the starting controllers.
@@ -389,8 +393,8 @@ class ControllerAdapter:
         ControllerState
         """
         ctrl = state.controller(self.plant)
-        spectra = spectra_from_telemetry(measurements, self.plant, self.nperseg,
-                                         closed_loop=ctrl, commands=commands)
+        spectra = spectra_from_telemetry(measurements, LoopModel(self.plant, ctrl), commands,
+                                         self.estimator)
         res = synthesize(spectra, self.spec)
         b = self.beta
         g_new = (1 - b) * state.gains + b * res.integrator_gain

@@ -57,15 +57,14 @@ from .gainmap import (FLAG_LOW_SNR, FLAG_MARGIN_BOUND, FLAG_MASKED, FLAG_NO_SIGN
 from .gains import GainSearch, improvement_standard_error, minimize_cost, rejection_coefficients
 from .loop import LoopModel, Plant
 from .margins import crossover_margins, is_stable, margin_limited_gain
-from .pol import check_closed_loop_controller, pseudo_open_loop, pseudo_open_loop_psd
-from .psd import DEFAULT_TAPERS, mode_psd
+from .psd import DEFAULT_TAPERS
+from .spectra import POL_METHODS, Estimator, open_loop_spectrum
 from .science import ScienceSpectra, minimize_science_cost
 
 __all__ = ["optimize_gains", "DEFAULT_LEAKS", "POL_METHODS", "OBJECTIVES"]
 
 #: Leak grid of the leaky controller's joint optimisation.
 DEFAULT_LEAKS = tuple(np.round(np.linspace(0.9, 1.0, 11), 10))
-POL_METHODS = ("time", "psd")
 #: What the gains minimise: the frame-averaged residual (paper eq. 2) or the science image's.
 OBJECTIVES = ("frame", "science")
 
@@ -197,7 +196,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
             commands = tuple(fill_dropouts(c, max_gap, "commands")[0] for c in _split(commands))
             commands = commands if len(commands) == 2 else commands[0]
 
-    path = "open-loop"
+    recorded = plant
     if closed_loop_gain is not None:
         # the recorded loop's loop gain: optical gain x its controller
         if isinstance(closed_loop_gain, LinearController):  # any controller per mode
@@ -205,22 +204,13 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         else:
             ctrl_cl = LeakyIntegrator(og_modes * _mode_array(closed_loop_gain, mode_shape, "closed-loop gain"),
                                       _mode_array(closed_loop_leak, mode_shape, "closed-loop leak"))
-        check_closed_loop_controller(LoopModel(sampled, ctrl_cl))  # the real sampled loop
-        if commands is not None:
-            cmd = _split(commands)
-            if len(cmd) != len(parts):
-                raise ValueError("commands must be pairs (cos, sin) exactly when the telemetry is")
-            parts = tuple(pseudo_open_loop(y, sampled, commands=c) for y, c in zip(parts, cmd))
-            path = "pseudo-open-loop (time domain, recorded DM commands)"
-        elif pol_method == "time":
-            parts = tuple(pseudo_open_loop(y, LoopModel(sampled, ctrl_cl)) for y in parts)
-            path = "pseudo-open-loop (time domain, DM commands rebuilt from the measurements)"
-    series = parts if len(parts) == 2 else parts[0]
-    spec = mode_psd(series, ts, nperseg, combine, n_tapers)
+        recorded = LoopModel(sampled, ctrl_cl)
+    elif commands is not None:
+        raise ValueError("commands need closed_loop_gain (the telemetry is then closed-loop)")
+    ols = open_loop_spectrum(parts if len(parts) == 2 else parts[0], recorded, commands,
+                             Estimator(nperseg, n_tapers, combine), pol_method)
+    spec, series, path = ols.spectrum, ols.series, ols.path
     f, w = spec.f, spec.weights
-    if closed_loop_gain is not None and commands is None and pol_method == "psd":
-        spec = spec.with_psd(pseudo_open_loop_psd(f, spec.psd, LoopModel(sampled, ctrl_cl)))
-        path = "pseudo-open-loop (PSD_CL / |H_rej|^2, floored)"
     psd2 = spec.flat()
     n_modes = psd2.shape[1]
     no_signal = ~(psd2.sum(axis=0) > 0)
@@ -309,7 +299,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
             "optical_gain": og_flat, "combine": combine, "n_tapers": n_tapers,
             "science_spectra": spectra,  # the active modes' (objective "science"), else None
             # the (pseudo) open-loop series the PSD came from, for a report's estimator study
-            "series": None if path.startswith("pseudo-open-loop (PSD") else series}
+            "series": series}
     return GainMap((gains / og_flat).reshape(mode_shape),
                    lks.reshape(mode_shape) if controller == "leaky" else None,
                    cm["phase_margin_deg"].reshape(mode_shape), cm["gain_margin"].reshape(mode_shape),

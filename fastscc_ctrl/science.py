@@ -40,8 +40,8 @@ import numpy as np
 
 from .controllers import as_controller
 from .loop import LoopModel, Plant
-from .pol import pseudo_open_loop
-from .psd import psd_weights, welch_psd
+from .psd import psd_weights
+from .spectra import DEFAULT_ESTIMATOR, open_loop_spectrum
 
 __all__ = [
     "TailModel",
@@ -563,25 +563,25 @@ class ScienceSpectra(_OnGrid):
         return cls(plant, f, w, s_y, cross, variance, sn)
 
 
-def spectra_from_telemetry(series, plant, nperseg=1024, closed_loop=None, commands=None,
+def spectra_from_telemetry(series, loop, commands=None, estimator=DEFAULT_ESTIMATOR,
                            noise_psd=None, tail=TailModel()):
-    """:class:`ScienceSpectra` of every mode of a telemetry record (Welch PSDs).
+    """:class:`ScienceSpectra` of every mode of a telemetry record.
+
+    The record goes through the package's one telemetry-to-spectrum pipeline
+    (:func:`~fastscc_ctrl.spectra.open_loop_spectrum`); the spectra are those of its modes,
+    flattened in C order (a cosine/sine pair is one mode: the pair shares one controller).
 
     Parameters
     ----------
     series : ndarray (n_frames, ...) or tuple (cos, sin)
-        Modal telemetry, time on axis 0; the PSDs of a (cos, sin) pair are summed (the pair
-        shares one controller). Modes are flattened in C order.
-    plant : Plant
-        Frame period and delay of the loop.
-    nperseg : int
-        Welch segment length (:func:`~fastscc_ctrl.psd.welch_psd`).
-    closed_loop : LinearController or float or ndarray, optional
-        The controller (or integrator gains) the record was taken with; the record is then
-        turned into pseudo open-loop data in the time domain
-        (:func:`~fastscc_ctrl.pol.pseudo_open_loop`).
+        Modal telemetry, time on axis 0.
+    loop : Plant or LoopModel
+        A plant for open-loop telemetry, or the loop (controller per mode) that recorded it;
+        closed-loop records are turned into pseudo open-loop data in the time domain.
     commands : ndarray or tuple, optional
         Recorded DM commands of a closed-loop record (like ``series``).
+    estimator : Estimator
+        The PSD estimator (:data:`~fastscc_ctrl.spectra.DEFAULT_ESTIMATOR` by default).
     noise_psd, tail
         As in :meth:`ScienceSpectra.from_measured`.
 
@@ -589,17 +589,10 @@ def spectra_from_telemetry(series, plant, nperseg=1024, closed_loop=None, comman
     -------
     ScienceSpectra
     """
-    parts = series if isinstance(series, tuple) else (series,)
-    cmds = commands if isinstance(commands, tuple) else (commands,) * len(parts)
-    psd = 0.0
-    for y, u in zip(parts, cmds):
-        y = np.asarray(y, dtype=float)
-        if closed_loop is not None or u is not None:
-            loop = plant if u is not None else LoopModel(plant, as_controller(closed_loop))
-            y = pseudo_open_loop(y, loop, u)
-        f, p = welch_psd(y, plant.ts, nperseg)
-        psd = psd + np.asarray(p, dtype=float).reshape(f.size, -1)
-    return ScienceSpectra.from_measured(f, psd, plant, noise_psd, tail)
+    spec = open_loop_spectrum(series, loop, commands, estimator, pair_sum_dtype=np.float64).spectrum
+    plant = loop.plant if isinstance(loop, LoopModel) else loop
+    return ScienceSpectra.from_measured(spec.f, spec.flat().astype(float), plant, noise_psd, tail,
+                                        weights=spec.weights)
 
 
 def science_residual(loop, psd, noise_psd=0.0, variance=None, n_freq=2048, n_alias=32):

@@ -296,7 +296,7 @@ class YoulaProblem:
         n = spec.order
         f = self.plant.nyquist_hz * np.arange(spec.n_constraint + 1) / spec.n_constraint  # 0 .. f_n
         self.f_constraint = f
-        pa = self.plant.response(f)[:, None] * self.plant.zinv(f)[:, None] ** np.arange(n)
+        pa = self.plant.response(f)[:, None] * np.exp(-2j * np.pi * f[:, None] * self.plant.ts * np.arange(n))
         self.theta = cp.Variable(n)
         self.chol = cp.Parameter((n, n))
         self.lin = cp.Parameter(n)

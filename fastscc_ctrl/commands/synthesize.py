@@ -7,8 +7,10 @@ import numpy as np
 
 from .._atomic import check_writable
 from ..controllers import Integrator
-from ..loop import Plant
+from ..loop import LoopModel, Plant
 from ..science import spectra_from_telemetry
+from ..psd import DEFAULT_TAPERS
+from ..spectra import Estimator
 from ..synthesis import SynthesisSpec, synthesize
 from ..telemetry import FITS_SUFFIXES, load_telemetry
 from ._common import (add_common_options, command_line, float_in, nonnegative_float,
@@ -65,8 +67,11 @@ def add_parser(subparsers):
     p.add_argument("--objective", choices=("frame", "science"), default="frame",
                    help="frame-averaged residual (paper eq. 2, default) or within-frame residual "
                    "(science image)")
-    p.add_argument("--nperseg", type=positive_int, default=1024,
-                   help="Welch segment length (frames, even, >= 8; default 1024)")
+    p.add_argument("--nperseg", type=positive_int,
+                   help="Welch PSD with this segment length (frames, even, >= 8; 256: the "
+                   "paper's); default: whole-record sine multitaper, the package's estimator")
+    p.add_argument("--tapers", type=positive_int, default=DEFAULT_TAPERS,
+                   help=f"sine tapers of the multitaper PSD, in [1, 64] (default {DEFAULT_TAPERS})")
     p.add_argument("--closed-loop-gain", type=nonnegative_float,
                    help="the telemetry is closed-loop with this integrator gain (default: the "
                    "file's GAIN if > 0, else open loop); rebuilt into pseudo open loop")
@@ -107,12 +112,16 @@ def run(args):
     delay = args.delay if args.delay is not None else tel.delay
     if delay is None or not delay >= 0:
         raise ValueError("--delay: the loop delay is required (>= 0 s) and the file has none")
-    if args.nperseg % 2 or args.nperseg < 8 or args.nperseg > tel.n_frames:
+    if args.nperseg is not None and (args.nperseg % 2 or args.nperseg < 8 or args.nperseg > tel.n_frames):
         raise ValueError(f"--nperseg must be an even number in [8, {tel.n_frames}] (the record's "
                          f"frames), got {args.nperseg}")
+    if not 1 <= args.tapers <= 64:
+        raise ValueError(f"--tapers must be in [1, 64], got {args.tapers}")
     g_cl = args.closed_loop_gain if args.closed_loop_gain is not None else (tel.gain or None)
-    spectra = spectra_from_telemetry(tel.series, Plant(ts, delay), args.nperseg,
-                                     Integrator(g_cl) if g_cl else None)
+    plant = Plant(ts, delay)
+    recorded = LoopModel(plant, Integrator(g_cl)) if g_cl else plant
+    estimator = Estimator(args.nperseg, args.tapers)
+    spectra = spectra_from_telemetry(tel.series, recorded, estimator=estimator)
     spec = SynthesisSpec(args.order, args.min_modulus_margin, args.max_noise_gain,
                          args.objective, integral_action=not args.no_integral_action)
     result = synthesize(spectra, spec)
@@ -132,7 +141,7 @@ def run(args):
         result.write(args.out, force=args.force, mode_shape=tel.mode_shape)
     if args.json:
         d = result.to_dict()
-        d.update(mode_shape=list(tel.mode_shape), out=args.out,
+        d.update(mode_shape=list(tel.mode_shape), out=args.out, estimator=estimator.to_dict(),
                  solve_s_per_mode=result.timing["solve_s_per_mode"])
         print_json(d)
     else:

@@ -9,6 +9,7 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
+from ..scc.closed_loop import REJECTION_NPERSEG
 from ._files import legend_below, save_figure
 
 __all__ = ["REPORT_FILES", "BEYOND_FILE", "report_files", "write_closed_loop_figures", "closed_loop_markdown"]
@@ -191,12 +192,27 @@ def figure5_pairs(config):
     return {"near": (float(near), 0.5), "far": (float(c.dark_hole_size - 1.5), 0.5)}
 
 
+def _estimator_option(config):
+    """The ``--nperseg N`` option of the config's estimator (empty for the multitaper default)."""
+    return f" --nperseg {config.nperseg}" if config.nperseg else ""
+
+
+def _estimator_text(config):
+    """What the config's PSD estimator is, in words."""
+    if not config.nperseg:
+        return ("whole-record sine multitaper (the package's default estimator, `nperseg = 0`); the "
+                f"figures' PSDs and the measured rejection: Welch, {REJECTION_NPERSEG}-frame segments")
+    paper = " (the paper's, kept to reproduce it; the package's default is the whole-record multitaper)"
+    return f"Welch, {config.nperseg}-frame Hann segments, config `nperseg = {config.nperseg}`" + (
+        paper if config.nperseg == 256 else "")
+
+
 def _gains_figure(summary, data, config):
     from .. import Integrator, LoopModel
     from ..scc.closed_loop import pair_psd
 
     modes = data["system"].modes
-    f, psd = pair_psd(data["telemetry"], config.ts, config.nperseg)
+    f, psd = pair_psd(data["telemetry"], config.ts, config.nperseg or REJECTION_NPERSEG)
     gm = data["maps"]["optimised"]
     model = config.gain_model
     fig = Figure(figsize=(15, 4.2), layout="constrained")
@@ -296,7 +312,7 @@ def _beyond_markdown(summary, config):
     lines = ["", "## Beyond the integrator: synthesised controllers and the two objectives", "",
              "Synthesised: per pair the controller `fastscc-ctrl synthesize TELEMETRY --order "
              f"{config.synthesis_order} --min-modulus-margin {config.min_modulus_margin:g} --objective OBJ "
-             f"--nperseg {config.nperseg}` writes (Youla parameter Q_0 + FIR on the discrete plant, integral action "
+             f"{_estimator_option(config)}` writes (Youla parameter Q_0 + FIR on the discrete plant, integral action "
              "kept), from the same telemetry as the integrator map beside it. Objectives: 'frame' is this paper's eq. 2 "
              "(the measured, frame-averaged residual), 'science' the within-frame residual the science image "
              "integrates (`fastscc_ctrl.science`). Predicted: the objective's value on the telemetry's PSDs, summed "
@@ -375,11 +391,11 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         f"Seed {summary['seed']}; wall time {summary['wall_s']:.0f} s.",
         "",
         "The gain map is what `fastscc-ctrl gains telemetry.fits --model "
-        f"{config.gain_model} --objective {config.gain_objective} --nperseg {config.nperseg} "
+        f"{config.gain_model} --objective {config.gain_objective}{_estimator_option(config)} "
         f"--out gain_map_{config.gain_model}.fits` writes (the telemetry file holds TS and DELAY; "
         + ("objective 'frame': this paper's eq. 2)." if config.gain_objective == "frame" else
            "objective 'science': the within-frame residual).")
-        ,
+        + f" PSDs: {_estimator_text(config)}.",
         "",
         f"## Contrast after {t_cl:g} s",
         "",

@@ -147,7 +147,10 @@ def scc_adaptive_markdown(result, command=None, setup=None):
              "same atmosphere. The adaptive loop starts from "
              f"g = {sc['initial_gain']:g} on every controlled pair; after every block `GainAdapter.update` takes that "
              "block's measured coefficients and the commands its integrators output, rebuilds the pseudo open loop "
-             f"in the time domain, estimates each pair's PSD (Welch, {sc['nperseg']} frames) and its optimum "
+             f"in the time domain, estimates each pair's PSD ("
+             + (f"Welch, {sc['nperseg']}-frame segments" if sc['nperseg'] else
+                "whole-block sine multitaper, the package's default estimator")
+             + ") and its optimum "
              f"(objective '{sc['objective']}', discrete model, margin-checked) and moves a damped step "
              f"(beta = {sc['beta']:g}, at most x{1 + sc['max_rel_step']:g} per update); the new gains are loaded "
              "between two frames without resetting the DM (`FilterState.retune`)."

@@ -49,8 +49,9 @@ class AdaptiveScenario:
         Frames per update, in [64, 100000], >= 2 ``nperseg``. Default 512 (2.05 s at 4 ms).
     n_blocks : int
         Blocks of closed loop, in [1, 1000]. Default 12.
-    nperseg : int
-        Welch segment length of each update, even, in [16, block_frames / 2]. Default 128.
+    nperseg : int or None
+        Each update's PSD estimate: None (default) for the whole-block sine multitaper (the
+        package's estimator), or Welch segments of this length, even, in [16, block_frames / 2].
     initial_gain : float
         Starting gain of every controlled pair, in (0, 2]. Default 0.2.
     beta : float
@@ -78,7 +79,7 @@ class AdaptiveScenario:
 
     block_frames: int = 512
     n_blocks: int = 12
-    nperseg: int = 128
+    nperseg: int = None
     initial_gain: float = 0.2
     beta: float = 0.5
     max_rel_step: float = 1.0
@@ -94,9 +95,11 @@ class AdaptiveScenario:
     def __post_init__(self):
         _check_number("block_frames", self.block_frames, 64, 100000, integer=True)
         _check_number("n_blocks", self.n_blocks, 1, 1000, integer=True)
-        _check_number("nperseg", self.nperseg, 16, self.block_frames // 2, integer=True)
-        if self.nperseg % 2:
-            raise ValueError(f"nperseg must be an even integer in [16, {self.block_frames // 2}], got {self.nperseg}")
+        if self.nperseg is not None:
+            _check_number("nperseg", self.nperseg, 16, self.block_frames // 2, integer=True)
+            if self.nperseg % 2:
+                raise ValueError(f"nperseg must be None or an even integer in [16, {self.block_frames // 2}], "
+                                 f"got {self.nperseg}")
         _check_number("initial_gain", self.initial_gain, 0.0, 2.0, low_open=True)
         _check_number("beta", self.beta, 0.0, 1.0, low_open=True)
         _check_number("max_rel_step", self.max_rel_step, 0.0, 10.0, low_open=True)
@@ -119,7 +122,8 @@ class AdaptiveScenario:
             raise ValueError(f"controllers must be true or false, got {self.controllers!r}")
         _check_number("order", self.order, 1, 64, integer=True)
         for name in ("block_frames", "n_blocks", "nperseg", "wind_change_block", "star_change_block", "order"):
-            object.__setattr__(self, name, int(getattr(self, name)))
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, int(getattr(self, name)))
 
     def regime(self, block):
         """Index of the regime of a block: 0 before any change, +1 after each change passed.

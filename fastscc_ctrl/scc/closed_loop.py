@@ -51,9 +51,11 @@ from .optics import pupil_support
 from .system import SCCSystem
 
 __all__ = ["SimulationConfig", "simulate", "run_simulation", "write_outputs", "cutoff_scan", "frame_segments",
-           "split_radius", "pair_psd", "jsonable", "JSON_KEYS"]
+           "split_radius", "pair_psd", "jsonable", "JSON_KEYS", "REJECTION_NPERSEG"]
 
 _MODELS = ("hybrid", "discrete")
+#: Welch segment length of the measured rejection when ``nperseg`` is 0 (the multitaper maps).
+REJECTION_NPERSEG = 256
 
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular",
@@ -134,7 +136,10 @@ class SimulationConfig:
         file with GAIN = g, made pseudo open loop as ``fastscc-ctrl gains`` does), run over the
         same 2 s of atmosphere. Default False.
     nperseg : int
-        Welch segment length of the gain optimisation, in [16, 4096]. Default 256.
+        PSD estimator of the gain maps and the synthesis (:class:`~fastscc_ctrl.spectra.Estimator`):
+        0 (default) for the whole-record sine multitaper, the package's estimator, or Welch
+        segments of this many frames, in [16, 4096] (256: the paper's). The measured rejection
+        (paper eq. 3) is a ratio of Welch PSDs, of min(nperseg or 256, frames / 2) frames.
     photon_noise : bool
         Poisson noise in every frame. Default True.
     static_aberrations : bool
@@ -162,7 +167,7 @@ class SimulationConfig:
     gain_map: str = ""
     map_gain_floor: float = 0.0
     closed_loop_map: bool = False
-    nperseg: int = 256
+    nperseg: int = 0
     photon_noise: bool = True
     static_aberrations: bool = True
     screen_size: int = 0
@@ -174,7 +179,8 @@ class SimulationConfig:
         ts = self.scc.frame_time
         _check_number("delay", self.delay, 0.0, 10 * ts)
         _check_number("substeps", self.substeps, 1, 64, integer=True)
-        _check_number("nperseg", self.nperseg, 16, 4096, integer=True)
+        if self.nperseg != 0:
+            _check_number("nperseg", self.nperseg, 16, 4096, integer=True)
         _check_number("open_loop_frames", self.open_loop_frames, max(64, 2 * self.nperseg), 100000, integer=True)
         _check_number("closed_loop_frames", self.closed_loop_frames, 2, 100000, integer=True)
         if isinstance(self.gains, (str, bytes)) or not hasattr(self.gains, "__len__") or len(self.gains) > 8:
@@ -213,6 +219,13 @@ class SimulationConfig:
     def ts(self):
         """Frame period T (s): the SCC frame time."""
         return self.scc.frame_time
+
+    @property
+    def estimator(self):
+        """The PSD estimator of the gain maps and the synthesis (``nperseg``; 0: multitaper)."""
+        from ..spectra import Estimator
+
+        return Estimator(self.nperseg or None)
 
     @property
     def plant(self):
@@ -512,7 +525,7 @@ def _gain_map(telemetry_path, config, model, path, objective=None):
 
     tel = load_telemetry(telemetry_path)
     # a record with GAIN > 0 is closed-loop: the command turns it into pseudo open-loop data
-    gm = optimize_gains(tel.series, tel.plant(model), "integrator", config.nperseg, "sum",
+    gm = optimize_gains(tel.series, tel.plant(model), "integrator", config.estimator.nperseg, "sum",
                         GainSearch(), DEFAULT_LEAKS, closed_loop_gain=tel.gain or None,
                         objective=objective or config.gain_objective)
     gm.write(path, force=True)
@@ -524,13 +537,14 @@ def _synthesis(telemetry_path, config, objective, path, pair_shape):
     --nperseg NPERSEG --out PATH`` does; the controllers as read back from PATH, in the pair
     layout, and a summary of the synthesis."""
     from ..controllers import FilterController, Integrator
+    from ..loop import LoopModel
     from ..science import spectra_from_telemetry
     from ..synthesis import SynthesisSpec, read_controllers, synthesize
     from ..telemetry import load_telemetry
 
     tel = load_telemetry(telemetry_path)
-    spectra = spectra_from_telemetry(tel.series, tel.plant(), config.nperseg,
-                                     Integrator(tel.gain) if tel.gain else None)
+    recorded = LoopModel(tel.plant(), Integrator(tel.gain)) if tel.gain else tel.plant()
+    spectra = spectra_from_telemetry(tel.series, recorded, estimator=config.estimator)
     spec = SynthesisSpec(config.synthesis_order, config.min_modulus_margin, objective=objective)
     res = synthesize(spectra, spec)
     res.write(path, force=True, mode_shape=pair_shape)
@@ -1020,7 +1034,7 @@ def _rejection(runs, modes, config):
     by_name = {r.name: r for r in runs}
     n = config.closed_loop_frames
     settle = min(64, n // 4)
-    nperseg = min(config.nperseg, (n - settle) // 2)
+    nperseg = min(config.nperseg or REJECTION_NPERSEG, (n - settle) // 2)
     nperseg -= nperseg % 2
     if nperseg < 16:
         return {}
