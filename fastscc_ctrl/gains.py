@@ -32,6 +32,8 @@ from .psd import psd_weights
 __all__ = [
     "GainSearch",
     "rejection_coefficients",
+    "gain_grid",
+    "bracketed_newton",
     "cost_curves",
     "minimize_cost",
     "psd_weights",
@@ -142,9 +144,65 @@ def cost_curves(f, psd, gains, coeffs, weights=None):
     return np.asarray(psd, dtype=float).T @ (_weights(f, weights)[:, None] * rej)
 
 
-def _gain_grid(lo, hi, n):
-    """Grid on [lo, hi]: geometric at low gains (where faint modes' optima sit), linear above."""
+def gain_grid(lo, hi, n):
+    """The gains that bracket a minimum: geometric at low gains (where faint modes' optima sit),
+    linear above.
+
+    Parameters
+    ----------
+    lo, hi : float
+        Gain bounds, 0 < lo < hi.
+    n : int
+        About ``n`` gains: ``n // 3`` geometric and the rest linear, duplicates removed.
+
+    Returns
+    -------
+    ndarray
+        Increasing gains from ``lo`` to ``hi``.
+    """
     return np.unique(np.concatenate([np.geomspace(lo, hi, n // 3), np.linspace(lo, hi, n - n // 3)]))
+
+
+def bracketed_newton(derivatives, g, lo, hi, n_newton, tol):
+    """Newton's method on J'(g) = 0 for every mode at once, kept inside a bracket.
+
+    The one 1-D polish of both objectives' minimisers (:func:`minimize_cost`,
+    :func:`fastscc_ctrl.quadratic_cost.minimize_science_cost`): the bracket [lo, hi] shrinks
+    to the side where J' changes sign; a step that leaves it, or one with J'' <= 0, is
+    replaced by the bracket's midpoint (bisection). Press et al., *Numerical Recipes*, 3rd
+    ed., sec. 9.4 (``rtsafe``).
+
+    Parameters
+    ----------
+    derivatives : callable
+        ``derivatives(g)`` -> (J'(g), J''(g)), arrays of the modes' shape.
+    g : ndarray (M,)
+        Starting gains, inside [lo, hi].
+    lo, hi : ndarray (M,)
+        The bracket of each mode's minimum.
+    n_newton : int
+        Most steps.
+    tol : float
+        The steps stop once no gain moves by more than ``tol``.
+
+    Returns
+    -------
+    ndarray (M,)
+        The polished gains.
+    """
+    for _ in range(n_newton):
+        d1, d2 = derivatives(g)
+        hi = np.where(d1 > 0, g, hi)
+        lo = np.where(d1 > 0, lo, g)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = g - d1 / d2
+        ok = (d2 > 0) & (step >= lo) & (step <= hi)
+        g_new = np.where(ok, step, 0.5 * (lo + hi))
+        done = np.max(np.abs(g_new - g), initial=0.0) < tol
+        g = g_new
+        if done:
+            break
+    return g
 
 
 def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6, weights=None):
@@ -174,7 +232,7 @@ def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6, w
         Optimum on the lower bound (J increasing from g_lo: a low-SNR mode).
     """
     psd = np.asarray(psd, dtype=float)
-    grid = _gain_grid(g_lo, g_hi, n_grid)
+    grid = gain_grid(g_lo, g_hi, n_grid)
     w = _weights(f, weights)
     jg = cost_curves(f, psd, grid, coeffs, w)
     i = np.argmin(jg, axis=1)
@@ -193,24 +251,17 @@ def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6, w
     g = np.clip(np.where(np.isfinite(g), g, grid[i]), lo, hi)
     a, b, c = (v[:, None] for v in coeffs)
     pw = psd * w[:, None] * a
-    for _ in range(n_newton):
+
+    def derivatives(g):
         # J' = -2 sum pw q / D^2 and J'' = sum pw (8 q^2 / D - 2 c) / D^2, with
         # q = b + g c and D = a + 2 g b + g^2 c = a + g (b + q)
         q = b + g * c
         inv = 1.0 / (a + g * (b + q))
         t = pw * inv * inv
-        d1 = -2.0 * np.einsum("km,km->m", t, q)
-        d2 = np.einsum("km,km->m", t, 8.0 * q * q * inv - 2.0 * c)
-        hi = np.where(d1 > 0, g, hi)
-        lo = np.where(d1 > 0, lo, g)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            step = g - d1 / d2
-        ok = (d2 > 0) & (step >= lo) & (step <= hi)
-        g_new = np.where(ok, step, 0.5 * (lo + hi))
-        done = np.max(np.abs(g_new - g), initial=0.0) < tol
-        g = g_new
-        if done:
-            break
+        return (-2.0 * np.einsum("km,km->m", t, q),
+                np.einsum("km,km->m", t, 8.0 * q * q * inv - 2.0 * c))
+
+    g = bracketed_newton(derivatives, g, lo, hi, n_newton, tol)
     # the bounds themselves when J is monotone over the bracket that touches them
     for bound, first in ((g_lo, i == 0), (g_hi, i == grid.size - 1)):
         jb = cost_curves(f, psd[:, first], [bound], coeffs, w)[:, 0]

@@ -6,12 +6,10 @@ stability margins, checks every mode's loop, and returns a :class:`~fastscc_ctrl
 
 Defaults, and why:
 
-- The PSD is the whole-record sine multitaper estimate (:func:`~fastscc_ctrl.psd.multitaper_psd`),
-  which resolves 1/(N T): on 200 AR(1) modes (poles 0.9-0.999, SNR 0.01-100, 4,000 frames)
-  the summed true residual of the map is 1.04 x the optimum, against 1.19 x for the former
-  default (Welch 256-frame segments, hybrid model, gain floor 1e-3) and 1.375 x for Welch
-  256 with today's bounds (``python sims/gains_report.py``, ``tests/test_gains_truth.py``;
-  ``nperseg=256`` keeps the paper's estimator).
+- The PSD comes from the package's one pipeline (:func:`~fastscc_ctrl.spectra.open_loop_spectrum`)
+  with its default estimator, the whole-record sine multitaper, which resolves 1/(N T); the
+  known-truth comparison with the paper's 256-frame Welch segments (``nperseg=256``) is in
+  ``reports/gains`` (``python sims/gains_report.py``) and ``tests/test_gains_truth.py``.
 - The cost is minimised in the discrete model, where the integral of |H_rej|^2 - |H_n|^2
   over the band is the constant f_n for every gain, so that J(g) = E[residual] + sigma_n^2
   exactly (Gendron & Léna 1994): its minimiser is the least frame-averaged residual, noise
@@ -22,11 +20,9 @@ Defaults, and why:
   0.01 %) or by less than ``search.min_significance`` (default 1) standard errors of that
   estimate (:func:`~fastscc_ctrl.gains.improvement_standard_error`): in the discrete model
   J(0) - J(g) is exactly the residual saved, so control is kept only where the data show
-  that it helps. On the AR(1) case above (3 records, ``tests/test_gains_truth.py``): 1
-  standard error gives 1.02-1.04 x the optimum and keeps every mode within 1.05 x its
-  open-loop residual; 0 gives 1.02-1.04 x but lets a slow faint mode lose 9 % against open
-  loop; 2 switches off modes control still helps (1.09-1.12 x); MagAO-X's 0.1 % alone
-  costs ~0.5 %.
+  that it helps. One standard error is the threshold that keeps every mode of the
+  known-truth cases near its open-loop residual at worst without switching off modes that
+  control still helps (the comparison of thresholds: ``reports/gains``).
 - Optical gain G (scalar or per mode): the loop gain is G g. The optimiser works on the
   loop gain k (its minimiser does not depend on the PSD's scale, so the measured PSD is
   used as is), the margins and bounds apply to k, and the map holds g = k / G. The PSD kept
@@ -40,8 +36,8 @@ noise enters through its one component along the signal, sigma_n^2 against 2 sig
 SNR the optimiser sees is 0.43 x the pair's. Where the noise dominates, A is the noise's
 Rayleigh amplitude and the signal enters only at second order. Either way the noise of an
 amplitude is neither additive nor white, the apparent SNR is too low, and the gains of
-faint modes come out too low (``tests/test_gains_options.py``: 1.3-2 x the true residual
-of the summed pair's map at SNR <= 1). :func:`optimize_gains` warns when
+faint modes come out too low (``tests/test_gains_options.py`` measures it against the summed
+pair's map at SNR <= 1). :func:`optimize_gains` warns when
 ``combine="amplitude"``; ``"sum"`` (the default) is the pair's exact PSD.
 """
 
@@ -123,11 +119,9 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         ``frame`` (default) minimises paper eq. 2 in ``model`` (the telemetry's
         frame-averaged residual); ``science`` minimises the within-frame residual a science
         exposure integrates, exact in the sampled loop (:mod:`fastscc_ctrl.science`,
-        power-law model above f_n; ``model`` then only bounds the gains). On the modal
-        demo's dark hole the science objective lowers the within-frame residual by 1.7 %
-        for +1.4 % of frame-averaged residual (``reports/gains``); in the SCC closed loop it
-        picks gains ~11 % lower and loses 3-15 % in annular contrast (``reports/synthesis/README.md``),
-        hence eq. 2 is the default.
+        power-law model above f_n; ``model`` then only bounds the gains). Eq. 2 is the
+        default because the science objective loses annular contrast in the SCC closed loop
+        (``reports/synthesis/README.md``; the modal comparison: ``reports/gains``).
     n_tapers : int
         Sine tapers of the multitaper PSD.
     optical_gain : float or ndarray

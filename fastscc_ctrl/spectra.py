@@ -10,10 +10,11 @@ Gain maps (:func:`fastscc_ctrl.optimize.optimize_gains`), the science objective 
 2. the PSD of each mode, or of each cosine/sine pair, is estimated by an :class:`Estimator`.
 
 The default estimator is the whole-record sine multitaper (:func:`~fastscc_ctrl.psd.multitaper_psd`,
-3 tapers): it resolves 1/(N T), which the slow, faint modes' loop bandwidths need. Measured on
-known truths (``tests/test_gains_truth.py``, ``reports/gains``): on 200 AR(1) modes of 4,000
-frames its integrator map leaves 1.05 x the true optimum's summed residual, against 1.375 x for
-the paper's 256-frame Welch segments (:data:`PAPER_ESTIMATOR`, kept to reproduce the paper).
+3 tapers): it resolves 1/(N T), which the slow, faint modes' loop bandwidths need. It was chosen
+on known truths, for integrator maps (``tests/test_gains_truth.py``, ``reports/gains``) and for
+synthesised controllers and the adaptive loops' blocks (``reports/estimators``, made by
+``python sims/estimator_study.py``), against Welch segments of 256 and 1024 frames; the paper's
+256-frame Welch (:data:`PAPER_ESTIMATOR`) is kept where a study reproduces the paper.
 """
 
 from dataclasses import dataclass

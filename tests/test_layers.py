@@ -19,7 +19,7 @@ PACKAGE = Path(fastscc_ctrl.__file__).parent
 LAYERS = {
     "_version": 0, "_atomic": 0, "controllers": 0, "loop": 0, "margins": 0,  # transfer functions
     "psd": 1, "pol": 1, "spectra": 1, "telemetry": 1, "gainmap": 1, "dropouts": 1,  # data in and out
-    "gains": 2, "optimize": 2, "rejection": 2, "science": 2,  # per-mode optimisation
+    "gains": 2, "optimize": 2, "rejection": 2, "science": 2, "quadratic_cost": 2,  # per-mode optimisation
     "synthesis": 2, "adaptive": 2,
     "__init__": 2,  # the package's public API: what ``import fastscc_ctrl`` loads
     "modal": 3,  # the modal loop simulator
