@@ -35,6 +35,7 @@ __all__ = [
     "MAX_DELAY_FRAMES",
     "as_loop",
     "as_plant",
+    "HasPlant",
 ]
 
 MODELS = ("hybrid", "discrete")
@@ -283,8 +284,22 @@ class Plant:
         return cls(d["ts"], d["delay"], d.get("model", DEFAULT_MODEL))
 
 
+class HasPlant:
+    """The frame period and delay of an object that holds a :class:`Plant` as ``plant``."""
+
+    @property
+    def ts(self):
+        """Frame period T (s)."""
+        return self.plant.ts
+
+    @property
+    def delay(self):
+        """Delay tau (s)."""
+        return self.plant.delay
+
+
 @dataclass(frozen=True, init=False, eq=False)
-class LoopModel:
+class LoopModel(HasPlant):
     """A modal DM control loop: a plant and a controller.
 
     ``LoopModel(plant, controller)``, or the shorthand
@@ -368,16 +383,6 @@ class LoopModel:
 
     def __hash__(self):
         return hash((self.plant, self.controller))
-
-    @property
-    def ts(self):
-        """Frame period T (s)."""
-        return self.plant.ts
-
-    @property
-    def delay(self):
-        """Delay tau (s)."""
-        return self.plant.delay
 
     @property
     def model(self):

@@ -20,12 +20,12 @@ import numpy as np
 
 from .controllers import as_controller
 from .gains import bracketed_newton, gain_grid
-from .loop import LoopModel, Plant
+from .loop import HasPlant, LoopModel, Plant
 
 __all__ = ["QuadraticCost", "integrator_cost_curves", "minimize_science_cost"]
 
 
-class _OnGrid:
+class _OnGrid(HasPlant):
     """Loop pieces on the frame-band grid ``f`` of a cost or spectra (its ``plant``)."""
 
     def _validate(self, power):
@@ -42,16 +42,6 @@ class _OnGrid:
                 raise ValueError(f"{name} must have the grid's length {f.size} on its last axis")
         if np.any(np.asarray(getattr(self, power)) < 0) or not np.all(np.isfinite(getattr(self, power))):
             raise ValueError(f"{power} must be finite and >= 0")
-
-    @property
-    def ts(self):
-        """Frame period T (s)."""
-        return self.plant.ts
-
-    @property
-    def delay(self):
-        """Delay tau (s)."""
-        return self.plant.delay
 
     def plant_response(self):
         """Discrete plant P on the grid (:meth:`~fastscc_ctrl.loop.Plant.response`).

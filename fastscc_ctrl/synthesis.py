@@ -43,7 +43,7 @@ import numpy as np
 from ._atomic import atomic_path
 from ._version import __version__
 from .controllers import FilterController, Integrator
-from .loop import LoopModel, Plant, as_plant
+from .loop import HasPlant, LoopModel, Plant, as_plant
 from .margins import margins
 from .science import QuadraticCost, minimize_science_cost
 
@@ -341,7 +341,7 @@ class YoulaProblem:
 
 
 @dataclass(frozen=True)
-class SynthesisResult:
+class SynthesisResult(HasPlant):
     """Synthesised controllers of every mode and their comparison with integrators.
 
     Parameters
@@ -391,15 +391,6 @@ class SynthesisResult:
             raise ValueError(f"controller must hold one controller per mode ({n}), got shape "
                              f"{self.controller.shape}")
 
-    @property
-    def ts(self):
-        """Frame period T (s)."""
-        return self.plant.ts
-
-    @property
-    def delay(self):
-        """Delay tau (s)."""
-        return self.plant.delay
 
     @property
     def n_modes(self):

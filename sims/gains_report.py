@@ -10,7 +10,7 @@ Run from the repository root:
    turbulence: the frame-averaged residual (what the telemetry sees, and what eq. 2
    minimises) and the within-frame residual (what a science image integrates), mean over the
    controlled dark hole.
-2. The issue's synthetic case: 200 AR(1) modes (poles 0.9-0.999 x SNR 0.01-100, 4,000
+2. A synthetic case with a known answer: 200 AR(1) modes (poles 0.9-0.999 x SNR 0.01-100, 4,000
    frames, T = 4 ms, tau = 1 ms, unit turbulence variance), whose true residual is known
    exactly (discrete model, paper eq. 1): the summed true residual of the map over the true
    optimum, and the median, 90th-percentile and worst mode, for the default PSD, the
@@ -122,7 +122,7 @@ if __name__ == "__main__":
               "lowers that residual at a small cost in the frame-averaged one. In the SCC closed loop it loses "
               "(lower gains and worse annular contrast: `reports/synthesis/README.md`, \"Contrast in the SCC closed "
               "loop\"), so the default is eq. 2 in the discrete model.", "",
-              "## The issue's AR(1) case against the truth", "",
+              "## An AR(1) case against the truth", "",
               f"200 AR(1) modes, poles 0.9-0.999 x SNR 0.01-100, 4,000 frames, T = 4 ms, tau = 1 ms; true "
               f"residual of each map over the true optimum (mean of {a.records} records):", "",
               "| settings | summed residual / optimum | median mode | 90th percentile | worst mode |",

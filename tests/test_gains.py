@@ -95,7 +95,7 @@ def test_gendron_lena_gains_minimise_true_residual():
     # with sd(J')^2 = sum_k (w_k P_k dR_k/dg)^2 2 / nu, nu ~ 2 x 31 x 0.95 chi-square dof per
     # Welch bin (4096 frames); for these modes that gives a mean excess of 0.02-0.08 % for
     # SNR > 1 and up to 0.4 % at SNR 0.1 (computed once with this test's PSDs). The excess is
-    # chi-square(1)-like, so the issue's 2 % (and 10 % for all modes) are > 20 of its means.
+    # chi-square(1)-like, so the required 2 % (and 10 % for all modes) are > 20 of its means.
     assert np.all(chosen[snr > 1] <= 1.02 * best[snr > 1])
     assert np.all(chosen <= 1.10 * best)  # and not far off for the faint ones either
 

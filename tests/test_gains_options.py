@@ -171,7 +171,7 @@ def test_gendron_lena_identity_holds_in_the_discrete_model_only():
     # integral_0^{f_n} (|H_rej|^2 - |H_n|^2) df = f_n for every stable gain in the discrete
     # model (the sum of the squared noise impulse response minus that of the rejection,
     # Parseval; Gendron & Lena 1994), so J(g) = E[residual] + sigma_n^2; the hybrid model
-    # drifts (0.70 at tau = 0 near its bound; the figures)
+    # drifts (0.70 at tau = 0 near its bound)
     from fastscc_ctrl.gains import rejection_coefficients
 
     n_f = 200000

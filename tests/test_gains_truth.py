@@ -1,7 +1,7 @@
 """Gain maps against the truth: telemetry whose PSDs are known, the true residual of the chosen
 gains against the true optimum, mode by mode and summed.
 
-Cases: AR(1) frame sequences (the issue's 200 modes: poles 0.9-0.999 x SNR 0.01-100, 4,000
+Cases: AR(1) frame sequences (200 modes: poles 0.9-0.999 x SNR 0.01-100, 4,000
 frames at T = 4 ms, tau = 1 ms) with the analytic PSD, and frozen-flow modes from the modal
 simulator (knees 0.05-10 Hz, bright and faint) with the model's frame-averaged PSD. The true
 residual is paper eq. 1 in the discrete model, exact for the sampled loop:
@@ -24,7 +24,7 @@ Tolerances (derived, not fitted):
 - A mode whose record holds few correlation times carries little information about its
   low-frequency power: its gain cannot be trusted to the delta method, but the switch-off
   rule and the margins keep it near open loop at worst: R <= 1.05 R(0).
-- Summed: the issue's target, "within a few per cent" of the optimum (<= 1.06) with the
+- Summed: the target, "within a few per cent" of the optimum (<= 1.06) with the
   default settings, and the paper's 256-frame Welch segments at least 0.08 worse on the same
   records (the comparison the new default exists for; measured 1.19-1.33 x).
 """

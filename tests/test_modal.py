@@ -94,7 +94,7 @@ def test_frame_residual_variance_matches_discrete_model(delay, g, l, turb, sigma
     measured = np.mean(run.residual[burn:] ** 2)
     predicted = true_residual_variance(loop, turb, sigma, n_sub=n_sub, n_freq=16384)
     rse = _relative_se(loop, turb, sigma, (n_frames - burn) * n_modes, n_sub)
-    # Tolerance 5 % (the issue's); it must be >= 5 standard errors of the estimate. The
+    # Tolerance 5 % (the required accuracy); it must be >= 5 standard errors of the estimate. The
     # remaining deterministic biases are far smaller: the record is periodic, so after the
     # burn-in (transient < 1e-9) the loop is in steady state, and the midpoint integral on
     # 16384 points resolves the narrowest resonance (width ~ 1 Hz at g = 3.8, 128x df).

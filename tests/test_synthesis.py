@@ -70,7 +70,7 @@ def test_modulus_limited_gain_is_the_margin_boundary(delay):
 
 @pytest.mark.parametrize("objective", ["frame", "science"])
 def test_acceptance_cost_and_margin_checked_independently(results, objective):
-    # Acceptance of the issue: per mode, predicted cost <= the optimal integrator's (same
+    # The promise of synthesis: per mode, predicted cost <= the optimal integrator's (same
     # margin), and the modulus margin of the written (b, a) >= m_min checked with
     # python-control (its stability_margins' sm; the loop C P as a discrete transfer
     # function built here) and the closed-loop poles of feedback(1, C P) inside the unit circle

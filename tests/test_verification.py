@@ -29,7 +29,7 @@ def test_gendron_lena_with_simulated_telemetry():
     # Paper eq. 2 on the noisy measured open-loop PSD vs the true residual (eq. 1, exact for
     # the simulator with the discrete model). With 4,096 frames each Welch bin averages ~31
     # segments; the optimum of J is flat (J(g) ~ J* + J'' dg^2 / 2), so the relative excess
-    # variance from a gain error is second order; the paper's / issue's bound is 2 % for
+    # variance from a gain error is second order; the required bound is 2 % for
     # modes with SNR > 1.
     turb, noise = _modes()
     run = ModalLoop(Plant(TS, TAU)).simulate(turb, noise, 4096, open_loop=True,
@@ -100,7 +100,7 @@ def test_closed_loop_gains_time_domain_rebuild(same_turbulence):
 
 
 def test_closed_loop_gains_psd_division_meets_issue_bounds(same_turbulence):
-    # The frequency-domain estimate PSD_CL / |H_rej|^2 (floored at -20 dB): the issue's bound
+    # The frequency-domain estimate PSD_CL / |H_rej|^2 (floored at -20 dB): the required bound
     # is a median difference <= 0.005 and 90 % of modes within 0.02 of the open-loop gains.
     ol, cl, g_cl, g_ol = same_turbulence
     g = optimize_gains(cl.measurements, Plant(TS, TAU), closed_loop_gain=g_cl, pol_method="psd")

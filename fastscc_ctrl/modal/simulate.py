@@ -40,7 +40,7 @@ import numpy as np
 
 from ..controllers import (FilterController, Integrator, LeakyIntegrator, LinearController,
                            controller_from_dict, difference_recursion, fir_columns)
-from ..loop import LoopModel, Plant, as_plant
+from ..loop import HasPlant, LoopModel, Plant, as_plant
 from .turbulence import TimeSeriesTurbulence
 
 __all__ = ["ModalLoop", "ModalRun", "as_gain_arrays", "as_mode_controller"]
@@ -107,7 +107,7 @@ def as_mode_controller(controller):
 
 
 @dataclass(frozen=True)
-class ModalRun:
+class ModalRun(HasPlant):
     """Outputs of :meth:`ModalLoop.simulate`; every array has shape (n_frames, n_modes).
 
     Arrays derived from generated turbulence (float32 samples) are float32 (commands stay
@@ -144,16 +144,6 @@ class ModalRun:
     plant: Plant
     n_sub: int
     open_loop: bool
-
-    @property
-    def ts(self):
-        """Frame period T (s)."""
-        return self.plant.ts
-
-    @property
-    def delay(self):
-        """Delay tau (s)."""
-        return self.plant.delay
 
     @property
     def noise(self):
@@ -255,7 +245,7 @@ def _closed_loop_outputs(u, phibar, var_within, a_dev, measured, a):
 
 
 @dataclass(frozen=True)
-class ModalLoop:
+class ModalLoop(HasPlant):
     """Many independent modal loops, one linear controller per mode.
 
     Parameters
@@ -315,16 +305,6 @@ class ModalLoop:
         ModalLoop
         """
         return cls(loop.plant, loop.controller, n_sub)
-
-    @property
-    def ts(self):
-        """Frame period T (s)."""
-        return self.plant.ts
-
-    @property
-    def delay(self):
-        """Delay tau (s)."""
-        return self.plant.delay
 
     def to_dict(self):
         """Parameters as a plain dict (arrays as lists).
