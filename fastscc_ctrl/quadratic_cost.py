@@ -147,8 +147,7 @@ def _integrator_terms(cost, leak):
     per-mode numerator N(g) = g^2 u - 2 g r1 (shape (..., K)), so that
     J(g) = constant + sum_j w_j N_j(g) / D_j(g).
     """
-    d = 1.0 - leak * np.exp(-2j * np.pi * cost.f * cost.ts)
-    p = cost.plant_response()
+    d, p = cost.plant.integrator_terms(cost.f, 1.0, leak)  # d = 1 - l z^-1, P
     dd, bb, cc = np.abs(d) ** 2, (np.conj(d) * p).real, np.abs(p) ** 2
     x = cost.cross
     r1 = (x * np.conj(d)).real
