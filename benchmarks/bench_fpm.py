@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from fastscc_ctrl.scc import fringe_visibility
-from fastscc_ctrl.scc.fpm_study import FPMSetup, g18_config
+from fastscc_ctrl.studies.masks import FPMSetup, g18_config
 from fastscc_ctrl.scc.optics import OpticalTrain
 
 

@@ -3,7 +3,7 @@
 Bump optimum maps (G18 and section-3 set-ups), fringe visibility against bandpass for the
 p1, p0 and pm1 designs, the 4 pi piston scan at 0.975, 1.17 and 1.3 um, visibility against
 mask surface WFE over random power-law maps, and the pinhole trade-off
-(:mod:`fastscc_ctrl.scc.fpm_study`). Run from the repository root:
+(:mod:`fastscc_ctrl.studies.masks`). Run from the repository root:
 
     python sims/fpm_study.py [--quick] [--json] [--force] [--out DIR]
 
@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from fastscc_ctrl.report.fpm import REPORT_FILES, check_report_dir, write_fpm_report
-from fastscc_ctrl.scc.fpm_study import run_fpm_study
+from fastscc_ctrl.studies.masks import run_fpm_study
 
 __all__ = ["main"]
 

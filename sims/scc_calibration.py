@@ -26,7 +26,7 @@ from fastscc_ctrl.report.calibration import (BUMP_FILE, CUTOFF_FILE, REPORT_FILE
 from fastscc_ctrl.scc import SCCConfig, SCCSystem, contrast_annular
 from fastscc_ctrl.scc.calibration import Reconstructor
 from fastscc_ctrl.scc.closed_loop import SimulationConfig, cutoff_scan
-from fastscc_ctrl.scc.experiment import figure4_experiment
+from fastscc_ctrl.studies.calibration import figure4_experiment
 from fastscc_ctrl.scc.fpm_design import optimize_bump
 
 CUTOFFS = (0.15, 0.05, 0.01, 3e-3, 1e-3, 3e-4, 1e-4, 1e-5)

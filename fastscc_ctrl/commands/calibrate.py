@@ -66,7 +66,7 @@ def run(args):
         Exit code, 0 on success.
     """
     from ..scc.config import SCCConfig, load_config
-    from ..scc.experiment import figure4_experiment
+    from ..studies.calibration import figure4_experiment
 
     if args.config is not None:
         path = Path(args.config)

@@ -149,7 +149,7 @@ def write_calibration_report(out_dir, config, summary, data, force=False, comman
     config : SCCConfig
         Configuration used.
     summary, data : dict
-        From :func:`fastscc_ctrl.scc.experiment.figure4_experiment`.
+        From :func:`fastscc_ctrl.studies.calibration.figure4_experiment`.
     force : bool
         Overwrite existing files.
     command : str, optional

@@ -8,7 +8,7 @@ computation.
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..scc.fpm_study import PAPER
+from ..studies.masks import PAPER
 from ._files import check_report_dir, save_figure, staged_dir
 
 __all__ = ["REPORT_FILES", "check_report_dir", "write_fpm_report"]
@@ -412,7 +412,7 @@ def write_fpm_report(out_dir, study, force=False, command=None):
     out_dir : str or Path
         Report folder.
     study : FPMStudy
-        From :func:`~fastscc_ctrl.scc.fpm_study.run_fpm_study`.
+        From :func:`~fastscc_ctrl.studies.masks.run_fpm_study`.
     force : bool
         Overwrite existing files.
     command : str, optional

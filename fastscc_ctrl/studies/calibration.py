@@ -10,10 +10,10 @@ import time
 
 import numpy as np
 
-from .calibration import calibrate
-from .contrast import contrast_annular, contrast_curve
-from .sensing import fringe_visibility
-from .system import SCCSystem
+from ..scc.calibration import calibrate
+from ..scc.contrast import contrast_annular, contrast_curve
+from ..scc.sensing import fringe_visibility
+from ..scc.system import SCCSystem
 
 __all__ = ["figure4_experiment", "median_time"]
 

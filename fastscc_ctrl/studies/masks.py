@@ -27,12 +27,12 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from .aberrations import power_law_screen, static_aberrations
-from .config import SCCConfig
-from .contrast import contrast_5sigma, dark_hole_mask
-from .fpm_design import check_bump_grids, grid_optimum, refine_bump_optimum
-from .fpm_batch import MaskImager, band_wavelengths, fringe_visibilities
-from .optics import OpticalTrain, prolate_apodizer, pupil_support, scc_fpm_opd
+from ..scc.aberrations import power_law_screen, static_aberrations
+from ..scc.config import SCCConfig
+from ..scc.contrast import contrast_5sigma, dark_hole_mask
+from ..scc.fpm_design import check_bump_grids, grid_optimum, refine_bump_optimum
+from ..scc.fpm_batch import MaskImager, band_wavelengths, fringe_visibilities
+from ..scc.optics import OpticalTrain, prolate_apodizer, pupil_support, scc_fpm_opd
 
 __all__ = [
     "PAPER",

@@ -1,4 +1,4 @@
-"""The section-2 mask study (`fastscc_ctrl.scc.fpm_study`, `sims/fpm_study.py --quick`, its report)."""
+"""The section-2 mask study (`fastscc_ctrl.studies.masks`, `sims/fpm_study.py --quick`, its report)."""
 
 import importlib.util
 import json
@@ -9,7 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from fastscc_ctrl.report.fpm import REPORT_FILES, write_fpm_report
-from fastscc_ctrl.scc.fpm_study import (PAPER, FPMSetup, PinholeTradeoff, design_pistons, g18_config, half_crossing,
+from fastscc_ctrl.studies.masks import (PAPER, FPMSetup, PinholeTradeoff, design_pistons, g18_config, half_crossing,
                                         oscillation_periods, run_fpm_study)
 
 SIMS = Path(__file__).resolve().parents[2] / "sims" / "fpm_study.py"

@@ -1,0 +1,14 @@
+"""Studies built on the simulators: what the reports under ``reports/`` run.
+
+The simulators (:mod:`fastscc_ctrl.modal`, :mod:`fastscc_ctrl.scc`) hold the physics: optics,
+sensing, calibration, the reconstructor and the closed-loop engine. A study sets up an
+experiment on them and reduces its output:
+
+- :mod:`~fastscc_ctrl.studies.calibration`: the paper's figure 4 (calibrate, correct the
+  static aberration once, compare with the pinhole blocked and with an opaque mask);
+- :mod:`~fastscc_ctrl.studies.masks`: the section-2 focal-plane mask study.
+
+Nothing below this layer imports it (``tests/test_layers.py``).
+"""
+
+__all__ = []
