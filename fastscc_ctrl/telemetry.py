@@ -1,4 +1,6 @@
-"""Reading modal telemetry: ``.npy``, ``.npz`` and FITS, single modes or cosine/sine pairs.
+"""Modal telemetry files: ``.npy``, ``.npz`` and FITS, single modes or cosine/sine pairs.
+
+:func:`load_telemetry` reads every format below; :func:`write_telemetry` writes the FITS one.
 
 Layouts (the package's conventions, :doc:`/architecture`): time on axis 0, then the mode layout, ``(n_frames,
 n_modes)`` or ``(n_frames, ny, nx)``. A Fourier mode's cosine and sine coefficients share one
@@ -22,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Telemetry", "load_telemetry", "load_mode_array", "FITS_SUFFIXES"]
+__all__ = ["Telemetry", "load_telemetry", "write_telemetry", "load_mode_array", "FITS_SUFFIXES"]
 
 FITS_SUFFIXES = (".fits", ".fit", ".fts", ".fits.gz", ".fit.gz", ".fts.gz")
 
@@ -188,6 +190,54 @@ def load_mode_array(path, name="file"):
                 raise ValueError(f"{path}: expected one array or key {name!r}, found {keys}")
             return z[key]
     raise ValueError(f"{name}: unsupported file type {path.suffix!r} (use .npy, .npz or .fits)")
+
+
+def write_telemetry(path, series, plant=None, gain=0.0, force=False):
+    """Write telemetry as the FITS file :func:`load_telemetry` reads, atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output ``.fits`` file.
+    series : ndarray (n_frames, ...) or tuple (cos, sin)
+        The coefficients, time on axis 0; a (cos, sin) tuple is written as the COS and SIN
+        image extensions, one array as the primary image.
+    plant : Plant, optional
+        The loop's frame period and delay, written as TS and DELAY (s).
+    gain : float
+        The loop gain the record was taken with, GAIN (0: an open-loop record), >= 0.
+    force : bool
+        Replace an existing file.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    from astropy.io import fits
+
+    from ._atomic import atomic_path
+
+    path = Path(path)
+    if not str(path).lower().endswith(FITS_SUFFIXES):
+        raise ValueError(f"path must end in .fits, got {path.name!r}")
+    if not (np.isfinite(gain) and gain >= 0):
+        raise ValueError(f"gain must be a finite number >= 0, got {gain!r}")
+    pair = isinstance(series, tuple)
+    if pair and (len(series) != 2 or np.shape(series[0]) != np.shape(series[1])):
+        raise ValueError("series must be one array or a (cos, sin) pair of equal shapes")
+    primary = fits.PrimaryHDU(None if pair else np.asarray(series))
+    if plant is not None:
+        primary.header["TS"] = (plant.ts, "frame period (s)")
+        primary.header["DELAY"] = (plant.delay, "loop delay (s)")
+    primary.header["GAIN"] = (float(gain), "loop gain of the record (0: open loop)")
+    hdus = [primary]
+    if pair:
+        hdus += [fits.ImageHDU(np.asarray(series[0]), name="COS"),
+                 fits.ImageHDU(np.asarray(series[1]), name="SIN")]
+    with atomic_path(path, force=force) as tmp:
+        fits.HDUList(hdus).writeto(tmp)
+    return path
 
 
 @_readable

@@ -28,7 +28,7 @@ from fastscc_ctrl.controllers import Integrator
 from fastscc_ctrl.demo import DemoConfig
 from fastscc_ctrl.gains import minimize_cost, rejection_coefficients
 from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
-from fastscc_ctrl.psd import welch_psd
+from fastscc_ctrl.spectra import open_loop_spectrum
 from fastscc_ctrl.report._files import save_figure, staged_dir
 from fastscc_ctrl.report.synthesis import figure_adaptive
 from fastscc_ctrl.science import ScienceSpectra
@@ -61,7 +61,7 @@ def main():
     if not may_write(__doc__, OUT, FILES):
         return 1
     cfg = DemoConfig()
-    conf = AdaptiveConfig(update_every=BLOCK, nperseg=256, beta=0.5, max_rel_step=1.0)
+    conf = AdaptiveConfig(update_every=BLOCK, beta=0.5, max_rel_step=1.0)  # the default PSD estimator
     ad = GainAdapter(Plant(cfg.ts, cfg.delay), conf)
     rng = np.random.default_rng(SEED)
     targets, predicted, setups = [], [], []
@@ -69,11 +69,10 @@ def main():
         s, t, sigma, turb2, sigma2 = regime(cfg, wind, nf)
         n = s.size
         ol = ModalLoop(Plant(cfg.ts, cfg.delay), n_sub=N_SUB).simulate(turb2, sigma2, 32768, open_loop=True, rng=rng)
-        f, pc = welch_psd(ol.measurements[:, :n], cfg.ts, 256)
-        _, ps = welch_psd(ol.measurements[:, n:], cfg.ts, 256)
-        g_t = minimize_cost(f, np.asarray(pc, float) + np.asarray(ps, float),
-                            rejection_coefficients(Plant(cfg.ts, cfg.delay, "discrete"), f),
-                            conf.search.gain_min, ad.gain_max)[0]
+        spec = open_loop_spectrum((ol.measurements[:, :n], ol.measurements[:, n:]), Plant(cfg.ts, cfg.delay),
+                                  estimator=conf.estimator, pair_sum_dtype=np.float64).spectrum
+        g_t = minimize_cost(spec.f, spec.flat(), rejection_coefficients(Plant(cfg.ts, cfg.delay), spec.f),
+                            conf.search.gain_min, ad.gain_max, weights=spec.weights)[0]
         exact = ScienceSpectra.from_psd(t.psd, Plant(cfg.ts, cfg.delay), 2 * sigma**2 * cfg.ts, n_freq=2048, n_alias=16)
         targets.append(g_t)
         best = synthesize(exact, SPEC).controller
@@ -96,7 +95,7 @@ def main():
         which.append(r)
     history = np.array(history)
     # the same scenario with synthesised controllers re-synthesised after every block
-    cad = ControllerAdapter(Plant(cfg.ts, cfg.delay), SPEC, nperseg=256, beta=0.5)
+    cad = ControllerAdapter(Plant(cfg.ts, cfg.delay), SPEC, beta=0.5)
     cstate, residual_ctrl = cad.initial_state(np.full(s.size, 0.2)), []
     for k in range(N_BLOCKS):
         turb2, sigma2 = setups[which[k]]
@@ -153,7 +152,9 @@ def markdown(history, targets, residual, predicted, which, residual_ctrl):
               "\"predicted\": exact discrete model with the known PSD (`fastscc_ctrl.science`). "
               "The median gain deviation is over the pairs whose target gain is above 0.01 "
               "(below, the gains sit near the lower bound and a ratio means little); it is "
-              "computed against the target of the regime of the next block.", "",
+              "computed against the target of the regime of the next block. PSDs (the blocks' and the "
+              "targets' records): the package's pipeline and default estimator, the whole-record sine "
+              "multitaper (`fastscc_ctrl.spectra`).", "",
               "![adaptive gains](adaptive_gains.png)", "",
               "The same adapters in the SCC closed loop (photon noise that depends on the loop, a wind change "
               "and a fainter star): [scc/README.md](scc/README.md), `python sims/scc_adaptive.py --force`.", ""]

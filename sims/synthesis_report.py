@@ -3,7 +3,8 @@
 The demo's dark hole (``fastscc_ctrl.demo``: 32 actuators, half dark hole, separation > 5
 lambda/D, 100 nm of frozen-flow turbulence at 10 m/s on an 8 m pupil, SNR 200 s^-2 at 1
 lambda/D; T = 4 ms, tau = 1 ms) as cosine/sine pairs in the modal simulator (8 sub-steps per
-frame). From one open-loop record (8192 frames; Welch 1024, the pair's PSDs summed):
+frame). From one open-loop record (8192 frames; the package's pipeline and default PSD
+estimator, the whole-record multitaper, the pair's PSDs summed):
 
 - integrator maps of ``optimize_gains`` (discrete model, gain margin >= 2, phase margin
   >= 30 deg) for ``objective="frame"`` and ``"science"``;
@@ -36,18 +37,18 @@ from fastscc_ctrl.controllers import FilterController, Integrator
 from fastscc_ctrl.demo import DemoConfig, half_dark_hole
 from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop, make_mode_set
 from fastscc_ctrl.optimize import optimize_gains
-from fastscc_ctrl.psd import welch_psd
 from fastscc_ctrl.report._files import check_report_dir, save_figure, staged_dir
 from fastscc_ctrl.report.synthesis import (figure_objectives, figure_synthesis_gains,
                                            figure_tail_sensitivity)
-from fastscc_ctrl.science import ScienceSpectra, TailModel
+from fastscc_ctrl.science import ScienceSpectra, TailModel, spectra_from_telemetry
+from fastscc_ctrl.spectra import open_loop_spectrum
 from fastscc_ctrl.synthesis import SynthesisSpec, synthesize
 from fastscc_ctrl.loop import Plant
 from scc_synthesis import SEEDS, load_results, scc_section  # sims/ is on the path
 
 OUT = "reports/synthesis"
 FILES = ("README.md", "synthesis_gains.png", "objectives.png", "tail_sensitivity.png")
-N_OPEN, N_CLOSED, N_SUB, NPERSEG, ORDER, SEED = 8192, 8192, 8, 1024, 8, 1
+N_OPEN, N_CLOSED, N_SUB, ORDER, SEED = 8192, 8192, 8, 8, 1
 BURN = 300  # frames dropped after closing the loop (slowest closed-loop pole ~ 0.99)
 TAILS = (TailModel(11 / 3), TailModel(17 / 3), TailModel(23 / 3), TailModel(17 / 3, 0.75))
 
@@ -126,18 +127,17 @@ def main():
     ol = ModalLoop(Plant(cfg.ts, cfg.delay), n_sub=N_SUB).simulate(
         turb2, sigma2, N_OPEN, open_loop=True, rng=np.random.default_rng(SEED))
     cos, sin = ol.measurements[:, :n], ol.measurements[:, n:]
-    f, pc = welch_psd(cos, cfg.ts, NPERSEG)
-    _, ps = welch_psd(sin, cfg.ts, NPERSEG)
-    psd = np.asarray(pc, float) + np.asarray(ps, float)
-    measured = ScienceSpectra.from_measured(f, psd, Plant(cfg.ts, cfg.delay))
+    plant = Plant(cfg.ts, cfg.delay)
+    spec = open_loop_spectrum((cos, sin), plant, pair_sum_dtype=np.float64).spectrum
+    f, psd, w = spec.f, spec.flat(), spec.weights
+    measured = spectra_from_telemetry((cos, sin), plant)
     # exact spectra of one coefficient; a pair is twice that (same statistics for cos and sin)
     exact = ScienceSpectra.from_psd(turb.psd, Plant(cfg.ts, cfg.delay), 2 * sigma**2 * cfg.ts,
                                     n_freq=2048, n_alias=32)
 
     sets, timing = {}, {}
     for obj in ("frame", "science"):
-        gm = optimize_gains((cos, sin), Plant(cfg.ts, cfg.delay, "discrete"), nperseg=NPERSEG,
-                            objective=obj)
+        gm = optimize_gains((cos, sin), plant, objective=obj)
         sets[f"integrator map ({obj})"] = Integrator(np.ravel(gm.gains))
         t0 = time.perf_counter()
         res = synthesize(measured, SynthesisSpec(order=ORDER, objective=obj))
@@ -159,9 +159,9 @@ def main():
     ctrl_ref = sets["integrator map (science)"]
     truth = 2 * exact.residual(ctrl_ref)
     for tail in TAILS:
-        sp = ScienceSpectra.from_measured(f, psd, Plant(cfg.ts, cfg.delay), tail=tail)
+        sp = ScienceSpectra.from_measured(f, psd, plant, tail=tail, weights=w)
         tails[f"p = {tail.slope:.3g}, fit from {tail.fit_from:g} f_n"] = sp.residual(ctrl_ref) / truth
-    sp = ScienceSpectra.from_measured(f, psd, Plant(cfg.ts, cfg.delay), noise_psd=2 * 2 * sigma**2 * cfg.ts)
+    sp = ScienceSpectra.from_measured(f, psd, plant, noise_psd=2 * 2 * sigma**2 * cfg.ts, weights=w)
     tails["p = 5.67, known noise"] = sp.residual(ctrl_ref) / truth
 
     with staged_dir(OUT, FILES, force=True) as tmp:
@@ -194,7 +194,8 @@ def markdown(cfg, n, rows, tails, timing, sets, separation):
         "Made by `python sims/synthesis_report.py --force` (seed 1). The demo's "
         f"{n} controlled Fourier pairs (T = {1e3 * cfg.ts:g} ms, tau = {1e3 * cfg.delay:g} ms, "
         f"{cfg.wfe_nm:g} nm of frozen flow at {cfg.wind_speed:g} m/s), {N_OPEN} open-loop frames "
-        f"for the telemetry, {N_CLOSED} closed-loop frames per controller set (the same "
+        f"for the telemetry (PSDs: the package's pipeline and default estimator, the whole-record sine "
+        f"multitaper, `fastscc_ctrl.spectra`), {N_CLOSED} closed-loop frames per controller set (the same "
         f"turbulence and noise for all), {N_SUB} sub-steps per frame. Residuals are per pair "
         "(cos + sin), nm^2, mean over the dark hole; a pair's residual is proportional to its "
         "speckle intensity, so ratios are also contrast ratios.", "",
