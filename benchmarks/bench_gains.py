@@ -27,7 +27,7 @@ import scipy.signal
 
 from fastscc_ctrl.gains import cost_curves, rejection_coefficients
 from fastscc_ctrl.margins import margin_limited_gain
-from fastscc_ctrl.margins import _phase_crossings_cached
+from fastscc_ctrl.crossings import _phase_crossings_cached
 from fastscc_ctrl.loop import LoopModel, Plant
 from fastscc_ctrl.controllers import Integrator
 from fastscc_ctrl.optimize import optimize_gains

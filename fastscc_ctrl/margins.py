@@ -1,11 +1,11 @@
-"""Stability and stability margins of modal DM loops, vectorised over gains and leaks.
+"""Stability margins of modal DM loops, vectorised over gains and leaks.
 
 Every quantity is computed for all loops of a :class:`~fastscc_ctrl.loop.LoopModel` whose
 controller holds arrays of gains (and leaks) in one call. Crossings are first bracketed on
 a frequency grid over (0, f_n] and then refined by vectorised bisection to machine
-precision, never read off the nearest grid point (a known pitfall of python-control's
-``stability_margins``); a phase crossing exactly at the Nyquist frequency is detected
-explicitly.
+precision (:mod:`fastscc_ctrl.crossings`); stability, the closed-loop poles and the
+stability limits are in :mod:`fastscc_ctrl.stability`, whose public functions this module
+also exports.
 
 Definitions (Skogestad & Postlethwaite, *Multivariable Feedback Control*, 2nd ed., sec. 2.4):
 
@@ -22,27 +22,42 @@ Definitions (Skogestad & Postlethwaite, *Multivariable Feedback Control*, 2nd ed
 - correction bandwidth = the first f where |H_rej(f)| = 1;
 - noise gain = (1/f_n) * integral_0^{f_n} |H_n|^2 df: the factor by which the loop
   multiplies the variance of white measurement noise (for the discrete model this is the
-  sum of the squared noise impulse response, by Parseval).
+  sum of the squared noise impulse response, by Parseval), computed by composite
+  Gauss-Legendre quadrature (Abramowitz & Stegun, *Handbook of Mathematical Functions*,
+  25.4.29).
 
-Stability: discrete model, all closed-loop poles (roots of (z - l) z^(m+1) +
-g ((1 - a) z + a)) strictly inside the unit circle (for delays over 62 frames, where that
-eigenproblem grows large, the critical-gain criterion below, which gives the same answer for
-these controllers: tests/test_margins.py checks it against the Jury criterion); hybrid
-model, the Nyquist criterion: for
-these controllers the open loop has no unstable pole (the integrator's pole at z = 1 is
-indented), the loop with g -> 0 is stable, and the number of encirclements of -1 first
-changes when g reaches the smallest critical gain 1 / max_k |P(f_k) / d(f_k)| over the phase
-crossovers f_k, which is therefore the maximum stable gain. A zero gain (open loop) is
-reported stable.
+Stability (module docstring of :mod:`fastscc_ctrl.stability`): the closed-loop poles in the
+discrete model, the Nyquist criterion in the hybrid model. The delay margin and the noise
+gain of an unstable loop are NaN.
 """
 
-import functools
 from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .controllers import Integrator, LeakyIntegrator  # noqa: F401 (Integrator: doctests)
+from .controllers import Integrator  # noqa: F401 (doctests)
+from .crossings import (
+    _CHUNK,
+    _general_gain_crossings,
+    _general_phase_crossings,
+    _grid,
+    _phase_crossings_unit,
+    _pick_by_min,
+    _reduce_min,
+    _Rows,
+    bisect,
+    golden_section_min,
+    log_bisect,
+)
 from .loop import LoopModel, Plant, as_loop, as_plant  # noqa: F401 (LoopModel, Plant: doctests)
+from .stability import _integrator_loop, _max_stable_scale, _stable_general
+from .stability import (  # re-exported: public names of this module before fastscc_ctrl.stability
+    characteristic_polynomial,
+    closed_loop_poles,
+    is_stable,
+    max_stable_gain,
+    max_stable_scale,
+)
 
 __all__ = [
     "Margins",
@@ -56,65 +71,6 @@ __all__ = [
     "noise_gain",
     "margin_limited_gain",
 ]
-
-_BISECT_ITERS = 56  # bracket width / 2^56: below double precision of any grid step
-_CHUNK = 256  # loops evaluated together on the grid (bounds memory to ~tens of MB)
-_MAX_POLE_DEGREE = 62  # longer delays: the critical-gain criterion instead of a big eigenproblem
-
-
-def _grid(f_n, n):
-    """Frequencies for bracketing: geometric near 0 (integrator crossovers of tiny gains),
-    then uniform to exactly f_n."""
-    low = np.geomspace(1e-10, 1e-3, 160, endpoint=False)
-    return f_n * np.concatenate([low, np.linspace(1e-3, 1.0, n)])
-
-
-def _bisect(fun, lo, hi, n_iter=_BISECT_ITERS):
-    """Vectorised bisection of ``fun`` (elementwise) on brackets [lo, hi] with a sign change."""
-    flo = fun(lo)
-    for _ in range(n_iter):
-        mid = 0.5 * (lo + hi)
-        fm = fun(mid)
-        left = np.signbit(fm) == np.signbit(flo)
-        lo = np.where(left, mid, lo)
-        flo = np.where(left, fm, flo)
-        hi = np.where(left, hi, mid)
-    return 0.5 * (lo + hi)
-
-
-def _golden_min(fun, lo, hi, n_iter=80):
-    """Vectorised golden-section minimisation of ``fun`` on [lo, hi]."""
-    r = (np.sqrt(5.0) - 1) / 2
-    a, b = lo.copy(), hi.copy()
-    c, d = b - r * (b - a), a + r * (b - a)
-    fc, fd = fun(c), fun(d)
-    for _ in range(n_iter):
-        left = fc < fd
-        b = np.where(left, d, b)
-        a = np.where(left, a, c)
-        d_new = np.where(left, c, a + r * (b - a))
-        c_new = np.where(left, b - r * (b - a), d)
-        fc_new = np.where(left, fun(c_new), fd)
-        fd_new = np.where(left, fc, fun(d_new))
-        c, d, fc, fd = c_new, d_new, fc_new, fd_new
-    x = 0.5 * (a + b)
-    return x, fun(x)
-
-
-def _reduce_min(values, owner, n, fill=np.inf):
-    """Minimum of ``values`` grouped by ``owner`` (in 0..n-1), ``fill`` where a group is empty."""
-    out = np.full(n, fill)
-    np.minimum.at(out, owner, values)
-    return out
-
-
-def _pick_by_min(values, owner, payload, n):
-    """For each group, the ``payload`` at the group's minimum of ``values`` (NaN if empty)."""
-    best = _reduce_min(values, owner, n)
-    out = np.full(n, np.nan)
-    hit = values == best[owner]
-    out[owner[hit]] = payload[hit]
-    return best, out
 
 
 @dataclass(frozen=True)
@@ -136,8 +92,8 @@ class Margins:
         Integrators: the largest stable gain for the loop's ts, delay, leak and model
         (NaN for other controllers).
     max_stable_scale : ndarray
-        Largest k for which k C(z) is stable (:func:`max_stable_scale`); g_max / g for an
-        integrator.
+        Largest k for which k C(z) is stable
+        (:func:`~fastscc_ctrl.stability.max_stable_scale`); g_max / g for an integrator.
     correction_bandwidth_hz : ndarray
         First frequency where |H_rej| = 1 (Hz); NaN if |H_rej| never reaches 1.
     noise_gain : ndarray
@@ -206,157 +162,6 @@ class Margins:
         return records
 
 
-def closed_loop_poles(loop):
-    """Closed-loop poles of the discrete model, shape ``controller.shape + (N,)``.
-
-    Roots of the characteristic polynomial (:func:`characteristic_polynomial`); for an
-    integrator (z - l) z^(m+1) + g ((1 - a) z + a) (the discrete model). Computed
-    for all loops at once as eigenvalues of stacked companion matrices.
-
-    Parameters
-    ----------
-    loop : LoopModel
-        Any controller.
-
-    Returns
-    -------
-    ndarray of complex
-    """
-    ch = characteristic_polynomial(loop)
-    poles = _roots_batched(ch.reshape(-1, ch.shape[-1]))
-    return poles.reshape(loop.controller.shape + poles.shape[-1:])
-
-
-def _phase_crossings_unit(plant, leaks, n_grid):
-    """Phase crossover of largest |P/d| of the unit-gain loop, for each leak in ``leaks``.
-
-    Returns ``(max |L1| over the crossings, its frequency)``, (0, NaN) without a crossing;
-    L1 = P/d is the loop with g = 1, whose phase does not depend on the gain. Cached: a gain
-    map asks for the same few leaks several times (bound, margins, stability).
-    """
-    peak, f180 = _phase_crossings_cached(plant, tuple(np.asarray(leaks, float).tolist()),
-                                         int(n_grid))
-    return peak.copy(), f180.copy()
-
-
-@functools.lru_cache(maxsize=64)
-def _phase_crossings_cached(plant, leaks, n_grid):
-    leaks = np.asarray(leaks, dtype=float)
-    f = _grid(plant.nyquist_hz, n_grid)
-    peak = np.zeros(leaks.size)
-    f180 = np.full(leaks.size, np.nan)
-    for s in range(0, leaks.size, _CHUNK):
-        l = leaks[s:s + _CHUNK, None]
-        d, p = plant.integrator_terms(f, 1.0, l)
-        (mags, fx), owner = _phase_crossings(p / d, f, plant, 1.0, l)
-        best, at = _pick_by_min(-mags, owner, fx, l.shape[0])
-        peak[s:s + _CHUNK] = np.where(np.isfinite(best), -best, 0.0)
-        f180[s:s + _CHUNK] = at
-    return peak, f180
-
-
-def _phase_crossings(h, f, plant, g, l):
-    """Phase crossovers (H real and negative) of loops ``h`` (n, F) on grid ``f``.
-
-    Returns ``((|H| at crossings, crossing frequencies), owner index)``.
-    """
-    n = h.shape[0]
-    g = np.broadcast_to(g, (n, 1))[:, 0]
-    l = np.broadcast_to(l, (n, 1))[:, 0]
-    im = h.imag / np.abs(h)
-    neg = h.real < 0
-    # a crossing exactly at Nyquist (the discrete model's z = -1 is real): |Im| ~ rounding;
-    # it is taken as such, and the sign of that rounding is not read as a crossing before it
-    last = h[:, -1]
-    at_ny_mask = (np.abs(im[:, -1]) <= 1e-9) & (last.real < 0)
-    im[at_ny_mask, -1] = im[at_ny_mask, -2]
-    i, j = np.nonzero((np.signbit(im[:, :-1]) != np.signbit(im[:, 1:])) & neg[:, :-1] & neg[:, 1:])
-
-    def fun(x):
-        d, gp = plant.integrator_terms(x, g[i], l[i])
-        hh = gp / d
-        return hh.imag / np.abs(hh)
-
-    fx = _bisect(fun, f[j], f[j + 1])
-    at_ny = np.nonzero(at_ny_mask)[0]
-    owner = np.concatenate([i, at_ny])
-    fx = np.concatenate([fx, np.full(at_ny.size, f[-1])])
-    d, gp = plant.integrator_terms(fx, g[owner], l[owner])
-    return (np.abs(gp / d), fx), owner
-
-
-def max_stable_gain(plant, leak=1.0, n_grid=4096):
-    """Largest integrator gain for which the loop is stable.
-
-    Parameters
-    ----------
-    plant : Plant or LoopModel
-        Frame period, delay and model (a loop's plant is used; its controller is ignored).
-    leak : float or array_like
-        Leak factor(s) in (0, 1]; 1 is the integrator.
-    n_grid : int
-        Bracketing grid size over (0, f_n].
-
-    Returns
-    -------
-    float or ndarray
-        1 / max_k |P(f_k)/d(f_k)| over the phase crossovers f_k (module docstring);
-        inf if the Nyquist curve never crosses the negative real axis.
-
-    Examples
-    --------
-    >>> round(float(max_stable_gain(Plant(0.004, 0.001, "discrete"))), 6)
-    4.0
-    >>> round(float(max_stable_gain(Plant(0.004, 0.001, "hybrid"))), 3)
-    2.533
-    """
-    plant = as_plant(plant)
-    LeakyIntegrator(0.0, leak)  # validates the leak
-    leaks = np.atleast_1d(np.asarray(leak, dtype=float)).ravel()
-    ul, inv = np.unique(leaks, return_inverse=True)
-    peak, _ = _phase_crossings_unit(plant, ul, n_grid)
-    with np.errstate(divide="ignore"):
-        out = (1.0 / peak)[inv]
-    return float(out[0]) if np.ndim(leak) == 0 else out.reshape(np.shape(leak))
-
-
-def _integrator_loop(loop):
-    """The loop with its controller in integrator form, or None (the general path)."""
-    integ = loop.controller.integrator_form()
-    return None if integ is None else loop.with_controller(integ)
-
-
-def is_stable(loop):
-    """Whether each loop is stable (module docstring), shape ``controller.shape``.
-
-    Discrete model: exact, from the closed-loop poles, for any controller. Hybrid model:
-    k = 1 below the first critical scaling (:func:`max_stable_scale`). A controller without
-    feedback (zero numerator) leaves the open loop, reported stable.
-
-    Parameters
-    ----------
-    loop : LoopModel
-
-    Returns
-    -------
-    ndarray of bool
-    """
-    loop = as_loop(loop)
-    fast = _integrator_loop(loop)
-    if fast is None:
-        return _stable_general(loop)
-    loop = fast
-    shape = loop.controller.shape
-    g = np.broadcast_to(loop.gain, shape)
-    if loop.model == "discrete" and loop.plant.m <= _MAX_POLE_DEGREE:
-        poles = closed_loop_poles(loop)
-        inside = np.max(np.abs(poles), axis=-1) < 1.0
-    else:
-        gmax = max_stable_gain(loop.plant, np.broadcast_to(loop.leak, shape))
-        inside = g < gmax
-    return np.asarray(inside | (g == 0))
-
-
 def _quadrature(f_n, n_panels, order):
     """Nodes and weights of composite Gauss-Legendre quadrature on (0, f_n)."""
     x, w = np.polynomial.legendre.leggauss(order)
@@ -399,20 +204,6 @@ def noise_gain(loop, n_panels=512, order=8):
     im = l * np.sin(w) + g * p.imag
     hn2 = (g * g) * (np.abs(p) ** 2) / (re * re + im * im)
     return (hn2 @ weights).reshape(shape) / loop.nyquist_hz
-
-
-def _log_bisect(fun, lo, hi, n_iter=48):
-    """Vectorised bisection in log f of ``fun``, positive at ``lo`` and negative at ``hi``.
-
-    48 halvings of a log range of at most ln(1e12) ~ 28 leave 1e-13 relative in f.
-    """
-    a, b = np.log(lo), np.log(hi)
-    for _ in range(n_iter):
-        mid = 0.5 * (a + b)
-        pos = fun(np.exp(mid)) > 0
-        a = np.where(pos, mid, a)
-        b = np.where(pos, b, mid)
-    return np.exp(0.5 * (a + b))
 
 
 def crossover_margins(loop, n_grid=4096):
@@ -463,7 +254,7 @@ def crossover_margins(loop, n_grid=4096):
         idx = np.nonzero((g > 0) & (logmag(np.full(g.size, f_lo), slice(None)) > 0)
                          & (logmag(np.full(g.size, f_n), slice(None)) < 0))[0]
     fc = np.full(g.size, np.nan)
-    fc[idx] = _log_bisect(lambda f: logmag(f, idx), np.full(idx.size, f_lo), np.full(idx.size, f_n))
+    fc[idx] = log_bisect(lambda f: logmag(f, idx), np.full(idx.size, f_lo), np.full(idx.size, f_n))
     d, gp = plant.integrator_terms(fc[idx], g[idx], l[idx])
     pm = np.full(g.size, np.nan)
     pm[idx] = np.remainder(np.angle(gp / d, deg=True), 360.0) - 180.0
@@ -557,7 +348,7 @@ def _modulus_and_bandwidth_from(cols, where, f, ret, dist):
     k = np.argmin(ret, axis=1)
     lo = f[np.maximum(k - 1, 0)]
     hi = f[np.minimum(k + 1, f.size - 1)]
-    fmm, mm = _golden_min(lambda x: dist(x, rows), lo, hi)
+    fmm, mm = golden_section_min(lambda x: dist(x, rows), lo, hi)
     at_end = ret[:, -1] <= mm  # minimum on the Nyquist end point itself
     cols["modulus_margin"][where] = np.where(at_end, ret[:, -1], mm)
     cols["modulus_margin_hz"][where] = np.where(at_end, f[-1], fmm)
@@ -567,7 +358,7 @@ def _modulus_and_bandwidth_from(cols, where, f, ret, dist):
     change = amplifies[:, 1:] & ~amplifies[:, :-1]
     ib = np.nonzero(change.any(axis=1))[0]
     jb = np.argmax(change[ib], axis=1)
-    fb = _bisect(lambda x: np.log(dist(x, ib)), f[jb], f[jb + 1])
+    fb = bisect(lambda x: np.log(dist(x, ib)), f[jb], f[jb + 1])
     cb = np.full(n, np.nan)
     cb[ib] = fb
     cols["correction_bandwidth_hz"][where] = cb
@@ -577,7 +368,7 @@ def margin_limited_gain(plant, leak=1.0, min_gain_margin=2.0,
                         min_phase_margin=30.0, n_grid=4096):
     """Largest gain with gain margin >= ``min_gain_margin`` and PM >= ``min_phase_margin``.
 
-    The gain margin is g_crit / g (g_crit: :func:`~fastscc_ctrl.margins.max_stable_gain`).
+    The gain margin is g_crit / g (g_crit: :func:`~fastscc_ctrl.stability.max_stable_gain`).
     For the phase margin: |H_OL| = g |L1(f)| is strictly decreasing in f (L1 = P/d, see
     :func:`~fastscc_ctrl.margins.crossover_margins`), so the crossover f_c(g) rises with g and
     g = 1 / |L1(f_c)|. The admissible gains are those whose crossover lies below the first
@@ -643,242 +434,6 @@ def margin_limited_gain(plant, leak=1.0, min_gain_margin=2.0,
 # --------------------------------------------------------------------------------------
 # Any linear controller C(z) = B(z^-1) / A(z^-1): the general path.
 # --------------------------------------------------------------------------------------
-
-class _Rows:
-    """The loops of a LoopModel flattened to rows: evaluates (A, B P) at per-row frequencies.
-
-    ``terms(x, idx)``: x of shape (k,) (one frequency per selected row) or (k, F) (a grid
-    per selected row), rows ``idx`` (k,).
-    """
-
-    def __init__(self, loop):
-        self.plant, self.ts = loop.plant, loop.ts
-        b, a = loop.controller.coefficients()
-        self.b = np.asarray(b, dtype=float).reshape(-1, b.shape[-1])
-        self.a = np.asarray(a, dtype=float).reshape(-1, a.shape[-1])
-        self.n = self.b.shape[0]
-
-    def terms(self, x, idx):
-        x = np.asarray(x, dtype=float)
-        zinv = np.exp(-2j * np.pi * x * self.ts)
-        num = _rows_polyval(self.b[idx], zinv)
-        den = _rows_polyval(self.a[idx], zinv)
-        return den, num * self.plant.response(x)
-
-    def grid_terms(self, f, idx):
-        """(A, B P) of rows ``idx`` on one frequency grid ``f`` (F,): shape (k, F), with
-        z^-1 and the plant evaluated once for all rows."""
-        zinv = np.exp(-2j * np.pi * f * self.ts)
-        num = _grid_polyval(self.b[idx], zinv)
-        den = _grid_polyval(self.a[idx], zinv)
-        return den, num * self.plant.response(f)
-
-
-def _grid_polyval(c, zinv):
-    """sum_k c[r, k] zinv^k for every row r on a shared grid zinv (F,): (rows, F)."""
-    if c.shape[1] == 1:
-        return np.broadcast_to(c[:, :1].astype(complex), (c.shape[0], zinv.size))
-    powers = zinv[None, :] ** np.arange(c.shape[1])[:, None]  # (K, F)
-    return c.astype(complex) @ powers
-
-
-def _rows_polyval(c, zinv):
-    """sum_k c[r, k] zinv[r, ...]^k for every row r (Horner)."""
-    shape = (c.shape[0],) + (1,) * (zinv.ndim - 1)
-    out = np.broadcast_to(c[:, -1].reshape(shape), zinv.shape).astype(complex)
-    for k in range(c.shape[1] - 2, -1, -1):
-        out = out * zinv + c[:, k].reshape(shape)
-    return out
-
-
-def characteristic_polynomial(loop):
-    """Closed-loop characteristic polynomial of the sampled loop, in descending powers of z.
-
-    :meth:`LoopModel.characteristic_polynomial <fastscc_ctrl.loop.LoopModel.characteristic_polynomial>`.
-
-    Parameters
-    ----------
-    loop : LoopModel
-        Any controller; the model is ignored (the sampled loop is the discrete one).
-
-    Returns
-    -------
-    ndarray (*controller.shape, N + 1)
-    """
-    return as_loop(loop).characteristic_polynomial()
-
-
-def _roots_batched(coeffs):
-    """Roots of many polynomials of one degree (descending coefficients, rows), as eigenvalues
-    of stacked companion matrices; shape (rows, N)."""
-    c = coeffs / coeffs[:, :1]
-    deg = c.shape[1] - 1
-    if deg == 0:
-        return np.zeros((c.shape[0], 0), dtype=complex)
-    comp = np.zeros((c.shape[0], deg, deg))
-    comp[:, 0, :] = -c[:, 1:]
-    comp[:, np.arange(1, deg), np.arange(deg - 1)] = 1.0
-    return np.linalg.eigvals(comp)
-
-
-def _general_phase_crossings(rows, f, sel, h=None):
-    """Phase crossovers (B P / A real and negative) of rows ``sel`` on the grid ``f``.
-
-    ``h``: H_OL of those rows on the grid, if already computed. Returns ``(|H| at the
-    crossings, their frequencies, owner row)``; a crossing exactly at Nyquist (z = -1 is real
-    in the discrete model) is taken as such (python-control #87).
-    """
-    if h is None:
-        d, bp = rows.grid_terms(f, sel)
-        h = bp / d
-    with np.errstate(invalid="ignore", divide="ignore"):
-        im = h.imag / np.abs(h)
-    neg = h.real < 0
-    at_ny_mask = (np.abs(im[:, -1]) <= 1e-9) & neg[:, -1]
-    im[at_ny_mask, -1] = im[at_ny_mask, -2]
-    i, j = np.nonzero((np.signbit(im[:, :-1]) != np.signbit(im[:, 1:])) & neg[:, :-1] & neg[:, 1:])
-
-    def fun(x):
-        dd, bb = rows.terms(x, sel[i])
-        hh = bb / dd
-        return hh.imag / np.abs(hh)
-
-    fx = np.concatenate([_bisect(fun, f[j], f[j + 1]), np.full(at_ny_mask.sum(), f[-1])])
-    owner = np.concatenate([sel[i], sel[np.nonzero(at_ny_mask)[0]]])
-    dd, bb = rows.terms(fx, owner)
-    return np.abs(bb / dd), fx, owner
-
-
-def _general_gain_crossings(rows, f, sel, h):
-    """Gain crossovers |B P / A| = 1 of rows ``sel`` (H_OL ``h`` on the grid ``f``):
-    (frequencies, owner row)."""
-    with np.errstate(divide="ignore"):
-        lm = np.log(np.abs(h))
-    i, j = np.nonzero(np.signbit(lm[:, :-1]) != np.signbit(lm[:, 1:]))
-
-    def fun(x):
-        dd, bb = rows.terms(x, sel[i])
-        with np.errstate(divide="ignore"):
-            return np.log(np.abs(bb)) - np.log(np.abs(dd))
-
-    return _bisect(fun, f[j], f[j + 1]), sel[i]
-
-
-def _critical_scales(loop, n_grid):
-    """All critical scalings k = 1/|L(f_180)| of every loop: (values, owner row)."""
-    rows = _Rows(loop)
-    f = _grid(loop.nyquist_hz, n_grid)
-    parts = [_general_phase_crossings(rows, f, np.arange(s, min(s + _CHUNK, rows.n)))
-             for s in range(0, rows.n, _CHUNK)]
-    mag = np.concatenate([p[0] for p in parts])
-    owner = np.concatenate([p[2] for p in parts])
-    with np.errstate(divide="ignore"):
-        return 1.0 / mag, owner
-
-
-def _stable_discrete_scaled(loop, k, owner):
-    """Exact stability of the sampled loops k C (rows ``owner`` of the loop), by poles."""
-    ch = characteristic_polynomial(loop)
-    ch = ch.reshape(-1, ch.shape[-1])
-    aa = np.asarray(loop.controller.coefficients()[1])
-    aa = aa.reshape(-1, aa.shape[-1])
-    base = np.zeros_like(ch)
-    base[:, :aa.shape[1]] = aa
-    # A + k (B P): the B P part is ch - A
-    poly = base[owner] + k[:, None] * (ch - base)[owner]
-    if poly.shape[0] == 0:
-        return np.zeros(0, bool)
-    return np.max(np.abs(_roots_batched(poly)), axis=1, initial=0.0) < 1.0
-
-
-def max_stable_scale(loop, n_grid=4096):
-    """Largest k for which the loop with controller k C(z) is stable, for every controller.
-
-    The poles of 1 + k C P cross the unit circle only where C P is real and negative, at
-    k = 1/|C P| (the critical scalings, at the phase crossovers, whose frequencies do not
-    depend on k). If the loop is stable for k -> 0+ (e.g. an integrator), the answer is the
-    first critical scaling met as k grows from 0 (inf if none); otherwise (a conditionally
-    stable loop) it is the upper end of the stable interval of k that contains k = 1, and NaN
-    if k = 1 is unstable. Discrete model: the stability of each interval between critical
-    scalings is decided exactly from the closed-loop poles. Hybrid model (no poles): the
-    Nyquist argument of the module docstring, valid for controllers without poles outside
-    the unit circle (others give NaN). For an integrator C = g / (1 - l z^-1) this is
-    g_max / g (:func:`max_stable_gain`).
-
-    Parameters
-    ----------
-    loop : LoopModel
-        Any controller (array of controllers: the result has its shape).
-    n_grid : int
-        Bracketing grid size over (0, f_n].
-
-    Returns
-    -------
-    ndarray of float, shape ``controller.shape``
-
-    References
-    ----------
-    Skogestad & Postlethwaite, *Multivariable Feedback Control*, 2nd ed., sec. 2.4 (gain
-    margin); Franklin, Powell & Workman, *Digital Control of Dynamic Systems*, ch. 7.
-    """
-    return _max_stable_scale(loop, *_critical_scales(loop, n_grid))
-
-
-def _max_stable_scale(loop, kc, owner):
-    """:func:`max_stable_scale` from the critical scalings ``kc`` of rows ``owner``."""
-    shape = loop.controller.shape
-    n = int(np.prod(shape, dtype=int))
-    order = np.lexsort((kc, owner))
-    kc, owner = kc[order], owner[order]
-    first = _reduce_min(kc, owner, n)
-    if loop.model == "hybrid":
-        _, aa = loop.controller.coefficients()
-        aa = np.asarray(aa).reshape(-1, aa.shape[-1])
-        poles = _roots_batched(aa) if aa.shape[1] > 1 else np.zeros((aa.shape[0], 0))
-        ok = np.max(np.abs(poles), axis=1, initial=0.0) <= 1.0 + 1e-12
-        out = np.where(np.broadcast_to(ok, (n,)), first, np.nan)
-        return out.reshape(shape)
-    # test scales: one inside each interval between consecutive critical scalings
-    counts = np.bincount(owner, minlength=n)
-    starts = np.r_[0, np.cumsum(counts)[:-1]]
-    # vectorised: interval q of row r spans (edge[q-1], edge[q]) with edge[-1] = 0 and
-    # edge[counts] = inf
-    rows_iv = np.repeat(np.arange(n), counts + 1)
-    pos = np.arange(rows_iv.size) - np.repeat(starts + np.arange(n), counts + 1)
-    idx_lo = starts[rows_iv] + pos - 1
-    idx_hi = starts[rows_iv] + pos
-    has_lo = pos > 0
-    has_hi = pos < counts[rows_iv]
-    padded = np.r_[kc, 0.0]  # a safe index target where an edge does not exist
-    lo = np.where(has_lo, padded[np.where(has_lo, idx_lo, -1)], 0.0)
-    hi = np.where(has_hi, padded[np.where(has_hi, idx_hi, -1)], np.inf)
-    with np.errstate(invalid="ignore", over="ignore"):
-        test = np.where(has_hi & has_lo, np.sqrt(lo * np.where(has_hi, hi, 1.0)),
-                        np.where(has_hi, 0.5 * hi, np.where(has_lo, 2.0 * lo, 1.0)))
-    stable_iv = _stable_discrete_scaled(loop, test, rows_iv)
-    out = np.full(n, np.nan)
-    from_zero = stable_iv[pos == 0]  # interval 0 of each row, in row order
-    out[from_zero] = first[from_zero]
-    contains_one = (lo < 1.0) & (1.0 <= hi) & stable_iv
-    r1 = rows_iv[contains_one & ~from_zero[rows_iv]]
-    out[r1] = hi[contains_one & ~from_zero[rows_iv]]
-    out[np.asarray(loop.controller.is_zero()).ravel()] = np.inf  # no feedback at any k
-    return out.reshape(shape)
-
-
-def _stable_general(loop, scale=None):
-    """Stability of every loop of any controller (exact in the discrete model); ``scale``:
-    :func:`max_stable_scale`, if already computed (the hybrid verdict)."""
-    shape = loop.controller.shape
-    zero = np.asarray(loop.controller.is_zero()).reshape(shape)
-    if loop.model == "discrete":
-        ch = characteristic_polynomial(loop)
-        ch = ch.reshape(-1, ch.shape[-1])
-        stable = np.max(np.abs(_roots_batched(ch)), axis=1, initial=0.0) < 1.0
-        return stable.reshape(shape) | zero
-    scale = max_stable_scale(loop) if scale is None else scale
-    return (np.asarray(scale).reshape(shape) > 1.0) | zero
-
 
 def _general_margins(loop, n_grid):
     """:func:`margins` for any controller (bracketing on the grid, then bisection)."""

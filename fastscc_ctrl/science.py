@@ -29,7 +29,7 @@ by :func:`minimize_science_cost`.
   frame boundary (a = 0) the tail drops out and the residual follows from the telemetry alone.
 
 The formulas hold for a stable closed loop in its stationary regime (check it with
-:func:`fastscc_ctrl.margins.is_stable`); for an unstable one they return a finite number that
+:func:`fastscc_ctrl.stability.is_stable`); for an unstable one they return a finite number that
 means nothing. This module is part of the core: it imports neither matplotlib nor cvxpy nor
 the simulators.
 """

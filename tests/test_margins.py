@@ -3,7 +3,7 @@
 import control
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 import scipy.optimize
@@ -102,7 +102,10 @@ def test_stability_changes_at_max_stable_gain(model, delay, leak):
             r = np.max(np.abs(control.poles(control.feedback(one.to_control(), 1))))
             assert (r < 1) == stable
         else:
-            gm = control.stability_margins(one.to_control(n=20000))[0]
+            # 2,000 points: python-control's FRD margins evaluate a spline point by point (its
+            # cost grows faster than n: 2.8 s at 20,000 points, 0.2 s at 2,000), and at 2,000
+            # its GM here is 1/factor to 1e-12, far inside the 1e-3 this verdict needs
+            gm = control.stability_margins(one.to_control(n=2000))[0]
             assert (gm > 1) == stable
         assert bool(is_stable(one)) == stable
 
@@ -185,15 +188,16 @@ def test_unstable_loop_reported_not_raised():
     assert np.isnan(m.delay_margin_s) and np.isnan(m.noise_gain)
 
 
-def _control_margins(loop):
-    """python-control's margins with its unreliable answers removed.
+def _control_margins(loop, n=20000):
+    """python-control's margins with its unreliable answers removed (``n``: FRD points of a
+    hybrid loop, ignored for a discrete one).
 
     Two known failure modes are filtered (checked against our own answer instead):
     a "phase crossing" at w = 0, where the integrator's pole on the unit circle makes the
     response infinite and python-control reports GM ~ 1e-16; and a real crossing exactly at
     Nyquist, which its discrete polynomial solver can miss (python-control issue #87).
     """
-    gm, pm, sm, wpc, wgc, wms = control.stability_margins(loop.to_control(), returnall=True)
+    gm, pm, sm, wpc, wgc, wms = control.stability_margins(loop.to_control(n=n), returnall=True)
     keep = wpc > 1e-9
     gm = np.min(gm[keep]) if np.any(keep) else np.inf
     return gm, pm, np.min(sm), wgc / (2 * np.pi)
@@ -232,17 +236,24 @@ def test_discrete_margins_agree_with_python_control(ts, ratio, frac, leak):
     assert float(m.modulus_margin) >= sm * (1 - 1e-5)
 
 
+# 8 drawn examples (as before) and the domain's corner of largest gain and no leak. The
+# oracle's cost is its FRD size, not the example count: python-control's FRD margins
+# evaluate a spline point by point, 2.9 s per example on 20,000 points, 0.4 s on 4,000.
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example(ratio=0.0, frac=0.9, leak=1.0)
 @given(ratio=st.floats(0.0, 1.5), frac=st.floats(0.1, 0.9), leak=st.floats(0.95, 1.0))
 def test_hybrid_margins_agree_with_python_control_frd(ratio, frac, leak):
     # python-control's FRD margins interpolate the response between points and bracket on the
-    # grid; on a 20,000-point grid to Nyquist that is reliable to ~1e-3 unless a crossing sits
-    # right at the last grid point, which these gains (<= 0.9 g_max, tau <= 1.5 T) avoid.
+    # grid; on a uniform grid to Nyquist that is reliable unless a crossing sits right at the
+    # last grid point, which these gains (<= 0.9 g_max, tau <= 1.5 T) avoid. On 4,000 points
+    # it is as good as on 20,000 here: over the four corners of the domain and 8 draws its PM
+    # was within 1e-10 deg of ours, its GM and modulus margin within 1e-12 relative (both
+    # grids), far inside the tolerances below.
     delay = ratio * TS
     gain = frac * max_stable_gain(Plant(TS, delay, "hybrid"), leak)
     loop = LoopModel(TS, delay, LeakyIntegrator(gain, leak), "hybrid")
     m = margins(loop)
-    gm, pm, sm, fc = _control_margins(loop)
+    gm, pm, sm, fc = _control_margins(loop, n=4000)
     assert abs(float(m.phase_margin_deg) - pm.min()) < 0.05
     if np.isfinite(gm):
         assert_allclose(m.gain_margin, gm, rtol=2e-3)
