@@ -6,6 +6,7 @@ simulators to verify them (:mod:`fastscc_ctrl.modal`, :mod:`fastscc_ctrl.scc`).
 """
 
 from ._version import __version__
+from .controller_file import ControllerFile, read_controller_file
 from .controllers import FilterController, Integrator, LeakyIntegrator
 from .gainmap import GainMap
 from .gains import GainSearch
@@ -28,6 +29,8 @@ __all__ = [
     "max_stable_scale",
     "is_stable",
     "GainMap",
+    "ControllerFile",
+    "read_controller_file",
     "GainSearch",
     "optimize_gains",
     "empirical_rejection",

@@ -1,11 +1,17 @@
 """Gain maps for a real-time computer: FITS, ``.npy`` and JSON, written atomically.
 
+A gain map is one of the per-mode controller files (:mod:`fastscc_ctrl.controller_file`,
+whose :func:`~fastscc_ctrl.controller_file.read_controller_file` reads it as controllers):
+it carries the core keys TS, DELAY, MODEL, CONTROL (``integrator`` or ``leaky``), MSHAPE,
+VERSION and DATE.
+
 FITS layout: the primary HDU holds the gain map in the telemetry's mode layout, with the
-loop and estimation parameters in its header (TS, DELAY, MODEL, CONTROL, NPERSEG, WINDOW,
-COMBINE, GMAX, GMIN, MINGM, MINPM, MINIMPR, PSDMETH, NTAPERS, OPTGAIN, NFILLED, OBJECTIV,
-POLPATH, NFRAMES, DATE, VERSION); image extensions LEAK (leaky controller only), OPTICAL_GAIN (a
-per-mode optical gain only; OPTGAIN is then its median), PHASE_MARGIN (deg) and GAIN_MARGIN
-(linear) of the loop (optical gain x controller gain), and FLAGS, a bit field per mode:
+loop and estimation parameters in its header (TS, DELAY, MODEL, CONTROL, MSHAPE, NPERSEG,
+WINDOW, COMBINE, GMAX, GMIN, MINGM, MINPM, MINIMPR, PSDMETH, NTAPERS, OPTGAIN, NFILLED,
+OBJECTIV, POLPATH, NFRAMES, COMMAND, DATE, VERSION); image extensions LEAK (leaky
+controller only), OPTICAL_GAIN (a per-mode optical gain only; OPTGAIN is then its median),
+PHASE_MARGIN (deg) and GAIN_MARGIN (linear) of the loop (optical gain x controller gain),
+and FLAGS, a bit field per mode:
 
 - bit 0 (1), masked: not controlled by request (``--mask``), gain 0;
 - bit 1 (2), low SNR: the optimum of J(g) is the lower gain bound (GMIN);
@@ -28,6 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_path
+from ._version import __version__
+from .controller_file import CORE_KEYS, fits_card, format_mode_shape, parse_mode_shape
 from .telemetry import FITS_SUFFIXES, load_mode_array
 
 __all__ = ["GainMap", "read_gains", "now_utc", "FLAG_MASKED", "FLAG_LOW_SNR", "FLAG_NO_SIGNAL",
@@ -40,9 +48,9 @@ _HEADER = {"ts": "TS", "delay": "DELAY", "model": "MODEL", "controller": "CONTRO
            "gain_min": "GMIN", "min_gain_margin": "MINGM", "min_phase_margin": "MINPM",
            "min_improvement": "MINIMPR", "psd_method": "PSDMETH", "n_tapers": "NTAPERS",
            "optical_gain": "OPTGAIN", "n_filled": "NFILLED", "objective": "OBJECTIV", "path": "POLPATH",
-           "n_frames": "NFRAMES", "date": "DATE", "version": "VERSION"}
-_COMMENTS = {"TS": "frame period (s)", "DELAY": "loop delay (s)", "MODEL": "loop model",
-             "CONTROL": "controller", "NPERSEG": "Welch segment length (frames)",
+           "n_frames": "NFRAMES", "command": "COMMAND", "date": "DATE", "version": "VERSION"}
+_COMMENTS = {**{card: comment for card, (_, comment) in CORE_KEYS.items()},
+             "NPERSEG": "Welch segment length (frames)",
              "WINDOW": "Welch window", "COMBINE": "cos/sin pair PSD combination",
              "GMAX": "upper loop-gain bound", "GMIN": "lower loop-gain bound",
              "MINGM": "required gain margin", "MINPM": "required phase margin (deg)",
@@ -51,8 +59,7 @@ _COMMENTS = {"TS": "frame period (s)", "DELAY": "loop delay (s)", "MODEL": "loop
              "OPTGAIN": "optical gain (median if per mode)",
              "NFILLED": "telemetry samples filled (dropouts)", "OBJECTIV": "what the gains minimise",
              "POLPATH": "telemetry path used",
-             "NFRAMES": "telemetry frames", "DATE": "UTC creation time",
-             "VERSION": "fastscc_ctrl version"}
+             "NFRAMES": "telemetry frames", "COMMAND": "command that wrote the file"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,7 +80,8 @@ class GainMap:
         FLAG_SWITCHED_OFF, FLAG_MARGIN_BOUND.
     meta : dict
         ts, delay, model, controller, nperseg, window, combine, gain_max, min_gain_margin,
-        min_phase_margin, path, n_frames, date, version.
+        min_phase_margin, path, n_frames, date, version (and command, when a command wrote
+        the map). :meth:`write` fills in controller, version and date when they are absent.
     diagnostics : dict
         Not written: the PSDs, frequencies and cost data a report draws (may be empty).
     optical_gain : ndarray or None
@@ -143,7 +151,9 @@ class GainMap:
     def write(self, path, force=False):
         """Write to ``.fits`` (see module docstring), ``.npy`` or ``.json``, atomically.
 
-        An existing file is kept unless ``force``.
+        FITS and JSON carry the core keys of every per-mode controller file
+        (:data:`fastscc_ctrl.controller_file.CORE_KEYS`; controller, version and date are
+        filled in when ``meta`` lacks them). An existing file is kept unless ``force``.
 
         Parameters
         ----------
@@ -174,20 +184,34 @@ class GainMap:
             writer(tmp)
         return path
 
+    def _file_meta(self):
+        """``meta`` with the core keys of every controller file: controller, version, date."""
+        meta = dict(self.meta)
+        kind = "integrator" if self.leaks is None else "leaky"
+        if meta.setdefault("controller", kind) != kind:
+            raise ValueError(f"meta controller {meta['controller']!r} disagrees with the map "
+                             f"({'no leaks' if self.leaks is None else 'leaks'}: {kind!r})")
+        meta.setdefault("version", __version__)
+        meta.setdefault("date", now_utc())
+        return meta
+
     def _write_npy(self, tmp):
         with open(tmp, "wb") as fh:
             np.save(fh, np.asarray(self.gains, dtype=float))
 
     def _write_json(self, tmp):
-        tmp.write_text(json.dumps(self.to_dict(), indent=1))
+        tmp.write_text(json.dumps({**self._file_meta(), **self.to_dict()}, indent=1))
 
     def _write_fits(self, tmp):
         from astropy.io import fits
 
+        meta = self._file_meta()
         prim = fits.PrimaryHDU(np.asarray(self.gains, dtype=np.float64))
         for key, card in _HEADER.items():
-            if self.meta.get(key) is not None:
-                prim.header[card] = (self.meta[key], _COMMENTS[card])
+            if meta.get(key) is not None:
+                prim.header[card] = fits_card(meta[key], _COMMENTS[card])
+            if card == "CONTROL" and np.ndim(self.gains):
+                prim.header["MSHAPE"] = (format_mode_shape(np.shape(self.gains)), _COMMENTS["MSHAPE"])
         prim.header["BUNIT"] = ("", "loop gain (dimensionless)")
         hdus = [prim]
         if self.leaks is not None:
@@ -202,6 +226,8 @@ class GainMap:
 
     def to_dict(self):
         """Everything written to JSON: meta plus flat C-order lists and the mode shape.
+
+        The file adds the core keys that ``meta`` lacks (controller, version, date).
 
         Returns
         -------
@@ -242,13 +268,22 @@ class GainMap:
 
             with fits.open(path) as hdul:
                 hdr = hdul[0].header
+                if hdul[0].data is None and "CONTROLLERS" in [h.name for h in hdul]:
+                    raise ValueError(f"{path}: synthesised controllers (a CONTROLLERS table), not a "
+                                     "gain map; read it with fastscc_ctrl.controller_file.read_controller_file")
                 meta = {k: hdr[c] for k, c in _HEADER.items() if c in hdr}
                 ext = {h.name: np.array(h.data) for h in hdul[1:]}
                 gains = np.array(hdul[0].data)
+                if "MSHAPE" in hdr and parse_mode_shape(hdr["MSHAPE"]) != gains.shape:
+                    raise ValueError(f"{path}: MSHAPE {hdr['MSHAPE']!r} disagrees with the gain "
+                                     f"image's shape {gains.shape}")
             return cls(gains, ext.get("LEAK"), ext.get("PHASE_MARGIN"), ext.get("GAIN_MARGIN"),
                        ext.get("FLAGS"), meta, optical_gain=ext.get("OPTICAL_GAIN"))
         if name.endswith(".json"):
             d = json.loads(path.read_text())
+            if "modes" in d and "gains" not in d:
+                raise ValueError(f"{path}: synthesised controllers ('modes'), not a gain map; read it "
+                                 "with fastscc_ctrl.controller_file.read_controller_file")
             shape = tuple(d.pop("mode_shape"))
 
             def arr(key, dtype=float):

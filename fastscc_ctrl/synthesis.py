@@ -37,12 +37,16 @@ cvxpy is imported only here and in :mod:`fastscc_ctrl.adaptive` (the layer rule 
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from ._atomic import atomic_path
 from ._version import __version__
+from .controller_file import (FILTER_KEYS, PROVENANCE_KEYS, TABLE_COLUMNS, core_cards,
+                              read_controller_file)
 from .controllers import FilterController, Integrator
+from .gainmap import now_utc
 from .loop import HasPlant, LoopModel, Plant, as_plant
 from .margins import margins
 from .science import QuadraticCost, minimize_science_cost
@@ -59,17 +63,6 @@ __all__ = [
     "DEFAULT_LEAKS",
     "TABLE_COLUMNS",
 ]
-
-#: FITS table columns (per mode) and the result attribute or meaning of each.
-TABLE_COLUMNS = {"B": "numerator b of C(z), ascending powers of z^-1",
-                 "A": "denominator a of C(z), ascending powers of z^-1",
-                 "PRED_COST": "predicted cost of the written (b, a)",
-                 "INT_GAIN": "optimal integrator gain (same modulus margin)",
-                 "INT_COST": "its predicted cost",
-                 "LEAKY_GAIN": "optimal leaky integrator gain", "LEAKY_LEAK": "its leak",
-                 "LEAKY_COST": "its predicted cost",
-                 "MOD_MARGIN": "modulus margin of the written (b, a), discrete model",
-                 "FALLBACK": "true: the mode keeps its integrator (or C = 0 without signal)"}
 
 #: Leak grid of the leaky-integrator comparison (the gains pipeline's).
 DEFAULT_LEAKS = tuple(np.round(np.linspace(0.9, 1.0, 11), 10))
@@ -419,13 +412,18 @@ class SynthesisResult(HasPlant):
         return {"n_modes": self.n_modes, "order": self.spec.order, "ts": self.ts,
                 "delay": self.delay, "spec": self.spec.to_dict(), "modes": modes}
 
-    def write(self, path, force=False, mode_shape=None):
+    def write(self, path, force=False, mode_shape=None, provenance=None):
         """Write the controllers for an RTC: a FITS table (``.fits``) or JSON (``.json``).
 
-        FITS: one binary-table row per mode (C order of the mode layout), columns
-        :data:`TABLE_COLUMNS`; header TS, DELAY (s), ORDER, OBJECTIV, MINMM, MAXHN, NCONSTR,
-        MSHAPE (the mode layout), VERSION. JSON: :meth:`to_dict` plus ``mode_shape``.
-        Written atomically; an existing file only with ``force``.
+        A per-mode controller file (:mod:`fastscc_ctrl.controller_file`, read back by
+        :func:`~fastscc_ctrl.controller_file.read_controller_file`). FITS: the core keys
+        (:data:`~fastscc_ctrl.controller_file.CORE_KEYS`: TS, DELAY, MODEL, CONTROL =
+        ``filter``, MSHAPE, VERSION, DATE) in the primary header and in the header of the
+        CONTROLLERS binary table, one row per mode (C order of the mode layout), columns
+        :data:`TABLE_COLUMNS`, whose header also has ORDER, OBJECTIV, MINMM, MAXHN, NCONSTR
+        and the ``provenance`` keys. JSON: :meth:`to_dict` plus ``mode_shape``, ``model``,
+        ``controller``, ``version``, ``date`` and the ``provenance`` keys. Written
+        atomically; an existing file only with ``force``.
 
         Parameters
         ----------
@@ -435,6 +433,15 @@ class SynthesisResult(HasPlant):
             Replace an existing file.
         mode_shape : tuple of int, optional
             The telemetry's mode layout (default ``(n_modes,)``).
+        provenance : dict, optional
+            What made the controllers, written where given (not None): ``psd_method``,
+            ``nperseg``, ``n_tapers`` (the PSD estimator) and ``command`` (PSDMETH, NPERSEG,
+            NTAPERS, COMMAND in FITS).
+
+        Returns
+        -------
+        Path
+            The file written.
         """
         shape = tuple(mode_shape) if mode_shape is not None else (self.n_modes,)
         if int(np.prod(shape)) != self.n_modes:
@@ -442,13 +449,19 @@ class SynthesisResult(HasPlant):
         suffix = str(path).lower().rsplit(".", 1)[-1]
         if suffix not in ("fits", "fit", "fts", "json"):
             raise ValueError(f"output must end in .fits or .json, got {path}")
+        known = {key for key, _ in PROVENANCE_KEYS.values()}
+        prov = {k: v for k, v in (provenance or {}).items() if v is not None}
+        if set(prov) - known:
+            raise ValueError(f"provenance keys must be among {sorted(known)}, got {sorted(set(prov) - known)}")
+        core = {"ts": self.ts, "delay": self.delay, "model": self.plant.model, "controller": "filter",
+                "mode_shape": shape, "version": __version__, "date": now_utc()}
         with atomic_path(path, force) as tmp:
             if suffix == "json":
                 import json
 
-                tmp.write_text(json.dumps({**self.to_dict(), "mode_shape": list(shape),
-                                           "version": __version__}, indent=1))
-                return
+                tmp.write_text(json.dumps({**self.to_dict(), **core, "mode_shape": list(shape),
+                                           **prov}, indent=1))
+                return Path(path)
             from astropy.io import fits
 
             b, a = self.controller.coefficients()
@@ -461,20 +474,20 @@ class SynthesisResult(HasPlant):
                 cols.append(fits.Column(name, "D", array=np.asarray(v, dtype=float)))
             cols.append(fits.Column("FALLBACK", "L", array=np.asarray(self.fallback, bool)))
             hdu = fits.BinTableHDU.from_columns(cols, name="CONTROLLERS")
-            hdr = hdu.header
-            hdr["TS"] = (self.ts, "frame period (s)")
-            hdr["DELAY"] = (self.delay, "loop delay (s)")
-            hdr["ORDER"] = (self.spec.order, "Youla FIR taps")
-            hdr["OBJECTIV"] = (self.spec.objective, "frame (paper eq. 2) or science")
-            hdr["MINMM"] = (self.spec.min_modulus_margin, "required modulus margin")
-            hdr["MAXHN"] = (self.spec.max_noise_gain if self.spec.max_noise_gain else 0.0,
-                            "bound on |H_n| (0: none)")
-            hdr["NCONSTR"] = (self.spec.n_constraint, "constraint grid points on [0, f_n]")
-            hdr["MSHAPE"] = (",".join(str(k) for k in shape), "mode layout (C order)")
-            hdr["VERSION"] = (__version__, "fastscc_ctrl version")
+            prim = fits.PrimaryHDU()
+            spec = {"order": self.spec.order, "objective": self.spec.objective,
+                    "min_modulus_margin": self.spec.min_modulus_margin,
+                    "max_noise_gain": self.spec.max_noise_gain or 0.0,  # 0: no bound
+                    "n_constraint": self.spec.n_constraint}
+            for card, value, comment in core_cards(core):
+                prim.header[card] = (value, comment)
+            for card, value, comment in (core_cards(core) + core_cards(spec, FILTER_KEYS)
+                                         + core_cards(prov, PROVENANCE_KEYS)):
+                hdu.header[card] = (value, comment)
             for i, (name, text) in enumerate(TABLE_COLUMNS.items(), start=1):
-                hdr[f"TCOMM{i}"] = text[:68]
-            fits.HDUList([fits.PrimaryHDU(), hdu]).writeto(tmp, overwrite=True)
+                hdu.header[f"TCOMM{i}"] = text[:68]
+            fits.HDUList([prim, hdu]).writeto(tmp, overwrite=True)
+        return Path(path)
 
 
 def _scaled_factors(hmat, c, scale):
@@ -590,7 +603,10 @@ def _check(cost, spec, g0, j0, taps):
 
 
 def read_controllers(path):
-    """Read the controllers written by :meth:`SynthesisResult.write`.
+    """Read the controllers written by :meth:`SynthesisResult.write`, flattened over modes.
+
+    :func:`fastscc_ctrl.controller_file.read_controller_file` reads the same files (and gain
+    maps) in their mode layout, with the plant, flags and provenance.
 
     Parameters
     ----------
@@ -604,25 +620,12 @@ def read_controllers(path):
     meta : dict
         ``ts``, ``delay``, ``order``, ``objective``, ``min_modulus_margin``, ``mode_shape``.
     """
-    if str(path).lower().endswith(".json"):
-        import json
-        from pathlib import Path
+    cf = read_controller_file(path)
+    if cf.control != "filter":
+        raise ValueError(f"{path}: a gain map (CONTROL = {cf.control!r}), not synthesised "
+                         "controllers; read it with fastscc_ctrl.controller_file.read_controller_file")
+    b, a = cf.controller.coefficients()
+    meta = {k: cf.meta.get(k) for k in ("ts", "delay", "order", "objective", "min_modulus_margin",
+                                        "mode_shape")}
+    return FilterController(b.reshape(-1, b.shape[-1]), a.reshape(-1, a.shape[-1])), meta
 
-        d = json.loads(Path(path).read_text())
-        b = np.array([m["b"] for m in d["modes"]], dtype=float)
-        a = np.array([m["a"] for m in d["modes"]], dtype=float)
-        meta = {"ts": d["ts"], "delay": d["delay"], "order": d["order"],
-                "objective": d["spec"]["objective"],
-                "min_modulus_margin": d["spec"]["min_modulus_margin"],
-                "mode_shape": tuple(d["mode_shape"])}
-        return FilterController(b, a), meta
-    from astropy.io import fits
-
-    with fits.open(path) as hdul:
-        t = hdul["CONTROLLERS"]
-        h = t.header
-        b, a = np.array(t.data["B"], dtype=float), np.array(t.data["A"], dtype=float)
-        meta = {"ts": float(h["TS"]), "delay": float(h["DELAY"]), "order": int(h["ORDER"]),
-                "objective": str(h["OBJECTIV"]), "min_modulus_margin": float(h["MINMM"]),
-                "mode_shape": tuple(int(k) for k in str(h["MSHAPE"]).split(","))}
-    return FilterController(b.reshape(len(b), -1), a.reshape(len(a), -1)), meta

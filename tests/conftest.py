@@ -58,3 +58,28 @@ def run_cli(capsys):
         return CliResult(code, cap.out, cap.err + shown)
 
     return run
+
+
+@pytest.fixture
+def write_controllers():
+    """Write given controllers as ``fastscc-ctrl synthesize`` writes its file.
+
+    Returns
+    -------
+    callable
+        ``write(path, controller, plant, mode_shape=None) -> Path``: the controllers (a
+        FilterController with one controller per mode, flat) through
+        :meth:`fastscc_ctrl.synthesis.SynthesisResult.write`, the costs and margins zero.
+    """
+    import numpy as np
+
+    def write(path, controller, plant, mode_shape=None):
+        from fastscc_ctrl.synthesis import SynthesisResult, SynthesisSpec
+
+        n = controller.shape[0]
+        zeros = np.zeros(n)
+        res = SynthesisResult(controller, zeros, zeros, zeros, zeros, zeros, zeros, zeros,
+                              np.zeros(n, bool), np.zeros((n, 1)), plant, SynthesisSpec(order=1))
+        return res.write(path, mode_shape=mode_shape)
+
+    return write

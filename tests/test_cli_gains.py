@@ -326,3 +326,99 @@ def test_output_file_is_world_readable(files, tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert stat.S_IMODE(out.stat().st_mode) == 0o666 & ~umask
+
+
+# --- --closed-loop-gain FILE / rejection --gain FILE: any per-mode controller file -----------
+
+def test_closed_loop_controllers_from_any_controller_file(loop_files, tmp_path, write_controllers):
+    # The record of cl.npy was taken with the integrator g = 0.5 (_sampled_loop). Its pseudo
+    # open loop is exactly the open-loop record whatever file describes that controller: a gain
+    # map of 0.5, or synthesised controllers (b, a) of the same C(z), also written as
+    # 0.5 (1 - 0.3 z^-1) / ((1 - z^-1)(1 - 0.3 z^-1)), which is no integrator in form
+    from fastscc_ctrl.controllers import FilterController
+
+    d = loop_files
+    truth = np.array(_gains_json(str(d / "ol.npy"), "--out", str(tmp_path / "t.json"))["gains"])
+    GainMap(np.full(12, 0.5), flags=np.zeros(12, np.uint8),
+            meta={"ts": TS, "delay": TAU}).write(tmp_path / "map.fits")
+    b = np.tile([0.5, -0.15], (12, 1))
+    a = np.tile(np.convolve([1.0, -1.0], [1.0, -0.3]), (12, 1))
+    assert FilterController(b, a).integrator_form() is None
+    write_controllers(tmp_path / "c.json", FilterController(b, a), Plant(TS, TAU))
+    write_controllers(tmp_path / "c.fits", FilterController(np.full((12, 1), 0.5), np.tile([1.0, -1.0], (12, 1))),
+                      Plant(TS, TAU))
+    for name in ("map.fits", "c.json", "c.fits"):
+        got = _gains_json(str(d / "cl.npy"), "--closed-loop-gain", str(tmp_path / name),
+                          "--out", str(tmp_path / f"{name}.out.json"))
+        assert got["path"].startswith("pseudo-open-loop (time domain"), name
+        np.testing.assert_allclose(got["gains"], truth, rtol=1e-9, err_msg=name)
+    # a file of another controller rebuilds other commands: another map
+    GainMap(np.full(12, 0.3), flags=np.zeros(12, np.uint8)).write(tmp_path / "wrong.npy")
+    wrong = _gains_json(str(d / "cl.npy"), "--closed-loop-gain", str(tmp_path / "wrong.npy"),
+                        "--out", str(tmp_path / "w.json"))
+    assert np.max(np.abs(np.array(wrong["gains"]) / truth - 1)) > 0.05
+    # the map written records the command that made it
+    assert GainMap.read(tmp_path / "w.json").meta["command"].startswith("fastscc-ctrl gains ")
+
+
+@pytest.mark.parametrize("case, words", [
+    ("layout", ["--closed-loop-gain", "mode layout (3, 4)", "(12,)"]),
+    ("ts", ["--closed-loop-gain", "TS = 0.002 s"]),
+    ("leak", ["--closed-loop-leak", "filter controllers"]),
+    ("suffix", ["--closed-loop-gain", "'.txt'"]),
+    ("missing", ["--closed-loop-gain", "no/such.fits"]),
+])
+def test_closed_loop_controller_file_bad_input(case, words, loop_files, tmp_path, run_cli, write_controllers):
+    from fastscc_ctrl.controllers import FilterController
+
+    ctrl = FilterController(np.full((12, 1), 0.5), np.tile([1.0, -1.0], (12, 1)))
+    path, extra = tmp_path / "c.json", []
+    if case == "layout":
+        write_controllers(path, ctrl, Plant(TS, TAU), (3, 4))
+    elif case == "ts":
+        write_controllers(path, ctrl, Plant(0.002, TAU))
+    elif case == "leak":
+        write_controllers(path, ctrl, Plant(TS, TAU))
+        extra = ["--closed-loop-leak", "0.99"]
+    elif case == "suffix":
+        path = tmp_path / "c.txt"
+        path.write_text("0.5")
+    elif case == "missing":
+        path = "no/such.fits"
+    out = tmp_path / "g.json"
+    r = run_cli("gains", loop_files / "cl.npy", "--ts", TS, "--delay", TAU, "--closed-loop-gain", path,
+                *extra, "--out", out)
+    assert r.code == 2
+    lines = r.err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.err and r.out == ""
+    assert all(w in lines[0] for w in words), lines[0]
+    assert not out.exists()
+
+
+def test_rejection_gain_from_a_controller_file(tmp_path, run_cli, write_controllers):
+    # a uniform gain map gives the fit of that gain; filter controllers: one line, exit 2
+    from fastscc_ctrl.controllers import FilterController
+    from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop
+
+    turb = FrozenFlowTurbulence(np.ones(50), np.full(50, 8.0))
+    ol = ModalLoop(Plant(TS, TAU)).simulate(turb, 0.02, 2048, open_loop=True, rng=np.random.default_rng(1))
+    cl = ModalLoop(Plant(TS, TAU), np.full(50, 0.8)).simulate(turb, 0.02, 2048, rng=np.random.default_rng(2))
+    np.save(tmp_path / "ol.npy", ol.measurements)
+    np.save(tmp_path / "cl.npy", cl.measurements)
+    GainMap(np.full(50, 0.8), flags=np.zeros(50, np.uint8), meta={"ts": TS, "delay": TAU}).write(
+        tmp_path / "map.fits")
+    base = ["rejection", "--open-loop", tmp_path / "ol.npy", "--closed-loop", tmp_path / "cl.npy",
+            "--ts", TS, "--json"]
+    by_number = run_cli(*base, "--gain", "0.8")
+    by_map = run_cli(*base, "--gain", tmp_path / "map.fits")
+    assert by_number.code == by_map.code == 0, by_map.err
+    a, b = json.loads(by_number.out), json.loads(by_map.out)
+    assert b["gain"] == "map" and a["gain"] == 0.8
+    assert b["delay_fit_s"] == pytest.approx(a["delay_fit_s"], rel=1e-9)
+    assert abs(b["delay_fit_s"] / TAU - 1) < 0.05
+    write_controllers(tmp_path / "c.fits", FilterController(np.full((50, 1), 0.8), np.tile([1.0, -1.0], (50, 1))),
+                      Plant(TS, TAU))
+    r = run_cli(*base, "--gain", tmp_path / "c.fits")
+    assert r.code == 2 and r.out == ""
+    lines = r.err.strip().splitlines()
+    assert len(lines) == 1 and "--gain" in lines[0] and "filter controllers" in lines[0]

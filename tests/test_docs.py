@@ -113,3 +113,84 @@ def test_plain_text_formulas_are_escaped_for_sphinx():
     escape_plain_maths(None, "function", "f", None, {}, lines)
     assert lines == [r"\|H_rej\|^2 of I\_- at (n_frames, \*shape), ``a|b`` :func:`x_y` *emphasis*",
                      "* a list item", "Example::", "", "    |literal| *block*", r"done\_"]
+
+
+def test_json_tables_of_synthesize_and_margins_controllers(tmp_path):
+    import scipy.signal
+
+    from fastscc_ctrl.gainmap import GainMap
+
+    rng = np.random.default_rng(1)
+    y = scipy.signal.lfilter([1.0], [1.0, -0.95], rng.standard_normal((1024, 2)), axis=0)
+    np.save(tmp_path / "ol.npy", y + 0.1 * rng.standard_normal((1024, 2)))
+    out = _json(["synthesize", str(tmp_path / "ol.npy"), "--ts", "0.004", "--delay", "0.001",
+                 "--order", "2", "--out", str(tmp_path / "c.fits"), "--json"])
+    assert documented_json_keys("synthesize") == set(out)
+    GainMap(np.array([0.3, 0.6]), flags=np.zeros(2, np.uint8),
+            meta={"ts": 0.004, "delay": 0.001}).write(tmp_path / "g.fits")
+    keys = set()
+    for name in ("c.fits", "g.fits"):
+        recs = _json(["margins", "--controllers", str(tmp_path / name), "--json"])
+        assert len(recs) == 2 and len({frozenset(r) for r in recs}) == 1
+        keys |= set(recs[0])
+    assert documented_json_keys("margins-controllers") == keys
+
+
+def _controller_files_section():
+    text = (DOCS / "formats.rst").read_text()
+    start = text.index(".. _controller-files:")
+    return text[start:text.index("JSON outputs of the commands", start)]
+
+
+#: FITS structure keywords (the standard's, astropy's): no content to document.
+_STRUCTURE = re.compile(r"^(SIMPLE|BITPIX|NAXIS\d*|EXTEND|XTENSION|PCOUNT|GCOUNT|TFIELDS|"
+                        r"TTYPE\d+|TFORM\d+|TDIM\d+|EXTNAME)$")
+
+
+def test_every_key_of_the_controller_files_is_documented(tmp_path):
+    # what the writers really write: each header keyword, extension, table column and JSON
+    # key is named in the "Per-mode controller files" section (the gain map's header keywords
+    # and their JSON keys through its generated table: gainmap._HEADER)
+    from astropy.io import fits
+
+    from fastscc_ctrl import gainmap
+    from fastscc_ctrl.controllers import FilterController
+    from fastscc_ctrl.loop import Plant
+    from fastscc_ctrl.optimize import optimize_gains
+    from fastscc_ctrl.synthesis import SynthesisResult, SynthesisSpec
+
+    section = _controller_files_section()
+    named = (set(re.findall(r"``([A-Za-z_][\w.]*?)``", section)) | set(gainmap._HEADER.values())
+             | set(gainmap._HEADER))
+    assert ".. fastscc-fits-header::" in section
+    rng = np.random.default_rng(0)
+    y = np.cumsum(rng.standard_normal((1024, 2, 2)), axis=0) * 0.05 + rng.standard_normal((1024, 2, 2))
+    gm = optimize_gains(y, Plant(0.004, 0.001), controller="leaky",
+                        optical_gain=np.array([[1.0, 0.9], [1.1, 1.0]]))
+    gm = gainmap.GainMap(gm.gains, gm.leaks, gm.phase_margin_deg, gm.gain_margin, gm.flags,
+                         {**gm.meta, "command": "fastscc-ctrl gains x", "nperseg": 256},
+                         optical_gain=gm.optical_gain)
+    gm.write(tmp_path / "g.fits")
+    gm.write(tmp_path / "g.json")
+    n = 4
+    zeros = np.zeros(n)
+    res = SynthesisResult(FilterController(np.full((n, 2), 0.2), np.tile([1.0, -1.0], (n, 1))), zeros,
+                          zeros, zeros, zeros, zeros, zeros, zeros, np.zeros(n, bool), np.zeros((n, 1)),
+                          Plant(0.004, 0.001), SynthesisSpec(order=1))
+    prov = {"psd_method": "welch", "nperseg": 256, "n_tapers": 3, "command": "fastscc-ctrl synthesize x"}
+    res.write(tmp_path / "c.fits", mode_shape=(2, 2), provenance=prov)
+    res.write(tmp_path / "c.json", mode_shape=(2, 2), provenance=prov)
+    found = set()
+    for name in ("g.fits", "c.fits"):
+        with fits.open(tmp_path / name) as hdul:
+            for hdu in hdul:
+                found |= {k for k in hdu.header if not _STRUCTURE.match(k)}
+                if hdu.name != "PRIMARY":
+                    found.add(hdu.name)
+                if isinstance(hdu, fits.BinTableHDU):
+                    found |= set(hdu.columns.names)
+    found = {"TCOMM1" if re.fullmatch(r"TCOMM\d+", k) else k for k in found}
+    for name in ("g.json", "c.json"):
+        found |= set(json.loads((tmp_path / name).read_text()))
+    assert {"MSHAPE", "CONTROLLERS", "LEAK", "OPTICAL_GAIN", "FALLBACK", "COMMAND"} <= found
+    assert found - named == set()

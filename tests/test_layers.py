@@ -17,14 +17,16 @@ PACKAGE = Path(fastscc_ctrl.__file__).parent
 #: Layer of each top-level module or subpackage of ``fastscc_ctrl`` (docs/architecture.rst,
 #: "Layers", bottom = 0). A new module must be placed here.
 LAYERS = {
-    "_version": 0, "_atomic": 0, "controllers": 0, "loop": 0, "margins": 0,  # transfer functions
+    "_version": 0, "_atomic": 0, "controllers": 0, "loop": 0,  # transfer functions
+    "crossings": 0, "stability": 0, "margins": 0,  # crossings, stability, margins
     "psd": 1, "pol": 1, "spectra": 1, "telemetry": 1, "gainmap": 1, "dropouts": 1,  # data in and out
+    "controller_file": 1,  # per-mode controller files (gain maps, synthesised controllers)
     "gains": 2, "optimize": 2, "rejection": 2, "science": 2, "quadratic_cost": 2,  # per-mode optimisation
     "synthesis": 2, "adaptive": 2,
     "__init__": 2,  # the package's public API: what ``import fastscc_ctrl`` loads
     "modal": 3,  # the modal loop simulator
     "scc": 4,  # the SCC simulator
-    "demo": 5, "sweep": 5,  # studies
+    "demo": 5, "sweep": 5, "studies": 5,  # studies
     "report": 6, "commands": 6, "cli": 6, "__main__": 6,  # what a person runs and reads
 }
 CORE_TOP = 2  #: layers 0..2 are the core: no matplotlib, no simulators

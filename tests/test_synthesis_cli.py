@@ -109,3 +109,41 @@ def test_fourier_pairs_share_one_controller(telemetry, tmp_path, capsys):
     for a, b in zip(out[0]["modes"], out[1]["modes"]):
         np.testing.assert_allclose(b["b"], a["b"], atol=1e-5)
         np.testing.assert_allclose(b["predicted_cost"], 2 * a["predicted_cost"], rtol=1e-6)
+
+
+def test_closed_loop_gain_from_a_controller_file(telemetry, tmp_path, capsys, run_cli, write_controllers):
+    # --closed-loop-gain FILE: the record's loop from a gain map or from synthesised controllers
+    # (the same integrator, g = 0.4, as (b, a)) gives the controllers of --closed-loop-gain 0.4
+    from fastscc_ctrl.controller_file import read_controller_file
+    from fastscc_ctrl.controllers import FilterController
+    from fastscc_ctrl.gainmap import GainMap
+
+    m = 6
+    turb = FrozenFlowTurbulence(np.geomspace(1.0, 0.05, m), np.linspace(3.0, 25.0, m))
+    run = ModalLoop(Plant(TS, DELAY), np.full(m, 0.4), n_sub=4).simulate(turb, 0.1, 4096,
+                                                                  rng=np.random.default_rng(5))
+    np.save(tmp_path / "cl.npy", run.measurements)
+    GainMap(np.full(m, 0.4), flags=np.zeros(m, np.uint8), meta={"ts": TS, "delay": DELAY}).write(
+        tmp_path / "map.json")
+    write_controllers(tmp_path / "c.fits", FilterController(np.full((m, 1), 0.4), np.tile([1.0, -1.0], (m, 1))),
+                      Plant(TS, DELAY))
+    base = ["synthesize", str(tmp_path / "cl.npy"), "--ts", str(TS), "--delay", str(DELAY), "--order", "4"]
+    out = []
+    for g in ("0.4", str(tmp_path / "map.json"), str(tmp_path / "c.fits")):
+        assert main([*base, "--closed-loop-gain", g, "--json", "--out", str(tmp_path / f"{len(out)}.fits")]) == 0
+        out.append(json.loads(capsys.readouterr().out))
+    for other in out[1:]:
+        for a, b in zip(out[0]["modes"], other["modes"]):
+            np.testing.assert_allclose(b["b"], a["b"], rtol=1e-9, atol=1e-12)
+    # the file written records its estimator and command
+    cf = read_controller_file(tmp_path / "1.fits")
+    assert cf.meta["psd_method"] == "multitaper" and cf.meta["n_tapers"] == out[0]["estimator"]["n_tapers"]
+    assert cf.meta["command"].startswith("fastscc-ctrl synthesize ") and "map.json" in cf.meta["command"]
+    # a file of another mode layout: one line, exit 2, nothing written
+    GainMap(np.full((2, 3), 0.4), flags=np.zeros((2, 3), np.uint8)).write(tmp_path / "bad.json")
+    r = run_cli(*base, "--closed-loop-gain", tmp_path / "bad.json", "--out", tmp_path / "x.fits")
+    assert r.code == 2 and r.out == "" and not (tmp_path / "x.fits").exists()
+    lines = r.err.strip().splitlines()
+    assert len(lines) == 1 and "--closed-loop-gain" in lines[0] and "mode layout (2, 3)" in lines[0]
+    r = run_cli(*base, "--closed-loop-gain", tmp_path / "none.fits")
+    assert r.code == 2 and "--closed-loop-gain" in r.err and len(r.err.strip().splitlines()) == 1

@@ -23,7 +23,14 @@ __all__ = [
     "SEED_HELP",
     "print_json",
     "StageProgress",
+    "CONTROLLER_FILES",
+    "controller_file",
+    "read_controller_option",
 ]
+
+#: What a per-mode controller file is, in the commands' help and messages.
+CONTROLLER_FILES = ("a per-mode controller file (gain map .fits/.json/.npy/.npz, or synthesised "
+                    "controllers .fits/.json)")
 
 
 def add_common_options(parser, json_help, report_help=None, force_help="overwrite existing output files"):
@@ -233,6 +240,69 @@ def nonnegative_int(text):
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text}")
     return value
+
+
+def controller_file(text):
+    """Parse the path of an existing per-mode controller file (argparse type).
+
+    Parameters
+    ----------
+    text : str
+        The command-line text.
+
+    Returns
+    -------
+    str
+        The path (its content is read by :func:`read_controller_option`).
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        If there is no such file.
+    """
+    from pathlib import Path
+
+    if not Path(text).is_file():
+        raise argparse.ArgumentTypeError(f"expected {CONTROLLER_FILES}, no such file: {text!r}")
+    return text
+
+
+def read_controller_option(path, option, mode_shape=None, ts=None):
+    """Read the per-mode controller file given to ``option``; every error names the option.
+
+    Parameters
+    ----------
+    path : str
+        The file (:func:`fastscc_ctrl.controller_file.read_controller_file`).
+    option : str
+        The option that named it, e.g. ``"--closed-loop-gain"``.
+    mode_shape : tuple of int, optional
+        The mode layout the controllers must have (the telemetry's).
+    ts : float, optional
+        The frame period (s) the file's TS, if it has one, must equal.
+
+    Returns
+    -------
+    fastscc_ctrl.controller_file.ControllerFile
+
+    Raises
+    ------
+    ValueError
+        An unreadable file, or one of another mode layout or frame period.
+    """
+    from ..controller_file import read_controller_file
+
+    try:
+        cf = read_controller_file(path)
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"{option}: {exc}") from None  # the reader says what it accepts
+    if mode_shape is not None and cf.mode_shape != tuple(mode_shape):
+        raise ValueError(f"{option} {path}: its mode layout {cf.mode_shape} is not the telemetry's "
+                         f"{tuple(mode_shape)}")
+    if ts is not None and cf.plant is not None and not math.isclose(cf.plant.ts, ts, rel_tol=1e-9):
+        raise ValueError(f"{option} {path}: its frame period TS = {cf.plant.ts:g} s is not the "
+                         f"telemetry's {ts:g} s")
+    return cf
 
 
 #: Help text of every ``--seed`` option: one rule for all commands (any integer >= 0).

@@ -1,6 +1,7 @@
 """``fastscc-ctrl gains``: a per-mode gain map from telemetry, written for an RTC."""
 
 import argparse
+import dataclasses
 import sys
 import warnings
 from pathlib import Path
@@ -10,20 +11,21 @@ import numpy as np
 from .._atomic import check_writable
 from ..gains import GainSearch
 from ..loop import Plant
-from ..gainmap import read_gains
 from ..dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES
 from ..optimize import DEFAULT_LEAKS, OBJECTIVES, optimize_gains
 from ..psd import DEFAULT_TAPERS
 from ..rejection import empirical_rejection, fit_rejection
 from ..telemetry import FITS_SUFFIXES, load_mode_array, load_telemetry
-from ._common import (add_common_options, command_line, float_in, nonnegative_float,
-                      positive_float, positive_int, print_json, unit_interval_leak)
+from ._common import (CONTROLLER_FILES, add_common_options, command_line, float_in,
+                      nonnegative_float, positive_float, positive_int, print_json,
+                      read_controller_option, unit_interval_leak)
 
-__all__ = ["add_parser", "run", "gain_or_file", "optical_gain_or_file", "delay_or_auto"]
+__all__ = ["add_parser", "run", "gain_or_file", "optical_gain_or_file", "delay_or_auto",
+           "closed_loop_controller"]
 
 
 def gain_or_file(text):
-    """A closed-loop gain: a number >= 0 or the path of a gain-map file (argparse type).
+    """A closed-loop gain: a number >= 0 or the path of a per-mode controller file (argparse type).
 
     Parameters
     ----------
@@ -33,13 +35,15 @@ def gain_or_file(text):
     Returns
     -------
     float or str
-        The gain, or the path of the gain-map file.
+        The gain, or the path of the file (a gain map or synthesised controllers, read by
+        :func:`~fastscc_ctrl.commands._common.read_controller_option`).
     """
     try:
         value = float(text)
     except ValueError:
         if not Path(text).is_file():
-            raise argparse.ArgumentTypeError(f"expected a gain >= 0 or a gain-map file, got {text!r}")
+            raise argparse.ArgumentTypeError(f"expected a gain >= 0 or {CONTROLLER_FILES}, "
+                                             f"got {text!r}")
         return text
     if not np.isfinite(value) or value < 0:
         raise argparse.ArgumentTypeError(f"must be a finite gain >= 0, got {text}")
@@ -68,6 +72,40 @@ def optical_gain_or_file(text):
     if not np.isfinite(value) or value <= 0:
         raise argparse.ArgumentTypeError(f"must be a finite optical gain > 0, got {text}")
     return value
+
+
+def closed_loop_controller(path, option, leak, mode_shape, ts):
+    """The controller of a closed-loop record from a per-mode controller file.
+
+    Parameters
+    ----------
+    path : str
+        A gain map or synthesised controllers.
+    option : str
+        The option that named the file (in messages).
+    leak : float
+        The ``--closed-loop-leak`` given (default 1): the leak of an integrator map's loop;
+        a leaky map has its own leaks, and a filter controller none.
+    mode_shape : tuple of int
+        The telemetry's mode layout, which the file's must be.
+    ts : float
+        The telemetry's frame period (s), which the file's TS (if any) must be.
+
+    Returns
+    -------
+    LinearController
+        In the mode layout: the file's integrators (with ``leak``), leaky integrators or
+        filter controllers.
+    """
+    cf = read_controller_option(path, option, mode_shape, ts)
+    if cf.control == "filter" and leak != 1.0:
+        raise ValueError(f"--closed-loop-leak applies to integrator gains, not to the filter "
+                         f"controllers of {option} {path}")
+    if cf.control == "integrator" and leak != 1.0:
+        from ..controllers import LeakyIntegrator
+
+        return LeakyIntegrator(cf.controller.gain, leak)
+    return cf.controller
 
 
 def delay_or_auto(text):
@@ -139,11 +177,13 @@ def add_parser(subparsers):
     p.add_argument("--min-gain-margin", type=float_in(1.0), default=2.0, help="required gain margin, >= 1")
     p.add_argument("--min-phase-margin", type=float_in(0.0, 90.0, high_open=True, unit=" deg"), default=30.0,
                    help="required phase margin (deg), in [0, 90)")
-    p.add_argument("--closed-loop-gain", type=gain_or_file, metavar="G",
-                   help="telemetry is closed-loop with this gain (number or gain-map file); "
-                   "default: the file's GAIN if > 0, else open loop")
+    p.add_argument("--closed-loop-gain", type=gain_or_file, metavar="G|FILE",
+                   help="telemetry is closed-loop with this gain, or with the controllers of a "
+                   "per-mode controller file (gain map, or synthesised controllers) in its mode "
+                   "layout; default: the file's GAIN if > 0, else open loop")
     p.add_argument("--closed-loop-leak", type=unit_interval_leak, default=1.0,
-                   help="leak of that loop, in (0, 1]")
+                   help="leak of that loop, in (0, 1] (a leaky map's own leaks win; not with "
+                   "filter controllers)")
     p.add_argument("--commands", metavar="FILE", help="recorded DM commands of the closed loop")
     p.add_argument("--pol-method", choices=("time", "psd"), default="time",
                    help="pseudo open-loop without commands: time-domain rebuild (default) or "
@@ -208,10 +248,8 @@ def run(args):
     g_cl, l_cl = args.closed_loop_gain, args.closed_loop_leak
     if g_cl is None and tel.gain:  # the file says it was recorded in closed loop
         g_cl = tel.gain
-    if isinstance(g_cl, str):
-        g_cl, leaks = read_gains(g_cl)
-        if leaks is not None:
-            l_cl = leaks
+    if isinstance(g_cl, str):  # any per-mode controller (optimize_gains takes a LinearController)
+        g_cl = closed_loop_controller(g_cl, "--closed-loop-gain", l_cl, tel.mode_shape, ts)
     commands = None
     if args.commands:
         if g_cl is None:
@@ -229,6 +267,8 @@ def run(args):
                             args.combine, search, DEFAULT_LEAKS, g_cl, l_cl, commands,
                             args.pol_method, mask, objective=args.objective, n_tapers=args.tapers,
                             optical_gain=optical, dropouts=args.dropouts, max_gap=args.max_gap)
+    if command_line(args):  # provenance: the COMMAND of the file
+        gm = dataclasses.replace(gm, meta={**gm.meta, "command": command_line(args)})
     for w in caught:
         sys.stderr.write(f"fastscc-ctrl gains: warning: {w.message}\n")
     if args.report:  # the report first: a failure there leaves no gain map behind

@@ -4,12 +4,11 @@ import sys
 
 import numpy as np
 
-from ..gainmap import read_gains
 from ..psd import welch_dof
 from ..rejection import empirical_rejection, fit_rejection
 from ..telemetry import load_telemetry
 from ._common import (add_common_options, command_line, nonnegative_float, positive_float, positive_int,
-                      print_json, unit_interval_leak)
+                      print_json, read_controller_option, unit_interval_leak)
 from .gains import gain_or_file
 
 __all__ = ["add_parser", "run"]
@@ -29,9 +28,12 @@ def add_parser(subparsers):
         "least-squares fit (on the log) of the delay and a gain scale.")
     p.add_argument("--open-loop", required=True, metavar="OL", help="open-loop telemetry")
     p.add_argument("--closed-loop", required=True, metavar="CL", help="closed-loop telemetry")
-    p.add_argument("--gain", type=gain_or_file,
-                   help="closed-loop gain (or gain-map file); default the closed-loop file's GAIN")
-    p.add_argument("--leak", type=unit_interval_leak, default=1.0, help="closed-loop leak, in (0, 1]")
+    p.add_argument("--gain", type=gain_or_file, metavar="G|FILE",
+                   help="closed-loop gain, or an integrator or leaky-integrator gain map (a "
+                   "per-mode controller file; the fit has no filter controllers); default the "
+                   "closed-loop file's GAIN")
+    p.add_argument("--leak", type=unit_interval_leak, default=1.0,
+                   help="closed-loop leak, in (0, 1] (a leaky map's own leaks win)")
     p.add_argument("--ts", type=positive_float, help="frame period (s), > 0 (or TS in the file)")
     p.add_argument("--delay", type=nonnegative_float, help="nominal delay (s), shown beside the fit")
     p.add_argument("--model", choices=("discrete", "hybrid"), default="discrete",
@@ -71,8 +73,13 @@ def run(args):
     if not isinstance(gain, str) and not gain > 0:
         raise ValueError(f"--gain must be > 0 (a closed loop), got {gain}")
     if isinstance(gain, str):
-        gain, leaks = read_gains(gain)
-        leak = leak if leaks is None else leaks
+        cf = read_controller_option(gain, "--gain", cl.mode_shape, ts)
+        if cf.control == "filter":
+            raise ValueError(f"--gain {gain}: holds filter controllers (CONTROL = filter); the "
+                             "rejection fit models integrator and leaky-integrator loops only: give "
+                             "a gain or a gain map")
+        leak = leak if cf.control == "integrator" else cf.controller.leak
+        gain = np.asarray(cf.controller.gain, dtype=float)
         gain, leak = np.ravel(gain), np.ravel(np.broadcast_to(leak, np.shape(gain)))
     f, ratio, median = empirical_rejection(ol.series, cl.series, ts, args.nperseg, args.combine)
     if ol.ts and cl.ts and abs(ol.ts / cl.ts - 1) > 1e-9:

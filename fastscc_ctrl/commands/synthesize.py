@@ -15,6 +15,7 @@ from ..synthesis import SynthesisSpec, synthesize
 from ..telemetry import FITS_SUFFIXES, load_telemetry
 from ._common import (add_common_options, command_line, float_in, nonnegative_float,
                       positive_float, positive_int, print_json)
+from .gains import closed_loop_controller, gain_or_file
 
 __all__ = ["add_parser", "run", "order_type"]
 
@@ -72,9 +73,11 @@ def add_parser(subparsers):
                    "paper's); default: whole-record sine multitaper, the package's estimator")
     p.add_argument("--tapers", type=positive_int, default=DEFAULT_TAPERS,
                    help=f"sine tapers of the multitaper PSD, in [1, 64] (default {DEFAULT_TAPERS})")
-    p.add_argument("--closed-loop-gain", type=nonnegative_float,
-                   help="the telemetry is closed-loop with this integrator gain (default: the "
-                   "file's GAIN if > 0, else open loop); rebuilt into pseudo open loop")
+    p.add_argument("--closed-loop-gain", type=gain_or_file, metavar="G|FILE",
+                   help="the telemetry is closed-loop with this integrator gain, or with the "
+                   "controllers of a per-mode controller file (gain map, or synthesised "
+                   "controllers) in its mode layout (default: the file's GAIN if > 0, else open "
+                   "loop); rebuilt into pseudo open loop")
     p.add_argument("--out", help="controllers: .fits (table) or .json")
     add_common_options(p, json_help="print a JSON object: n_modes, order, modes (b, a, "
                        "predicted_cost, integrator_cost, modulus_margin, ...)",
@@ -119,7 +122,11 @@ def run(args):
         raise ValueError(f"--tapers must be in [1, 64], got {args.tapers}")
     g_cl = args.closed_loop_gain if args.closed_loop_gain is not None else (tel.gain or None)
     plant = Plant(ts, delay)
-    recorded = LoopModel(plant, Integrator(g_cl)) if g_cl else plant
+    if isinstance(g_cl, str):  # any per-mode controller of a file
+        recorded = LoopModel(plant, closed_loop_controller(g_cl, "--closed-loop-gain", 1.0,
+                                                           tel.mode_shape, ts))
+    else:
+        recorded = LoopModel(plant, Integrator(g_cl)) if g_cl else plant
     estimator = Estimator(args.nperseg, args.tapers)
     spectra = spectra_from_telemetry(tel.series, recorded, estimator=estimator)
     spec = SynthesisSpec(args.order, args.min_modulus_margin, args.max_noise_gain,
@@ -138,7 +145,10 @@ def run(args):
         write_synthesis_report(result, spectra, args.report, force=args.force,
                                command=command_line(args))
     if args.out is not None:
-        result.write(args.out, force=args.force, mode_shape=tel.mode_shape)
+        result.write(args.out, force=args.force, mode_shape=tel.mode_shape,
+                     provenance={"psd_method": estimator.method, "nperseg": estimator.nperseg,
+                                 "n_tapers": estimator.n_tapers if estimator.nperseg is None else None,
+                                 "command": command_line(args)})
     if args.json:
         d = result.to_dict()
         d.update(mode_shape=list(tel.mode_shape), out=args.out, estimator=estimator.to_dict(),

@@ -34,10 +34,12 @@ synthesis and output assembly, which keeps temporaries small and reused: on the 
 machine a fresh large array costs about 1 ms per MB in page faults, more than the arithmetic.
 """
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..controller_file import ControllerFile, read_controller_file
 from ..controllers import (FilterController, Integrator, LeakyIntegrator, LinearController,
                            controller_from_dict, difference_recursion, fir_columns)
 from ..loop import HasPlant, LoopModel, Plant, as_plant
@@ -88,16 +90,22 @@ def as_mode_controller(controller):
 
     Parameters
     ----------
-    controller : LinearController, float, array_like or object with ``.gains``
-        A controller of :mod:`fastscc_ctrl.controllers` (its mode axes are flattened), or
+    controller : LinearController, float, array_like, object with ``.gains``, path or ControllerFile
+        A controller of :mod:`fastscc_ctrl.controllers` (its mode axes are flattened),
         integrator gains (an array, or a gain-map-like object with ``.gains`` and optional
-        ``.leaks``, see :func:`as_gain_arrays`).
+        ``.leaks``, see :func:`as_gain_arrays`), or a per-mode controller file (gain map or
+        synthesised controllers), by its path (``str`` or ``os.PathLike``) or as
+        :func:`~fastscc_ctrl.controller_file.read_controller_file` read it.
 
     Returns
     -------
     LinearController
         With a 1-d (or scalar) mode shape.
     """
+    if isinstance(controller, (str, os.PathLike)):
+        controller = read_controller_file(controller)
+    if isinstance(controller, ControllerFile):
+        controller = controller.controller
     if isinstance(controller, (Integrator, LeakyIntegrator)) or not isinstance(
             controller, LinearController):
         g, l = as_gain_arrays(controller)
@@ -254,11 +262,12 @@ class ModalLoop(HasPlant):
         Frame period T and delay tau (any length); its model is irrelevant, the simulator is
         the exact sampled-data loop. A loop gives its plant and, unless ``controller`` is
         given, its controller.
-    controller : LinearController, float, array_like or gain-map-like object, optional
+    controller : LinearController, float, array_like, gain-map-like object or file, optional
         One controller per mode (:func:`as_mode_controller`): any controller of
-        :mod:`fastscc_ctrl.controllers`, or integrator gains (an array, or an object with
-        ``.gains`` and optional ``.leaks``). None only for open-loop runs without would-be
-        commands.
+        :mod:`fastscc_ctrl.controllers`, integrator gains (an array, or an object with
+        ``.gains`` and optional ``.leaks``), or a per-mode controller file (its path or
+        :class:`~fastscc_ctrl.controller_file.ControllerFile`; ``ModalLoop(file.loop())``
+        also takes its plant). None only for open-loop runs without would-be commands.
     n_sub : int
         Fine turbulence samples per frame, >= 1 (default 4). Choose ``n_sub`` so that the
         turbulence hardly changes over T / n_sub; with a * n_sub an integer the DM switch is

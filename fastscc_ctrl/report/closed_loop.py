@@ -19,7 +19,7 @@ REPORT_FILES = ("README.md", "contrast_vs_time.png", "contrast_curves.png", "ima
 
 _LABELS = {"open_loop": "open loop (g = 0)", "optimised": "optimised map", "optimised_discrete":
            "optimised map (discrete model)", "optimised_hybrid": "optimised map (hybrid model)",
-           "gain_map": "gain-map file", "optimised_floor": "optimised map, gain floor",
+           "gain_map": "controller file (gain_map)", "optimised_floor": "optimised map, gain floor",
            "optimised_closed_loop": "map from closed-loop telemetry", "synthesised": "synthesised controllers",
            "synthesised_closed_loop": "synthesised from closed-loop telemetry"}
 _COLORS = {"open_loop": "0.35", "optimised": "C2", "optimised_discrete": "C4", "optimised_hybrid": "C4",

@@ -49,6 +49,7 @@ from .config import SCCConfig
 from .contrast import contrast_annular, contrast_curve, photon_noise_limit
 from .optics import pupil_support
 from .system import SCCSystem
+from ..telemetry import write_telemetry
 
 __all__ = ["SimulationConfig", "simulate", "run_simulation", "write_outputs", "cutoff_scan", "frame_segments",
            "split_radius", "pair_psd", "jsonable", "JSON_KEYS", "REJECTION_NPERSEG"]
@@ -123,9 +124,10 @@ class SimulationConfig:
     min_modulus_margin : float
         Modulus margin the synthesis requires, in (0, 1). Default 0.5.
     gain_map : str
-        A gain-map file (FITS, JSON or ``.npy`` in the pair layout ``(n_ky, n_kx)``) run as
-        one more loop, ``"gain_map"``; empty for none. Relative paths are relative to the
-        TOML file.
+        A per-mode controller file in the pair layout ``(n_ky, n_kx)``, run as one more loop,
+        ``"gain_map"``: a gain map (FITS, JSON or ``.npy``) or the synthesised controllers of
+        ``fastscc-ctrl synthesize`` (FITS or JSON); its TS, if any, must be the frame period.
+        Empty for none. Relative paths are relative to the TOML file.
     map_gain_floor : float
         With a value in (0, 4], one more loop, ``optimised_floor``: the optimised map with
         every controlled pair's gain raised to at least this (integral action on the static
@@ -532,6 +534,27 @@ def _gain_map(telemetry_path, config, model, path, objective=None):
     return GainMap.read(path)
 
 
+def _gain_map_file(config, pair_shape, ts):
+    """The ``gain_map`` file, any per-mode controller file: (GainMap, None) for a gain map (its
+    flags go into the results), (None, FilterController) for synthesised controllers."""
+    from ..controller_file import read_controller_file
+    from ..gainmap import GainMap
+
+    try:
+        cf = read_controller_file(config.gain_map)
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"gain_map: {exc}") from None
+    if cf.mode_shape != tuple(pair_shape):
+        raise ValueError(f"gain_map {config.gain_map}: mode layout {cf.mode_shape}, expected the "
+                         f"pair layout {tuple(pair_shape)}")
+    if cf.plant is not None and not math.isclose(cf.plant.ts, ts, rel_tol=1e-9):
+        raise ValueError(f"gain_map {config.gain_map}: TS = {cf.plant.ts:g} s, but the simulated "
+                         f"frame period is {ts:g} s")
+    if cf.control == "filter":
+        return None, cf.controller
+    return GainMap.read(config.gain_map), None
+
+
 def _synthesis(telemetry_path, config, objective, path, pair_shape):
     """What ``fastscc-ctrl synthesize TELEMETRY --order N --min-modulus-margin M --objective OBJ
     --nperseg NPERSEG --out PATH`` does; the controllers as read back from PATH, in the pair
@@ -558,21 +581,6 @@ def _synthesis(telemetry_path, config, objective, path, pair_shape):
                "integrator_cost": float(res.integrator_cost[on].sum()),
                "solve_s_per_mode": float(res.timing["solve_s_per_mode"]), "file": Path(path).name}
     return FilterController(b.reshape(pair_shape + b.shape[-1:]), a.reshape(pair_shape + a.shape[-1:])), summary
-
-
-def _write_telemetry(path, cos, sin, ts, delay, gain=0.0):
-    """SCC coefficients as a FITS telemetry file (COS and SIN extensions; GAIN > 0: closed loop)."""
-    from astropy.io import fits
-
-    from .._atomic import atomic_path
-
-    primary = fits.PrimaryHDU()
-    primary.header["TS"] = (ts, "frame period (s)")
-    primary.header["DELAY"] = (delay, "loop delay (s)")
-    primary.header["GAIN"] = (float(gain), "loop gain of the record (0: open loop)")
-    hdus = fits.HDUList([primary, fits.ImageHDU(cos, name="COS"), fits.ImageHDU(sin, name="SIN")])
-    with atomic_path(path, force=True) as tmp:
-        hdus.writeto(tmp)
 
 
 def _bar(progress, total, desc):
@@ -750,6 +758,8 @@ def _simulate(config, seed, workdir, progress, extra):
     prof, system, recon, modes = eng.prof, eng.system, eng.recon, eng.modes
     c = config.scc
     ts = c.frame_time
+    # the gain_map file (any per-mode controller file), checked before the loops run
+    file_map, file_ctrl = _gain_map_file(config, modes.pair_shape, ts) if config.gain_map else (None, None)
     rt = recon.real_time()
     dh = system.dark_hole()
     peak = system.psf_peak
@@ -769,7 +779,7 @@ def _simulate(config, seed, workdir, progress, extra):
     t0 = time.perf_counter()
     cos, sin = modes.split_pairs(ol.coeffs)
     tel_path = workdir / "telemetry.fits"
-    _write_telemetry(tel_path, cos, sin, ts, config.delay)
+    write_telemetry(tel_path, (cos, sin), config.plant, force=True)
     maps = {"optimised": _gain_map(tel_path, config, config.gain_model, workdir / f"gain_map_{config.gain_model}.fits")}
     if config.compare_models:
         other = config.other_model
@@ -783,16 +793,18 @@ def _simulate(config, seed, workdir, progress, extra):
             sfx = config.suffix(obj)
             synth[f"synthesised{sfx}"] = _synthesis(tel_path, config, obj, workdir / f"controllers{sfx}.fits",
                                                     modes.pair_shape)
-    if config.gain_map:
-        from ..gainmap import GainMap
-
-        maps["gain_map"] = GainMap.read(config.gain_map)
+    file_runs = {}
+    if file_map is not None:  # a gain map joins the maps; synthesised controllers the other runs
+        maps["gain_map"] = file_map
+    elif file_ctrl is not None:
+        file_runs["gain_map"] = file_ctrl
     if config.map_gain_floor > 0:
         gm = maps["optimised"]
         controlled = modes.split_pairs(modes.active)[0]
         floored = np.where(controlled, np.maximum(np.asarray(gm.gains, float), config.map_gain_floor), 0.0)
         maps["optimised_floor"] = dataclasses.replace(gm, gains=floored, leaks=None)
-    controllers = _controllers(config, modes, maps, {**{n: c for n, (c, _) in synth.items()}, **extra})
+    controllers = _controllers(config, modes, maps, {**{n: c for n, (c, _) in synth.items()}, **file_runs,
+                                                     **extra})
     prof["gain_maps"] += time.perf_counter() - t0
 
     # Closed loops, with the open loop beside them over the same atmosphere.
@@ -809,7 +821,7 @@ def _simulate(config, seed, workdir, progress, extra):
         g = max(config.gains)
         src = next(r for r in runs if r.name == f"g{g:g}")
         cl_path = workdir / "telemetry_closed_loop.fits"
-        _write_telemetry(cl_path, *modes.split_pairs(src.coeffs), ts, config.delay, gain=g)
+        write_telemetry(cl_path, tuple(modes.split_pairs(src.coeffs)), config.plant, gain=g, force=True)
         second_maps, second_synth = {}, {}
         for obj in config.objectives:
             sfx = config.suffix(obj)
