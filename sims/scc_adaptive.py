@@ -5,7 +5,7 @@ blocks of 512 frames (2.05 s each) with the loops closed in lockstep: integrator
 after every block (:class:`fastscc_ctrl.adaptive.GainAdapter`, from g = 0.2), controllers
 re-synthesised after every block (:class:`fastscc_ctrl.adaptive.ControllerAdapter`), the
 fixed open-loop-optimised map and g = 1.1. The wind doubles at block 4, the star is 1.5 mag
-fainter from block 8 (:class:`fastscc_ctrl.scc.adaptive_loop.AdaptiveScenario`'s defaults;
+fainter from block 8 (:class:`fastscc_ctrl.studies.adaptive.AdaptiveScenario`'s defaults;
 49 s of frozen flow, within the 51 s the largest screen covers at 10 m/s). Writes
 ``reports/adaptive/scc/`` (README.md, adaptive_scc.png, results.json); refuses to replace
 an existing report without ``--force``.
@@ -25,8 +25,8 @@ from pathlib import Path
 
 from fastscc_ctrl.report._files import check_report_dir
 from fastscc_ctrl.report.scc_adaptive import REPORT_FILES, write_scc_adaptive_report
-from fastscc_ctrl.scc.adaptive_loop import AdaptiveScenario, simulate_adaptive
-from fastscc_ctrl.scc.closed_loop import SimulationConfig
+from fastscc_ctrl.studies.adaptive import AdaptiveScenario, simulate_adaptive
+from fastscc_ctrl.studies.closed_loop import SimulationConfig
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
 

@@ -25,7 +25,7 @@ from fastscc_ctrl.report.calibration import (BUMP_FILE, CUTOFF_FILE, REPORT_FILE
                                              write_calibration_report)
 from fastscc_ctrl.scc import SCCConfig, SCCSystem, contrast_annular
 from fastscc_ctrl.scc.calibration import Reconstructor
-from fastscc_ctrl.scc.closed_loop import SimulationConfig, cutoff_scan
+from fastscc_ctrl.studies.closed_loop import SimulationConfig, cutoff_scan
 from fastscc_ctrl.studies.calibration import figure4_experiment
 from fastscc_ctrl.scc.fpm_design import optimize_bump
 

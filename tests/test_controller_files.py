@@ -315,7 +315,7 @@ def test_scc_gain_map_may_be_synthesised_controllers(tmp_path, write_controllers
     # g = 0.5: without photon noise (each loop draws its own) the same loop frame for frame
     # over the same atmosphere, so the same contrast to rounding
     from fastscc_ctrl.scc import SCCSystem
-    from fastscc_ctrl.scc.closed_loop import SimulationConfig, run_simulation
+    from fastscc_ctrl.studies.closed_loop import SimulationConfig, run_simulation
 
     quick = Path(__file__).resolve().parent.parent / "sims" / "configs" / "quick.toml"
     cfg = dataclasses.replace(SimulationConfig.from_toml(quick), open_loop_frames=256, closed_loop_frames=24,

@@ -94,7 +94,7 @@ def test_json_tables_of_the_quick_commands(tmp_path):
 def test_json_tables_of_the_long_commands():
     # their keys are constants of the code (the runs themselves are tested elsewhere)
     from fastscc_ctrl.commands.calibrate import JSON_KEYS as calibrate_keys
-    from fastscc_ctrl.scc.closed_loop import JSON_KEYS as simulate_keys
+    from fastscc_ctrl.studies.closed_loop import JSON_KEYS as simulate_keys
 
     assert documented_json_keys("simulate") == set(simulate_keys)
     assert set(calibrate_keys) <= documented_json_keys("calibrate")

@@ -129,5 +129,5 @@ def test_the_checker_allows_what_the_plan_allows():
     assert layer_violations("fastscc_ctrl.synthesis", False, "import cvxpy") == []
     assert layer_violations("fastscc_ctrl.report.margins", False,
                             "from matplotlib.figure import Figure\nfrom ..margins import margins") == []
-    assert layer_violations("fastscc_ctrl.scc.closed_loop", False, "from .. import GainMap") == []
+    assert layer_violations("fastscc_ctrl.studies.closed_loop", False, "from .. import GainMap") == []
     assert layer_violations("fastscc_ctrl.optimize", False, "from .gains import minimize_cost") == []

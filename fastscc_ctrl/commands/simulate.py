@@ -62,7 +62,7 @@ def run(args):
     int
         0 on success.
     """
-    from ..scc.closed_loop import JSON_KEYS, SimulationConfig, jsonable, simulate, write_outputs
+    from ..studies.closed_loop import JSON_KEYS, SimulationConfig, jsonable, simulate, write_outputs
 
     config = SimulationConfig.from_toml(args.config)
     if args.out:

@@ -159,7 +159,7 @@ def write_calibration_report(out_dir, config, summary, data, force=False, comman
     cutoff_scan : dict, optional
         Adds the SVD-cutoff trade-off (table and :data:`CUTOFF_FILE`): ``static`` (list of dicts
         ``svd_cutoff, n_kept, after, after_annular, after_blocked`` for one static correction),
-        ``closed_loop`` (from :func:`fastscc_ctrl.scc.closed_loop.cutoff_scan`),
+        ``closed_loop`` (from :func:`fastscc_ctrl.studies.closed_loop.cutoff_scan`),
         ``closed_loop_s`` (loop duration) and ``tuned`` (the chosen cutoff).
 
     Returns

@@ -9,7 +9,7 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
-from ..scc.closed_loop import REJECTION_NPERSEG
+from ..studies.closed_loop import REJECTION_NPERSEG
 from ._files import legend_below, save_figure
 
 __all__ = ["REPORT_FILES", "BEYOND_FILE", "report_files", "write_closed_loop_figures", "closed_loop_markdown"]
@@ -209,7 +209,7 @@ def _estimator_text(config):
 
 def _gains_figure(summary, data, config):
     from .. import Integrator, LoopModel
-    from ..scc.closed_loop import pair_psd
+    from ..studies.closed_loop import pair_psd
 
     modes = data["system"].modes
     f, psd = pair_psd(data["telemetry"], config.ts, config.nperseg or REJECTION_NPERSEG)
@@ -279,7 +279,7 @@ def write_closed_loop_figures(folder, summary, data, config):
     ----------
     folder : Path
     summary, data : dict
-        From :func:`fastscc_ctrl.scc.closed_loop.simulate`.
+        From :func:`fastscc_ctrl.studies.closed_loop.simulate`.
     config : SimulationConfig
     """
     from ..scc.contrast import contrast_curve
@@ -358,7 +358,7 @@ def closed_loop_markdown(summary, config, command=None, load=None):
     -------
     str
     """
-    from ..scc.closed_loop import split_radius
+    from ..studies.closed_loop import split_radius
 
     c = config.scc
     cdh, ann, lim = summary["contrast_dh"], summary["contrast_dh_annular"], summary["photon_noise_limit"]

@@ -1,4 +1,4 @@
-"""Report of an adaptive SCC closed-loop run (:func:`fastscc_ctrl.scc.adaptive_loop.simulate_adaptive`).
+"""Report of an adaptive SCC closed-loop run (:func:`fastscc_ctrl.studies.adaptive.simulate_adaptive`).
 
 Written through :func:`fastscc_ctrl.report._files.staged_dir`: all files or none.
 """
@@ -35,7 +35,7 @@ def settling_block(result, name, tol=0.1):
     Parameters
     ----------
     result : dict
-        From :func:`~fastscc_ctrl.scc.adaptive_loop.simulate_adaptive`.
+        From :func:`~fastscc_ctrl.studies.adaptive.simulate_adaptive`.
     name : str
         A loop of the run.
     tol : float
@@ -241,7 +241,7 @@ def write_scc_adaptive_report(out_dir, result, command=None, force=False, setup=
     ----------
     out_dir : str or Path
     result : dict
-        From :func:`~fastscc_ctrl.scc.adaptive_loop.simulate_adaptive`.
+        From :func:`~fastscc_ctrl.studies.adaptive.simulate_adaptive`.
     command : str, optional
     force : bool
         Replace existing files.
@@ -253,7 +253,7 @@ def write_scc_adaptive_report(out_dir, result, command=None, force=False, setup=
     list of str
         The files written.
     """
-    from ..scc.closed_loop import jsonable
+    from ..studies.closed_loop import jsonable
 
     with staged_dir(out_dir, REPORT_FILES, force) as tmp:
         save_figure(figure_scc_adaptive(result), tmp / "adaptive_scc.png")

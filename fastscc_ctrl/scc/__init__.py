@@ -1,4 +1,6 @@
-"""Lightweight SCC end-to-end simulator: optics, sensing, calibration, fast reconstruction.
+"""Lightweight SCC end-to-end simulator: optics, sensing, calibration, fast reconstruction,
+and the closed-loop engine (:mod:`~fastscc_ctrl.scc.engine`); the studies run on it live in
+:mod:`fastscc_ctrl.studies`.
 
 Matrix Fourier transforms and the semi-analytic Lyot propagation (Soummer et al. 2007)
 in numpy; the set-up of Gerard et al. 2018 (SPIE), section 3.1, and G18.
@@ -17,8 +19,7 @@ Typical use::
 from .aberrations import FrozenFlowScreen, power_law_screen, static_aberrations
 from .calibration import Reconstructor, calibrate
 from .config import SCCConfig, load_config
-from .adaptive_loop import AdaptiveScenario, simulate_adaptive
-from .closed_loop import SimulationConfig, run_simulation, simulate
+from .engine import ClosedLoopEngine, ClosedLoopRun, frame_segments
 from .contrast import contrast_5sigma, contrast_annular, contrast_curve, dark_hole_mask, photon_noise_limit
 from .dm import DeformableMirror, FourierModes, fourier_modes
 from .reconstructor import RealTimeReconstructor
@@ -28,8 +29,6 @@ from .sensing import SideLobeSensor, fringe_visibility, i_minus, mtf
 from .system import SCCSystem
 
 __all__ = [
-    "AdaptiveScenario",
-    "simulate_adaptive",
     "SCCConfig",
     "load_config",
     "SCCSystem",
@@ -52,9 +51,9 @@ __all__ = [
     "contrast_5sigma",
     "contrast_annular",
     "photon_noise_limit",
-    "SimulationConfig",
-    "simulate",
-    "run_simulation",
+    "ClosedLoopEngine",
+    "ClosedLoopRun",
+    "frame_segments",
     "contrast_curve",
     "dark_hole_mask",
 ]

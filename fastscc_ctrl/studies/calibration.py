@@ -64,7 +64,7 @@ def figure4_experiment(config, rng, n_timing=1000, progress=None):
     """
     # The matrices of a frame are small (<= 352 x 128): BLAS threads only spin, and on a busy
     # machine they made the calibration 13-20x slower, the more so for small pupils (n_pupil =
-    # 64 slower than 128); see benchmarks/bench_scc.py and scc.closed_loop.simulate.
+    # 64 slower than 128); see benchmarks/bench_scc.py and studies.closed_loop.simulate.
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):

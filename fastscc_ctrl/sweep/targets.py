@@ -18,10 +18,10 @@ Targets:
     The modal demo (:func:`fastscc_ctrl.demo.run_demo`): keys are the fields of
     :class:`~fastscc_ctrl.demo.DemoConfig` (``delay``, ``wind_speed``, ``snr_at_1``, ...).
 ``simulate``
-    The SCC closed loop (:func:`fastscc_ctrl.scc.closed_loop.run_simulation`) on a CONFIG.toml:
-    keys are those of :class:`~fastscc_ctrl.scc.closed_loop.SimulationConfig` (the SCC and
+    The SCC closed loop (:func:`fastscc_ctrl.studies.closed_loop.run_simulation`) on a CONFIG.toml:
+    keys are those of :class:`~fastscc_ctrl.studies.closed_loop.SimulationConfig` (the SCC and
     loop keys, without their ``[scc]``/``[loop]`` table). Listed only where
-    :mod:`fastscc_ctrl.scc.closed_loop` exists.
+    :mod:`fastscc_ctrl.studies.closed_loop` exists.
 """
 
 import importlib
@@ -162,7 +162,7 @@ _DEMO = Target(
 
 # --- simulate ----------------------------------------------------------------------------
 
-_SIMULATE_MODULE = "fastscc_ctrl.scc.closed_loop"
+_SIMULATE_MODULE = "fastscc_ctrl.studies.closed_loop"
 
 
 def _closed_loop():
@@ -201,7 +201,7 @@ def _simulate_run(config, seed):
     Returns
     -------
     dict
-        The dict of :func:`fastscc_ctrl.scc.closed_loop.run_simulation` (``contrast_dh``,
+        The dict of :func:`fastscc_ctrl.studies.closed_loop.run_simulation` (``contrast_dh``,
         ``photon_noise_limit``, ``contrast_inner``, ...) less its configuration, seed and
         wall time, which the sweep records itself.
     """
@@ -232,7 +232,7 @@ def available_targets():
     Returns
     -------
     list of str
-        ``demo`` always; ``simulate`` where :mod:`fastscc_ctrl.scc.closed_loop` exists.
+        ``demo`` always; ``simulate`` where :mod:`fastscc_ctrl.studies.closed_loop` exists.
     """
     return [name for name in TARGETS
             if name not in _REQUIRES or importlib.util.find_spec(_REQUIRES[name]) is not None]

@@ -9,8 +9,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from fastscc_ctrl.cli import main
-from fastscc_ctrl.scc.adaptive_loop import AdaptiveScenario, _warp, simulate_adaptive
-from fastscc_ctrl.scc.closed_loop import SimulationConfig, run_simulation
+from fastscc_ctrl.studies.adaptive import AdaptiveScenario, _warp, simulate_adaptive
+from fastscc_ctrl.studies.closed_loop import SimulationConfig, run_simulation
 from fastscc_ctrl.synthesis import read_controllers
 
 ROOT = Path(__file__).resolve().parents[2]

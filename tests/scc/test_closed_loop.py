@@ -10,7 +10,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from fastscc_ctrl.cli import main
-from fastscc_ctrl.scc.closed_loop import SimulationConfig, frame_segments, run_simulation, simulate
+from fastscc_ctrl.scc.engine import frame_segments
+from fastscc_ctrl.studies.closed_loop import SimulationConfig, run_simulation, simulate
 from fastscc_ctrl.loop import Plant
 
 ROOT = Path(__file__).resolve().parents[2]

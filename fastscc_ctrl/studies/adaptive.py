@@ -25,7 +25,7 @@ star is ``delta_mag`` magnitudes fainter (photo-electrons x 10^(-0.4 delta_mag))
 Per block and loop: the 5-sigma full-dark-hole contrast of the block's exposure (its mean
 noisy image, this paper's section 3.2.2 metric over ``block_frames`` T), and the measured
 residual, the variance of the measured coefficients per controlled pair (the frame-averaged
-residual and noise that paper eq. 2 minimises; ``fastscc_ctrl.scc.closed_loop``).
+residual and noise that paper eq. 2 minimises; ``fastscc_ctrl.studies.closed_loop``).
 """
 
 import time
@@ -34,7 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..controllers import FilterController, Integrator
-from .closed_loop import SimulationConfig, _check_number, _Engine
+from ..scc.engine import ClosedLoopEngine, progress_bar
+from .closed_loop import SimulationConfig, _check_number
 
 __all__ = ["AdaptiveScenario", "simulate_adaptive", "open_loop_map"]
 
@@ -273,7 +274,6 @@ def _warp(config, sc):
 
 
 def _simulate_adaptive(config, sc, seed, progress):
-    from .closed_loop import _bar
 
     t_start = time.perf_counter()
     ts = config.ts
@@ -281,7 +281,7 @@ def _simulate_adaptive(config, sc, seed, progress):
     warp, t_c = _warp(config, sc)
     t_end = (n_ol + sc.n_blocks * n_blk + 1) * ts
     duration = t_end if warp is None else warp(t_end)
-    eng = _Engine(config, seed, duration)
+    eng = ClosedLoopEngine(config, seed, duration)
     eng.atm_time = warp
     modes, system = eng.modes, eng.system
     rt = eng.recon.real_time()
@@ -290,7 +290,7 @@ def _simulate_adaptive(config, sc, seed, progress):
     adapter = _adapter(config, sc)
 
     ol = eng.new_run("open_loop", None, rt, n_ol)
-    with _bar(progress, n_ol, "open loop (telemetry)") as bar:
+    with progress_bar(progress, n_ol, "open loop (telemetry)") as bar:
         for k in range(n_ol):
             _, _, (y,) = eng.frame([ol], k)
             ol.coeffs[k] = y
@@ -322,7 +322,7 @@ def _simulate_adaptive(config, sc, seed, progress):
     dh_peak = system.psf_peak
     blocks, gains_log, rejected, gain_maps, ol_blocks, steps, c_rejected = [], [], [], [], [], [], []
     t0 = time.perf_counter()
-    with _bar(progress, sc.n_blocks * n_blk, f"adaptive closed loops ({len(runs)} runs)") as bar:
+    with progress_bar(progress, sc.n_blocks * n_blk, f"adaptive closed loops ({len(runs)} runs)") as bar:
         for b in range(sc.n_blocks):
             eng.photon_scale = 10 ** (-0.4 * sc.delta_mag) if b >= sc.star_change_block else 1.0
             sums = [np.zeros((eng.n_det, eng.n_det)) for _ in runs]

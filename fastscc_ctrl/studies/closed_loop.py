@@ -1,4 +1,4 @@
-"""The FAST closed loop on the SCC simulator: this paper's sections 3.2.1-3.2.2 end to end.
+"""The FAST closed-loop study on the SCC simulator: this paper's sections 3.2.1-3.2.2 end to end.
 
 Pipeline (:func:`simulate`): daytime calibration (no photon noise) -> open loop (the DM
 flat; by default 2,000 frames, 8 s) recording the SCC coefficients -> a telemetry FITS file
@@ -13,25 +13,10 @@ limits, contrast curves, images and the measured rejection. Optionally (``synthe
 writes from the same telemetry, the maps and controllers of the other objective, and those made
 from the closed-loop record of the highest constant gain.
 
-Frame timing (the discrete loop model of docs/loop_models.rst): frame k integrates the evolving atmosphere over
-``[k T, (k+1) T)``; its coefficients give the command u_k, which reaches the DM at
-``(k+1) T + tau`` and stays until the next one. Each frame is split into ``substeps``
-equal sub-steps, and once more at the DM update instant, so every segment has one DM
-shape; the atmosphere is taken at each segment's midpoint and the image is the
-duration-weighted sum of the segments' images. At T = 4 ms, tau = 1 ms and 4 sub-steps
-a frame sees u_{k-2} for 1 ms and u_{k-1} for 3 ms: the exact discrete model
-``z^-(1+m) ((1 - a) + a z^-1)`` with m = 0, a = 1/4.
-
-Per frame and per run the float32 real-time path runs (:class:`RealTimeReconstructor`):
-image -> least-squares coefficients -> one controller per sine/cosine pair (the same
-controller for the cosine and the sine, a ``make_state().step()`` per frame:
-:class:`~fastscc_ctrl.controllers.FilterState`) -> DM command. Photon noise: Poisson
-counts for the star's photo-electrons per frame (:func:`photons_per_frame`, m_H = 0 by
-default). The residual atmosphere is a frozen-flow screen long enough not to repeat
-during the run.
+The frames, the atmosphere, the photon noise and the real-time path of every loop are
+those of the SCC closed-loop engine (:mod:`fastscc_ctrl.scc.engine`).
 """
 
-import contextlib
 import dataclasses
 import json
 import math
@@ -43,15 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .aberrations import FrozenFlowScreen, static_aberrations
-from .calibration import calibrate
-from .config import SCCConfig
-from .contrast import contrast_annular, contrast_curve, photon_noise_limit
-from .optics import pupil_support
-from .system import SCCSystem
+from ..scc.config import SCCConfig
+from ..scc.contrast import contrast_annular, contrast_curve, photon_noise_limit
+from ..scc.engine import ClosedLoopEngine, progress_bar
+from ..scc.system import SCCSystem
 from ..telemetry import write_telemetry
 
-__all__ = ["SimulationConfig", "simulate", "run_simulation", "write_outputs", "cutoff_scan", "frame_segments",
+__all__ = ["SimulationConfig", "simulate", "run_simulation", "write_outputs", "cutoff_scan",
            "split_radius", "pair_psd", "jsonable", "JSON_KEYS", "REJECTION_NPERSEG"]
 
 _MODELS = ("hybrid", "discrete")
@@ -407,36 +390,6 @@ class SimulationConfig:
             raise ValueError(f"CONFIG {path}: {exc}") from None
 
 
-def frame_segments(plant, substeps):
-    """Segments of one frame with one DM shape each (module docstring).
-
-    Parameters
-    ----------
-    plant : Plant
-        Frame period T and loop delay tau.
-    substeps : int
-        Equal sub-steps per frame.
-
-    Returns
-    -------
-    mid : ndarray
-        Segment midpoints from the frame start (s).
-    weight : ndarray
-        Durations / T (sum 1).
-    lag : ndarray of int
-        The DM holds u_{k - lag} during that segment of frame k:
-        ``lag = 1 - floor((mid - tau) / T)`` (the latest u_j with (j + 1) T + tau <= t).
-    """
-    ts, delay = plant.ts, plant.delay
-    edges = np.linspace(0.0, ts, substeps + 1)
-    cut = math.fmod(delay, ts)
-    if cut > 1e-12 * ts and np.min(np.abs(edges - cut)) > 1e-12 * ts:
-        edges = np.sort(np.r_[edges, cut])
-    mid = 0.5 * (edges[1:] + edges[:-1])
-    lag = 1 - np.floor((mid - delay) / ts).astype(int)
-    return mid, np.diff(edges) / ts, lag
-
-
 def _controllers(config, modes, maps, extra=None):
     """One controller per run (None for the open loop), shaped as the pair layout."""
     from ..controllers import FilterController, Integrator, LeakyIntegrator
@@ -475,46 +428,6 @@ def _check_extra(config, controllers):
         if not isinstance(name, str) or not name or name in taken:
             raise ValueError(f"controllers: run name {name!r} must be a new non-empty string (taken: {sorted(taken)})")
     return controllers
-
-
-class _Run:
-    """State of one loop: controller states (cosine and sine), DM history, accumulators."""
-
-    def __init__(self, name, controller, system, rt, n_lag, n_det, record):
-        self.name = name
-        self.rt = rt
-        self.cos_state = None if controller is None else controller.make_state()
-        self.sin_state = None if controller is None else controller.make_state()
-        self.controller = controller
-        self.last_u = None  # the controller's output of the last frame (coefficient units)
-        n = system.config.n_pupil
-        # DM OPD of u_{k-1}, u_{k-2}, ...: index j holds the command of lag j + 1.
-        self.dm_opd = [np.zeros((n, n)) for _ in range(n_lag)]
-        self.sum_noisy = np.zeros((n_det, n_det))
-        self.sum_clean = np.zeros((n_det, n_det))
-        self.coeffs = np.zeros((record, rt.n_modes), np.float32)
-        self.contrast_t = []
-        self.annular_t = []
-        self.limit_t = []
-
-
-def _atmosphere(config, rng, duration=None):
-    """The frozen-flow screen; long enough for ``duration`` seconds of wind (default: the
-    open and closed loops of ``config``)."""
-    c = config.scc
-    if duration is None:
-        duration = (config.open_loop_frames + config.closed_loop_frames + 1) * c.frame_time
-    size = config.screen_size
-    if size == 0:
-        crossing = c.wind_speed * duration / c.diameter
-        if crossing + 1 >= 64:
-            raise ValueError(f"the run needs {duration:.1f} s of frozen flow at wind_speed = {c.wind_speed:g} m/s, "
-                             f"{crossing:.1f} pupil diameters, but the largest screen (64 diameters) repeats "
-                             f"after {64 * c.diameter / c.wind_speed:.1f} s: shorten the run or lower wind_speed")
-        size = 2
-        while size <= crossing + 1:
-            size *= 2
-    return FrozenFlowScreen(c, rng, screen_size=size, dtype=np.float32)
 
 
 def _gain_map(telemetry_path, config, model, path, objective=None):
@@ -583,16 +496,6 @@ def _synthesis(telemetry_path, config, objective, path, pair_shape):
     return FilterController(b.reshape(pair_shape + b.shape[-1:]), a.reshape(pair_shape + a.shape[-1:])), summary
 
 
-def _bar(progress, total, desc):
-    if not progress:
-        return contextlib.nullcontext(None)
-    import sys
-
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, leave=False, mininterval=0.5, disable=None)
-
-
 def simulate(config, seed=1, workdir=None, progress=False, controllers=None):
     """Run the pipeline of the module docstring.
 
@@ -636,112 +539,6 @@ def simulate(config, seed=1, workdir=None, progress=False, controllers=None):
         return _simulate(config, int(seed), Path(workdir), progress, extra)
 
 
-class _Engine:
-    """The instrument, its calibration, the atmosphere and the frame loop shared by all runs."""
-
-    def __init__(self, config, seed, duration=None):
-        self.prof = dict.fromkeys(("calibration", "atmosphere", "optics", "photon_noise", "real_time",
-                                   "contrast", "gain_maps", "other"), 0.0)
-        c = config.scc
-        self.config = config
-        self.ts = c.frame_time
-        ss = np.random.SeedSequence(seed)
-        rng_static, rng_atm, self.rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
-        # the atmosphere first (independent random stream): a run too long for the screen
-        # is refused before the calibration's work
-        t0 = time.perf_counter()
-        self.atm = _atmosphere(config, rng_atm, duration)
-        # what the runs of an adaptive scenario change during a run (scc.adaptive_loop): the
-        # screen's time (a wind-speed change is a time warp of frozen flow) and the flux
-        self.atm_time = None
-        self.photon_scale = 1.0
-        self.prof["atmosphere"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        if config.static_aberrations:
-            opd0, amp0 = static_aberrations(c, pupil_support(c), rng_static)
-            self.system = SCCSystem(c, opd0, amp0)
-        else:
-            self.system = SCCSystem(c)
-        self.recon = calibrate(self.system)
-        self.prof["calibration"] = time.perf_counter() - t0
-        self.mid, self.weight, self.lag = frame_segments(config.plant, config.substeps)
-        self.n_lag = int(self.lag.max())
-        sys_ = self.system
-        self.static = sys_.static_opd if sys_.static_opd is not None else np.zeros((c.n_pupil,) * 2)
-        self.modes = sys_.modes
-        self.n_det = sys_.optics.n_det
-
-    def new_run(self, name, controller, rt, record):
-        """A run starting from a flat DM."""
-        return _Run(name, controller, self.system, rt, self.n_lag, self.n_det, record)
-
-    def frame(self, runs, k):
-        """Advance every run by frame k: image, noise, real-time path, controller, DM.
-
-        Returns the noiseless and noisy frames (n_runs, n_det, n_det) and the coefficients.
-        """
-        system, modes, prof = self.system, self.modes, self.prof
-        n_seg, lag = self.mid.size, self.lag
-        t1 = time.perf_counter()
-        t = [k * self.ts + m for m in self.mid]
-        if self.atm_time is not None:
-            t = [self.atm_time(x) for x in t]
-        screens = np.stack([self.atm.opd(x) for x in t]) + self.static
-        t2 = time.perf_counter()
-        opd = np.stack([screens[j] + r.dm_opd[lag[j] - 1] for r in runs for j in range(n_seg)])
-        imgs = system.optics.image(opd, system.static_amplitude).reshape(len(runs), n_seg, self.n_det, self.n_det)
-        clean = np.tensordot(self.weight, imgs, axes=([0], [1]))
-        t3 = time.perf_counter()
-        if self.config.photon_noise:
-            n_ph = system.n_photons * self.photon_scale
-            noisy = self.rng_noise.poisson(np.clip(clean, 0, None) * n_ph) / n_ph
-        else:
-            noisy = clean
-        t4 = time.perf_counter()
-        out = []
-        for i, r in enumerate(runs):
-            y = r.rt.coefficients(noisy[i].astype(np.float32))
-            out.append(y)
-            if r.controller is not None:
-                yc, ys = modes.split_pairs(y)
-                r.last_u = modes.join_pairs(r.cos_state.step(yc), r.sin_state.step(ys))
-                cmd = r.rt.command(r.last_u)
-                r.dm_opd.insert(0, system.dm.opd(cmd))
-                r.dm_opd.pop()
-        t5 = time.perf_counter()
-        prof["atmosphere"] += t2 - t1
-        prof["optics"] += t3 - t2
-        prof["photon_noise"] += t4 - t3
-        prof["real_time"] += t5 - t4
-        return clean, noisy, out
-
-    def closed_loops(self, runs, first_frame, n, samples, progress, desc):
-        """Run ``runs`` in lockstep for frames ``first_frame`` .. ``first_frame + n - 1``,
-        accumulating each run's exposure and sampling it after the frame counts in ``samples``."""
-        with _bar(progress, n, desc) as bar:
-            for i in range(n):
-                clean, noisy, ys = self.frame(runs, first_frame + i)
-                self.accumulate(runs, i, clean, noisy, ys, i + 1 in samples)
-                if bar is not None:
-                    bar.update(1)
-
-    def accumulate(self, runs, i, clean, noisy, ys, sample):
-        """Add frame i of the closed-loop window to each run's exposure (and sample it)."""
-        t0 = time.perf_counter()
-        system = self.system
-        dh, peak, u_det = system.dark_hole(), system.psf_peak, system.optics.u_det
-        for j, r in enumerate(runs):
-            r.sum_clean += clean[j]
-            r.sum_noisy += noisy[j]
-            r.coeffs[i] = ys[j]
-            if sample:
-                img = r.sum_noisy / (i + 1)
-                r.contrast_t.append(system.contrast(img))
-                r.annular_t.append(contrast_annular(img, u_det, peak, dh))
-                r.limit_t.append(photon_noise_limit(r.sum_clean / (i + 1), peak, dh, (i + 1) * system.n_photons))
-        self.prof["contrast"] += time.perf_counter() - t0
-
-
 def _load():
     """1-minute load average of the machine (NaN where the OS has none)."""
     try:
@@ -754,7 +551,7 @@ def _simulate(config, seed, workdir, progress, extra):
     t_start = time.perf_counter()
     cpu_start = time.process_time()
     load_start = _load()
-    eng = _Engine(config, seed)
+    eng = ClosedLoopEngine(config, seed)
     prof, system, recon, modes = eng.prof, eng.system, eng.recon, eng.modes
     c = config.scc
     ts = c.frame_time
@@ -770,7 +567,7 @@ def _simulate(config, seed, workdir, progress, extra):
 
     # Open loop: the telemetry.
     ol = eng.new_run("open_loop", None, rt, n_ol)
-    with _bar(progress, n_ol, "open loop (telemetry)") as bar:
+    with progress_bar(progress, n_ol, "open loop (telemetry)") as bar:
         for k in range(n_ol):
             _, _, (y,) = frame([ol], k)
             ol.coeffs[k] = y
@@ -925,7 +722,7 @@ def cutoff_scan(config, cutoffs, seed=1, progress=False):
     """
     from threadpoolctl import threadpool_limits
 
-    from .calibration import Reconstructor
+    from ..scc.calibration import Reconstructor
 
     cutoffs = [float(x) for x in cutoffs]
     for x in cutoffs:
@@ -933,7 +730,7 @@ def cutoff_scan(config, cutoffs, seed=1, progress=False):
         if x >= 1:
             raise ValueError(f"cutoff must be in [0, 1), got {x}")
     with threadpool_limits(limits=1, user_api="blas"):
-        eng = _Engine(config, int(seed))
+        eng = ClosedLoopEngine(config, int(seed))
         base = eng.recon
         runs, meta = [], []
         for x in cutoffs:
@@ -1019,7 +816,7 @@ def split_radius(config):
 def _limit_curve(mean_image, u, peak, c, n_photons):
     """Photon-noise limit in the contrast curve's annuli."""
     edges = np.arange(c.effective_iwa, 22.0 + 1e-9, 1.0)
-    from .contrast import dark_hole_mask
+    from ..scc.contrast import dark_hole_mask
 
     dh = dark_hole_mask(u, c.dark_hole_size, c.dark_hole == "half")
     r = np.hypot(u[None, :], u[:, None])
@@ -1067,29 +864,6 @@ def _rejection(runs, modes, config):
                      "model_db": model.tolist(), "n_pairs": int(bright.size), "nperseg": nperseg,
                      "settle_frames": settle}
     return out
-
-
-def pair_psd(pairs, ts, nperseg):
-    """Welch PSD of the cosine plus that of the sine of each pair (the paper's section 3.2.1).
-
-    Parameters
-    ----------
-    pairs : (ndarray, ndarray)
-        Cosine and sine series, (n_frames, ...) each.
-    ts : float
-        Frame period (s).
-    nperseg : int
-        Welch segment length.
-
-    Returns
-    -------
-    f : ndarray (K,)
-    psd : ndarray (K, ...)
-    """
-    from ..psd import welch_psd
-
-    f, p = welch_psd(np.asarray(pairs[0]), ts, nperseg, name="cos")
-    return f, p + welch_psd(np.asarray(pairs[1]), ts, nperseg, name="sin")[1]
 
 
 def run_simulation(config, seed=1, out=None, progress=False, controllers=None):
@@ -1163,3 +937,26 @@ def jsonable(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+def pair_psd(pairs, ts, nperseg):
+    """Welch PSD of the cosine plus that of the sine of each pair (the paper's section 3.2.1).
+
+    Parameters
+    ----------
+    pairs : (ndarray, ndarray)
+        Cosine and sine series, (n_frames, ...) each.
+    ts : float
+        Frame period (s).
+    nperseg : int
+        Welch segment length.
+
+    Returns
+    -------
+    f : ndarray (K,)
+    psd : ndarray (K, ...)
+    """
+    from ..psd import welch_psd
+
+    f, p = welch_psd(np.asarray(pairs[0]), ts, nperseg, name="cos")
+    return f, p + welch_psd(np.asarray(pairs[1]), ts, nperseg, name="sin")[1]

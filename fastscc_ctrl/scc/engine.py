@@ -1,0 +1,351 @@
+"""The SCC closed-loop engine: the instrument, its calibration, the atmosphere and the frame loop.
+
+:class:`ClosedLoopEngine` holds what every loop of a run shares: the SCC (optics, static
+aberrations, DM), its calibration and real-time reconstructor, the frozen-flow atmosphere and
+the photon noise; :meth:`ClosedLoopEngine.frame` advances any number of loops
+(:class:`ClosedLoopRun`, one controller per sine/cosine pair each) by one frame in lockstep,
+over the same atmosphere. The studies (:mod:`fastscc_ctrl.studies`) set up runs on it.
+
+Frame timing (the discrete loop model, :class:`~fastscc_ctrl.loop.Plant`): frame k integrates
+the evolving atmosphere over ``[k T, (k+1) T)``; its coefficients give the command u_k, which
+reaches the DM at ``(k+1) T + tau`` and stays until the next one. Each frame is split into
+``substeps`` equal sub-steps, and once more at the DM update instant, so every segment has
+one DM shape (:func:`frame_segments`); the atmosphere is taken at each segment's midpoint and
+the image is the duration-weighted sum of the segments' images. At T = 4 ms, tau = 1 ms and 4
+sub-steps a frame sees u_{k-2} for 1 ms and u_{k-1} for 3 ms: the exact discrete model
+``z^-(1+m) ((1 - a) + a z^-1)`` with m = 0, a = 1/4.
+
+Per frame and per run the float32 real-time path runs (:class:`RealTimeReconstructor`):
+image -> least-squares coefficients -> one controller per sine/cosine pair (the same
+controller for the cosine and the sine, a ``make_state().step()`` per frame:
+:class:`~fastscc_ctrl.controllers.FilterState`) -> DM command. Photon noise: Poisson counts
+for the star's photo-electrons per frame (:func:`photons_per_frame`).
+
+The engine reads its set-up from a configuration object with the fields of
+:class:`fastscc_ctrl.studies.closed_loop.SimulationConfig` that it needs: ``scc``,
+``plant``, ``substeps``, ``static_aberrations``, ``photon_noise``, ``screen_size``,
+``open_loop_frames`` and ``closed_loop_frames``.
+"""
+
+import contextlib
+import math
+import time
+
+import numpy as np
+
+from .aberrations import FrozenFlowScreen, static_aberrations
+from .calibration import calibrate
+from .contrast import contrast_annular, photon_noise_limit
+from .optics import pupil_support
+from .system import SCCSystem
+
+__all__ = ["ClosedLoopEngine", "ClosedLoopRun", "frame_segments", "make_atmosphere", "progress_bar"]
+
+
+def frame_segments(plant, substeps):
+    """Segments of one frame with one DM shape each (module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+        Frame period T and loop delay tau.
+    substeps : int
+        Equal sub-steps per frame.
+
+    Returns
+    -------
+    mid : ndarray
+        Segment midpoints from the frame start (s).
+    weight : ndarray
+        Durations / T (sum 1).
+    lag : ndarray of int
+        The DM holds u_{k - lag} during that segment of frame k:
+        ``lag = 1 - floor((mid - tau) / T)`` (the latest u_j with (j + 1) T + tau <= t).
+    """
+    ts, delay = plant.ts, plant.delay
+    edges = np.linspace(0.0, ts, substeps + 1)
+    cut = math.fmod(delay, ts)
+    if cut > 1e-12 * ts and np.min(np.abs(edges - cut)) > 1e-12 * ts:
+        edges = np.sort(np.r_[edges, cut])
+    mid = 0.5 * (edges[1:] + edges[:-1])
+    lag = 1 - np.floor((mid - delay) / ts).astype(int)
+    return mid, np.diff(edges) / ts, lag
+
+
+class ClosedLoopRun:
+    """State of one loop: controller states (cosine and sine), DM history, accumulators.
+
+    Parameters
+    ----------
+    name : str
+        The run's name (a key of the results).
+    controller : LinearController or None
+        One controller per sine/cosine pair (pair layout or broadcast); None: the open loop.
+    system : SCCSystem
+        The instrument (its pupil size sizes the DM history).
+    rt : RealTimeReconstructor
+        The run's real-time path (image -> coefficients, commands -> DM).
+    n_lag : int
+        Commands the DM history holds (the longest lag of :func:`frame_segments`).
+    n_det : int
+        Detector side (pixels) of the exposure accumulators.
+    record : int
+        Frames of coefficients to keep (``coeffs``, float32).
+    """
+
+    def __init__(self, name, controller, system, rt, n_lag, n_det, record):
+        self.name = name
+        self.rt = rt
+        self.cos_state = None if controller is None else controller.make_state()
+        self.sin_state = None if controller is None else controller.make_state()
+        self.controller = controller
+        self.last_u = None  # the controller's output of the last frame (coefficient units)
+        n = system.config.n_pupil
+        # DM OPD of u_{k-1}, u_{k-2}, ...: index j holds the command of lag j + 1.
+        self.dm_opd = [np.zeros((n, n)) for _ in range(n_lag)]
+        self.sum_noisy = np.zeros((n_det, n_det))
+        self.sum_clean = np.zeros((n_det, n_det))
+        self.coeffs = np.zeros((record, rt.n_modes), np.float32)
+        self.contrast_t = []
+        self.annular_t = []
+        self.limit_t = []
+
+
+def make_atmosphere(config, rng, duration=None):
+    """The frozen-flow screen, long enough not to repeat during ``duration`` seconds of wind.
+
+    Parameters
+    ----------
+    config : SimulationConfig
+        Its ``scc`` (wind speed, diameter, frame time), ``screen_size`` (0: the smallest power
+        of two of pupil diameters that the run does not cross) and loop lengths.
+    rng : numpy.random.Generator
+        The atmosphere's random stream.
+    duration : float, optional
+        Seconds of wind; default the open and closed loops of ``config``.
+
+    Returns
+    -------
+    FrozenFlowScreen
+
+    Raises
+    ------
+    ValueError
+        The run needs more than the largest screen (64 pupil diameters).
+    """
+    c = config.scc
+    if duration is None:
+        duration = (config.open_loop_frames + config.closed_loop_frames + 1) * c.frame_time
+    size = config.screen_size
+    if size == 0:
+        crossing = c.wind_speed * duration / c.diameter
+        if crossing + 1 >= 64:
+            raise ValueError(f"the run needs {duration:.1f} s of frozen flow at wind_speed = {c.wind_speed:g} m/s, "
+                             f"{crossing:.1f} pupil diameters, but the largest screen (64 diameters) repeats "
+                             f"after {64 * c.diameter / c.wind_speed:.1f} s: shorten the run or lower wind_speed")
+        size = 2
+        while size <= crossing + 1:
+            size *= 2
+    return FrozenFlowScreen(c, rng, screen_size=size, dtype=np.float32)
+
+
+def progress_bar(progress, total, desc):
+    """A tqdm progress bar on stderr counting frames, or a null context without ``progress``.
+
+    Parameters
+    ----------
+    progress : bool
+        Whether to show it.
+    total : int
+        Frames to come.
+    desc : str
+        Its label.
+
+    Returns
+    -------
+    context manager
+        Yields the bar (``update(n)``), or None.
+    """
+    if not progress:
+        return contextlib.nullcontext(None)
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, leave=False, mininterval=0.5, disable=None)
+
+
+class ClosedLoopEngine:
+    """The instrument, its calibration, the atmosphere and the frame loop shared by all runs.
+
+    Parameters
+    ----------
+    config : SimulationConfig
+        The set-up (module docstring: the fields the engine reads).
+    seed : int
+        Seed (>= 0) of three independent streams: the static aberrations, the atmosphere and
+        the photon noise.
+    duration : float, optional
+        Seconds of atmosphere the runs will need (default: the open and closed loops of
+        ``config``).
+    """
+
+    def __init__(self, config, seed, duration=None):
+        self.prof = dict.fromkeys(("calibration", "atmosphere", "optics", "photon_noise", "real_time",
+                                   "contrast", "gain_maps", "other"), 0.0)
+        c = config.scc
+        self.config = config
+        self.ts = c.frame_time
+        ss = np.random.SeedSequence(seed)
+        rng_static, rng_atm, self.rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
+        # the atmosphere first (independent random stream): a run too long for the screen
+        # is refused before the calibration's work
+        t0 = time.perf_counter()
+        self.atm = make_atmosphere(config, rng_atm, duration)
+        # what the runs of an adaptive scenario change during a run (fastscc_ctrl.studies.adaptive): the
+        # screen's time (a wind-speed change is a time warp of frozen flow) and the flux
+        self.atm_time = None
+        self.photon_scale = 1.0
+        self.prof["atmosphere"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if config.static_aberrations:
+            opd0, amp0 = static_aberrations(c, pupil_support(c), rng_static)
+            self.system = SCCSystem(c, opd0, amp0)
+        else:
+            self.system = SCCSystem(c)
+        self.recon = calibrate(self.system)
+        self.prof["calibration"] = time.perf_counter() - t0
+        self.mid, self.weight, self.lag = frame_segments(config.plant, config.substeps)
+        self.n_lag = int(self.lag.max())
+        sys_ = self.system
+        self.static = sys_.static_opd if sys_.static_opd is not None else np.zeros((c.n_pupil,) * 2)
+        self.modes = sys_.modes
+        self.n_det = sys_.optics.n_det
+
+    def new_run(self, name, controller, rt, record):
+        """A run starting from a flat DM.
+
+        Parameters
+        ----------
+        name, controller, rt, record
+            As for :class:`ClosedLoopRun`.
+
+        Returns
+        -------
+        ClosedLoopRun
+        """
+        return ClosedLoopRun(name, controller, self.system, rt, self.n_lag, self.n_det, record)
+
+    def frame(self, runs, k):
+        """Advance every run by frame k: image, noise, real-time path, controller, DM.
+
+        Parameters
+        ----------
+        runs : list of ClosedLoopRun
+            The loops, advanced in lockstep over the same atmosphere.
+        k : int
+            Frame index from the start of the atmosphere (t = k T).
+
+        Returns
+        -------
+        clean, noisy : ndarray (n_runs, n_det, n_det)
+            The noiseless and the noisy frames.
+        coefficients : list of ndarray
+            Each run's measured coefficients of the frame.
+        """
+        system, modes, prof = self.system, self.modes, self.prof
+        n_seg, lag = self.mid.size, self.lag
+        t1 = time.perf_counter()
+        t = [k * self.ts + m for m in self.mid]
+        if self.atm_time is not None:
+            t = [self.atm_time(x) for x in t]
+        screens = np.stack([self.atm.opd(x) for x in t]) + self.static
+        t2 = time.perf_counter()
+        opd = np.stack([screens[j] + r.dm_opd[lag[j] - 1] for r in runs for j in range(n_seg)])
+        imgs = system.optics.image(opd, system.static_amplitude).reshape(len(runs), n_seg, self.n_det, self.n_det)
+        clean = np.tensordot(self.weight, imgs, axes=([0], [1]))
+        t3 = time.perf_counter()
+        if self.config.photon_noise:
+            n_ph = system.n_photons * self.photon_scale
+            noisy = self.rng_noise.poisson(np.clip(clean, 0, None) * n_ph) / n_ph
+        else:
+            noisy = clean
+        t4 = time.perf_counter()
+        out = []
+        for i, r in enumerate(runs):
+            y = r.rt.coefficients(noisy[i].astype(np.float32))
+            out.append(y)
+            if r.controller is not None:
+                yc, ys = modes.split_pairs(y)
+                r.last_u = modes.join_pairs(r.cos_state.step(yc), r.sin_state.step(ys))
+                cmd = r.rt.command(r.last_u)
+                r.dm_opd.insert(0, system.dm.opd(cmd))
+                r.dm_opd.pop()
+        t5 = time.perf_counter()
+        prof["atmosphere"] += t2 - t1
+        prof["optics"] += t3 - t2
+        prof["photon_noise"] += t4 - t3
+        prof["real_time"] += t5 - t4
+        return clean, noisy, out
+
+    def closed_loops(self, runs, first_frame, n, samples, progress, desc):
+        """Run ``runs`` in lockstep, accumulating each run's exposure.
+
+        Parameters
+        ----------
+        runs : list of ClosedLoopRun
+        first_frame : int
+            Index of the first frame (t = first_frame T).
+        n : int
+            Frames to run.
+        samples : set of int
+            Frame counts (1 .. n) after which each run's exposure is sampled (contrast,
+            annular contrast, photon-noise limit).
+        progress : bool
+            A progress bar on stderr.
+        desc : str
+            Its label.
+
+        Returns
+        -------
+        None
+        """
+        with progress_bar(progress, n, desc) as bar:
+            for i in range(n):
+                clean, noisy, ys = self.frame(runs, first_frame + i)
+                self.accumulate(runs, i, clean, noisy, ys, i + 1 in samples)
+                if bar is not None:
+                    bar.update(1)
+
+    def accumulate(self, runs, i, clean, noisy, ys, sample):
+        """Add frame i of the closed-loop window to each run's exposure (and sample it).
+
+        Parameters
+        ----------
+        runs : list of ClosedLoopRun
+        i : int
+            Frame index within the window (0-based).
+        clean, noisy : ndarray (n_runs, n_det, n_det)
+            The frame's images (:meth:`frame`).
+        ys : list of ndarray
+            Each run's coefficients of the frame.
+        sample : bool
+            Sample each run's exposure after this frame.
+
+        Returns
+        -------
+        None
+        """
+        t0 = time.perf_counter()
+        system = self.system
+        dh, peak, u_det = system.dark_hole(), system.psf_peak, system.optics.u_det
+        for j, r in enumerate(runs):
+            r.sum_clean += clean[j]
+            r.sum_noisy += noisy[j]
+            r.coeffs[i] = ys[j]
+            if sample:
+                img = r.sum_noisy / (i + 1)
+                r.contrast_t.append(system.contrast(img))
+                r.annular_t.append(contrast_annular(img, u_det, peak, dh))
+                r.limit_t.append(photon_noise_limit(r.sum_clean / (i + 1), peak, dh, (i + 1) * system.n_photons))
+        self.prof["contrast"] += time.perf_counter() - t0
