@@ -154,7 +154,8 @@ def markdown(history, targets, residual, predicted, which, residual_ctrl):
               "(below, the gains sit near the lower bound and a ratio means little); it is "
               "computed against the target of the regime of the next block. PSDs (the blocks' and the "
               "targets' records): the package's pipeline and default estimator, the whole-record sine "
-              "multitaper (`fastscc_ctrl.spectra`).", "",
+              "multitaper (`fastscc_ctrl.spectra`; this study used Welch 256-frame segments before the package's "
+              "estimators were made one: `reports/estimators` compares them against the truth).", "",
               "![adaptive gains](adaptive_gains.png)", "",
               "The same adapters in the SCC closed loop (photon noise that depends on the loop, a wind change "
               "and a fainter star): [scc/README.md](scc/README.md), `python sims/scc_adaptive.py --force`.", ""]

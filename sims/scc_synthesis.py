@@ -101,8 +101,17 @@ def scc_section(results):
 
 
 def _span(values, fmt="{:.0f}"):
+    """'lo-hi' of percentages (one value if they print alike; 'lo to hi' across zero, where a
+    bound that prints as 0 gets one decimal)."""
     lo, hi = min(values), max(values)
-    return fmt.format(lo) if fmt.format(lo) == fmt.format(hi) else f"{fmt.format(lo)}-{fmt.format(hi)}"
+
+    def num(v):
+        text = fmt.format(v)
+        return f"{v:.1f}" if text.lstrip("-") == "0" and v != 0 else text
+
+    if fmt.format(lo) == fmt.format(hi):
+        return num(lo)
+    return f"{num(lo)} to {num(hi)}" if lo < 0 <= hi else f"{num(lo)}-{num(hi)}"
 
 
 def _median_gain_ratio(folder, ref, new):

@@ -195,7 +195,8 @@ def markdown(cfg, n, rows, tails, timing, sets, separation):
         f"{n} controlled Fourier pairs (T = {1e3 * cfg.ts:g} ms, tau = {1e3 * cfg.delay:g} ms, "
         f"{cfg.wfe_nm:g} nm of frozen flow at {cfg.wind_speed:g} m/s), {N_OPEN} open-loop frames "
         f"for the telemetry (PSDs: the package's pipeline and default estimator, the whole-record sine "
-        f"multitaper, `fastscc_ctrl.spectra`), {N_CLOSED} closed-loop frames per controller set (the same "
+        f"multitaper, `fastscc_ctrl.spectra`; this study used Welch 1,024-frame segments before the "
+        f"package's estimators were made one: `reports/estimators` compares the two against the truth), {N_CLOSED} closed-loop frames per controller set (the same "
         f"turbulence and noise for all), {N_SUB} sub-steps per frame. Residuals are per pair "
         "(cos + sin), nm^2, mean over the dark hole; a pair's residual is proportional to its "
         "speckle intensity, so ratios are also contrast ratios.", "",

@@ -149,7 +149,8 @@ def scc_adaptive_markdown(result, command=None, setup=None):
              "block's measured coefficients and the commands its integrators output, rebuilds the pseudo open loop "
              f"in the time domain, estimates each pair's PSD ("
              + (f"Welch, {sc['nperseg']}-frame segments" if sc['nperseg'] else
-                "whole-block sine multitaper, the package's default estimator")
+                "whole-block sine multitaper, the package's default estimator; Welch 128-frame segments "
+                "before the package's estimators were made one, `reports/estimators`")
              + ") and its optimum "
              f"(objective '{sc['objective']}', discrete model, margin-checked) and moves a damped step "
              f"(beta = {sc['beta']:g}, at most x{1 + sc['max_rel_step']:g} per update); the new gains are loaded "
