@@ -8,7 +8,8 @@ recorded (and, if it has them, the DM commands) to :meth:`GainAdapter.update`, w
    exact for frame-averaged measurements) -- the time-domain route, not
    PSD_CL / |H_rej|^2, which amplifies estimation errors where |H_rej| is small (MagAO-X
    PR #381);
-2. estimates each mode's PSD (Welch, :func:`fastscc_ctrl.psd.welch_psd`) and the gain g_opt
+2. estimates each mode's PSD (the package's pipeline, :func:`fastscc_ctrl.spectra.open_loop_spectrum`,
+   with :attr:`AdaptiveConfig.estimator`, by default the whole-block multitaper) and the gain g_opt
    minimising the chosen objective (paper eq. 2 in the discrete model, or the within-frame
    residual of :mod:`fastscc_ctrl.science`) within the margin-limited bounds
    (:class:`~fastscc_ctrl.gains.GainSearch`, both loop models);

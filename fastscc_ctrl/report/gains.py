@@ -14,7 +14,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..gains import cost_curves, gain_standard_error, minimize_cost, rejection_coefficients
-from ..psd import DEFAULT_TAPERS, mode_psd
+from ..psd import DEFAULT_TAPERS
+from ..spectra import Estimator
 from ..science import integrator_cost_curves
 from ._files import legend_below, save_figure, staged_dir
 
@@ -293,7 +294,7 @@ def estimator_study(gm, modes):
     settings += [(None, k) for k in (1, 2, 3, 5, 8, 16)]
     out = []
     for nperseg, k in settings:  # a loop over a dozen estimator settings, vectorised over modes
-        spec = mode_psd(sub, plant.ts, nperseg, gm.diagnostics.get("combine", "sum"), k or DEFAULT_TAPERS)
+        spec = Estimator(nperseg, k or DEFAULT_TAPERS, gm.diagnostics.get("combine", "sum")).estimate(sub, plant.ts)
         psd = spec.flat().astype(float)
         g, sd = np.empty(len(modes)), np.empty(len(modes))
         for i, m in enumerate(modes):  # two modes, each its own leak and bound
