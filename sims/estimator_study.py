@@ -29,6 +29,7 @@ import scipy.signal
 from fastscc_ctrl import Integrator, LoopModel, Plant
 from fastscc_ctrl._atomic import OutputExistsError
 from fastscc_ctrl.gains import minimize_cost, rejection_coefficients
+from fastscc_ctrl.limits import ar1_limit
 from fastscc_ctrl.margins import margin_limited_gain
 from fastscc_ctrl.report._files import check_report_dir, staged_dir
 from fastscc_ctrl.science import spectra_from_telemetry
@@ -62,11 +63,14 @@ def _true_residual(ctrl, f, s_phi, r):
 
 
 def run(records):
-    """The table: {(frames, estimator): (integrator summed, worst, synthesis summed, worst)}."""
+    """The table {(frames, estimator): (integrator summed, worst, synthesis summed, worst, integrator
+    summed over the limit, synthesis summed over the limit)} and the best integrator's summed
+    residual over the limit."""
     pole, r, f, s_phi = _case()
     g_hi = min(margin_limited_gain(PLANT.with_model(m), 1.0) for m in ("discrete", "hybrid"))
     grid = np.geomspace(1e-4, g_hi, 300)
     best = np.min([_true_residual(Integrator(np.full(pole.size, g)), f, s_phi, r) for g in grid], axis=0)
+    limit = ar1_limit(PLANT, pole, 1 - pole ** 2, r)  # the smallest residual of any causal controller
     out = {}
     for n in LENGTHS:
         for rec in range(records):
@@ -85,8 +89,9 @@ def run(records):
                 res = synthesize(spectra_from_telemetry(y, PLANT, estimator=est), SPEC)
                 rs = _true_residual(res.controller, f, s_phi, r) / best
                 out.setdefault((n, name), []).append(
-                    (np.sum(ri * best) / best.sum(), ri.max(), np.sum(rs * best) / best.sum(), rs.max()))
-    return {k: np.mean(v, axis=0) for k, v in out.items()}
+                    (np.sum(ri * best) / best.sum(), ri.max(), np.sum(rs * best) / best.sum(), rs.max(),
+                     np.sum(ri * best) / limit.sum(), np.sum(rs * best) / limit.sum()))
+    return {k: np.mean(v, axis=0) for k, v in out.items()}, best.sum() / limit.sum()
 
 
 def main(argv=None):
@@ -104,7 +109,7 @@ def main(argv=None):
         sys.stderr.write(f"estimator_study: error: {exc}; pass --force to replace it\n")
         return 2
     t0 = time.perf_counter()
-    table = run(a.records)
+    table, best_over_limit = run(a.records)
     lines = ["# PSD estimators against the truth", "",
              f"Made by `python sims/estimator_study.py{' --force' if a.force else ''}` "
              f"(seeded; {a.records} records per length; {time.perf_counter() - t0:.0f} s here).", "",
@@ -112,11 +117,14 @@ def main(argv=None):
              "frame-averaged residual (discrete model, exact) of the integrator gain that minimises eq. 2 on the "
              "estimate, and of the controller `synthesize` makes from it (order 8, modulus margin 0.5), over the "
              "best integrator chosen with the true spectra: summed over the modes, and the worst mode "
-             "(mean of the records).", "",
-             "| frames | estimator | integrator: summed | worst mode | synthesised: summed | worst mode |",
-             "|---|---|---|---|---|---|"]
+             "(mean of the records); the last two columns: the summed residual over the summed limit, the "
+             "smallest residual any causal controller reaches on these modes (`fastscc_ctrl.limits.ar1_limit`; "
+             f"the best integrator itself leaves {best_over_limit:.3f} x the limit).", "",
+             "| frames | estimator | integrator: summed | worst mode | synthesised: summed | worst mode "
+             "| integrator / limit | synthesised / limit |",
+             "|---|---|---|---|---|---|---|---|"]
     for (n, name), v in table.items():
-        lines.append(f"| {n} | {name} | {v[0]:.3f} | {v[1]:.2f} | {v[2]:.3f} | {v[3]:.2f} |")
+        lines.append(f"| {n} | {name} | {v[0]:.3f} | {v[1]:.2f} | {v[2]:.3f} | {v[3]:.2f} | {v[4]:.3f} | {v[5]:.3f} |")
     winners = []
     for n in LENGTHS:
         rows = {name: v for (m, name), v in table.items() if m == n}
