@@ -29,7 +29,8 @@ import scipy.signal
 from fastscc_ctrl import Integrator, LoopModel, Plant
 from fastscc_ctrl._atomic import OutputExistsError
 from fastscc_ctrl.gains import minimize_cost, rejection_coefficients
-from fastscc_ctrl.limits import ar1_limit
+from fastscc_ctrl.identify import fit_ar1_noise
+from fastscc_ctrl.limits import ar1_limit, ar1_optimal_controller
 from fastscc_ctrl.margins import margin_limited_gain
 from fastscc_ctrl.report._files import check_report_dir, staged_dir
 from fastscc_ctrl.science import spectra_from_telemetry
@@ -44,6 +45,7 @@ LENGTHS = (4000, 2048, 512)
 ESTIMATORS = {"multitaper, 3 tapers (default)": DEFAULT_ESTIMATOR, "Welch 128": Estimator(128),
               "Welch 256 (the paper's)": Estimator(256), "Welch 1024": Estimator(1024)}
 SPEC = SynthesisSpec(8, 0.5)
+ML_ROW = "maximum-likelihood AR(1) + noise, its Kalman controller (in the synthesised columns)"
 
 
 def _case():
@@ -91,6 +93,11 @@ def run(records):
                 out.setdefault((n, name), []).append(
                     (np.sum(ri * best) / best.sum(), ri.max(), np.sum(rs * best) / best.sum(), rs.max(),
                      np.sum(ri * best) / limit.sum(), np.sum(rs * best) / limit.sum()))
+            # no PSD at all: the maximum-likelihood AR(1) + noise model and its Kalman controller
+            fit = fit_ar1_noise(y)
+            rk = _true_residual(ar1_optimal_controller(PLANT, fit.pole, fit.q, fit.r), f, s_phi, r) / best
+            out.setdefault((n, ML_ROW), []).append(
+                (np.nan, np.nan, np.sum(rk * best) / best.sum(), rk.max(), np.nan, np.sum(rk * best) / limit.sum()))
     return {k: np.mean(v, axis=0) for k, v in out.items()}, best.sum() / limit.sum()
 
 
@@ -117,21 +124,35 @@ def main(argv=None):
              "frame-averaged residual (discrete model, exact) of the integrator gain that minimises eq. 2 on the "
              "estimate, and of the controller `synthesize` makes from it (order 8, modulus margin 0.5), over the "
              "best integrator chosen with the true spectra: summed over the modes, and the worst mode "
-             "(mean of the records); the last two columns: the summed residual over the summed limit, the "
+             "(mean of the records); the rows of the maximum-likelihood fit (`fastscc_ctrl.identify`) use no "
+             "PSD: the controller that reaches the limit of the fitted model (`ar1_optimal_controller`), shown "
+             "in the synthesised columns; the last two columns: the summed residual over the summed limit, the "
              "smallest residual any causal controller reaches on these modes (`fastscc_ctrl.limits.ar1_limit`; "
              f"the best integrator itself leaves {best_over_limit:.3f} x the limit).", "",
              "| frames | estimator | integrator: summed | worst mode | synthesised: summed | worst mode "
              "| integrator / limit | synthesised / limit |",
              "|---|---|---|---|---|---|---|---|"]
+    def cell(x, fmt):
+        return "" if np.isnan(x) else fmt.format(x)
+
     for (n, name), v in table.items():
-        lines.append(f"| {n} | {name} | {v[0]:.3f} | {v[1]:.2f} | {v[2]:.3f} | {v[3]:.2f} | {v[4]:.3f} | {v[5]:.3f} |")
+        lines.append(f"| {n} | {name} | {cell(v[0], '{:.3f}')} | {cell(v[1], '{:.2f}')} | {v[2]:.3f} | "
+                     f"{v[3]:.2f} | {cell(v[4], '{:.3f}')} | {v[5]:.3f} |")
     winners = []
     for n in LENGTHS:
-        rows = {name: v for (m, name), v in table.items() if m == n}
+        rows = {name: v for (m, name), v in table.items() if m == n and name != ML_ROW}
         for col, what in ((0, "integrator"), (2, "synthesised")):
             best_name = min(rows, key=lambda k: rows[k][col])
             winners.append(f"{n} frames, {what}: {best_name} ({rows[best_name][col]:.3f})")
-    lines += ["", "Lowest summed residual per record length and controller: " + "; ".join(winners) + ".",
+    ml = []
+    for n in LENGTHS:
+        psd_best = min(min(v[4], v[5]) for (m, name), v in table.items() if m == n and name != ML_ROW)
+        v = table[(n, ML_ROW)]
+        ml.append(f"{n} frames: {v[5]:.3f} x the limit, "
+                  + ("below" if v[5] < psd_best else "not below") + f" every PSD-based controller ({psd_best:.3f})")
+    lines += ["", "Lowest summed residual among the PSD estimators, per record length and controller: "
+              + "; ".join(winners) + ".", "",
+              "The Kalman controller of the maximum-likelihood model: " + "; ".join(ml) + ".",
               "", "The package's default estimator (`fastscc_ctrl.spectra.DEFAULT_ESTIMATOR`) is the one "
               "named first above; the paper's Welch 256 is named where a study reproduces the paper.", ""]
     with staged_dir(a.out, ["README.md"], force=a.force) as tmp:
