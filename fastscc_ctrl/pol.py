@@ -10,7 +10,7 @@ against leakage where |H_rej|^2 is tiny (:func:`pseudo_open_loop_psd`).
 
 import numpy as np
 
-from .loop import LoopModel, Plant, as_loop
+from .loop import LoopModel, as_loop, as_plant
 from .margins import is_stable, max_stable_gain
 
 __all__ = [
@@ -74,9 +74,7 @@ def pseudo_open_loop(y, loop, commands=None):
     """
     y = np.asarray(y, dtype=float)
     if commands is not None:
-        plant = loop.plant if isinstance(loop, LoopModel) else loop
-        if not isinstance(plant, Plant):
-            raise ValueError(f"loop must be a LoopModel or a Plant, got {type(loop).__name__}")
+        plant = as_plant(loop)
         commands = np.asarray(commands, dtype=float)
         if commands.shape != y.shape:
             raise ValueError(f"commands must have the telemetry's shape {y.shape}, got {commands.shape}")

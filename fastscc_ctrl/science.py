@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .loop import LoopModel, Plant
+from .loop import LoopModel, Plant, as_plant
 from .psd import psd_weights
 from .quadratic_cost import QuadraticCost, _OnGrid, integrator_cost_curves, minimize_science_cost
 from .spectra import DEFAULT_ESTIMATOR, open_loop_spectrum
@@ -465,7 +465,7 @@ def spectra_from_telemetry(series, loop, commands=None, estimator=DEFAULT_ESTIMA
     ScienceSpectra
     """
     spec = open_loop_spectrum(series, loop, commands, estimator, pair_sum_dtype=np.float64).spectrum
-    plant = loop.plant if isinstance(loop, LoopModel) else loop
+    plant = as_plant(loop)
     return ScienceSpectra.from_measured(spec.f, spec.flat().astype(float), plant, noise_psd, tail,
                                         weights=spec.weights)
 
