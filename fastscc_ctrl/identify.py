@@ -1,152 +1,731 @@
-"""Per-mode model identification: AR(1) turbulence plus white noise by exact Gaussian likelihood.
+"""Per-mode model identification: AR(n) turbulence plus white noise by exact Gaussian likelihood.
 
-Each mode's open-loop (or pseudo open-loop) record is modelled as s_k = phi_k + n_k with
-phi_k = p phi_{k-1} + w_k (var w = q, stationary start) and white noise n_k (var r). Its exact
-Gaussian log-likelihood is the Kalman filter's prediction-error decomposition (Harvey,
-*Forecasting, Structural Time Series Models and the Kalman Filter*, 1989, sec. 3.4):
+Each mode's open-loop (or pseudo open-loop) record is modelled as s_k = phi_k + n_k with the
+stationary AR(n) process phi_k = sum_i a_i phi_{k-i} + w_k (var w = q) and white noise n_k
+(var r); n = 1 is an exponentially correlated mode, n = 2 also a damped oscillator (a
+frozen-flow line). In state-space form x_k = (phi_k, .., phi_{k-n+1}), x_{k+1} = F x_k + e_1
+w_k, s_k = e_1' x_k + n_k with F the companion matrix of a.
 
-    log L = -1/2 sum_k [log(2 pi S_k) + e_k^2 / S_k],
+**Exact likelihood.** The steady-state Kalman filter (prediction covariance P, the DARE's
+solution by the doubling algorithm, Anderson & Moore, *Optimal Filtering*, 1979, sec. 4.4)
+started from xhat_0 = 0 turns the record into e = L s with L unit lower triangular: the
+innovations filter A(z) / C(z), A(z) = 1 - sum a_i z^-i and C(z) = det(I - z^-1 Phi) with
+Phi = F (I - K e_1'), K = P e_1 / Sbar, Sbar = P_11 + r. Its output is not white because the
+record starts from the stationary state covariance Pi (the Lyapunov solution), not P: writing
+x_0 as a N(0, P) part plus an independent N(0, Pi - P) part (Pi >= P),
 
-with the innovations e_k = s_k - shat_{k|k-1} and their variances S_k = P_{k|k-1} + r from the
-time-varying Riccati recursion started at the stationary variance P_{0|-1} = q / (1 - p^2).
-Writing q = sigma^2, r = sigma^2 lambda, the maximum over sigma^2 is closed-form
-(sigma^2 = mean(e^2 / S) of the unit-q filter), which leaves two parameters per mode
-(p, lambda); they are found by a damped Newton iteration on every mode at once, from the
-maximum of the Whittle likelihood on a grid (:func:`_start`). Standard errors come from the
-inverse of the observed information (the negative Hessian of log L in (p, log q, log r),
-by central differences), the Cramér-Rao bound the maximum-likelihood estimate reaches for long
-records.
+    Cov(e) = Sbar I + U D U',    U_k = e_1' Phi^k,    D = Pi - P,
+
+so, with det L = 1, the exact log-likelihood of s ~ N(0, Sigma) is
+
+    log L = -1/2 [N log(2 pi) + N log Sbar + log det(I + D G) + (e'e - b' D (I + G D)^-1 b / Sbar) / Sbar],
+
+G = U'U / Sbar, b = U'e (the matrix determinant lemma and the Woodbury identity; an n x n
+problem per mode). e and U are one linear recursion x_k = in_k - sum c_i x_{k-i} (U's
+columns obey C's recursion, Cayley-Hamilton), a Python loop over the frames vectorised over
+the modes. This equals the prediction-error decomposition of the time-varying Kalman filter
+(Harvey, *Forecasting, Structural Time Series Models and the Kalman Filter*, 1989, sec. 3.4)
+and the dense Gaussian density (checked in the tests).
+
+**Fit.** The parameters are the partial autocorrelations kappa_1..n of the AR part (|kappa| < 1
+is stationarity; Levinson's step-up gives a), q and lambda = r / q. q is profiled out
+(q = mean of the unit-q quadratic form), leaving n + 1 parameters per mode, found by a
+damped Newton iteration on all modes at once (central differences, step halving) from the
+best of several starts (a Whittle-likelihood grid for AR(1), Whittle 1953; for AR(2) the AR(1)
+fit and oscillators at the periodogram's peak). Standard errors: the inverse observed
+information (central differences of the full likelihood in (a, log q, log r)). The order of
+each mode is the candidate with the smallest information criterion (BIC by default, Schwarz
+1978: -2 log L + (n + 2) log N; AIC: -2 log L + 2 (n + 2)).
 """
 
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.ndimage
+import scipy.signal
 
-__all__ = ["AR1NoiseFit", "fit_ar1_noise"]
+__all__ = ["ARNoiseModel", "ARNoiseFit", "fit_ar_noise", "log_likelihood", "kalman_terms", "ORDERS",
+           "CRITERIA"]
 
-_P_MAX = 1 - 1e-6  # |p| below this: a stationary process
+#: Candidate AR orders of :func:`fit_ar_noise`.
+ORDERS = (1, 2)
+#: Information criteria of the order choice.
+CRITERIA = ("bic", "aic")
+
+_KAPPA_MAX = 1 - 1e-7  # |partial autocorrelation| below this: a stationary process
 _LAM_RANGE = (1e-8, 1e8)  # noise-to-drive variance ratio r / q
+_LL_TOL = 1e-4  # a Newton step that raises log L by less than this ends the iteration
+_CHUNK = 8192  # recursion columns per block of the likelihood loop
+_NARROW = 384  # at most this many recursion columns: a C-level filter per column
 
 
 @dataclass(frozen=True)
-class AR1NoiseFit:
-    """The maximum-likelihood AR(1) + white-noise model of every mode.
+class ARNoiseModel:
+    """AR(n) turbulence plus white noise, one model per mode (module docstring).
 
     Parameters
     ----------
-    pole, q, r : ndarray (M,)
-        The AR(1) pole p, the driving variance q and the noise variance r of each mode.
-    pole_se, q_se, r_se : ndarray (M,)
-        Their standard errors (inverse observed information; NaN where it is singular).
+    coef : ndarray (M, n)
+        a_1..a_n of phi_k = sum_i a_i phi_{k-i} + w_k (zero-padded for a lower order).
+    q : ndarray (M,)
+        Variance of the driving noise w, > 0.
+    r : ndarray (M,)
+        Variance of the white measurement noise per frame, >= 0.
+    """
+
+    coef: np.ndarray
+    q: np.ndarray
+    r: np.ndarray
+
+    def __post_init__(self):
+        coef = np.atleast_2d(np.asarray(self.coef, dtype=float))
+        q = np.broadcast_to(np.asarray(self.q, dtype=float), coef.shape[:1]).copy()
+        r = np.broadcast_to(np.asarray(self.r, dtype=float), coef.shape[:1]).copy()
+        if not (np.all(np.isfinite(coef)) and np.all(q > 0) and np.all(np.isfinite(q))
+                and np.all(r >= 0) and np.all(np.isfinite(r))):
+            raise ValueError("coef must be finite, q finite and > 0, r finite and >= 0")
+        if np.any(np.abs(self.poles()) >= 1):
+            raise ValueError("every mode's AR part must be stationary (all poles inside the unit circle)")
+        object.__setattr__(self, "coef", coef)
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "r", r)
+
+    @property
+    def n_modes(self):
+        """Number of modes."""
+        return int(self.coef.shape[0])
+
+    @property
+    def order(self):
+        """State dimension n (the padded AR order)."""
+        return int(self.coef.shape[1])
+
+    def poles(self):
+        """Poles of the AR part, roots of z^n - a_1 z^(n-1) - .. - a_n, shape (M, n)."""
+        return np.linalg.eigvals(self.transition()) if self.order > 1 else self.coef.astype(complex)
+
+    def transition(self):
+        """Companion matrices F, shape (M, n, n)."""
+        return _companion(self.coef)
+
+    def state_covariance(self):
+        """Stationary covariance Pi of the state (phi_k, .., phi_{k-n+1}), shape (M, n, n)."""
+        return self.q[:, None, None] * _lyapunov(self.transition())
+
+    def variance(self):
+        """Stationary variance of phi (the open-loop frame residual without noise), (M,)."""
+        return self.state_covariance()[:, 0, 0]
+
+    def turbulence_psd(self, f, ts):
+        """One-sided PSD of phi, 2 T q / |A(e^{2 pi i f T})|^2 (units^2/Hz), shape (M, K).
+
+        Parameters
+        ----------
+        f : array_like (K,)
+            Frequencies (Hz), in [0, 1 / (2 T)].
+        ts : float
+            Frame period T (s).
+        """
+        zinv = np.exp(-2j * np.pi * np.asarray(f, dtype=float) * ts)
+        a = np.ones(self.coef.shape[:1] + zinv.shape, dtype=complex)
+        for i in range(self.order):
+            a -= self.coef[:, i, None] * zinv ** (i + 1)
+        return 2 * ts * self.q[:, None] / np.abs(a) ** 2
+
+    def psd(self, f, ts):
+        """One-sided PSD of the record s = phi + n (turbulence plus 2 T r), shape (M, K)."""
+        return self.turbulence_psd(f, ts) + 2 * ts * self.r[:, None]
+
+    def to_dict(self):
+        """Plain lists (JSON): ``coef``, ``q``, ``r``."""
+        return {"coef": self.coef.tolist(), "q": self.q.tolist(), "r": self.r.tolist()}
+
+
+@dataclass(frozen=True)
+class ARNoiseFit:
+    """The maximum-likelihood AR(n) + white-noise model of every mode.
+
+    Parameters
+    ----------
+    model : ARNoiseModel
+        The chosen model of every mode (coefficients padded to the largest candidate order).
+    order : ndarray of int (M,)
+        The chosen AR order of each mode.
+    coef_se : ndarray (M, n)
+        Standard errors of ``model.coef`` (NaN where the information is singular, 0 where
+        padded).
+    q_se, r_se : ndarray (M,)
+        Standard errors of q and r.
+    cov : ndarray (M, n + 2, n + 2)
+        Covariance of (a_1..a_n, log q, log r) (rows of padded coefficients are 0).
     loglik : ndarray (M,)
-        The maximum of the exact Gaussian log-likelihood.
+        The maximum of the exact Gaussian log-likelihood at the chosen order.
+    criterion : ndarray (len(orders), M)
+        The information criterion of every candidate order.
+    orders : tuple of int
+        The candidate orders.
     n_frames : int
         Frames of each record.
     """
 
-    pole: np.ndarray
-    q: np.ndarray
-    r: np.ndarray
-    pole_se: np.ndarray
+    model: ARNoiseModel
+    order: np.ndarray
+    coef_se: np.ndarray
     q_se: np.ndarray
     r_se: np.ndarray
+    cov: np.ndarray
     loglik: np.ndarray
+    criterion: np.ndarray
+    orders: tuple
     n_frames: int
 
+    @property
+    def n_modes(self):
+        """Number of modes."""
+        return self.model.n_modes
 
-def _filter(y, p, lam):
-    """Innovations sums of the unit-q Kalman filter: (sum e^2 / S, sum log S), per mode.
 
-    ``y`` (N, M), ``p`` and ``lam`` (M,): one Python loop over the frames, vectorised over
-    the modes (the Riccati part does not depend on the data).
+# ----------------------------------------------------------------------------- state space
+def _companion(coef):
+    n = coef.shape[-1]
+    f = np.zeros(coef.shape[:-1] + (n, n))
+    f[..., 0, :] = coef
+    for i in range(1, n):
+        f[..., i, i - 1] = 1.0
+    return f
+
+
+def _lyapunov(f):
+    """Pi = F Pi F' + e_1 e_1' for every mode (vec form, (I - F x F) vec Pi = vec e_1 e_1')."""
+    n = f.shape[-1]
+    kron = np.einsum("...ij,...kl->...ikjl", f, f).reshape(f.shape[:-2] + (n * n, n * n))
+    rhs = np.zeros(f.shape[:-2] + (n * n,))
+    rhs[..., 0] = 1.0
+    return np.linalg.solve(np.eye(n * n) - kron, rhs[..., None])[..., 0].reshape(f.shape)
+
+
+def _dare(f, lam, n_iter=64):
+    """Kalman prediction covariance P = F P F' - F P e_1 (P_11 + lam)^-1 e_1' P F' + e_1 e_1'.
+
+    The structure-preserving doubling algorithm (Chu, Fan & Lin, *Linear Algebra Appl.* 396,
+    2005) on the dual control DARE with A = F', G = e_1 e_1' / lam, H = e_1 e_1'; quadratic
+    convergence, stopped when every mode's update is below 1e-14 relative.
     """
+    n = f.shape[-1]
+    if n == 1:  # the scalar Riccati equation's positive root (limits module docstring)
+        p2 = f[..., 0, 0] ** 2
+        bq = lam * (1 - p2) - 1
+        return (0.5 * (-bq + np.sqrt(bq * bq + 4 * lam)))[..., None, None]
+    eye = np.eye(n)
+    a = np.swapaxes(f, -1, -2).copy()
+    g = np.zeros_like(a)
+    g[..., 0, 0] = 1.0 / lam
+    h = np.zeros_like(a)
+    h[..., 0, 0] = 1.0
+    for _ in range(n_iter):
+        w = eye + g @ h
+        wa = np.linalg.solve(w, a)
+        wg = np.linalg.solve(w, g)
+        h_new = h + np.swapaxes(a, -1, -2) @ h @ wa
+        g = g + a @ wg @ np.swapaxes(a, -1, -2)
+        a = a @ wa
+        done = np.all(np.abs(h_new - h) <= 1e-13 * np.abs(h_new).max(axis=(-1, -2), keepdims=True))
+        h = 0.5 * (h_new + np.swapaxes(h_new, -1, -2))
+        if done:
+            break
+    return h
+
+
+def _charpoly(phi):
+    """c_1..c_n of det(I - x Phi) = 1 + sum c_i x^i (Faddeev-LeVerrier), shape (..., n)."""
+    n = phi.shape[-1]
+    c = np.zeros(phi.shape[:-2] + (n,))
+    m = np.zeros_like(phi)
+    eye = np.eye(n)
+    prev = np.ones(phi.shape[:-2])
+    for k in range(1, n + 1):
+        m = phi @ m + prev[..., None, None] * eye
+        prev = -np.trace(phi @ m, axis1=-2, axis2=-1) / k
+        c[..., k - 1] = prev
+    return c
+
+
+def kalman_terms(coef, lam):
+    """Steady-state Kalman filter of AR(n) + noise with unit q (module docstring).
+
+    Parameters
+    ----------
+    coef : ndarray (M, n)
+        AR coefficients.
+    lam : ndarray (M,)
+        Noise-to-drive variance ratio r / q, > 0.
+
+    Returns
+    -------
+    f, p, pi, gain, sbar
+        Companion matrices (M, n, n), prediction covariance P, stationary covariance Pi,
+        filter gain K = P e_1 / Sbar (M, n) and innovation variance Sbar = P_11 + lam (M,).
+    """
+    f = _companion(coef)
+    p = _dare(f, lam)
+    sbar = p[..., 0, 0] + lam
+    return f, p, _lyapunov(f), p[..., :, 0] / sbar[..., None], sbar
+
+
+# ----------------------------------------------------------------------------- likelihood
+def _unit_terms(y, coef, lam, cols=None):
+    """(quadratic form, log det) of the unit-q model (module docstring).
+
+    Per parameter column j, on the record ``y[:, cols[j]]`` (``cols`` None: column j).
+    """
+    n_frames, n = y.shape[0], coef.shape[-1]
+    cols = np.arange(y.shape[1]) if cols is None else cols
+    f, p, pi, gain, sbar = kalman_terms(coef, lam)
+    phi = f - (f @ gain[..., :, None]) * np.eye(n)[0]  # F (I - K e_1')
+    c = _charpoly(phi)
+    d = pi - p
+    quad = np.empty(cols.size)
+    logdet = np.empty(cols.size)
+    step = max(1, _CHUNK // (n + 1))
+    for lo in range(0, cols.size, step):  # blocks of columns: the recursion's memory
+        sl = slice(lo, min(lo + step, cols.size))
+        quad[sl], logdet[sl] = _block_terms(y, cols[sl], coef[sl], phi[sl], c[sl], d[sl], sbar[sl])
+    return quad, logdet
+
+
+def _block_terms(y, cols, coef, phi, c, d, sbar, rows_per_pass=64):
+    """(quadratic form, log det) of the records ``y[:, cols]``, in passes of rows.
+
+    Only ``rows_per_pass`` + n rows of the recursion are held (the last n carried over), so
+    the working array stays in cache; e'e, U'e and U'U are accumulated pass by pass, and the
+    records are gathered a pass at a time.
+    """
+    n_frames, width = y.shape[0], cols.size
+    n = coef.shape[-1]
+    buf = np.zeros((n + rows_per_pass, (n + 1) * width))
+    # the columns of U_k = e_1' Phi^k: inputs that start C's recursion at U_0 .. U_{n-1}
+    row = np.zeros((width, n))
+    row[:, 0] = 1.0
+    rows = [row]
+    for _ in range(1, n):
+        rows.append(np.einsum("mi,mij->mj", rows[-1], phi))
+    starts = [rows[k] + sum(c[:, i - 1, None] * rows[k - i] for i in range(1, k + 1)) for k in range(n)]
+    ct = np.tile(c.T, (1, n + 1))  # (n, (n + 1) width)
+    tmp = np.empty(buf.shape[1])
+    ee = np.zeros(width)
+    b = np.zeros((width, n))
+    gram = np.zeros((width, n, n))
+    if width * (n + 1) <= _NARROW:
+        return _narrow_terms(y[:, cols], coef, starts, c, d, sbar)
+    contiguous = bool(np.all(np.diff(cols) == 1))
+    ys = np.zeros((rows_per_pass + n, width))  # y_{t0-n} .. y_{t1-1}, zero before the record
+    prod = np.empty((rows_per_pass, width))
+    for t0 in range(0, n_frames, rows_per_pass):
+        t1 = min(t0 + rows_per_pass, n_frames)
+        rows_now = t1 - t0
+        blk = buf[n:n + rows_now]
+        lo = max(t0 - n, 0)
+        src = y[lo:t1, cols[0]:cols[-1] + 1] if contiguous else y[lo:t1][:, cols]
+        ys[n - (t0 - lo):n + rows_now] = src
+        v = blk[:, :width]
+        v[...] = ys[n:n + rows_now]  # v = A(z) y, zero initial conditions
+        for i in range(n):
+            np.multiply(ys[n - i - 1:n - i - 1 + rows_now], coef[:, i], out=prod[:rows_now])
+            v -= prod[:rows_now]
+        blk[:, width:] = 0.0
+        if t0 == 0:
+            for k in range(min(n, t1)):
+                blk[k, width:] = starts[k].T.ravel()
+        for k in range(n, n + t1 - t0):  # x_k = in_k - sum_i c_i x_{k-i}
+            for i in range(n):
+                np.multiply(buf[k - 1 - i], ct[i], out=tmp)
+                buf[k] -= tmp
+        e = blk[:, :width]
+        u = blk[:, width:].reshape(t1 - t0, n, width)
+        ee += np.einsum("km,km->m", e, e)
+        for j in range(n):
+            b[:, j] += np.einsum("km,km->m", u[:, j], e)
+            for i in range(j + 1):
+                gram[:, i, j] += np.einsum("km,km->m", u[:, i], u[:, j])
+        buf[:n] = buf[rows_now:rows_now + n]
+        ys[:n] = ys[rows_now:rows_now + n]
+    for j in range(n):
+        for i in range(j):
+            gram[:, j, i] = gram[:, i, j]
+    return _combine(n_frames, ee, b, gram, d, sbar)
+
+
+def _combine(n_frames, ee, b, gram, d, sbar):
+    """(quadratic form, log det) from e'e, U'e and U'U (module docstring)."""
+    gram = gram / sbar[:, None, None]
+    eye = np.eye(d.shape[-1])
+    logdet = n_frames * np.log(sbar) + np.linalg.slogdet(eye + d @ gram)[1]
+    sol = np.linalg.solve(eye + gram @ d, b[..., None])[..., 0]
+    quad = (ee - np.einsum("mi,mij,mj->m", b, d, sol) / sbar) / sbar
+    return quad, logdet
+
+
+def _narrow_terms(y, coef, starts, c, d, sbar):
+    """:func:`_block_terms` for a few columns: one C-level filter per column (scipy.signal.lfilter)
+    instead of a Python loop over the frames, for the last modes of an iteration."""
+    n_frames, width = y.shape
+    n = coef.shape[-1]
+    impulse = np.zeros(n_frames)
+    impulse[0] = 1.0
+    ee, b, gram = np.empty(width), np.empty((width, n)), np.empty((width, n, n))
+    for j in range(width):
+        den = np.r_[1.0, c[j]]
+        e = scipy.signal.lfilter(np.r_[1.0, -coef[j]], den, y[:, j])
+        u = np.stack([scipy.signal.lfilter(np.array([st[j, i] for st in starts]), den, impulse)
+                      for i in range(n)])
+        ee[j] = e @ e
+        b[j] = u @ e
+        gram[j] = u @ u.T
+    return _combine(n_frames, ee, b, gram, d, sbar)
+
+
+def log_likelihood(y, coef, q, r):
+    """Exact Gaussian log-likelihood of zero-mean records under AR(n) + noise (module docstring).
+
+    Parameters
+    ----------
+    y : ndarray (N, M)
+        One record per column.
+    coef : ndarray (M, n)
+        AR coefficients (stationary).
+    q, r : ndarray (M,)
+        Driving and noise variances, > 0.
+
+    Returns
+    -------
+    ndarray (M,)
+    """
+    y = np.asarray(y, dtype=float)
+    q, r = np.asarray(q, dtype=float), np.asarray(r, dtype=float)
+    quad, logdet = _unit_terms(y, np.asarray(coef, dtype=float), r / q)
     n = y.shape[0]
-    pp = p * p
-    big = 1.0 / (1.0 - pp)  # stationary P_{0|-1} for q = 1
-    x = np.zeros(y.shape[1])
-    sum_q = np.zeros(y.shape[1])
-    sum_log = np.zeros(y.shape[1])
-    for k in range(n):
-        s = big + lam
-        e = y[k] - x
-        sum_q += e * e / s
-        sum_log += np.log(s)
-        gain = big / s
-        x = p * (x + gain * e)
-        big = pp * big * lam / s + 1.0
-    return sum_q, sum_log
+    return -0.5 * (n * np.log(2 * np.pi) + n * np.log(q) + logdet + quad / q)
 
 
-def _profile(y, p, lam):
-    """Profile log-likelihood over sigma^2 and the maximising sigma^2 (module docstring)."""
+def _step_up(kappa):
+    """AR coefficients from partial autocorrelations (Levinson-Durbin step-up), (M, n)."""
+    a = np.zeros(kappa.shape)
+    for j in range(kappa.shape[-1]):
+        prev = a[..., :j].copy()
+        a[..., :j] = prev - kappa[..., j, None] * prev[..., ::-1]
+        a[..., j] = kappa[..., j]
+    return a
+
+
+def _profile(y, u, cols=None):
+    """Profile log-likelihood over q at u = (atanh kappa_1..n, log lambda), and q, per column."""
+    kappa = np.clip(np.tanh(u[:-1].T), -_KAPPA_MAX, _KAPPA_MAX)
+    lam = np.clip(np.exp(u[-1]), *_LAM_RANGE)
+    quad, logdet = _unit_terms(y, _step_up(kappa), lam, cols)
     n = y.shape[0]
-    sum_q, sum_log = _filter(y, p, lam)
-    sigma2 = sum_q / n
-    return -0.5 * (n * np.log(2 * np.pi * sigma2) + sum_log + n), sigma2
+    q = quad / n
+    return -0.5 * (n * np.log(2 * np.pi * q) + logdet + n), q
 
 
-def _full(y, p, logq, logr):
-    """Exact log-likelihood at (p, log q, log r)."""
-    q, r = np.exp(logq), np.exp(logr)
-    sum_q, sum_log = _filter(y / np.sqrt(q), p, r / q)
+def _batched(fun, y, points):
+    """``fun(y, u, cols)`` at several parameter points (list of (d, M) arrays), in one pass."""
+    n_pts = len(points)
+    m = y.shape[1]
+    vals = fun(y, np.concatenate(points, axis=1), np.tile(np.arange(m), n_pts))
+    return [tuple(v[i * m:(i + 1) * m] for v in vals) if isinstance(vals, tuple) else vals[i * m:(i + 1) * m]
+            for i in range(n_pts)]
+
+
+def _scores(coef, lam, w):
+    """d log S(w_k) / d(a_1..a_n, log q, log r) of the unit-q model, shape (K, M, n + 2).
+
+    S = q / |A|^2 + r with A = 1 - sum a_i e^{-i w i}: d log S / d a_i = tau 2 Re(e^{-i w i} / A),
+    d log S / d log q = tau, d log S / d log r = 1 - tau, tau = (q / |A|^2) / S.
+    """
+    n = coef.shape[-1]
+    zinv = np.exp(-1j * w)[:, None]
+    powers = [zinv ** (i + 1) for i in range(n)]
+    a = 1 - sum(coef[:, i] * powers[i] for i in range(n))
+    ar = 1.0 / np.abs(a) ** 2
+    tau = ar / (ar + lam)
+    out = np.empty(a.shape + (n + 2,))
+    for i in range(n):
+        out[..., i] = 2 * tau * np.real(powers[i] / a)
+    out[..., n] = tau
+    out[..., n + 1] = 1 - tau
+    return out
+
+
+def _frequency_weights(n_frames, w):
+    """Weights of the one-sided Fourier frequencies in the Whittle information (Nyquist: 1/2)."""
+    wts = np.ones(w.size)
+    if n_frames % 2 == 0 and np.isclose(w[-1], np.pi):
+        wts[-1] = 0.5
+    return wts
+
+
+def _information(coef, lam, w, wts, jac=None):
+    """Whittle's expected information sum_k w_k g_k g_k' (Whittle 1953; Brockwell & Davis 1991,
+    sec. 10.8), g the scores of :func:`_scores` (mapped by ``jac`` (M, n + 2, d) if given);
+    in blocks of modes, (M, d, d)."""
+    m = coef.shape[0]
+    d = coef.shape[-1] + 2 if jac is None else jac.shape[-1]
+    info = np.empty((m, d, d))
+    step = max(1, 2 ** 22 // max(w.size * d, 1))
+    for lo in range(0, m, step):
+        sl = slice(lo, min(lo + step, m))
+        g = _scores(coef[sl], lam[sl], w)
+        if jac is not None:
+            g = np.einsum("kmi,mij->kmj", g, jac[sl])
+        gw = np.transpose(g * np.sqrt(wts)[:, None, None], (1, 2, 0))  # (m, d, K)
+        info[sl] = gw @ np.swapaxes(gw, 1, 2)
+    return info
+
+
+def _u_scores(u, w):
+    """Scores d log S(w_k) / du in u = (atanh kappa, log lambda), (K, M, d); log q's score
+    is 1 (profiled out by :func:`_profile_information`)."""
+    d, m = u.shape
+    n = d - 1
+    h = 1e-6
+    jac = np.zeros((m, n + 2, d))
+    for j in range(n):  # d a / d u_kappa_j: the step-up map is cheap, central differences
+        e = np.zeros((d, 1))
+        e[j] = h
+        jac[:, :n, j] = (_step_up(np.tanh((u + e)[:-1].T)) - _step_up(np.tanh((u - e)[:-1].T))) / (2 * h)
+    jac[:, n + 1, n] = 1.0  # log r = log q + u_lambda
+    kappa = np.clip(np.tanh(u[:-1].T), -_KAPPA_MAX, _KAPPA_MAX)
+    lam = np.clip(np.exp(u[-1]), *_LAM_RANGE)
+    g = _scores(_step_up(kappa), lam, w)
+    return np.einsum("kmi,mij->kmj", g, jac)
+
+
+def _profile_information(g, wts):
+    """Expected information of the profile likelihood in u from its scores ``g`` (K, M, d).
+
+    In (u, l = log q) the model is a = step_up(tanh u_kappa), log q = l, log r = l + u_lambda,
+    so d log S / d l = 1 and profiling l out leaves the centred information
+    sum w g g' - (sum w g)(sum w g)' / sum w (Whittle 1953; Brockwell & Davis 1991, sec. 10.8).
+    """
+    gw = np.transpose(g * np.sqrt(wts)[:, None, None], (1, 2, 0))  # (M, d, K)
+    mean = np.tensordot(wts, g, axes=(0, 0))  # (M, d)
+    return gw @ np.swapaxes(gw, 1, 2) - mean[:, :, None] * mean[:, None, :] / wts.sum()
+
+
+def _scoring(y, u, bands, n_iter):
+    """Fisher scoring ascent of the exact profile likelihood, all modes at once.
+
+    The gradient is the exact likelihood's (central differences, one batched pass); the
+    curvature is Whittle's expected information on bands (:func:`_profile_information`, a
+    curvature only: the likelihood is exact), positive
+    definite, so every step is an ascent direction; steps are shortened until log L rises,
+    and a mode stops when a step raises it by less than ``_LL_TOL``.
+    """
+    d, m = u.shape
+    h = 1e-5
+    u = u.copy()
+    f0 = _profile(y, u)[0]
+    wb, nb = bands[0], bands[1]
+    active = np.ones(m, bool)
+    eye = np.eye(d)
+    for _ in range(n_iter):
+        idx = np.nonzero(active)[0]
+        if idx.size == 0:
+            break
+        ya, ua, fc = y[:, idx], u[:, idx], f0[idx]
+        pts = []
+        for i in range(d):
+            pts += [ua + h * eye[i][:, None], ua - h * eye[i][:, None]]
+        vals = [v[0] for v in _batched(_profile, ya, pts)]
+        grad = np.stack([(vals[2 * i] - vals[2 * i + 1]) / (2 * h) for i in range(d)])  # (d, m)
+        info = _profile_information(_u_scores(ua, wb), nb) + 1e-9 * eye
+        step = np.linalg.solve(info, grad.T[..., None])[..., 0].T
+        step = np.clip(np.nan_to_num(step), -1.0, 1.0)
+        best, taken = fc.copy(), np.zeros(idx.size, bool)
+        newu = ua.copy()
+        for s in (1.0, 0.25, 0.0625):  # step shortening on the modes still without a rise
+            sub = np.nonzero(~taken)[0]
+            ft = _profile(ya[:, sub], ua[:, sub] + s * step[:, sub])[0]
+            better = ft > best[sub]
+            sel = sub[better]
+            newu[:, sel] = ua[:, sel] + s * step[:, sel]
+            best[sel] = ft[better]
+            taken[sel] = True
+            if taken.all():
+                break
+        u[:, idx] = newu
+        f0[idx] = best
+        converged = ~taken | (best - fc < _LL_TOL)
+        active[idx[converged]] = False
+    return u, f0
+
+
+def _periodogram(y):
     n = y.shape[0]
-    return -0.5 * (n * np.log(2 * np.pi) + n * np.log(q) + sum_log + sum_q)
+    spec = np.abs(np.fft.rfft(y, axis=0)[1:(n + 1) // 2]) ** 2 / n  # (K, M), DC dropped
+    return spec, 2 * np.pi * np.arange(1, (n + 1) // 2) / n
 
 
-def _start(y):
-    """Starting (p, lambda) of every mode: the maximum of the Whittle likelihood on a grid.
+def _bands(spec, w, n_single=32, ratio=1.05):
+    """The periodogram averaged over bands: the lowest ``n_single`` ordinates alone, then
+    groups whose width grows by ``ratio``; returns band frequencies (B,), counts (B,) and
+    means (B, M). The Whittle likelihood on bands, sum_b n_b [log S(w_b) + Ibar_b / S(w_b)],
+    is the full one where S is flat across a band (a start and a curvature, never the fit)."""
+    edges = list(range(min(n_single, w.size) + 1))
+    while edges[-1] < w.size:
+        edges.append(min(w.size, edges[-1] + max(1, int(round(edges[-1] * (ratio - 1))))))
+    edges = np.asarray(edges)
+    counts = np.diff(edges)
+    csum = np.concatenate([np.zeros((1,) + spec.shape[1:]), np.cumsum(spec, axis=0)])
+    means = (csum[edges[1:]] - csum[edges[:-1]]) / counts[:, None]
+    wc = np.concatenate([[0.0], np.cumsum(w)])
+    return (wc[edges[1:]] - wc[edges[:-1]]) / counts, counts.astype(float), means
 
-    The Whittle approximation -sum_k [log S(f_k) + I(f_k) / S(f_k)] over the periodogram I
-    (Whittle 1953) costs one FFT per mode and no recursion, so a grid of poles and noise
-    ratios covers the slow, noise-buried modes whose exact likelihood has a second, spurious
+
+def _whittle_best(bands, candidates):
+    """Index of the best (coef (n,), lambda) candidate per mode under the Whittle likelihood.
+
+    -sum_k [log S(w_k) + I(w_k) / S(w_k)] over the periodogram I (here on bands,
+    :func:`_bands`), the scale profiled (Whittle 1953): no recursion.
+    """
+    wb, nb, spec = bands
+    best = np.full(spec.shape[1], -np.inf)
+    pick = np.zeros(spec.shape[1], int)
+    zinv = np.exp(-1j * wb)
+    total = nb.sum()
+    for j, (coef, lam) in enumerate(candidates):
+        a = 1 - sum(ci * zinv ** (i + 1) for i, ci in enumerate(coef))
+        g = 1.0 / np.abs(a) ** 2 + lam
+        ll = -total * np.log((nb / g) @ spec / total) - nb @ np.log(g)
+        better = ll > best
+        best[better], pick[better] = ll[better], j
+    return pick
+
+
+def _start_ar1(bands):
+    """Starting u = (atanh p, log lambda): the Whittle maximum on a grid of poles and noise ratios.
+
+    The grid covers the slow, noise-buried modes whose exact likelihood has a second, spurious
     maximum near p = 0 (white noise).
     """
-    n = y.shape[0]
-    spec = np.abs(np.fft.rfft(y, axis=0)[1:n // 2]) ** 2 / n  # (K, M), DC dropped
-    w = 2 * np.pi * np.arange(1, n // 2) / n
     poles = np.r_[0.0, 0.5, 1 - np.geomspace(0.3, 3e-4, 14)]
     lams = np.geomspace(1e-4, 1e5, 19)
-    best = np.full(y.shape[1], -np.inf)
-    p0 = np.full(y.shape[1], 0.5)
-    l0 = np.ones(y.shape[1])
-    for p in poles:
-        ar = 1.0 / np.abs(1 - p * np.exp(-1j * w)) ** 2  # (K,)
-        for lam in lams:
-            g = ar + lam
-            sigma2 = np.mean(spec / g[:, None], axis=0)
-            ll = -w.size * np.log(sigma2) - np.sum(np.log(g))
-            better = ll > best
-            best[better], p0[better], l0[better] = ll[better], p, lam
-    return np.clip(p0, 0.0, 0.9995), np.clip(l0, *_LAM_RANGE)
+    cand = [((p,), lam) for p in poles for lam in lams]
+    pick = _whittle_best(bands, cand)
+    p0 = np.array([c[0][0] for c in cand])[pick]
+    l0 = np.array([c[1] for c in cand])[pick]
+    return np.stack([np.arctanh(np.clip(p0, 0.0, 0.9995)), np.log(np.clip(l0, *_LAM_RANGE))])
 
 
-def fit_ar1_noise(series, n_newton=30):
-    """Maximum-likelihood AR(1) + white noise of every mode of a record (module docstring).
+def _autocovariance(y, n_lags):
+    """Sample autocovariances gamma_0..gamma_{n_lags} of every column (zero-padded FFT)."""
+    n = y.shape[0]
+    spec = np.abs(np.fft.rfft(y, 2 * n, axis=0)) ** 2
+    return np.fft.irfft(spec, 2 * n, axis=0)[:n_lags + 1] / n
+
+
+def _moments_ar2(acov):
+    """AR(2) + noise by the modified Yule-Walker equations (lags >= 1 carry no white noise).
+
+    gamma_k = a_1 gamma_{k-1} + a_2 gamma_{k-2} for k >= 3 in least squares, then q, r from
+    gamma_1.. and gamma_0 against the unit-q model's autocovariances (Brockwell & Davis, *Time
+    Series: Theory and Methods*, 1991, sec. 8.4, for ARMA's extended Yule-Walker equations).
+    Returns u = (atanh kappa_1, atanh kappa_2, log lambda), projected into stationarity.
+    """
+    g = acov
+    x1, x2, t = g[2:-1], g[1:-2], g[3:]
+    m11, m12, m22 = np.sum(x1 * x1, 0), np.sum(x1 * x2, 0), np.sum(x2 * x2, 0)
+    r1, r2 = np.sum(x1 * t, 0), np.sum(x2 * t, 0)
+    det = m11 * m22 - m12 ** 2
+    ok = det > 1e-12 * m11 * m22
+    safe = np.where(ok, det, 1.0)
+    a1 = np.where(ok, (m22 * r1 - m12 * r2) / safe, 0.5)
+    a2 = np.where(ok, (m11 * r2 - m12 * r1) / safe, 0.0)
+    k2 = np.clip(a2, -0.999, 0.999)
+    k1 = np.clip(a1 / (1 - k2), -0.999, 0.999)
+    return np.stack([np.arctanh(k1), np.arctanh(k2), _log_noise_ratio(g, _step_up(np.stack([k1, k2], -1)))])
+
+
+def _log_noise_ratio(acov, coef):
+    """log(r / q) matching the autocovariances: q from lags >= 1 (least squares), r from lag 0."""
+    g = acov
+    unit = _lyapunov(_companion(coef))
+    model = [unit[:, 0, 0], unit[:, 0, 1]]
+    for _ in range(2, g.shape[0]):
+        model.append(coef[:, 0] * model[-1] + coef[:, 1] * model[-2])
+    model = np.stack(model)
+    q = np.maximum(np.sum(g[1:] * model[1:], 0) / np.maximum(np.sum(model[1:] ** 2, 0), 1e-300), 1e-12 * g[0])
+    r = np.maximum(g[0] - q * model[0], 1e-6 * g[0])
+    return np.log(np.clip(r / q, *_LAM_RANGE))
+
+
+def _start_ar2(y, spec, w, bands, u1):
+    """Starting point of AR(2): the best, by the exact likelihood, of several candidates.
+
+    The AR(1) optimum (kappa_2 = 0), the modified Yule-Walker estimate, and damped
+    oscillators rho e^{+-i w_0} at the peak w_0 of the smoothed periodogram (a = (2 rho cos
+    w_0, -rho^2): kappa_2 = a_2, kappa_1 = a_1 / (1 - a_2)) with either noise ratio.
+    """
+    m = y.shape[1]
+    acov = _autocovariance(y, 24)
+    starts = [np.stack([u1[0], np.zeros(m), u1[1]]), _moments_ar2(acov)]
+    smooth = scipy.ndimage.uniform_filter1d(spec, 5, axis=0)
+    w0 = w[np.argmax(smooth, axis=0)]
+    for rho in (0.9, 0.99, 0.999):
+        a1, a2 = 2 * rho * np.cos(w0), -rho * rho * np.ones(m)
+        k1 = np.clip(a1 / (1 - a2), -0.9999, 0.9999)
+        lam = _log_noise_ratio(acov, _step_up(np.stack([k1, a2], -1)))
+        starts.append(np.stack([np.arctanh(k1), np.arctanh(a2), lam]))
+    vals = [v[0] for v in _batched(_profile, y, starts)]
+    pick = np.argmax(np.stack(vals), axis=0)
+    return np.stack(starts)[pick, :, np.arange(m)].T
+
+
+def _fit_order(y, n, spec, w, bands, u1, n_iter):
+    if n == 1:
+        u0 = _start_ar1(bands)
+    else:
+        u0 = _start_ar2(y, spec, w, bands, u1)
+    u, ll = _scoring(y, u0, bands, n_iter)
+    _, q = _profile(y, u)
+    kappa = np.clip(np.tanh(u[:-1].T), -_KAPPA_MAX, _KAPPA_MAX)
+    lam = np.clip(np.exp(u[-1]), *_LAM_RANGE)
+    return u, _step_up(kappa), q, q * lam, ll
+
+
+def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=30):
+    """Maximum-likelihood AR(n) + white noise of every mode, the order by an information criterion.
 
     Parameters
     ----------
     series : ndarray (n_frames, ...)
         One record per mode, time on axis 0 (at least 64 frames); the mean is removed.
-    n_newton : int
-        Most Newton steps on the profile likelihood.
+    orders : sequence of int
+        Candidate AR orders, a non-empty subset of :data:`ORDERS`.
+    criterion : {"bic", "aic"}
+        Information criterion of the order choice (module docstring).
+    n_iter : int
+        Most Fisher-scoring steps per order.
 
     Returns
     -------
-    AR1NoiseFit
+    ARNoiseFit
         Arrays over the modes flattened in C order.
 
     Examples
     --------
-    >>> import numpy as np
+    >>> import numpy as np, scipy.signal
     >>> rng = np.random.default_rng(0)
-    >>> w = rng.standard_normal((6000, 1)) * np.sqrt(1 - 0.9 ** 2)
-    >>> phi = np.zeros_like(w)
-    >>> for k in range(1, 6000):
-    ...     phi[k] = 0.9 * phi[k - 1] + w[k]
-    >>> fit = fit_ar1_noise(phi + 0.3 * rng.standard_normal(phi.shape))
-    >>> bool(abs(fit.pole[0] - 0.9) < 4 * fit.pole_se[0])
-    True
+    >>> phi = scipy.signal.lfilter([1.0], [1, -0.9], rng.standard_normal(6000) * 0.19)
+    >>> fit = fit_ar_noise((phi + 0.3 * rng.standard_normal(6000))[:, None])
+    >>> int(fit.order[0]), bool(abs(fit.model.coef[0, 0] - 0.9) < 4 * fit.coef_se[0, 0])
+    (1, True)
     """
+    orders = tuple(sorted({int(o) for o in orders}))
+    if not orders or any(o not in ORDERS for o in orders):
+        raise ValueError(f"orders must be a non-empty subset of {ORDERS}, got {orders}")
+    if criterion not in CRITERIA:
+        raise ValueError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
     y = np.asarray(series, dtype=float)
     if y.ndim < 1 or y.shape[0] < 64 or not np.all(np.isfinite(y)):
         raise ValueError(f"series must be finite with at least 64 frames on axis 0, got shape {y.shape}")
@@ -154,71 +733,35 @@ def fit_ar1_noise(series, n_newton=30):
     y = y - y.mean(axis=0)
     if np.any(np.all(y == 0, axis=0)):
         raise ValueError("series has a constant mode: no model to fit")
-    p, lam = _start(y)
-    # Newton on (atanh p, log lambda), all modes at once, central differences, step halving
-    u = np.stack([np.arctanh(p), np.log(lam)])
-    h = 1e-4
-
-    def ll(v):
-        return _profile(y, np.clip(np.tanh(v[0]), -_P_MAX, _P_MAX), np.clip(np.exp(v[1]), *_LAM_RANGE))[0]
-
-    f0 = ll(u)
-    for _ in range(n_newton):
-        e = np.eye(2)[:, :, None] * h
-        fp = np.stack([ll(u + e[i]) for i in range(2)])
-        fm = np.stack([ll(u - e[i]) for i in range(2)])
-        grad = (fp - fm) / (2 * h)
-        hess = np.empty((2, 2, u.shape[1]))
-        for i in range(2):
-            hess[i, i] = (fp[i] - 2 * f0 + fm[i]) / (h * h)
-        fpp = ll(u + e[0] + e[1])
-        hess[0, 1] = hess[1, 0] = (fpp - fp[0] - fp[1] + f0) / (h * h)
-        # Newton step where the Hessian is negative definite, else a gradient step
-        det = hess[0, 0] * hess[1, 1] - hess[0, 1] ** 2
-        newton = (hess[0, 0] < 0) & (det > 0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            step = -np.stack([hess[1, 1] * grad[0] - hess[0, 1] * grad[1],
-                              -hess[0, 1] * grad[0] + hess[0, 0] * grad[1]]) / det
-        step = np.where(newton, step, 0.1 * grad / np.maximum(np.abs(grad).max(axis=0), 1e-12))
-        step = np.clip(np.nan_to_num(step), -1.0, 1.0)
-        best = f0.copy()
-        taken = np.zeros(u.shape[1], bool)
-        for scale in (1.0, 0.5, 0.25, 0.125):  # step halving until the likelihood rises
-            trial = u + scale * step * ~taken
-            ft = ll(trial)
-            better = (ft > best) & ~taken
-            u[:, better] = trial[:, better]
-            best[better] = ft[better]
-            taken |= better
-        done = np.max(np.abs(step), initial=0.0) < 1e-7 or not taken.any()
-        f0 = best
-        if done:
-            break
-    p = np.clip(np.tanh(u[0]), -_P_MAX, _P_MAX)
-    lam = np.clip(np.exp(u[1]), *_LAM_RANGE)
-    loglik, sigma2 = _profile(y, p, lam)
-    q, r = sigma2, sigma2 * lam
-    # standard errors: observed information in (p, log q, log r), central differences
-    theta = np.stack([p, np.log(q), np.log(r)])
-    steps = np.array([1e-4, 1e-3, 1e-3])
-    f_c = _full(y, *theta)
-    info = np.empty((3, 3, theta.shape[1]))
-    for i in range(3):
-        di = np.zeros((3, 1))
-        di[i] = steps[i]
-        fpi, fmi = _full(y, *(theta + di)), _full(y, *(theta - di))
-        info[i, i] = -(fpi - 2 * f_c + fmi) / steps[i] ** 2
-        for j in range(i):
-            dj = np.zeros((3, 1))
-            dj[j] = steps[j]
-            fpp = _full(y, *(theta + di + dj))
-            fpm = _full(y, *(theta + di - dj))
-            fmp = _full(y, *(theta - di + dj))
-            fmm = _full(y, *(theta - di - dj))
-            info[i, j] = info[j, i] = -(fpp - fpm - fmp + fmm) / (4 * steps[i] * steps[j])
-    cov = np.full_like(info, np.nan)
-    ok = np.all(np.isfinite(info), axis=(0, 1))
-    cov[:, :, ok] = np.moveaxis(np.linalg.pinv(np.moveaxis(info[:, :, ok], -1, 0)), 0, -1)
-    var = np.stack([cov[i, i] for i in range(3)])
-    se = np.sqrt(np.where(var > 0, var, np.nan))
-    return AR1NoiseFit(p, q, r, se[0], q * se[1], r * se[2], loglik, int(y.shape[0]))
+    n_frames, m = y.shape
+    spec, w = _periodogram(y)
+    bands = _bands(spec, w)
+    nmax = orders[-1]
+    fits = {}
+    u1 = None
+    for n in range(1, nmax + 1):  # AR(2) starts from AR(1)
+        if n in orders or n < nmax:
+            fits[n] = _fit_order(y, n, spec, w, bands, u1, n_iter)
+            u1 = fits[n][0] if n == 1 else u1
+    penalty = np.log(n_frames) if criterion == "bic" else 2.0
+    ic = np.stack([-2 * fits[n][4] + (n + 2) * penalty for n in orders])
+    pick = np.argmin(ic, axis=0)
+    order = np.asarray(orders)[pick]
+    coef = np.zeros((m, nmax))
+    q, r, ll = np.empty(m), np.empty(m), np.empty(m)
+    for j, n in enumerate(orders):
+        sel = pick == j
+        coef[sel, :n] = fits[n][1][sel]
+        q[sel], r[sel], ll[sel] = fits[n][2][sel], fits[n][3][sel], fits[n][4][sel]
+    cov = np.zeros((m, nmax + 2, nmax + 2))
+    wts = _frequency_weights(n_frames, w)
+    for n in orders:
+        sel = np.nonzero(order == n)[0]
+        if sel.size:
+            info = _information(coef[sel, :n], r[sel] / q[sel], w, wts)
+            idx = np.r_[np.arange(n), nmax, nmax + 1]
+            cov[np.ix_(sel, idx, idx)] = np.linalg.pinv(info, hermitian=True)
+    var = np.diagonal(cov, axis1=1, axis2=2)
+    se = np.sqrt(np.where(var >= 0, var, np.nan))
+    return ARNoiseFit(ARNoiseModel(coef, q, r), order, se[:, :nmax], q * se[:, nmax],
+                      r * se[:, nmax + 1], cov, ll, ic, orders, int(n_frames))
