@@ -44,8 +44,8 @@ import numpy as np
 import scipy.ndimage
 import scipy.signal
 
-__all__ = ["ARNoiseModel", "ARNoiseFit", "fit_ar_noise", "log_likelihood", "kalman_terms", "ORDERS",
-           "CRITERIA"]
+__all__ = ["ARNoiseModel", "ARNoiseFit", "fit_ar_noise", "log_likelihood", "kalman_terms",
+           "det_coefficients", "ORDERS", "CRITERIA"]
 
 #: Candidate AR orders of :func:`fit_ar_noise`.
 ORDERS = (1, 2)
@@ -236,8 +236,17 @@ def _dare(f, lam, n_iter=64):
     return h
 
 
-def _charpoly(phi):
-    """c_1..c_n of det(I - x Phi) = 1 + sum c_i x^i (Faddeev-LeVerrier), shape (..., n)."""
+def det_coefficients(phi):
+    """c_1..c_n of det(I - x Phi) = 1 + sum c_i x^i (Faddeev-LeVerrier), shape (..., n).
+
+    Parameters
+    ----------
+    phi : ndarray (..., n, n)
+
+    Returns
+    -------
+    ndarray (..., n)
+    """
     n = phi.shape[-1]
     c = np.zeros(phi.shape[:-2] + (n,))
     m = np.zeros_like(phi)
@@ -282,7 +291,7 @@ def _unit_terms(y, coef, lam, cols=None):
     cols = np.arange(y.shape[1]) if cols is None else cols
     f, p, pi, gain, sbar = kalman_terms(coef, lam)
     phi = f - (f @ gain[..., :, None]) * np.eye(n)[0]  # F (I - K e_1')
-    c = _charpoly(phi)
+    c = det_coefficients(phi)
     d = pi - p
     quad = np.empty(cols.size)
     logdet = np.empty(cols.size)

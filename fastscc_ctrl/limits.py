@@ -26,14 +26,40 @@ It is reached by
 which for m = 0 is p K / (D(z) (1 - p z^-1)): the filtered estimate's recursion, its
 prediction, and the inverse of D (derivation: set d = z^-(1+m) p^(1+m) phihat and
 s = y + d in phihat = K s / (1 - (1 - K) p z^-1)).
+
+**Any AR(n) + noise model** (:class:`~fastscc_ctrl.identify.ARNoiseModel`, state x_k of the
+companion form, F, e_1): the steady-state Kalman filter (prediction covariance P from the
+DARE, gain K = P e_1 / (P_11 + r)) has the filtered covariance P_f = P - P e_1 e_1' P /
+(P_11 + r), and the (1 + m)-step prediction error is
+
+    J_lim = e_1' [F^(1+m) P_f F^(1+m)' + q sum_{j=0}^{m} F^j e_1 e_1' F^j'] e_1
+
+(Anderson & Moore 1979, ch. 3-4), which for n = 1 is the closed form above (checked in the
+tests). The filtered estimate obeys xhat_k = Psi xhat_{k-1} + K s_k with Psi = (I - K e_1') F,
+so the prediction is T(z) s with T(z) = e_1' F^(1+m) (I - z^-1 Psi)^-1 K = N_T / C_T,
+C_T(z^-1) = det(I - z^-1 Psi) and N_T = sum_j z^-j e_1' F^(1+m) B_j K, B_j = sum_{i<=j} c_i
+Psi^(j-i) (the adjugate's coefficients). The controller that reaches the limit is
+
+    C(z) = N_T / (D(z) [C_T - z^-(1+m) N_T]).
+
+**Residual of any controller on a model.** The frame residual of a loop on AR(n) + noise is
+the integral over the frame Nyquist band of S_phi |H_rej|^2 + S_n |H_n|^2 (discrete model,
+exact for the sampled loop). Its integrand is a rational, periodic function of the frequency,
+so the midpoint rule on n equispaced points converges geometrically, with an error of the
+order of rho^(2n) for the largest pole radius rho of the integrand (Trefethen & Weideman,
+*SIAM Review* 56, 2014): :func:`model_residual` picks n from rho.
 """
 
 import numpy as np
 
 from .controllers import FilterController
-from .loop import as_plant
+from .identify import ARNoiseModel, det_coefficients, kalman_terms
+from .loop import LoopModel, as_loop, as_plant
+from .stability import closed_loop_poles
 
-__all__ = ["ar1_limit", "ar1_optimal_controller"]
+__all__ = ["ar1_limit", "ar1_optimal_controller", "model_limit", "kalman_controller", "model_residual"]
+
+_LAM_MIN = 1e-12  # r / q below this: treated as this (a noise-free record's Riccati limit)
 
 
 def _ar1_args(plant, pole, q, r):
@@ -120,3 +146,142 @@ def ar1_optimal_controller(plant, pole, q, r):
         a[..., j:j + den.shape[-1]] += dj * den
     b = (p ** (1 + m) * k)[..., None]
     return FilterController(b, a)
+
+
+def _model_args(plant, model):
+    plant = as_plant(plant, "discrete")
+    if not plant.a < 0.5:
+        raise ValueError(f"the limit needs a delay fraction a < 1/2 (the DM mixing's zero inside the "
+                         f"unit circle), got a = {plant.a:g}")
+    if not isinstance(model, ARNoiseModel):
+        raise TypeError(f"model must be an ARNoiseModel, got {type(model).__name__}")
+    return plant, model
+
+
+def _filter(model, noise_scale=1.0):
+    """F, filtered covariance P_f and gain K of the steady-state Kalman filter (unit q)."""
+    lam = np.maximum(noise_scale * model.r / model.q, _LAM_MIN)
+    f, p, _, gain, sbar = kalman_terms(model.coef, lam)
+    pf = p - p[..., :, :1] * p[..., :1, :] / sbar[:, None, None]
+    return f, pf, gain
+
+
+def _powers(f, k):
+    """F^0 .. F^k, a list of (M, n, n) arrays."""
+    out = [np.broadcast_to(np.eye(f.shape[-1]), f.shape).copy()]
+    for _ in range(k):
+        out.append(out[-1] @ f)
+    return out
+
+
+def model_limit(plant, model):
+    """The smallest frame residual any causal controller reaches on each mode's model.
+
+    Parameters
+    ----------
+    plant : Plant or LoopModel
+        Frame period and delay, tau = (m + a) T with a < 1/2 (module docstring).
+    model : ARNoiseModel
+        AR(n) turbulence plus white noise of every mode (:mod:`fastscc_ctrl.identify`).
+
+    Returns
+    -------
+    ndarray (M,)
+        J_lim = e_1' [F^(1+m) P_f F^(1+m)' + q sum_{j<=m} F^j e_1 e_1' F^j'] e_1.
+
+    Examples
+    --------
+    >>> from fastscc_ctrl.identify import ARNoiseModel
+    >>> from fastscc_ctrl.loop import Plant
+    >>> model = ARNoiseModel([[0.99]], [1 - 0.99 ** 2], [0.1])
+    >>> j = model_limit(Plant(0.004, 0.001), model)
+    >>> bool(abs(j[0] - ar1_limit(Plant(0.004, 0.001), 0.99, 1 - 0.99 ** 2, 0.1)) < 1e-12)
+    True
+    """
+    plant, model = _model_args(plant, model)
+    f, pf, _ = _filter(model)
+    pw = _powers(f, plant.m + 1)
+    ahead = pw[plant.m + 1]
+    pred = ahead @ pf @ np.swapaxes(ahead, -1, -2)
+    drive = sum(pw[j][..., 0, 0] ** 2 for j in range(plant.m + 1))
+    return model.q * (pred[..., 0, 0] + drive)
+
+
+def kalman_controller(plant, model, noise_scale=1.0):
+    """The controller that reaches :func:`model_limit`, one per mode (module docstring).
+
+    Parameters
+    ----------
+    plant, model
+        As for :func:`model_limit`.
+    noise_scale : float or array_like (M,)
+        Design for a noise variance ``noise_scale * r`` (>= 1 gives a more cautious filter:
+        the family the margin-bounded controllers of :mod:`fastscc_ctrl.lqg` search); 1 is
+        the optimum.
+
+    Returns
+    -------
+    FilterController
+        b = N_T (n taps), a = D (C_T - z^-(1+m) N_T), shapes (M, n) and (M, n + m + 3).
+    """
+    plant, model = _model_args(plant, model)
+    scale = np.broadcast_to(np.asarray(noise_scale, dtype=float), (model.n_modes,))
+    if not np.all(scale > 0):
+        raise ValueError("noise_scale must be > 0")
+    f, _, gain = _filter(model, scale)
+    n, m = model.order, plant.m
+    psi = (np.eye(n) - gain[..., :, None] * np.eye(n)[0]) @ f
+    c = np.concatenate([np.ones((model.n_modes, 1)), det_coefficients(psi)], axis=1)  # (M, n + 1)
+    lead = _powers(f, m + 1)[m + 1][..., 0, :]  # e_1' F^(1+m), (M, n)
+    num = np.empty((model.n_modes, n))
+    bj = np.broadcast_to(np.eye(n), psi.shape).copy()
+    for j in range(n):
+        if j:
+            bj = c[:, j, None, None] * np.eye(n) + psi @ bj
+        num[:, j] = np.einsum("mi,mij,mj->m", lead, bj, gain)
+    den = np.zeros((model.n_modes, n + m + 2))
+    den[:, :n + 1] = c
+    den[:, 1 + m:1 + m + n] -= num
+    d = np.array([1.0 - plant.a, plant.a])
+    a = np.zeros((model.n_modes, den.shape[1] + 1))
+    for j, dj in enumerate(d):
+        a[:, j:j + den.shape[1]] += dj * den
+    return FilterController(num, a)
+
+
+def model_residual(loop, model, n_grid=None):
+    """Frame residual of each mode's loop on its AR(n) + noise model (module docstring).
+
+    Parameters
+    ----------
+    loop : LoopModel
+        Any controllers, one per mode (discrete model).
+    model : ARNoiseModel
+        The modes' turbulence and noise.
+    n_grid : int, optional
+        Midpoints on the frame Nyquist band; default: enough for the integrand's largest pole
+        radius rho (rho^(2 n) < 1e-16), at least 4096, at most 2^20.
+
+    Returns
+    -------
+    ndarray (M,)
+        The frame-averaged residual variance (units of the model's q and r).
+    """
+    loop = as_loop(loop)
+    if loop.plant.model != "discrete":
+        loop = loop.with_model("discrete")
+    plant = loop.plant
+    if n_grid is None:
+        rho = np.max(np.abs(model.poles()), initial=0.0)  # the integrand's poles: the model's
+        rho = max(rho, float(np.max(np.abs(closed_loop_poles(loop)), initial=0.0)))  # and the loop's
+        n_grid = int(np.clip(np.ceil(18.5 / max(1 - rho, 1e-12)), 4096, 2 ** 20))
+    f = (np.arange(n_grid) + 0.5) * plant.nyquist_hz / n_grid
+    out = np.empty(model.n_modes)
+    step = max(1, 2 ** 22 // n_grid)
+    for lo in range(0, model.n_modes, step):  # blocks of modes: memory
+        sl = slice(lo, min(lo + step, model.n_modes))
+        sub = ARNoiseModel(model.coef[sl], model.q[sl], model.r[sl])
+        part = LoopModel(plant, loop.controller[sl] if loop.controller.shape else loop.controller)
+        out[sl] = (np.sum(sub.turbulence_psd(f, plant.ts) * np.abs(part.h_rej(f)) ** 2, axis=-1)
+                   + 2 * plant.ts * sub.r * np.sum(np.abs(part.h_n(f)) ** 2, axis=-1)) * (plant.nyquist_hz / n_grid)
+    return out
