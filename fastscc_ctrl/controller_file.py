@@ -85,7 +85,11 @@ TABLE_COLUMNS = {"B": "numerator b of C(z), ascending powers of z^-1",
                  "LEAKY_GAIN": "optimal leaky integrator gain", "LEAKY_LEAK": "its leak",
                  "LEAKY_COST": "its predicted cost",
                  "MOD_MARGIN": "modulus margin of the written (b, a), discrete model",
-                 "FALLBACK": "true: the mode keeps its integrator (or C = 0 without signal)"}
+                 "FALLBACK": "true: the mode keeps its integrator (or C = 0 without signal)",
+                 "METHOD": "integrator, lqg, youla or off (synthesize --method)",
+                 "LIMIT": "limit of any causal controller on the fitted model",
+                 "MODEL_COST": "frame residual of (b, a) on the fitted model",
+                 "MODEL_SE": "its standard error"}
 
 #: File names :func:`read_controller_file` reads (FITS, possibly gzipped; JSON; numpy).
 SUFFIXES = (".fits", ".fit", ".fts", ".fits.gz", ".fit.gz", ".fts.gz", ".json", ".npy", ".npz")

@@ -43,9 +43,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.ndimage
 import scipy.signal
+import scipy.stats
 
 __all__ = ["ARNoiseModel", "ARNoiseFit", "fit_ar_noise", "log_likelihood", "kalman_terms",
-           "det_coefficients", "ORDERS", "CRITERIA"]
+           "det_coefficients", "cumulative_periodogram_test", "ORDERS", "CRITERIA"]
 
 #: Candidate AR orders of :func:`fit_ar_noise`.
 ORDERS = (1, 2)
@@ -183,6 +184,23 @@ class ARNoiseFit:
     def n_modes(self):
         """Number of modes."""
         return self.model.n_modes
+
+    def model_dict(self, i):
+        """Mode ``i``'s model as plain numbers: ``order``, ``coef``, ``q``, ``r`` and their SEs.
+
+        Parameters
+        ----------
+        i : int
+            Mode index (flattened).
+
+        Returns
+        -------
+        dict
+        """
+        n = int(self.order[i])
+        return {"order": n, "coef": self.model.coef[i, :n].tolist(), "q": float(self.model.q[i]),
+                "r": float(self.model.r[i]), "coef_se": self.coef_se[i, :n].tolist(),
+                "q_se": float(self.q_se[i]), "r_se": float(self.r_se[i])}
 
 
 # ----------------------------------------------------------------------------- state space
@@ -548,16 +566,21 @@ def _scoring(y, u, bands, n_iter):
         vals = [v[0] for v in _batched(_profile, ya, pts)]
         grad = np.stack([(vals[2 * i] - vals[2 * i + 1]) / (2 * h) for i in range(d)])  # (d, m)
         info = _profile_information(_u_scores(ua, wb), nb) + 1e-9 * eye
-        step = np.linalg.solve(info, grad.T[..., None])[..., 0].T
-        step = np.clip(np.nan_to_num(step), -1.0, 1.0)
+        step = np.nan_to_num(np.linalg.solve(info, grad.T[..., None])[..., 0].T)
+        ascent = grad / np.maximum(np.abs(grad).max(axis=0), 1e-300)  # the fallback direction
         best, taken = fc.copy(), np.zeros(idx.size, bool)
         newu = ua.copy()
-        for s in (1.0, 0.25, 0.0625):  # step shortening on the modes still without a rise
+        # shortening on the modes still without a rise; steps are capped at 1 in u along their
+        # own direction, and where the scoring direction fails, steepest ascent is tried
+        tries = [(step, s) for s in (1.0, 0.25, 0.0625, 0.0156)] + [(ascent, s) for s in (0.1, 0.01, 0.001)]
+        for direction, s in tries:
             sub = np.nonzero(~taken)[0]
-            ft = _profile(ya[:, sub], ua[:, sub] + s * step[:, sub])[0]
+            dsub = direction[:, sub]
+            dsub = dsub / np.maximum(np.abs(dsub).max(axis=0), 1.0)
+            ft = _profile(ya[:, sub], ua[:, sub] + s * dsub)[0]
             better = ft > best[sub]
             sel = sub[better]
-            newu[:, sel] = ua[:, sel] + s * step[:, sel]
+            newu[:, sel] = ua[:, sel] + s * dsub[:, better]
             best[sel] = ft[better]
             taken[sel] = True
             if taken.all():
@@ -575,7 +598,7 @@ def _periodogram(y):
     return spec, 2 * np.pi * np.arange(1, (n + 1) // 2) / n
 
 
-def _bands(spec, w, n_single=32, ratio=1.05):
+def _bands(spec, w, n_single=256, ratio=1.02):
     """The periodogram averaged over bands: the lowest ``n_single`` ordinates alone, then
     groups whose width grows by ``ratio``; returns band frequencies (B,), counts (B,) and
     means (B, M). The Whittle likelihood on bands, sum_b n_b [log S(w_b) + Ibar_b / S(w_b)],
@@ -591,24 +614,26 @@ def _bands(spec, w, n_single=32, ratio=1.05):
     return (wc[edges[1:]] - wc[edges[:-1]]) / counts, counts.astype(float), means
 
 
-def _whittle_best(bands, candidates):
-    """Index of the best (coef (n,), lambda) candidate per mode under the Whittle likelihood.
+def _whittle_values(bands, coef, lam):
+    """Banded Whittle log-likelihood, the scale profiled, of per-mode (coef (M, n), lam (M,)).
 
-    -sum_k [log S(w_k) + I(w_k) / S(w_k)] over the periodogram I (here on bands,
-    :func:`_bands`), the scale profiled (Whittle 1953): no recursion.
+    -sum_b n_b [log S(w_b) + Ibar_b / S(w_b)] over the band-averaged periodogram (Whittle
+    1953; :func:`_bands`): no recursion, so it screens many candidates cheaply.
     """
     wb, nb, spec = bands
-    best = np.full(spec.shape[1], -np.inf)
-    pick = np.zeros(spec.shape[1], int)
-    zinv = np.exp(-1j * wb)
+    zinv = np.exp(-1j * wb)[:, None]
+    a = 1 - sum(coef[:, i] * zinv ** (i + 1) for i in range(coef.shape[-1]))
+    g = 1.0 / np.abs(a) ** 2 + lam
     total = nb.sum()
-    for j, (coef, lam) in enumerate(candidates):
-        a = 1 - sum(ci * zinv ** (i + 1) for i, ci in enumerate(coef))
-        g = 1.0 / np.abs(a) ** 2 + lam
-        ll = -total * np.log((nb / g) @ spec / total) - nb @ np.log(g)
-        better = ll > best
-        best[better], pick[better] = ll[better], j
-    return pick
+    return -total * np.log(nb @ (spec / g) / total) - nb @ np.log(g)
+
+
+def _whittle_best(bands, candidates):
+    """Index of the best (coef (n,), lambda) candidate per mode under :func:`_whittle_values`."""
+    m = bands[2].shape[1]
+    vals = np.stack([_whittle_values(bands, np.broadcast_to(np.asarray(c, float), (m, len(c))),
+                                     np.full(m, lam)) for c, lam in candidates])
+    return np.argmax(vals, axis=0)
 
 
 def _start_ar1(bands):
@@ -669,32 +694,40 @@ def _log_noise_ratio(acov, coef):
 
 
 def _start_ar2(y, spec, w, bands, u1):
-    """Starting point of AR(2): the best, by the exact likelihood, of several candidates.
+    """Starting point of AR(2): the best, by the exact likelihood, of a few screened candidates.
 
-    The AR(1) optimum (kappa_2 = 0), the modified Yule-Walker estimate, and damped
-    oscillators rho e^{+-i w_0} at the peak w_0 of the smoothed periodogram (a = (2 rho cos
-    w_0, -rho^2): kappa_2 = a_2, kappa_1 = a_1 / (1 - a_2)) with either noise ratio.
+    Candidates: damped oscillators rho e^{+-i w_0} at the peak w_0 of the smoothed periodogram
+    (a = (2 rho cos w_0, -rho^2): kappa_2 = a_2, kappa_1 = a_1 / (1 - a_2)), double real poles
+    (a smooth spectrum falling faster than 1 / f^2), the modified Yule-Walker estimate, each
+    with the noise ratio that matches the autocovariances and 10 times less or more; the two
+    best under the banded Whittle likelihood (:func:`_whittle_values`) and the AR(1) optimum
+    (kappa_2 = 0) are compared by the exact likelihood.
     """
     m = y.shape[1]
     acov = _autocovariance(y, 24)
-    starts = [np.stack([u1[0], np.zeros(m), u1[1]]), _moments_ar2(acov)]
     smooth = scipy.ndimage.uniform_filter1d(spec, 5, axis=0)
     w0 = w[np.argmax(smooth, axis=0)]
-    for rho in (0.9, 0.99, 0.999):
-        a1, a2 = 2 * rho * np.cos(w0), -rho * rho * np.ones(m)
-        k1 = np.clip(a1 / (1 - a2), -0.9999, 0.9999)
-        lam = _log_noise_ratio(acov, _step_up(np.stack([k1, a2], -1)))
-        starts.append(np.stack([np.arctanh(k1), np.arctanh(a2), lam]))
-    vals = [v[0] for v in _batched(_profile, y, starts)]
-    pick = np.argmax(np.stack(vals), axis=0)
+    shapes = [(np.full(m, rho), w0) for rho in (0.9, 0.97, 0.99, 0.997, 0.999)]
+    shapes += [(np.full(m, rho), np.zeros(m)) for rho in (0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999)]
+    cands = [_moments_ar2(acov)]
+    for rho, w_osc in shapes:
+        k2 = np.clip(-rho * rho, -0.9999, 0.9999)
+        k1 = np.clip(2 * rho * np.cos(w_osc) / (1 - k2), -0.99999, 0.99999)
+        cands.append(np.stack([np.arctanh(k1), np.arctanh(k2),
+                               _log_noise_ratio(acov, _step_up(np.stack([k1, k2], -1)))]))
+    cands = [c + np.array([[0.0], [0.0], [shift]]) for c in cands for shift in (-2.3, 0.0, 2.3)]
+    vals = np.stack([_whittle_values(bands, _step_up(np.tanh(c[:2].T)), np.exp(c[2])) for c in cands])
+    order = np.argsort(-vals, axis=0)
+    stacked = np.stack(cands)  # (C, 3, M)
+    starts = [np.stack([u1[0], np.zeros(m), u1[1]])]
+    starts += [stacked[order[k], :, np.arange(m)].T for k in range(2)]
+    exact = [v[0] for v in _batched(_profile, y, starts)]
+    pick = np.argmax(np.stack(exact), axis=0)
     return np.stack(starts)[pick, :, np.arange(m)].T
 
 
 def _fit_order(y, n, spec, w, bands, u1, n_iter):
-    if n == 1:
-        u0 = _start_ar1(bands)
-    else:
-        u0 = _start_ar2(y, spec, w, bands, u1)
+    u0 = _start_ar1(bands) if n == 1 else _start_ar2(y, spec, w, bands, u1)
     u, ll = _scoring(y, u0, bands, n_iter)
     _, q = _profile(y, u)
     kappa = np.clip(np.tanh(u[:-1].T), -_KAPPA_MAX, _KAPPA_MAX)
@@ -753,7 +786,8 @@ def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=30):
             fits[n] = _fit_order(y, n, spec, w, bands, u1, n_iter)
             u1 = fits[n][0] if n == 1 else u1
     penalty = np.log(n_frames) if criterion == "bic" else 2.0
-    ic = np.stack([-2 * fits[n][4] + (n + 2) * penalty for n in orders])
+    search = np.log(n_frames / 2)  # the oscillator's frequency, searched (module docstring)
+    ic = np.stack([-2 * fits[n][4] + (n + 2) * penalty + (search if n >= 2 else 0.0) for n in orders])
     pick = np.argmin(ic, axis=0)
     order = np.asarray(orders)[pick]
     coef = np.zeros((m, nmax))
@@ -768,9 +802,47 @@ def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=30):
         sel = np.nonzero(order == n)[0]
         if sel.size:
             info = _information(coef[sel, :n], r[sel] / q[sel], w, wts)
+            good = np.all(np.isfinite(info), axis=(1, 2))
+            inv = np.full(info.shape, np.nan)
+            inv[good] = np.linalg.pinv(info[good], hermitian=True)
             idx = np.r_[np.arange(n), nmax, nmax + 1]
-            cov[np.ix_(sel, idx, idx)] = np.linalg.pinv(info, hermitian=True)
+            cov[np.ix_(sel, idx, idx)] = inv
     var = np.diagonal(cov, axis1=1, axis2=2)
     se = np.sqrt(np.where(var >= 0, var, np.nan))
     return ARNoiseFit(ARNoiseModel(coef, q, r), order, se[:, :nmax], q * se[:, nmax],
                       r * se[:, nmax + 1], cov, ll, ic, orders, int(n_frames))
+
+
+def cumulative_periodogram_test(series, model):
+    """Does each mode's record look like its model? Bartlett's cumulative-periodogram test.
+
+    Under the model the periodogram ordinates divided by the model's spectrum, x_k = I_k / S_k,
+    are asymptotically independent exponentials, so the normalised cumulative sum
+    C_k = sum_{j<=k} x_j / sum_j x_j stays near k / K; the statistic sqrt(K) max_k |C_k - k/K|
+    has Kolmogorov's limiting distribution (Bartlett 1955; Brockwell & Davis, *Time Series:
+    Theory and Methods*, 1991, sec. 10.2). A broadband or multi-line spectrum that AR(n) +
+    noise cannot follow gives a large statistic and a small p-value.
+
+    Parameters
+    ----------
+    series : ndarray (n_frames, ...)
+        The records the model was fitted to (time on axis 0; the mean is removed).
+    model : ARNoiseModel
+        One model per mode (modes flattened in C order).
+
+    Returns
+    -------
+    statistic, p_value : ndarray (M,)
+    """
+    y = np.asarray(series, dtype=float)
+    y = y.reshape(y.shape[0], -1)
+    if y.shape[1] != model.n_modes:
+        raise ValueError(f"series holds {y.shape[1]} modes, the model {model.n_modes}")
+    spec, w = _periodogram(y - y.mean(axis=0))
+    zinv = np.exp(-1j * w)[:, None]
+    a = 1 - sum(model.coef[:, i] * zinv ** (i + 1) for i in range(model.order))
+    x = spec / (model.q / np.abs(a) ** 2 + model.r)
+    c = np.cumsum(x, axis=0) / np.sum(x, axis=0)
+    k = x.shape[0]
+    stat = np.sqrt(k) * np.max(np.abs(c - np.arange(1, k + 1)[:, None] / k), axis=0)
+    return stat, scipy.stats.kstwobign.sf(stat)

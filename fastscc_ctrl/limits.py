@@ -44,20 +44,19 @@ Psi^(j-i) (the adjugate's coefficients). The controller that reaches the limit i
 
 **Residual of any controller on a model.** The frame residual of a loop on AR(n) + noise is
 the integral over the frame Nyquist band of S_phi |H_rej|^2 + S_n |H_n|^2 (discrete model,
-exact for the sampled loop). Its integrand is a rational, periodic function of the frequency,
-so the midpoint rule on n equispaced points converges geometrically, with an error of the
-order of rho^(2n) for the largest pole radius rho of the integrand (Trefethen & Weideman,
-*SIAM Review* 56, 2014): :func:`model_residual` picks n from rho.
+exact for the sampled loop), i.e. the output variance of rational filters driven by white
+noise, which :func:`white_noise_gain` evaluates exactly from the polynomials (Åström's
+recursion, no frequency grid).
 """
 
 import numpy as np
 
 from .controllers import FilterController
 from .identify import ARNoiseModel, det_coefficients, kalman_terms
-from .loop import LoopModel, as_loop, as_plant
-from .stability import closed_loop_poles
+from .loop import as_loop, as_plant
 
-__all__ = ["ar1_limit", "ar1_optimal_controller", "model_limit", "kalman_controller", "model_residual"]
+__all__ = ["ar1_limit", "ar1_optimal_controller", "model_limit", "kalman_controller", "model_residual",
+           "white_noise_gain"]
 
 _LAM_MIN = 1e-12  # r / q below this: treated as this (a noise-free record's Riccati limit)
 
@@ -249,39 +248,85 @@ def kalman_controller(plant, model, noise_scale=1.0):
     return FilterController(num, a)
 
 
-def model_residual(loop, model, n_grid=None):
-    """Frame residual of each mode's loop on its AR(n) + noise model (module docstring).
+def _conv_rows(x, y):
+    """Row-wise polynomial products, (M, p) x (M, q) -> (M, p + q - 1)."""
+    out = np.zeros((x.shape[0], x.shape[1] + y.shape[1] - 1))
+    for j in range(y.shape[1]):  # a loop over coefficients, vectorised over modes
+        out[:, j:j + x.shape[1]] += x * y[:, j:j + 1]
+    return out
+
+
+def white_noise_gain(num, den):
+    """sum_k h_k^2 of N(z^-1) / D(z^-1) per row: the output variance for unit white input.
+
+    Åström's recursion (Åström, *Introduction to Stochastic Control Theory*, 1970, ch. 5,
+    sec. 3): with a^n = den, b^n = num (padded to one length), alpha_k = a^k_k / a^k_0,
+    beta_k = b^k_k / a^k_0, a^(k-1)_i = a^k_i - alpha_k a^k_(k-i), b^(k-1)_i = b^k_i - beta_k
+    a^k_(k-i), and sum h^2 = [sum_k b^k_k beta_k + (b^0_0)^2 / a^0_0] / a^n_0. It is also
+    the Schur-Cohn test: D is stable iff every |alpha_k| < 1; unstable rows get inf.
 
     Parameters
     ----------
-    loop : LoopModel
-        Any controllers, one per mode (discrete model).
-    model : ARNoiseModel
-        The modes' turbulence and noise.
-    n_grid : int, optional
-        Midpoints on the frame Nyquist band; default: enough for the integrand's largest pole
-        radius rho (rho^(2 n) < 1e-16), at least 4096, at most 2^20.
+    num, den : ndarray (M, p), (M, q)
+        Coefficients in ascending powers of z^-1, den[:, 0] != 0.
 
     Returns
     -------
     ndarray (M,)
-        The frame-averaged residual variance (units of the model's q and r).
+    """
+    n = max(num.shape[1], den.shape[1])
+    a = np.zeros((den.shape[0], n))
+    b = np.zeros((den.shape[0], n))
+    a[:, :den.shape[1]] = den
+    b[:, :num.shape[1]] = num
+    a0 = a[:, 0].copy()
+    total = np.zeros(a.shape[0])
+    stable = np.ones(a.shape[0], bool)
+    for k in range(n - 1, 0, -1):
+        alpha = a[:, k] / a[:, 0]
+        beta = b[:, k] / a[:, 0]
+        stable &= np.abs(alpha) < 1
+        total += b[:, k] * beta
+        rev = a[:, k::-1]  # a_k .. a_0
+        a, b = a[:, :k] - alpha[:, None] * rev[:, :k], b[:, :k] - beta[:, None] * rev[:, :k]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        total += b[:, 0] ** 2 / a[:, 0]
+        out = total / a0
+    return np.where(stable & (a[:, 0] * a0 > 0), out, np.inf)
+
+
+def model_residual(loop, model):
+    """Frame residual of each mode's loop on its AR(n) + noise model, exact (module docstring).
+
+    With C = B / A_c and the discrete plant z^-(1+m) D, the loop's characteristic polynomial
+    chi = A_c + z^-(1+m) D B (:meth:`~fastscc_ctrl.loop.LoopModel.characteristic_polynomial`),
+    H_rej = A_c / chi and H_n = z^-(1+m) D B / chi, so the residual is
+    q |A_c / (chi A)|^2_2 + r |z^-(1+m) D B / chi|^2_2, each by :func:`white_noise_gain`.
+
+    Parameters
+    ----------
+    loop : LoopModel
+        Any controllers, one per mode (or one broadcast); its model is ignored (the sampled
+        loop is the discrete one).
+    model : ARNoiseModel
+        The modes' turbulence and noise.
+
+    Returns
+    -------
+    ndarray (M,)
+        The frame-averaged residual variance (units of the model's q and r); inf for an
+        unstable loop.
     """
     loop = as_loop(loop)
-    if loop.plant.model != "discrete":
-        loop = loop.with_model("discrete")
-    plant = loop.plant
-    if n_grid is None:
-        rho = np.max(np.abs(model.poles()), initial=0.0)  # the integrand's poles: the model's
-        rho = max(rho, float(np.max(np.abs(closed_loop_poles(loop)), initial=0.0)))  # and the loop's
-        n_grid = int(np.clip(np.ceil(18.5 / max(1 - rho, 1e-12)), 4096, 2 ** 20))
-    f = (np.arange(n_grid) + 0.5) * plant.nyquist_hz / n_grid
-    out = np.empty(model.n_modes)
-    step = max(1, 2 ** 22 // n_grid)
-    for lo in range(0, model.n_modes, step):  # blocks of modes: memory
-        sl = slice(lo, min(lo + step, model.n_modes))
-        sub = ARNoiseModel(model.coef[sl], model.q[sl], model.r[sl])
-        part = LoopModel(plant, loop.controller[sl] if loop.controller.shape else loop.controller)
-        out[sl] = (np.sum(sub.turbulence_psd(f, plant.ts) * np.abs(part.h_rej(f)) ** 2, axis=-1)
-                   + 2 * plant.ts * sub.r * np.sum(np.abs(part.h_n(f)) ** 2, axis=-1)) * (plant.nyquist_hz / n_grid)
-    return out
+    m = model.n_modes
+    b, ac = (np.broadcast_to(c, (m, c.shape[-1])) for c in loop.controller.coefficients())
+    chi = np.broadcast_to(loop.characteristic_polynomial(), (m, loop.characteristic_polynomial().shape[-1]))
+    off = ~np.any(b != 0, axis=1)  # C = 0: H_rej = 1 exactly (A_c's roots cancel in A_c / chi)
+    if off.any():
+        ac, chi = ac.copy(), chi.copy()
+        ac[off], chi[off] = 0.0, 0.0
+        ac[off, 0], chi[off, 0] = 1.0, 1.0
+    ar = np.concatenate([np.ones((m, 1)), -model.coef], axis=1)
+    bp = _conv_rows(b, np.broadcast_to(loop.plant.coefficients(), (m, loop.plant.coefficients().size)))
+    return (model.q * white_noise_gain(ac, _conv_rows(chi, ar))
+            + model.r * white_noise_gain(bp, chi))

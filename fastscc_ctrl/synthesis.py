@@ -362,6 +362,19 @@ class SynthesisResult(HasPlant):
     timing : dict
         ``setup_s`` (integrators and quadratic forms, all modes), ``solve_s_per_mode`` (the
         conic solves) and ``n_active`` (modes with signal).
+    method : ndarray of str (M,), optional
+        What each mode got (:func:`fastscc_ctrl.design.design_controllers`): "integrator",
+        "lqg", "youla" or "off" (no signal); None: the Youla synthesis alone.
+    limit : ndarray (M,), optional
+        The smallest frame residual any causal controller reaches on each mode's fitted
+        model (:func:`fastscc_ctrl.limits.model_limit`).
+    model_cost, model_cost_se : ndarray (M,), optional
+        The written controller's frame residual on the fitted model, and its standard error
+        (:func:`fastscc_ctrl.lqg.predicted_residual`).
+    bartlett_p : ndarray (M,), optional
+        p-value of the fitted model's cumulative-periodogram test.
+    fit : ARNoiseFit, optional
+        The fitted models.
     """
 
     controller: FilterController
@@ -377,6 +390,12 @@ class SynthesisResult(HasPlant):
     plant: Plant
     spec: SynthesisSpec
     timing: dict = field(default_factory=dict)
+    method: np.ndarray = None
+    limit: np.ndarray = None
+    model_cost: np.ndarray = None
+    model_cost_se: np.ndarray = None
+    bartlett_p: np.ndarray = None
+    fit: object = None
 
     def __post_init__(self):
         n = np.size(self.predicted_cost)
@@ -409,8 +428,22 @@ class SynthesisResult(HasPlant):
                   "leaky_leak": float(self.leaky_leak[i]),
                   "modulus_margin": float(self.modulus_margin[i]), "fallback": bool(self.fallback[i])}
                  for i in range(self.n_modes)]
+        extra = {}
+        if self.method is not None:
+            for i, d in enumerate(modes):
+                d["method"] = str(self.method[i])
+        if self.limit is not None:
+            for i, d in enumerate(modes):
+                d.update(limit=float(self.limit[i]), model_cost=float(self.model_cost[i]),
+                         model_cost_se=float(self.model_cost_se[i]), bartlett_p=float(self.bartlett_p[i]),
+                         model_order=int(self.fit.order[i]), model=self.fit.model_dict(i))
+            extra = {"limit_total": float(np.sum(self.limit)),
+                     "model_cost_total": float(np.sum(self.model_cost)),
+                     "model_cost_total_se": float(np.sqrt(np.sum(self.model_cost_se ** 2)))}
+        if self.method is not None:
+            extra["methods"] = {k: int(np.sum(self.method == k)) for k in ("integrator", "lqg", "youla", "off")}
         return {"n_modes": self.n_modes, "order": self.spec.order, "ts": self.ts,
-                "delay": self.delay, "spec": self.spec.to_dict(), "modes": modes}
+                "delay": self.delay, "spec": self.spec.to_dict(), **extra, "modes": modes}
 
     def write(self, path, force=False, mode_shape=None, provenance=None):
         """Write the controllers for an RTC: a FITS table (``.fits``) or JSON (``.json``).
@@ -473,6 +506,12 @@ class SynthesisResult(HasPlant):
                             ("MOD_MARGIN", self.modulus_margin)):
                 cols.append(fits.Column(name, "D", array=np.asarray(v, dtype=float)))
             cols.append(fits.Column("FALLBACK", "L", array=np.asarray(self.fallback, bool)))
+            if self.method is not None:
+                cols.append(fits.Column("METHOD", "10A", array=np.asarray(self.method, dtype="U10")))
+            if self.limit is not None:
+                for name, v in (("LIMIT", self.limit), ("MODEL_COST", self.model_cost),
+                                ("MODEL_SE", self.model_cost_se)):
+                    cols.append(fits.Column(name, "D", array=np.asarray(v, dtype=float)))
             hdu = fits.BinTableHDU.from_columns(cols, name="CONTROLLERS")
             prim = fits.PrimaryHDU()
             spec = {"order": self.spec.order, "objective": self.spec.objective,
@@ -484,8 +523,8 @@ class SynthesisResult(HasPlant):
             for card, value, comment in (core_cards(core) + core_cards(spec, FILTER_KEYS)
                                          + core_cards(prov, PROVENANCE_KEYS)):
                 hdu.header[card] = (value, comment)
-            for i, (name, text) in enumerate(TABLE_COLUMNS.items(), start=1):
-                hdu.header[f"TCOMM{i}"] = text[:68]
+            for i, col in enumerate(cols, start=1):
+                hdu.header[f"TCOMM{i}"] = TABLE_COLUMNS[col.name][:68]
             fits.HDUList([prim, hdu]).writeto(tmp, overwrite=True)
         return Path(path)
 

@@ -22,7 +22,7 @@ LAYERS = {
     "psd": 1, "pol": 1, "spectra": 1, "telemetry": 1, "gainmap": 1, "dropouts": 1,  # data in and out
     "controller_file": 1,  # per-mode controller files (gain maps, synthesised controllers)
     "gains": 2, "optimize": 2, "rejection": 2, "science": 2, "quadratic_cost": 2, "limits": 2, "identify": 2,  # per-mode optimisation
-    "synthesis": 2, "adaptive": 2,
+    "synthesis": 2, "adaptive": 2, "lqg": 2, "design": 2,
     "__init__": 2,  # the package's public API: what ``import fastscc_ctrl`` loads
     "modal": 3,  # the modal loop simulator
     "scc": 4,  # the SCC simulator

@@ -1,0 +1,245 @@
+"""Per-mode LQG controllers from telemetry: a fitted model, its limit, margins, predicted residual.
+
+The pipeline: each mode's open-loop (or pseudo open-loop) record is fitted by AR(n) + white
+noise (:func:`fastscc_ctrl.identify.fit_ar_noise`, exact maximum likelihood, order by BIC);
+the controller is the one that reaches the fitted model's limit
+(:func:`fastscc_ctrl.limits.kalman_controller`: the steady-state Kalman predictor through the
+DM's delay, i.e. the LQG controller of the frame residual; Anderson & Moore, *Optimal
+Filtering*, 1979, ch. 4; Åström & Wittenmark, *Computer-Controlled Systems*, ch. 11).
+
+**Margins.** Each loop's modulus margin min |1 + H_OL| is computed from the written (b, a) in
+the exact discrete model (:func:`fastscc_ctrl.margins.margins`); where the optimum misses the
+requested bound, the mode gets the Kalman controller designed for a noise variance beta r with
+the smallest beta >= 1 that meets it (a geometric grid, then bisection in log beta): a more
+cautious filter, lower bandwidth, larger margin. This is the best controller of that family
+under the bound, not of all controllers.
+
+**Predicted residual.** The written controller's frame residual on the fitted model
+(:func:`fastscc_ctrl.limits.model_residual`), with a standard error by the delta method over
+the fit's covariance of (a, log q, log r) (central differences of the residual with the
+controller held fixed).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controllers import FilterController
+from .identify import ORDERS, ARNoiseFit, ARNoiseModel, fit_ar_noise
+from .limits import kalman_controller, model_limit, model_residual
+from .loop import HasPlant, LoopModel, Plant, as_plant
+from .margins import margins
+from .pol import pseudo_open_loop
+
+__all__ = ["LQGSpec", "LQGResult", "lqg_controllers", "lqg_from_telemetry", "predicted_residual"]
+
+_BETA_GRID = 2.0 ** (np.arange(1, 61) / 2)  # noise inflation factors tried, up to 2^30
+
+
+@dataclass(frozen=True)
+class LQGSpec:
+    """What to build: the margin bound and the model identification's choices.
+
+    Parameters
+    ----------
+    min_modulus_margin : float
+        Required modulus margin min |1 + H_OL|, in (0, 1) (default 0.5: gain margin >= 2,
+        phase margin >= 29 deg).
+    orders : tuple of int
+        Candidate AR orders (:data:`fastscc_ctrl.identify.ORDERS`).
+    criterion : {"bic", "aic"}
+        The order choice.
+    """
+
+    min_modulus_margin: float = 0.5
+    orders: tuple = ORDERS
+    criterion: str = "bic"
+
+    def __post_init__(self):
+        if not 0 < self.min_modulus_margin < 1:
+            raise ValueError(f"min_modulus_margin must be in (0, 1), got {self.min_modulus_margin}")
+        object.__setattr__(self, "orders", tuple(int(o) for o in self.orders))
+
+
+@dataclass(frozen=True)
+class LQGResult(HasPlant):
+    """LQG controllers of every mode, the fitted models, the limit and the predictions.
+
+    Parameters
+    ----------
+    controller : FilterController
+        One controller per mode, b (M, nb), a (M, na).
+    fit : ARNoiseFit
+        The fitted models.
+    limit : ndarray (M,)
+        The smallest frame residual any causal controller reaches on each fitted model.
+    predicted_cost, predicted_se : ndarray (M,)
+        The written controller's frame residual on its fitted model, and its standard error.
+    noise_scale : ndarray (M,)
+        beta of the written controller (1: the optimum met the margin bound).
+    modulus_margin : ndarray (M,)
+        Of the written (b, a), exact discrete model.
+    plant : Plant
+    spec : LQGSpec
+    """
+
+    controller: FilterController
+    fit: ARNoiseFit
+    limit: np.ndarray
+    predicted_cost: np.ndarray
+    predicted_se: np.ndarray
+    noise_scale: np.ndarray
+    modulus_margin: np.ndarray
+    plant: Plant
+    spec: LQGSpec
+
+    @property
+    def n_modes(self):
+        """Number of modes."""
+        return int(self.limit.size)
+
+
+def _margin_of(plant, model, beta):
+    return np.asarray(margins(LoopModel(plant, kalman_controller(plant, model, beta))).modulus_margin, float)
+
+
+def _sub(model, idx):
+    return ARNoiseModel(model.coef[idx], model.q[idx], model.r[idx])
+
+
+def _noise_scales(plant, model, bound):
+    """The smallest beta >= 1 per mode whose Kalman controller meets the modulus-margin bound."""
+    beta = np.ones(model.n_modes)
+    ok = _margin_of(plant, model, beta) >= bound
+    lo = np.ones(model.n_modes)
+    for b in _BETA_GRID:  # geometric grid on the failing modes
+        idx = np.nonzero(~ok)[0]
+        if idx.size == 0:
+            break
+        passed = _margin_of(plant, _sub(model, idx), np.full(idx.size, b)) >= bound
+        beta[idx[passed]] = b
+        lo[idx[~passed]] = b
+        ok[idx[passed]] = True
+    if not ok.all():
+        raise ValueError(f"{int((~ok).sum())} modes meet the modulus margin {bound} with no noise "
+                         f"inflation up to {_BETA_GRID[-1]:.3g}")
+    idx = np.nonzero(beta > 1)[0]
+    hi, low = beta[idx], lo[idx]
+    for _ in range(8 if idx.size else 0):  # bisection in log beta, vectorised over the bound modes
+        mid = np.sqrt(hi * low)
+        passed = _margin_of(plant, _sub(model, idx), mid) >= bound
+        hi = np.where(passed, mid, hi)
+        low = np.where(passed, low, mid)
+    beta[idx] = hi
+    return beta
+
+
+def _stationary(coef):
+    """Whether each row of AR coefficients has all its poles inside the unit circle."""
+    comp = np.zeros(coef.shape + (coef.shape[-1],))
+    comp[:, 0, :] = coef
+    for i in range(1, coef.shape[-1]):
+        comp[:, i, i - 1] = 1.0
+    return np.all(np.abs(np.linalg.eigvals(comp)) < 1, axis=-1)
+
+
+def _residual_gradient(loop, fit):
+    """Residual of each loop on its fitted model and its gradient in (a, log q, log r), (M, d)."""
+    model = fit.model
+    n = model.order
+    cost = model_residual(loop, model)
+    theta = np.concatenate([model.coef, np.log(model.q)[:, None], np.log(model.r)[:, None]], axis=1)
+    d = theta.shape[1]
+    grad = np.zeros((model.n_modes, d))
+    h = 1e-4
+    for i in range(d):
+        vals = []
+        for sign in (1.0, -1.0):
+            t = theta.copy()
+            t[:, i] += sign * h
+            t = np.where(_stationary(t[:, :n])[:, None], t, theta)  # no step out of stationarity
+            vals.append(model_residual(loop, ARNoiseModel(t[:, :n], np.exp(t[:, n]), np.exp(t[:, n + 1]))))
+        grad[:, i] = (vals[0] - vals[1]) / (2 * h)
+    return cost, grad
+
+
+def predicted_residual(loop, fit, baseline=None):
+    """Frame residual of each loop on its fitted model and the delta-method standard error.
+
+    Parameters
+    ----------
+    loop : LoopModel
+        One controller per mode.
+    fit : ARNoiseFit
+    baseline : LoopModel, optional
+        Also return the baseline's residual on the model and the standard error of the
+        difference baseline - loop (the same fitted parameters enter both).
+
+    Returns
+    -------
+    cost, se : ndarray (M,)
+    base_cost, diff_se : ndarray (M,)
+        Only with ``baseline``.
+    """
+    cov = np.nan_to_num(fit.cov)
+    cost, grad = _residual_gradient(loop, fit)
+    se = np.sqrt(np.maximum(np.einsum("mi,mij,mj->m", grad, cov, grad), 0.0))
+    if baseline is None:
+        return cost, se
+    base, gb = _residual_gradient(baseline, fit)
+    gd = gb - grad
+    return cost, se, base, np.sqrt(np.maximum(np.einsum("mi,mij,mj->m", gd, cov, gd), 0.0))
+
+
+def lqg_controllers(fit, plant, spec=LQGSpec()):
+    """LQG controllers of fitted models, margin-bounded (module docstring).
+
+    Parameters
+    ----------
+    fit : ARNoiseFit
+        From :func:`fastscc_ctrl.identify.fit_ar_noise`.
+    plant : Plant or LoopModel
+        The loop's frame period and delay (a < 1/2).
+    spec : LQGSpec
+
+    Returns
+    -------
+    LQGResult
+    """
+    plant = as_plant(plant, "discrete")
+    if not isinstance(fit, ARNoiseFit):
+        raise TypeError(f"fit must be an ARNoiseFit, got {type(fit).__name__}")
+    beta = _noise_scales(plant, fit.model, spec.min_modulus_margin)
+    ctrl = kalman_controller(plant, fit.model, beta)
+    loop = LoopModel(plant, ctrl)
+    mm = np.asarray(margins(loop).modulus_margin, dtype=float)
+    cost, se = predicted_residual(loop, fit)
+    return LQGResult(ctrl, fit, model_limit(plant, fit.model), cost, se, beta, mm, plant, spec)
+
+
+def lqg_from_telemetry(series, loop, spec=LQGSpec(), commands=None):
+    """Fit each mode's model to open- or closed-loop telemetry and build its LQG controller.
+
+    Parameters
+    ----------
+    series : ndarray (n_frames, ...)
+        Modal telemetry, time on axis 0 (mode axes flattened in C order in the result).
+    loop : Plant or LoopModel
+        A plant for open-loop telemetry; for closed-loop telemetry the loop that recorded it,
+        whose pseudo open loop (:func:`fastscc_ctrl.pol.pseudo_open_loop`) is fitted.
+    spec : LQGSpec
+    commands : ndarray, optional
+        Recorded DM commands of a closed-loop record.
+
+    Returns
+    -------
+    LQGResult
+    """
+    y = np.asarray(series, dtype=float)
+    if isinstance(loop, LoopModel):
+        y = pseudo_open_loop(y, loop, commands)
+        plant = loop.plant
+    else:
+        plant = as_plant(loop)
+    fit = fit_ar_noise(y, spec.orders, spec.criterion)
+    return lqg_controllers(fit, plant, spec)
