@@ -100,8 +100,9 @@ def design_controllers(series, loop, spectra, spec=SynthesisSpec(), method="auto
 
     Parameters
     ----------
-    series : ndarray (n_frames, ...)
-        The telemetry (modes flattened in C order).
+    series : ndarray (n_frames, ...) or tuple (cos, sin)
+        The telemetry (modes flattened in C order); a Fourier pair's two records get one
+        model (:func:`fastscc_ctrl.identify.fit_ar_noise`) and one controller.
     loop : Plant or LoopModel
         A plant for open-loop telemetry, else the loop that recorded it (its pseudo open loop
         is fitted).
@@ -129,14 +130,15 @@ def design_controllers(series, loop, spectra, spec=SynthesisSpec(), method="auto
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if not z >= 0:
         raise ValueError(f"z must be >= 0, got {z}")
-    y = np.asarray(series, dtype=float)
-    n_frames = y.shape[0]
-    y = y.reshape(n_frames, -1)
+    raw = series if isinstance(series, tuple) else (series,)
+    raw = tuple(np.asarray(p, dtype=float) for p in raw)
+    n_frames = raw[0].shape[0]
+    parts = tuple(p.reshape(n_frames, -1) for p in raw)
     plant = as_plant(loop, "discrete")
     cost = spectra.cost(spec.objective)
     m = cost.shape[0]
-    if y.shape[1] != m:
-        raise ValueError(f"series holds {y.shape[1]} modes, the spectra {m}")
+    if parts[0].shape[1] != m:
+        raise ValueError(f"series holds {parts[0].shape[1]} modes, the spectra {m}")
     if method == "youla":
         base = synthesize(spectra, spec, leaks)
     else:  # the integrators without the conic solves
@@ -148,7 +150,10 @@ def design_controllers(series, loop, spectra, spec=SynthesisSpec(), method="auto
     fit = lq = p_value = None
     use = np.zeros(m, int)  # 0 integrator, 1 LQG, 2 Youla
     if method in ("auto", "lqg"):
-        pol = pseudo_open_loop(y, loop, commands) if isinstance(loop, LoopModel) else y
+        if isinstance(loop, LoopModel):  # in the telemetry's mode layout, the loop's
+            cmds = commands if isinstance(commands, tuple) else (commands,) * len(raw)
+            parts = tuple(pseudo_open_loop(p, loop, c).reshape(-1, m) for p, c in zip(raw, cmds))
+        pol = parts if len(parts) > 1 else parts[0]
         fit = fit_ar_noise(pol)
         lq = lqg_controllers(fit, plant, LQGSpec(spec.min_modulus_margin))
         p_value = cumulative_periodogram_test(pol, fit.model)[1]

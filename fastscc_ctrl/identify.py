@@ -55,7 +55,7 @@ CRITERIA = ("bic", "aic")
 
 _KAPPA_MAX = 1 - 1e-7  # |partial autocorrelation| below this: a stationary process
 _LAM_RANGE = (1e-8, 1e8)  # noise-to-drive variance ratio r / q
-_LL_TOL = 1e-4  # a Newton step that raises log L by less than this ends the iteration
+_LL_TOL = 1e-3  # a step that raises log L by less than this per record ends the iteration
 _CHUNK = 8192  # recursion columns per block of the likelihood loop
 _NARROW = 384  # at most this many recursion columns: a C-level filter per column
 
@@ -85,11 +85,11 @@ class ARNoiseModel:
         if not (np.all(np.isfinite(coef)) and np.all(q > 0) and np.all(np.isfinite(q))
                 and np.all(r >= 0) and np.all(np.isfinite(r))):
             raise ValueError("coef must be finite, q finite and > 0, r finite and >= 0")
-        if np.any(np.abs(self.poles()) >= 1):
-            raise ValueError("every mode's AR part must be stationary (all poles inside the unit circle)")
         object.__setattr__(self, "coef", coef)
         object.__setattr__(self, "q", q)
         object.__setattr__(self, "r", r)
+        if np.any(np.abs(self.poles()) >= 1):
+            raise ValueError("every mode's AR part must be stationary (all poles inside the unit circle)")
 
     @property
     def n_modes(self):
@@ -102,19 +102,39 @@ class ARNoiseModel:
         return int(self.coef.shape[1])
 
     def poles(self):
-        """Poles of the AR part, roots of z^n - a_1 z^(n-1) - .. - a_n, shape (M, n)."""
+        """Poles of the AR part, roots of z^n - a_1 z^(n-1) - .. - a_n.
+
+        Returns
+        -------
+        ndarray of complex (M, n)
+        """
         return np.linalg.eigvals(self.transition()) if self.order > 1 else self.coef.astype(complex)
 
     def transition(self):
-        """Companion matrices F, shape (M, n, n)."""
+        """Companion matrices F of the state (phi_k, .., phi_{k-n+1}).
+
+        Returns
+        -------
+        ndarray (M, n, n)
+        """
         return _companion(self.coef)
 
     def state_covariance(self):
-        """Stationary covariance Pi of the state (phi_k, .., phi_{k-n+1}), shape (M, n, n)."""
+        """Stationary covariance Pi of the state (phi_k, .., phi_{k-n+1}).
+
+        Returns
+        -------
+        ndarray (M, n, n)
+        """
         return self.q[:, None, None] * _lyapunov(self.transition())
 
     def variance(self):
-        """Stationary variance of phi (the open-loop frame residual without noise), (M,)."""
+        """Stationary variance of phi (the open-loop frame residual without noise).
+
+        Returns
+        -------
+        ndarray (M,)
+        """
         return self.state_covariance()[:, 0, 0]
 
     def turbulence_psd(self, f, ts):
@@ -126,6 +146,10 @@ class ARNoiseModel:
             Frequencies (Hz), in [0, 1 / (2 T)].
         ts : float
             Frame period T (s).
+
+        Returns
+        -------
+        ndarray (M, K)
         """
         zinv = np.exp(-2j * np.pi * np.asarray(f, dtype=float) * ts)
         a = np.ones(self.coef.shape[:1] + zinv.shape, dtype=complex)
@@ -134,11 +158,29 @@ class ARNoiseModel:
         return 2 * ts * self.q[:, None] / np.abs(a) ** 2
 
     def psd(self, f, ts):
-        """One-sided PSD of the record s = phi + n (turbulence plus 2 T r), shape (M, K)."""
+        """One-sided PSD of the record s = phi + n (turbulence plus 2 T r).
+
+        Parameters
+        ----------
+        f : array_like (K,)
+            Frequencies (Hz).
+        ts : float
+            Frame period T (s).
+
+        Returns
+        -------
+        ndarray (M, K)
+        """
         return self.turbulence_psd(f, ts) + 2 * ts * self.r[:, None]
 
     def to_dict(self):
-        """Plain lists (JSON): ``coef``, ``q``, ``r``."""
+        """Plain lists (JSON).
+
+        Returns
+        -------
+        dict
+            ``coef``, ``q``, ``r``.
+        """
         return {"coef": self.coef.tolist(), "q": self.q.tolist(), "r": self.r.tolist()}
 
 
@@ -301,23 +343,30 @@ def kalman_terms(coef, lam):
 
 # ----------------------------------------------------------------------------- likelihood
 def _unit_terms(y, coef, lam, cols=None):
-    """(quadratic form, log det) of the unit-q model (module docstring).
+    """(quadratic form, log det) of the unit-q model (module docstring), summed over records.
 
-    Per parameter column j, on the record ``y[:, cols[j]]`` (``cols`` None: column j).
+    ``y`` (N, M, g): g independent records per mode sharing one model (a Fourier pair's
+    cosine and sine: g = 2). Per parameter column j, on the records ``y[:, cols[j]]``
+    (``cols`` None: column j).
     """
-    n_frames, n = y.shape[0], coef.shape[-1]
-    cols = np.arange(y.shape[1]) if cols is None else cols
+    n_frames, n_modes, g = y.shape
+    n = coef.shape[-1]
+    cols = np.arange(n_modes) if cols is None else cols
     f, p, pi, gain, sbar = kalman_terms(coef, lam)
     phi = f - (f @ gain[..., :, None]) * np.eye(n)[0]  # F (I - K e_1')
     c = det_coefficients(phi)
     d = pi - p
-    quad = np.empty(cols.size)
-    logdet = np.empty(cols.size)
+    flat = y.reshape(n_frames, n_modes * g)
+    ycols = (cols[:, None] * g + np.arange(g)).ravel()  # every record of each parameter column
+    rep = np.repeat(np.arange(cols.size), g)
+    quad = np.empty(ycols.size)
+    logdet = np.empty(ycols.size)
     step = max(1, _CHUNK // (n + 1))
-    for lo in range(0, cols.size, step):  # blocks of columns: the recursion's memory
-        sl = slice(lo, min(lo + step, cols.size))
-        quad[sl], logdet[sl] = _block_terms(y, cols[sl], coef[sl], phi[sl], c[sl], d[sl], sbar[sl])
-    return quad, logdet
+    for lo in range(0, ycols.size, step):  # blocks of columns: the recursion's memory
+        sl = slice(lo, min(lo + step, ycols.size))
+        k = rep[sl]
+        quad[sl], logdet[sl] = _block_terms(flat, ycols[sl], coef[k], phi[k], c[k], d[k], sbar[k])
+    return quad.reshape(-1, g).sum(axis=1), logdet.reshape(-1, g).sum(axis=1)
 
 
 def _block_terms(y, cols, coef, phi, c, d, sbar, rows_per_pass=64):
@@ -429,7 +478,7 @@ def log_likelihood(y, coef, q, r):
     """
     y = np.asarray(y, dtype=float)
     q, r = np.asarray(q, dtype=float), np.asarray(r, dtype=float)
-    quad, logdet = _unit_terms(y, np.asarray(coef, dtype=float), r / q)
+    quad, logdet = _unit_terms(y[:, :, None], np.asarray(coef, dtype=float), r / q)
     n = y.shape[0]
     return -0.5 * (n * np.log(2 * np.pi) + n * np.log(q) + logdet + quad / q)
 
@@ -449,7 +498,7 @@ def _profile(y, u, cols=None):
     kappa = np.clip(np.tanh(u[:-1].T), -_KAPPA_MAX, _KAPPA_MAX)
     lam = np.clip(np.exp(u[-1]), *_LAM_RANGE)
     quad, logdet = _unit_terms(y, _step_up(kappa), lam, cols)
-    n = y.shape[0]
+    n = y.shape[0] * y.shape[2]
     q = quad / n
     return -0.5 * (n * np.log(2 * np.pi * q) + logdet + n), q
 
@@ -542,14 +591,16 @@ def _profile_information(g, wts):
 def _scoring(y, u, bands, n_iter):
     """Fisher scoring ascent of the exact profile likelihood, all modes at once.
 
-    The gradient is the exact likelihood's (central differences, one batched pass); the
-    curvature is Whittle's expected information on bands (:func:`_profile_information`, a
-    curvature only: the likelihood is exact), positive
-    definite, so every step is an ascent direction; steps are shortened until log L rises,
-    and a mode stops when a step raises it by less than ``_LL_TOL``.
+    The gradient is the exact likelihood's (forward differences from the current point, one
+    batched pass: their bias, h / 2 times the curvature, moves the stationary point by about
+    h / 2 = 5e-7 in u, far below any standard error); the curvature is Whittle's expected
+    information on bands (:func:`_profile_information`, a curvature only: the likelihood is
+    exact), positive definite, so every step is an ascent direction; steps are shortened
+    until log L rises, and a mode stops when a step raises it by less than ``_LL_TOL`` per
+    record.
     """
     d, m = u.shape
-    h = 1e-5
+    h = 1e-6
     u = u.copy()
     f0 = _profile(y, u)[0]
     wb, nb = bands[0], bands[1]
@@ -560,12 +611,10 @@ def _scoring(y, u, bands, n_iter):
         if idx.size == 0:
             break
         ya, ua, fc = y[:, idx], u[:, idx], f0[idx]
-        pts = []
-        for i in range(d):
-            pts += [ua + h * eye[i][:, None], ua - h * eye[i][:, None]]
-        vals = [v[0] for v in _batched(_profile, ya, pts)]
-        grad = np.stack([(vals[2 * i] - vals[2 * i + 1]) / (2 * h) for i in range(d)])  # (d, m)
-        info = _profile_information(_u_scores(ua, wb), nb) + 1e-9 * eye
+        vals = [v[0] for v in _batched(_profile, ya, [ua + h * eye[i][:, None] for i in range(d)])]
+        grad = np.stack([(vals[i] - fc) / h for i in range(d)])  # (d, m)
+        info = y.shape[2] * _profile_information(_u_scores(ua, wb), nb)
+        info += 1e-6 * np.trace(info, axis1=1, axis2=2)[:, None, None] / d * eye  # scale-free damping
         step = np.nan_to_num(np.linalg.solve(info, grad.T[..., None])[..., 0].T)
         ascent = grad / np.maximum(np.abs(grad).max(axis=0), 1e-300)  # the fallback direction
         best, taken = fc.copy(), np.zeros(idx.size, bool)
@@ -587,14 +636,15 @@ def _scoring(y, u, bands, n_iter):
                 break
         u[:, idx] = newu
         f0[idx] = best
-        converged = ~taken | (best - fc < _LL_TOL)
+        converged = ~taken | (best - fc < _LL_TOL * y.shape[2])  # per record
         active[idx[converged]] = False
     return u, f0
 
 
 def _periodogram(y):
+    """Periodogram (K, M) of records (N, M, g), mean over each mode's g records, DC dropped."""
     n = y.shape[0]
-    spec = np.abs(np.fft.rfft(y, axis=0)[1:(n + 1) // 2]) ** 2 / n  # (K, M), DC dropped
+    spec = np.mean(np.abs(np.fft.rfft(y, axis=0)[1:(n + 1) // 2]) ** 2, axis=2) / n
     return spec, 2 * np.pi * np.arange(1, (n + 1) // 2) / n
 
 
@@ -629,11 +679,17 @@ def _whittle_values(bands, coef, lam):
 
 
 def _whittle_best(bands, candidates):
-    """Index of the best (coef (n,), lambda) candidate per mode under :func:`_whittle_values`."""
-    m = bands[2].shape[1]
-    vals = np.stack([_whittle_values(bands, np.broadcast_to(np.asarray(c, float), (m, len(c))),
-                                     np.full(m, lam)) for c, lam in candidates])
-    return np.argmax(vals, axis=0)
+    """Index of the best (coef (n,), lambda) candidate, common to all modes, per mode.
+
+    :func:`_whittle_values` for every candidate at once: one matrix product over the bands.
+    """
+    wb, nb, spec = bands
+    zinv = np.exp(-1j * wb)
+    g = np.stack([1.0 / np.abs(1 - sum(ci * zinv ** (i + 1) for i, ci in enumerate(c))) ** 2 + lam
+                  for c, lam in candidates])  # (C, B)
+    total = nb.sum()
+    ll = -total * np.log(((nb / g) @ spec) / total) - (np.log(g) @ nb)[:, None]
+    return np.argmax(ll, axis=0)
 
 
 def _start_ar1(bands):
@@ -652,9 +708,9 @@ def _start_ar1(bands):
 
 
 def _autocovariance(y, n_lags):
-    """Sample autocovariances gamma_0..gamma_{n_lags} of every column (zero-padded FFT)."""
+    """Sample autocovariances gamma_0..gamma_{n_lags} of every mode (zero-padded FFT), (L, M)."""
     n = y.shape[0]
-    spec = np.abs(np.fft.rfft(y, 2 * n, axis=0)) ** 2
+    spec = np.mean(np.abs(np.fft.rfft(y, 2 * n, axis=0)) ** 2, axis=2)
     return np.fft.irfft(spec, 2 * n, axis=0)[:n_lags + 1] / n
 
 
@@ -693,15 +749,13 @@ def _log_noise_ratio(acov, coef):
     return np.log(np.clip(r / q, *_LAM_RANGE))
 
 
-def _start_ar2(y, spec, w, bands, u1):
-    """Starting point of AR(2): the best, by the exact likelihood, of a few screened candidates.
+def _ar2_candidates(y, spec, w, bands):
+    """AR(2) candidates (C, 3, M) in u and their banded Whittle log-likelihoods (C, M).
 
-    Candidates: damped oscillators rho e^{+-i w_0} at the peak w_0 of the smoothed periodogram
-    (a = (2 rho cos w_0, -rho^2): kappa_2 = a_2, kappa_1 = a_1 / (1 - a_2)), double real poles
-    (a smooth spectrum falling faster than 1 / f^2), the modified Yule-Walker estimate, each
-    with the noise ratio that matches the autocovariances and 10 times less or more; the two
-    best under the banded Whittle likelihood (:func:`_whittle_values`) and the AR(1) optimum
-    (kappa_2 = 0) are compared by the exact likelihood.
+    Damped oscillators rho e^{+-i w_0} at the peak w_0 of the smoothed periodogram (a = (2 rho
+    cos w_0, -rho^2): kappa_2 = a_2, kappa_1 = a_1 / (1 - a_2)), double real poles (a smooth
+    spectrum falling faster than 1 / f^2), the modified Yule-Walker estimate, each with the
+    noise ratio that matches the autocovariances and 10 times less or more.
     """
     m = y.shape[1]
     acov = _autocovariance(y, 24)
@@ -717,22 +771,69 @@ def _start_ar2(y, spec, w, bands, u1):
                                _log_noise_ratio(acov, _step_up(np.stack([k1, k2], -1)))]))
     cands = [c + np.array([[0.0], [0.0], [shift]]) for c in cands for shift in (-2.3, 0.0, 2.3)]
     vals = np.stack([_whittle_values(bands, _step_up(np.tanh(c[:2].T)), np.exp(c[2])) for c in cands])
+    return np.stack(cands), vals
+
+
+def _start_ar2(y, cands, vals, u1):
+    """Starting point of AR(2): the two best candidates under the banded Whittle likelihood
+    (:func:`_ar2_candidates`) and the AR(1) optimum with kappa_2 = +-0.2 (kappa_2 = 0 is a
+    stationary point of AR(2)'s likelihood in all but kappa_2), compared by the exact one."""
+    m = y.shape[1]
     order = np.argsort(-vals, axis=0)
-    stacked = np.stack(cands)  # (C, 3, M)
-    starts = [np.stack([u1[0], np.zeros(m), u1[1]])]
-    starts += [stacked[order[k], :, np.arange(m)].T for k in range(2)]
+    starts = [np.stack([u1[0], np.full(m, side), u1[1]]) for side in (-0.2, 0.2)]
+    starts += [cands[order[k], :, np.arange(m)].T for k in range(2)]
     exact = [v[0] for v in _batched(_profile, y, starts)]
     pick = np.argmax(np.stack(exact), axis=0)
     return np.stack(starts)[pick, :, np.arange(m)].T
 
 
-def _fit_order(y, n, spec, w, bands, u1, n_iter):
-    u0 = _start_ar1(bands) if n == 1 else _start_ar2(y, spec, w, bands, u1)
-    u, ll = _scoring(y, u0, bands, n_iter)
+def _ar2_worth_fitting(bands, u1, vals, needed):
+    """Modes where AR(2) could win the criterion, by the Whittle screen.
+
+    Where the best screened AR(2) candidate's banded Whittle likelihood (:func:`_ar2_candidates`)
+    beats AR(1)'s by a quarter of the log-likelihood gain ``needed`` that the criterion asks,
+    the AR(2) fit is made; elsewhere AR(2) keeps AR(1)'s fit (an AR(2) optimum near AR(1)'s,
+    which no candidate sits near, gains too little to win). A local score test of kappa_2 = 0
+    cannot serve: AR(2) + noise's information is singular there (the AR(1) + noise spectra's
+    tangent space has dimension 3, not 4).
+    """
+    w1 = _whittle_values(bands, np.tanh(u1[:1].T), np.exp(u1[1]))
+    return vals.max(axis=0) - w1 > 0.25 * needed
+
+
+def _fit_order(y, n, spec, w, bands, u1, n_iter, needed=None):
+    if n == 1:
+        u, ll = _scoring(y, _start_ar1(bands), bands, n_iter)
+    else:
+        cands, vals = _ar2_candidates(y, spec, w, bands)
+        ll1 = _profile(y, np.stack([u1[0], np.zeros(y.shape[1]), u1[1]]))[0]
+        u = np.stack([u1[0], np.zeros(y.shape[1]), u1[1]])
+        ll = ll1.copy()
+        sel = np.ones(y.shape[1], bool) if needed is None else _ar2_worth_fitting(bands, u1, vals, needed)
+        if sel.any():
+            sub = (bands[0], bands[1], bands[2][:, sel])
+            u0 = _start_ar2(y[:, sel], cands[:, :, sel], vals[:, sel], u1[:, sel])
+            u[:, sel], ll[sel] = _scoring(y[:, sel], u0, sub, n_iter)
     _, q = _profile(y, u)
     kappa = np.clip(np.tanh(u[:-1].T), -_KAPPA_MAX, _KAPPA_MAX)
     lam = np.clip(np.exp(u[-1]), *_LAM_RANGE)
     return u, _step_up(kappa), q, q * lam, ll
+
+
+def _records(series):
+    """(N, M, g) float records from an array (n_frames, ...) or a tuple of such (a Fourier
+    pair's cosine and sine: one model for both), the mean removed; modes in C order."""
+    parts = series if isinstance(series, tuple) else (series,)
+    arrs = [np.asarray(p, dtype=float) for p in parts]
+    if any(a.shape != arrs[0].shape for a in arrs):
+        raise ValueError("the records of a tuple must have one shape")
+    if arrs[0].ndim < 1:
+        raise ValueError("series must have a time axis (axis 0)")
+    y = np.stack([a.reshape(a.shape[0], -1) for a in arrs], axis=-1)
+    if y.shape[0] < 64 or not np.all(np.isfinite(y)):
+        raise ValueError(f"series must be finite with at least 64 frames on axis 0, got shape "
+                         f"{np.shape(arrs[0])}")
+    return y - y.mean(axis=0)
 
 
 def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=30):
@@ -740,8 +841,10 @@ def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=30):
 
     Parameters
     ----------
-    series : ndarray (n_frames, ...)
-        One record per mode, time on axis 0 (at least 64 frames); the mean is removed.
+    series : ndarray (n_frames, ...) or tuple (cos, sin)
+        One record per mode, time on axis 0 (at least 64 frames), the mean removed; a tuple
+        of records of one layout (a Fourier pair's cosine and sine) fits one model to each
+        mode's records together (their likelihoods add).
     orders : sequence of int
         Candidate AR orders, a non-empty subset of :data:`ORDERS`.
     criterion : {"bic", "aic"}
@@ -768,25 +871,24 @@ def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=30):
         raise ValueError(f"orders must be a non-empty subset of {ORDERS}, got {orders}")
     if criterion not in CRITERIA:
         raise ValueError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
-    y = np.asarray(series, dtype=float)
-    if y.ndim < 1 or y.shape[0] < 64 or not np.all(np.isfinite(y)):
-        raise ValueError(f"series must be finite with at least 64 frames on axis 0, got shape {y.shape}")
-    y = y.reshape(y.shape[0], -1)
-    y = y - y.mean(axis=0)
-    if np.any(np.all(y == 0, axis=0)):
+    y = _records(series)
+    if np.any(np.all(y == 0, axis=(0, 2))):
         raise ValueError("series has a constant mode: no model to fit")
-    n_frames, m = y.shape
+    n_frames, m, n_rec = y.shape
     spec, w = _periodogram(y)
     bands = _bands(spec, w)
     nmax = orders[-1]
     fits = {}
     u1 = None
+    penalty = np.log(n_frames * n_rec) if criterion == "bic" else 2.0
+    search = np.log(n_frames / 2)  # the oscillator's frequency, searched (module docstring)
     for n in range(1, nmax + 1):  # AR(2) starts from AR(1)
         if n in orders or n < nmax:
-            fits[n] = _fit_order(y, n, spec, w, bands, u1, n_iter)
+            # with AR(1) a candidate, AR(2) is fitted where it could win: a gain in log L
+            # of half the criterion's difference (module docstring)
+            needed = 0.5 * (penalty + search) if 1 in orders else None
+            fits[n] = _fit_order(y, n, spec, w, bands, u1, n_iter, needed)
             u1 = fits[n][0] if n == 1 else u1
-    penalty = np.log(n_frames) if criterion == "bic" else 2.0
-    search = np.log(n_frames / 2)  # the oscillator's frequency, searched (module docstring)
     ic = np.stack([-2 * fits[n][4] + (n + 2) * penalty + (search if n >= 2 else 0.0) for n in orders])
     pick = np.argmin(ic, axis=0)
     order = np.asarray(orders)[pick]
@@ -801,7 +903,7 @@ def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=30):
     for n in orders:
         sel = np.nonzero(order == n)[0]
         if sel.size:
-            info = _information(coef[sel, :n], r[sel] / q[sel], w, wts)
+            info = n_rec * _information(coef[sel, :n], r[sel] / q[sel], w, wts)
             good = np.all(np.isfinite(info), axis=(1, 2))
             inv = np.full(info.shape, np.nan)
             inv[good] = np.linalg.pinv(info[good], hermitian=True)
@@ -825,8 +927,10 @@ def cumulative_periodogram_test(series, model):
 
     Parameters
     ----------
-    series : ndarray (n_frames, ...)
-        The records the model was fitted to (time on axis 0; the mean is removed).
+    series : ndarray (n_frames, ...) or tuple (cos, sin)
+        The records the model was fitted to (time on axis 0; the mean is removed; a pair's
+        periodograms are averaged, a sum of two exponentials per ordinate, which leaves the
+        test valid).
     model : ARNoiseModel
         One model per mode (modes flattened in C order).
 
@@ -834,11 +938,10 @@ def cumulative_periodogram_test(series, model):
     -------
     statistic, p_value : ndarray (M,)
     """
-    y = np.asarray(series, dtype=float)
-    y = y.reshape(y.shape[0], -1)
+    y = _records(series)
     if y.shape[1] != model.n_modes:
         raise ValueError(f"series holds {y.shape[1]} modes, the model {model.n_modes}")
-    spec, w = _periodogram(y - y.mean(axis=0))
+    spec, w = _periodogram(y)
     zinv = np.exp(-1j * w)[:, None]
     a = 1 - sum(model.coef[:, i] * zinv ** (i + 1) for i in range(model.order))
     x = spec / (model.q / np.abs(a) ** 2 + model.r)

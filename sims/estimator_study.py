@@ -29,8 +29,8 @@ import scipy.signal
 from fastscc_ctrl import Integrator, LoopModel, Plant
 from fastscc_ctrl._atomic import OutputExistsError
 from fastscc_ctrl.gains import minimize_cost, rejection_coefficients
-from fastscc_ctrl.identify import fit_ar1_noise
-from fastscc_ctrl.limits import ar1_limit, ar1_optimal_controller
+from fastscc_ctrl.identify import fit_ar_noise
+from fastscc_ctrl.limits import ar1_limit, kalman_controller
 from fastscc_ctrl.margins import margin_limited_gain
 from fastscc_ctrl.report._files import check_report_dir, staged_dir
 from fastscc_ctrl.science import spectra_from_telemetry
@@ -94,8 +94,8 @@ def run(records):
                     (np.sum(ri * best) / best.sum(), ri.max(), np.sum(rs * best) / best.sum(), rs.max(),
                      np.sum(ri * best) / limit.sum(), np.sum(rs * best) / limit.sum()))
             # no PSD at all: the maximum-likelihood AR(1) + noise model and its Kalman controller
-            fit = fit_ar1_noise(y)
-            rk = _true_residual(ar1_optimal_controller(PLANT, fit.pole, fit.q, fit.r), f, s_phi, r) / best
+            fit = fit_ar_noise(y, orders=(1,))
+            rk = _true_residual(kalman_controller(PLANT, fit.model), f, s_phi, r) / best
             out.setdefault((n, ML_ROW), []).append(
                 (np.nan, np.nan, np.sum(rk * best) / best.sum(), rk.max(), np.nan, np.sum(rk * best) / limit.sum()))
     return {k: np.mean(v, axis=0) for k, v in out.items()}, best.sum() / limit.sum()
@@ -125,7 +125,7 @@ def main(argv=None):
              "estimate, and of the controller `synthesize` makes from it (order 8, modulus margin 0.5), over the "
              "best integrator chosen with the true spectra: summed over the modes, and the worst mode "
              "(mean of the records); the rows of the maximum-likelihood fit (`fastscc_ctrl.identify`) use no "
-             "PSD: the controller that reaches the limit of the fitted model (`ar1_optimal_controller`), shown "
+             "PSD: the controller that reaches the limit of the fitted model (`kalman_controller`), shown "
              "in the synthesised columns; the last two columns: the summed residual over the summed limit, the "
              "smallest residual any causal controller reaches on these modes (`fastscc_ctrl.limits.ar1_limit`; "
              f"the best integrator itself leaves {best_over_limit:.3f} x the limit).", "",

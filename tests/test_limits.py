@@ -1,18 +1,21 @@
-"""The limit of control for AR(1) turbulence plus noise, and the controller that reaches it.
+"""The limit of control for AR(n) turbulence plus noise, and the controller that reaches it.
 
 Checks, each against something computed independently of :mod:`fastscc_ctrl.limits`:
 the closed form for m = 0 (unit variance); the exact frequency-domain residual of the written
 controller in the sampled loop (:class:`~fastscc_ctrl.loop.LoopModel`, discrete model); that
-no integrator and no rescaled version of the controller does better; and a time-domain run
-of the modal simulator, with a tolerance from the replicas' own scatter.
+no integrator and no rescaled or perturbed version of the controller does better; the sum of
+squared impulse responses for the exact residual; and time-domain runs of the modal simulator,
+with a tolerance from the replicas' own scatter.
 """
 
 import numpy as np
 import pytest
 import scipy.signal
 
-from fastscc_ctrl import Integrator, LoopModel, Plant
-from fastscc_ctrl.limits import ar1_limit, ar1_optimal_controller
+from fastscc_ctrl import FilterController, Integrator, LoopModel, Plant
+from fastscc_ctrl.identify import ARNoiseModel
+from fastscc_ctrl.limits import (ar1_limit, ar1_optimal_controller, kalman_controller, model_limit,
+                                 model_residual, white_noise_gain)
 from fastscc_ctrl.margins import is_stable, max_stable_gain
 from fastscc_ctrl.modal import ModalLoop, TimeSeriesTurbulence
 
@@ -75,6 +78,76 @@ def test_time_domain_run_of_the_sampled_loop_agrees_with_the_limit():
     se = per_rep.std(ddof=1) / np.sqrt(n_rep)
     j_lim = ar1_limit(plant, pole, q, r)
     assert se < 0.01 * j_lim
+    assert abs(per_rep.mean() - j_lim) < 4 * se
+
+
+@pytest.mark.parametrize("delay", [0.001, 0.0052, 0.0])
+def test_the_state_space_limit_is_the_closed_form_for_ar1(delay):
+    plant = Plant(TS, delay)
+    pole = np.array([0.9, 0.99, 0.999, -0.5])
+    r = np.array([0.01, 1.0, 100.0, 0.3])
+    q = 1 - pole ** 2
+    model = ARNoiseModel(pole[:, None], q, r)
+    np.testing.assert_allclose(model_limit(plant, model), ar1_limit(plant, pole, q, r), rtol=1e-12)
+    f = np.linspace(0.1, 0.49 / TS, 50)
+    h1 = LoopModel(plant, kalman_controller(plant, model)).h_rej(f)
+    h2 = LoopModel(plant, ar1_optimal_controller(plant, pole, q, r)).h_rej(f)
+    np.testing.assert_allclose(h1, h2, rtol=1e-10, atol=1e-12)
+
+
+def test_white_noise_gain_is_the_sum_of_squared_impulse_responses():
+    rng = np.random.default_rng(0)
+    roots = np.r_[0.9 * np.exp(0.4j), 0.9 * np.exp(-0.4j), 0.5, -0.7]
+    den = np.real(np.poly(roots))[None]
+    num = rng.standard_normal((1, 3))
+    h = scipy.signal.lfilter(num[0], den[0], np.r_[1.0, np.zeros(5000)])
+    assert white_noise_gain(num, den)[0] == pytest.approx(np.sum(h ** 2), rel=1e-12)
+    assert white_noise_gain(num, np.array([[1.0, -1.01]]))[0] == np.inf  # unstable: no variance
+
+
+@pytest.mark.parametrize("delay", [0.001, 0.0052])
+def test_ar2_limit_is_reached_and_not_beaten(delay):
+    # damped oscillators (frozen-flow lines) with noise: the Riccati limit is the exact residual
+    # of the Kalman controller (frequency grid, independent of Åström's recursion), and
+    # perturbing its numerator or inflating its noise only raises the true residual
+    plant = Plant(TS, delay)
+    rho, w0 = np.array([0.95, 0.99, 0.995]), np.array([0.3, 1.0, 2.5])
+    model = ARNoiseModel(np.stack([2 * rho * np.cos(w0), -rho ** 2], axis=1), 1.0, [1.0, 10.0, 100.0])
+    ctrl = kalman_controller(plant, model)
+    j_lim = model_limit(plant, model)
+    n = 200000
+    f = (np.arange(n) + 0.5) * plant.nyquist_hz / n
+    loop = LoopModel(plant, ctrl)
+    grid = (np.sum(model.turbulence_psd(f, TS) * np.abs(loop.h_rej(f)) ** 2, axis=1)
+            + 2 * TS * model.r * np.sum(np.abs(loop.h_n(f)) ** 2, axis=1)) * plant.nyquist_hz / n
+    np.testing.assert_allclose(grid, j_lim, rtol=1e-8)
+    np.testing.assert_allclose(model_residual(loop, model), j_lim, rtol=1e-10)
+    b, a = ctrl.coefficients()
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        worse = FilterController(b * (1 + 0.03 * rng.standard_normal(b.shape)), a)
+        assert np.all(model_residual(LoopModel(plant, worse), model) > j_lim)
+    assert np.all(model_residual(LoopModel(plant, kalman_controller(plant, model, 2.0)), model) > j_lim)
+
+
+def test_time_domain_run_agrees_with_the_ar2_limit():
+    # 200 independent replicas of one oscillating mode (radius 0.98, 0.6 rad per frame, SNR
+    # 10): as for AR(1) above, agreement within 4 SE of the replica mean (chance failure
+    # p < 1e-4) with SE < 0.5 % of the limit, a check to 2 % or better
+    plant, n_rep, n = Plant(TS, 0.001), 200, 4000
+    coef = np.array([2 * 0.98 * np.cos(0.6), -0.98 ** 2])
+    q = 1 / ARNoiseModel(coef[None], 1.0, 0.0).variance()[0]
+    r = 0.1
+    rng = np.random.default_rng(7)
+    w = rng.standard_normal((n + 2000, n_rep)) * np.sqrt(q)
+    phi = scipy.signal.lfilter([1.0], np.r_[1.0, -coef], w, axis=0)[2000:]
+    model = ARNoiseModel(np.tile(coef, (n_rep, 1)), q, r)
+    run = ModalLoop(plant, kalman_controller(plant, model), n_sub=1).simulate(
+        TimeSeriesTurbulence(phi), np.sqrt(r), rng=rng)
+    per_rep = np.mean(run.residual[1000:].astype(float) ** 2, axis=0)
+    se = per_rep.std(ddof=1) / np.sqrt(n_rep)
+    j_lim = model_limit(plant, model)[0]
+    assert se < 0.005 * j_lim
     assert abs(per_rep.mean() - j_lim) < 4 * se
 
 

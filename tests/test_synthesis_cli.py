@@ -26,15 +26,29 @@ def telemetry(tmp_path_factory):
     return path
 
 
-def test_json_and_files_agree_and_pass_independent_checks(telemetry, tmp_path, capsys):
+@pytest.mark.parametrize("method", ["youla", "auto"])
+def test_json_and_files_agree_and_pass_independent_checks(telemetry, tmp_path, capsys, method):
     out = tmp_path / "c.fits"
     argv = ["synthesize", str(telemetry), "--ts", str(TS), "--delay", str(DELAY), "--order", "6",
-            "--out", str(out), "--json", "--report", str(tmp_path / "rep")]
+            "--method", method, "--out", str(out), "--json", "--report", str(tmp_path / "rep")]
     assert main(argv) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["n_modes"] == 6 and d["order"] == 6 and len(d["modes"]) == 6
     assert all(KEYS <= set(m) for m in d["modes"])
-    assert all(m["predicted_cost"] <= m["integrator_cost"] for m in d["modes"])
+    if method == "youla":  # the FIR never loses to its own integrator on the measured PSD
+        assert all(m["predicted_cost"] <= m["integrator_cost"] for m in d["modes"])
+        assert {m["method"] for m in d["modes"]} <= {"youla", "integrator"} and "limit_total" not in d
+    else:  # a model per mode, its limit and what the written controller leaves on it
+        assert {m["method"] for m in d["modes"]} <= {"lqg", "youla", "integrator"}
+        assert sum(d["methods"].values()) == 6
+        assert d["limit_total"] == pytest.approx(sum(m["limit"] for m in d["modes"]))
+        assert all(m["model_cost"] >= m["limit"] * (1 - 1e-9) for m in d["modes"])
+        from astropy.io import fits
+
+        with fits.open(out) as hdul:
+            table = hdul["CONTROLLERS"].data
+            assert [t.strip() for t in table["METHOD"]] == [m["method"] for m in d["modes"]]
+            np.testing.assert_allclose(table["LIMIT"], [m["limit"] for m in d["modes"]])
     ctrl, meta = read_controllers(out)
     assert meta["ts"] == TS and meta["delay"] == DELAY and meta["mode_shape"] == (6,)
     np.testing.assert_array_equal(ctrl.b, [m["b"] for m in d["modes"]])
@@ -45,8 +59,8 @@ def test_json_and_files_agree_and_pass_independent_checks(telemetry, tmp_path, c
         loop = ctrl[i].to_control(TS) * plant
         assert control.stability_margins(loop)[2] >= 0.5 * (1 - 1e-6)
         assert np.max(np.abs(control.feedback(1, loop).poles())) < 1
-        # integral action (the default): A(1) = 0, a pole of C at z = 1
-        assert abs(np.sum(ctrl.a[i])) < 1e-9
+        if method == "youla":  # integral action (the default): A(1) = 0, a pole of C at z = 1
+            assert abs(np.sum(ctrl.a[i])) < 1e-9
     assert {p.name for p in (tmp_path / "rep").iterdir()} == {"synthesis.md", "cost_ratio.png",
                                                              "loop_shapes.png"}
     # no overwrite without --force, and the file is untouched
@@ -94,21 +108,29 @@ def test_closed_loop_record_gives_the_open_loop_result(telemetry, tmp_path, caps
         np.testing.assert_allclose(b["predicted_cost"], a["predicted_cost"], rtol=1e-4)
 
 
-def test_fourier_pairs_share_one_controller(telemetry, tmp_path, capsys):
-    # a (cos, sin) pair file: one controller per pair from the summed PSD. With the same
-    # record as cosine and sine the PSD doubles, and the optimum of a cost scaled by 2 is the
-    # same: the controllers equal those of the single record (to the solver's tolerance)
+@pytest.mark.parametrize("method, atol, rtol", [("youla", 1e-5, 1e-6), ("auto", 1e-3, 1e-4)])
+def test_fourier_pairs_share_one_controller(telemetry, tmp_path, capsys, method, atol, rtol):
+    # a (cos, sin) pair file: one controller per pair from the summed PSD (Youla) or from one
+    # model fitted to both records (LQG). With the same record as cosine and sine the PSD
+    # doubles and so does the log-likelihood, and the optimum of a cost or likelihood scaled
+    # by 2 is the same: the controllers equal those of the single record, to the solver's
+    # tolerance (the likelihood's iterations stop when a step gains < 1e-4 in log L, which
+    # leaves the parameters ~1e-4 relative from the maximum)
     y = np.load(telemetry)
     np.savez(tmp_path / "pairs.npz", cos=y, sin=y)
     out = []
     for path in (telemetry, tmp_path / "pairs.npz"):
         assert main(["synthesize", str(path), "--ts", str(TS), "--delay", str(DELAY),
-                     "--order", "4", "--json"]) == 0
+                     "--order", "4", "--method", method, "--json"]) == 0
         out.append(json.loads(capsys.readouterr().out))
     assert out[1]["n_modes"] == 6 and out[1]["mode_shape"] == [6]
-    for a, b in zip(out[0]["modes"], out[1]["modes"]):
-        np.testing.assert_allclose(b["b"], a["b"], atol=1e-5)
-        np.testing.assert_allclose(b["predicted_cost"], 2 * a["predicted_cost"], rtol=1e-6)
+    # the model order may differ (BIC's penalty grows with the 2 N samples of a pair)
+    same = [a.get("model_order") == b.get("model_order") and a["method"] == b["method"]
+            for a, b in zip(out[0]["modes"], out[1]["modes"])]
+    assert sum(same) >= 4
+    for a, b in (ab for ab, s in zip(zip(out[0]["modes"], out[1]["modes"]), same) if s):
+        np.testing.assert_allclose(b["b"], a["b"], atol=atol)
+        np.testing.assert_allclose(b["predicted_cost"], 2 * a["predicted_cost"], rtol=rtol)
 
 
 def test_closed_loop_gain_from_a_controller_file(telemetry, tmp_path, capsys, run_cli, write_controllers):
@@ -127,7 +149,8 @@ def test_closed_loop_gain_from_a_controller_file(telemetry, tmp_path, capsys, ru
         tmp_path / "map.json")
     write_controllers(tmp_path / "c.fits", FilterController(np.full((m, 1), 0.4), np.tile([1.0, -1.0], (m, 1))),
                       Plant(TS, DELAY))
-    base = ["synthesize", str(tmp_path / "cl.npy"), "--ts", str(TS), "--delay", str(DELAY), "--order", "4"]
+    base = ["synthesize", str(tmp_path / "cl.npy"), "--ts", str(TS), "--delay", str(DELAY), "--order", "4",
+            "--method", "youla"]  # a convex solve: the two records' controllers agree to 1e-9
     out = []
     for g in ("0.4", str(tmp_path / "map.json"), str(tmp_path / "c.fits")):
         assert main([*base, "--closed-loop-gain", g, "--json", "--out", str(tmp_path / f"{len(out)}.fits")]) == 0

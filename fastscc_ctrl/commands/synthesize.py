@@ -7,11 +7,12 @@ import numpy as np
 
 from .._atomic import check_writable
 from ..controllers import Integrator
+from ..design import METHODS, design_controllers
 from ..loop import LoopModel, Plant
 from ..science import spectra_from_telemetry
 from ..psd import DEFAULT_TAPERS
 from ..spectra import Estimator
-from ..synthesis import SynthesisSpec, synthesize
+from ..synthesis import SynthesisSpec
 from ..telemetry import FITS_SUFFIXES, load_telemetry
 from ._common import (add_common_options, command_line, float_in, nonnegative_float,
                       positive_float, positive_int, print_json)
@@ -47,14 +48,22 @@ def add_parser(subparsers):
         From the top-level parser (:func:`fastscc_ctrl.cli.build_parser`).
     """
     p = subparsers.add_parser(
-        "synthesize", help="synthesise a controller per mode (Youla + FIR, cvxpy) from telemetry",
-        description="Per mode: C = Q / (1 - P Q), Q = Q_0 + FIR(order), Q_0 from the optimal "
-        "integrator; minimises paper eq. 2 or the within-frame (science) residual on the "
-        "measured PSD subject to a modulus margin; writes b, a of C(z) in powers of z^-1, "
-        "each loop checked stable with its margins first.")
+        "synthesize", help="a controller per mode beyond the integrator (LQG, Youla) from telemetry",
+        description="Per mode, from the telemetry: LQG (the Kalman controller of the mode's "
+        "maximum-likelihood AR(1)/AR(2) + noise model, which reaches the model's limit) or "
+        "Youla synthesis (C = Q / (1 - P Q), Q = Q_0 + FIR(order), minimising paper eq. 2 or "
+        "the within-frame residual on the measured PSD), or the optimal integrator; every "
+        "loop meets the modulus margin. --method auto (default): LQG where the fitted model "
+        "explains the record (Bartlett's cumulative-periodogram test), Youla where not, kept "
+        "only where better by more than its standard error. Writes b, a of C(z) in powers of "
+        "z^-1, each loop checked stable with its margins first.")
     p.add_argument("telemetry", help="open-loop (or closed-loop, GAIN > 0) telemetry: .npy, .npz, FITS")
     p.add_argument("--ts", type=positive_float, help="frame period (s), > 0 (or TS in the file)")
     p.add_argument("--delay", type=nonnegative_float, help="loop delay (s), >= 0 (or DELAY in the file)")
+    p.add_argument("--method", choices=METHODS, default="auto",
+                   help="lqg: the fitted model's Kalman controller everywhere; youla: the FIR "
+                   "synthesis on the measured PSD; auto (default): LQG where the model passes "
+                   "the cumulative-periodogram test, Youla where not")
     p.add_argument("--order", type=order_type, default=8,
                    help="FIR taps of the Youla parameter, an integer in [1, 256] (default 8)")
     p.add_argument("--min-modulus-margin", type=float_in(0.0, 1.0, low_open=True, high_open=True),
@@ -79,8 +88,9 @@ def add_parser(subparsers):
                    "controllers) in its mode layout (default: the file's GAIN if > 0, else open "
                    "loop); rebuilt into pseudo open loop")
     p.add_argument("--out", help="controllers: .fits (table) or .json")
-    add_common_options(p, json_help="print a JSON object: n_modes, order, modes (b, a, "
-                       "predicted_cost, integrator_cost, modulus_margin, ...)",
+    add_common_options(p, json_help="print a JSON object: n_modes, order, methods, limit_total, "
+                       "model_cost_total, modes (b, a, method, predicted_cost, integrator_cost, "
+                       "limit, model_cost, model_cost_se, model, modulus_margin, ...)",
                        report_help="write DIR/synthesis.md with figures",
                        force_help="overwrite existing output files")
     p.set_defaults(func=run)
@@ -131,7 +141,7 @@ def run(args):
     spectra = spectra_from_telemetry(tel.series, recorded, estimator=estimator)
     spec = SynthesisSpec(args.order, args.min_modulus_margin, args.max_noise_gain,
                          args.objective, integral_action=not args.no_integral_action)
-    result = synthesize(spectra, spec)
+    result = design_controllers(tel.series, recorded, spectra, spec, args.method)
     # every loop checked before anything is written (synthesize falls back to the integrator
     # for a mode that fails, so a failure here is a bug, never a silent bad file)
     active = np.any(result.controller.b != 0, axis=1)
@@ -156,10 +166,16 @@ def run(args):
         print_json(d)
     else:
         gain = 1 - np.sum(result.predicted_cost) / np.sum(result.integrator_cost)
+        counts = ", ".join(f"{k} {int(np.sum(result.method == k))}" for k in ("lqg", "youla", "integrator", "off")
+                           if np.any(result.method == k))
+        limit = ""
+        if result.limit is not None:
+            limit = (f"; on the fitted models {np.sum(result.model_cost):.4g} +- "
+                     f"{np.sqrt(np.sum(result.model_cost_se ** 2)):.2g} against the limit "
+                     f"{np.sum(result.limit):.4g} ({np.sum(result.model_cost) / np.sum(result.limit):.3f} x)")
         sys.stdout.write(
-            f"{result.n_modes} modes, order {spec.order}, objective {spec.objective}: summed "
-            f"predicted cost {np.sum(result.predicted_cost):.4g} against {np.sum(result.integrator_cost):.4g} "
-            f"for the optimal integrators ({100 * gain:.1f} % lower); {int(result.fallback.sum())} "
-            f"modes keep their integrator; min modulus margin {np.min(result.modulus_margin):.3f}"
-            + (f"; wrote {args.out}" if args.out else "") + "\n")
+            f"{result.n_modes} modes ({counts}), objective {spec.objective}: summed predicted cost "
+            f"{np.sum(result.predicted_cost):.4g} on the measured PSD against {np.sum(result.integrator_cost):.4g} "
+            f"for the optimal integrators ({100 * gain:.1f} % lower){limit}; min modulus margin "
+            f"{np.min(result.modulus_margin):.3f}" + (f"; wrote {args.out}" if args.out else "") + "\n")
     return 0

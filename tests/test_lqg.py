@@ -1,0 +1,182 @@
+"""LQG controllers from telemetry and the per-mode choice of ``synthesize --method auto``.
+
+Every controller is scored by its exact true residual on a case whose answer is known
+(:func:`fastscc_ctrl.limits.model_residual` on the true model, itself checked in
+``test_limits.py``) against the limit of any causal controller and the integrator map of
+:func:`fastscc_ctrl.optimize.optimize_gains`; margins and stability are checked from the written
+(b, a) with numpy alone (np.roots, np.polyval), independently of :mod:`fastscc_ctrl.margins`.
+"""
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from fastscc_ctrl import Integrator, LoopModel, Plant
+from fastscc_ctrl.design import cost_difference_se, design_controllers
+from fastscc_ctrl.identify import ARNoiseModel, fit_ar_noise
+from fastscc_ctrl.limits import model_limit, model_residual, white_noise_gain
+from fastscc_ctrl.lqg import LQGSpec, lqg_controllers, lqg_from_telemetry
+from fastscc_ctrl.modal import ModalLoop, TimeSeriesTurbulence
+from fastscc_ctrl.optimize import optimize_gains
+from fastscc_ctrl.science import spectra_from_telemetry
+from fastscc_ctrl.synthesis import SynthesisSpec, synthesize
+
+PLANT = Plant(0.004, 0.001)
+
+
+def _records(model, n, seed, burn=4000):
+    rng = np.random.default_rng(seed)
+    m = model.n_modes
+    w = rng.standard_normal((n + burn, m)) * np.sqrt(model.q)
+    phi = np.stack([scipy.signal.lfilter([1.0], np.r_[1.0, -model.coef[j]], w[:, j]) for j in range(m)],
+                   axis=1)[burn:]
+    return phi + rng.standard_normal(phi.shape) * np.sqrt(model.r)
+
+
+def _ar1_case():
+    # the issue's case: 200 modes, poles 0.9-0.999 x SNR 0.01-100, unit variance
+    pole = np.repeat(1 - np.geomspace(0.1, 0.001, 20), 10)
+    snr = np.tile(np.geomspace(0.01, 100, 10), 20)
+    return ARNoiseModel(pole[:, None], 1 - pole ** 2, 1 / snr)
+
+
+def independent_margin_and_stability(plant, ctrl, n_grid=20000):
+    """min |1 + C P| on the unit circle and closed-loop stability, from (b, a) with numpy only."""
+    b, a = ctrl.coefficients()
+    p = plant.coefficients()
+    z = np.exp(1j * np.pi * (np.arange(n_grid) + 0.5) / n_grid)
+    mm, stable = [], []
+    for bi, ai in zip(np.atleast_2d(b), np.atleast_2d(a)):
+        zinv = 1 / z
+        c = np.polyval(bi[::-1], zinv) / np.polyval(ai[::-1], zinv)
+        mm.append(np.min(np.abs(1 + c * np.polyval(p[::-1], zinv))))
+        chi = np.zeros(max(ai.size, bi.size + p.size - 1))
+        chi[:ai.size] += ai
+        chi[:bi.size + p.size - 1] += np.convolve(bi, p)
+        stable.append(np.all(np.abs(np.roots(np.trim_zeros(chi, "b"))) < 1))
+    return np.array(mm), np.array(stable)
+
+
+def test_default_design_on_the_ar1_case_reaches_the_limit():
+    truth = _ar1_case()
+    limit = model_limit(PLANT, truth)
+    sums = []
+    for seed in (0, 1):
+        y = _records(truth, 4000, seed)
+        res = design_controllers(y, PLANT, spectra_from_telemetry(y, PLANT))
+        true = model_residual(LoopModel(PLANT, res.controller), truth)
+        sums.append(true.sum() / limit.sum())
+        # never far from the integrator map: at most 5 % of the modes worse than 1.02 x it
+        j_map = model_residual(LoopModel(PLANT, Integrator(optimize_gains(y, PLANT).gains.ravel())), truth)
+        assert np.mean(true > 1.02 * j_map) <= 0.05
+        # the prediction on the fitted model: the median mode within its standard error, the
+        # total never optimistic by more than 10 %
+        assert np.median(np.abs(res.model_cost - true) / res.model_cost_se) < 1.0
+        assert res.model_cost.sum() >= 0.9 * true.sum()
+        # every written controller: stable with the requested modulus margin, checked here
+        mm, stable = independent_margin_and_stability(PLANT, res.controller)
+        assert np.all(stable) and np.all(mm >= 0.5 * (1 - 1e-4))
+        np.testing.assert_allclose(res.limit, model_limit(PLANT, res.fit.model), rtol=1e-12)
+    # summed over the modes, within 5 % of the limit of any causal controller (mean of the two
+    # records; over four records this case gives 1.028-1.053, mean 1.043)
+    assert np.mean(sums) <= 1.05 and max(sums) <= 1.06
+
+
+def test_lqg_meets_a_binding_margin_with_the_least_noise_inflation():
+    # bright fast modes: the optimum's modulus margin is below 0.7, so the bound binds; the
+    # controller then has margin 0.7 (to the bisection's precision) and the smallest beta
+    truth = ARNoiseModel(np.array([[0.99], [0.995], [0.9]]), [0.0199, 0.00998, 0.19], [1e-3, 1e-4, 1e-3])
+    y = _records(truth, 4000, seed=2)
+    fit = fit_ar_noise(y, orders=(1,))
+    res = lqg_controllers(fit, PLANT, LQGSpec(min_modulus_margin=0.7))
+    mm, stable = independent_margin_and_stability(PLANT, res.controller)
+    assert np.all(stable) and np.all(mm >= 0.7 * (1 - 1e-4))
+    bound = res.noise_scale > 1
+    assert bound.any()
+    np.testing.assert_allclose(mm[bound], 0.7, atol=0.01)
+    free = lqg_controllers(fit, PLANT, LQGSpec(min_modulus_margin=0.3))
+    assert np.all(free.predicted_cost <= res.predicted_cost * (1 + 1e-12))  # the bound costs
+
+
+def _conv(x, y):
+    return np.stack([np.convolve(xi, yi) for xi, yi in zip(x, y)])
+
+
+def test_broadband_band_pass_modes_keep_the_youla_advantage():
+    # three boiling frozen-flow lines and a slow component per mode, all high-passed by a
+    # first-stage AO loop's rejection (1 - z^-1) / (1 - 0.7 z^-1), mostly bright: no AR(1) or
+    # AR(2) + noise follows it; the truth of any loop is the sum of the rational components'
+    # white-noise gains (Åström's recursion, checked in test_limits.py)
+    rng = np.random.default_rng(11)
+    m, n = 40, 4000
+    hp_num, hp_den = np.array([1.0, -1.0]), np.array([1.0, -0.7])
+    comps = []
+    for _ in range(3):
+        w = 2 * np.pi * rng.uniform(2, 60, m) * PLANT.ts
+        rho = rng.uniform(0.97, 0.995, m)
+        den = np.stack([np.convolve([1.0, -2 * rh * np.cos(wk), rh * rh], hp_den) for rh, wk in zip(rho, w)])
+        comps.append((np.tile(hp_num, (m, 1)), den, rng.uniform(0.2, 1, m) * (1 - rho)))
+    comps.append((np.tile(hp_num, (m, 1)), np.tile(np.convolve([1.0, -0.995], hp_den), (m, 1)),
+                  np.full(m, 1 - 0.995 ** 2)))
+    var = sum(q * white_noise_gain(nu, de) for nu, de, q in comps)
+    comps = [(nu, de, q / var) for nu, de, q in comps]
+    r = 1 / np.where(np.arange(m) < 28, rng.uniform(10, 100, m), rng.uniform(0.1, 3, m))
+    drive = rng.standard_normal((len(comps), n + 3000, m))
+    phi = sum(np.stack([scipy.signal.lfilter(nu[j], de[j], drive[c, :, j] * np.sqrt(q[j])) for j in range(m)], 1)
+              for c, (nu, de, q) in enumerate(comps))[3000:]
+    y = phi + rng.standard_normal((n, m)) * np.sqrt(r)
+
+    def truth(ctrl):
+        loop = LoopModel(PLANT, ctrl)
+        b, ac = (np.broadcast_to(c, (m, c.shape[-1])) for c in ctrl.coefficients())
+        chi = np.broadcast_to(loop.characteristic_polynomial(), (m, loop.characteristic_polynomial().shape[-1]))
+        out = sum(q * white_noise_gain(_conv(nu, ac), _conv(de, chi)) for nu, de, q in comps)
+        return out + r * white_noise_gain(_conv(b, np.tile(PLANT.coefficients(), (m, 1))), chi)
+
+    gains = np.geomspace(1e-3, 1.2, 120)
+    best_integrator = np.min([truth(Integrator(np.full(m, g))) for g in gains], axis=0)
+    spectra = spectra_from_telemetry(y, PLANT)
+    youla = truth(synthesize(spectra, SynthesisSpec(8, 0.5)).controller)
+    auto = design_controllers(y, PLANT, spectra)
+    default = truth(auto.controller)
+    assert np.mean(auto.method == "youla") > 0.5  # the test sends most modes to Youla
+    assert default.sum() <= 1.02 * youla.sum()
+    assert default.sum() < 0.7 * best_integrator.sum()
+
+
+def test_cost_difference_se_matches_the_scatter_over_records():
+    # the standard error of J(C1) - J(C2) on measured spectra, against the spread of that
+    # difference over 40 independent records of one AR(1) mode: their ratio is within 0.7-1.4
+    # (the sample sd of 40 normal values is within 25 % of the truth with probability 0.99,
+    # the rest of the margin for the approximation of the multitaper's band variance)
+    truth = ARNoiseModel(np.full((40, 1), 0.98), 1 - 0.98 ** 2, 0.05)
+    y = _records(truth, 4000, seed=3)
+    spectra = spectra_from_telemetry(y, PLANT)
+    c1, c2 = Integrator(np.full(40, 0.2)), Integrator(np.full(40, 0.6))
+    cost = spectra.cost("frame")
+    diff = cost.of(c1) - cost.of(c2)
+    se = cost_difference_se(spectra, c1, c2, 4000)
+    assert 0.7 < np.median(se) / diff.std(ddof=1) < 1.4
+
+
+def test_closed_loop_telemetry_fits_the_pseudo_open_loop():
+    truth = ARNoiseModel(np.full((6, 1), 0.99), 1 - 0.99 ** 2, 0.01)
+    phi = _records(ARNoiseModel(truth.coef, truth.q, 0.0), 6000, seed=4)
+    run = ModalLoop(PLANT, Integrator(0.3), n_sub=1).simulate(TimeSeriesTurbulence(phi), 0.1,
+                                                                rng=np.random.default_rng(5))
+    res = lqg_from_telemetry(run.measurements[500:], LoopModel(PLANT, Integrator(0.3)))
+    z = (res.fit.model.coef[:, 0] - 0.99) / res.fit.coef_se[:, 0]
+    assert np.all(np.abs(z) < 4)
+
+
+def test_refusals():
+    y = np.random.default_rng(0).standard_normal((256, 2))
+    spectra = spectra_from_telemetry(y, PLANT)
+    with pytest.raises(ValueError, match="method"):
+        design_controllers(y, PLANT, spectra, method="h2")
+    with pytest.raises(ValueError, match="z must be"):
+        design_controllers(y, PLANT, spectra, z=-1.0)
+    with pytest.raises(ValueError, match="min_modulus_margin"):
+        LQGSpec(min_modulus_margin=1.0)
+    with pytest.raises(TypeError, match="ARNoiseFit"):
+        lqg_controllers(ARNoiseModel([[0.5]], 1.0, 1.0), PLANT)
