@@ -8,7 +8,9 @@ DM's delay, i.e. the LQG controller of the frame residual; Anderson & Moore, *Op
 Filtering*, 1979, ch. 4; Åström & Wittenmark, *Computer-Controlled Systems*, ch. 11).
 
 **Margins.** Each loop's modulus margin min |1 + H_OL| is computed from the written (b, a) in
-the exact discrete model (:func:`fastscc_ctrl.margins.margins`); where the optimum misses the
+the exact discrete model (:func:`modulus_margin`); the loop is stable by construction (its
+characteristic polynomial is D(z) C_T(z), the DM mixing's minimum-phase factor times the
+Kalman predictor's stable denominator, :mod:`fastscc_ctrl.limits`); where the optimum misses the
 requested bound, the mode gets the Kalman controller designed for a noise variance beta r with
 the smallest beta >= 1 that meets it (a geometric grid, then bisection in log beta): a more
 cautious filter, lower bandwidth, larger margin. This is the best controller of that family
@@ -28,10 +30,11 @@ from .controllers import FilterController
 from .identify import ORDERS, ARNoiseFit, ARNoiseModel, fit_ar_noise
 from .limits import kalman_controller, model_limit, model_residual
 from .loop import HasPlant, LoopModel, Plant, as_plant
-from .margins import margins
+from .crossings import golden_section_min
 from .pol import pseudo_open_loop
 
-__all__ = ["LQGSpec", "LQGResult", "lqg_controllers", "lqg_from_telemetry", "predicted_residual"]
+__all__ = ["LQGSpec", "LQGResult", "lqg_controllers", "lqg_from_telemetry", "predicted_residual",
+           "modulus_margin"]
 
 _BETA_GRID = 2.0 ** (np.arange(1, 61) / 2)  # noise inflation factors tried, up to 2^30
 
@@ -99,8 +102,57 @@ class LQGResult(HasPlant):
         return int(self.limit.size)
 
 
+def modulus_margin(loop, n_grid=4096, block=1024):
+    """min_f |1 + H_OL(f)| of every mode's loop: a grid, then golden-section refinement.
+
+    The minimum over ``n_grid`` frequencies on [0, f_n], refined in the two grid cells
+    around it by golden-section search to double precision (the minimum of the grid's
+    bracket is the margin's when the grid resolves |1 + H_OL|'s features, as 4,096 points
+    do for these controllers; :func:`fastscc_ctrl.margins.margins` gives the same value
+    with its crossings, at many times the cost). The sampled loop is the discrete one.
+
+    Parameters
+    ----------
+    loop : LoopModel
+        One controller per mode, shape (M,).
+    n_grid : int
+        Grid points.
+    block : int
+        Modes per block (memory: block x n_grid complex values).
+
+    Returns
+    -------
+    ndarray (M,)
+    """
+    loop = loop.with_model("discrete")
+    b, a = loop.controller.coefficients()
+    m = b.shape[0]
+    p = loop.plant.coefficients()
+    f = np.linspace(0.0, loop.nyquist_hz, n_grid)
+    n_pow = max(b.shape[1], a.shape[1], p.size)
+    powers = np.exp(-2j * np.pi * f * loop.ts)[None, :] ** np.arange(n_pow)[:, None]  # (n, K)
+    plant_f = p @ powers[:p.size]
+    out = np.empty(m)
+    for lo in range(0, m, block):  # polynomials on the grid as matrix products, by blocks
+        sl = slice(lo, min(lo + block, m))
+        bb, aa = b[sl], a[sl]
+        ret = np.abs(1 + (bb @ powers[:bb.shape[1]]) / (aa @ powers[:aa.shape[1]]) * plant_f)
+        k = np.argmin(ret, axis=1)
+        rows = np.arange(ret.shape[0])
+
+        def dist(x, bb=bb, aa=aa):
+            zinv = np.exp(-2j * np.pi * x * loop.ts)
+            num = sum(bb[:, j] * zinv ** j for j in range(bb.shape[1]))
+            den = sum(aa[:, j] * zinv ** j for j in range(aa.shape[1]))
+            return np.abs(1 + num / den * sum(c * zinv ** j for j, c in enumerate(p)))
+
+        _, val = golden_section_min(dist, f[np.maximum(k - 1, 0)], f[np.minimum(k + 1, n_grid - 1)])
+        out[sl] = np.minimum(val, ret[rows, k])
+    return out
+
+
 def _margin_of(plant, model, beta):
-    return np.asarray(margins(LoopModel(plant, kalman_controller(plant, model, beta))).modulus_margin, float)
+    return modulus_margin(LoopModel(plant, kalman_controller(plant, model, beta)))
 
 
 def _sub(model, idx):
@@ -212,7 +264,7 @@ def lqg_controllers(fit, plant, spec=LQGSpec()):
     beta = _noise_scales(plant, fit.model, spec.min_modulus_margin)
     ctrl = kalman_controller(plant, fit.model, beta)
     loop = LoopModel(plant, ctrl)
-    mm = np.asarray(margins(loop).modulus_margin, dtype=float)
+    mm = modulus_margin(loop)
     cost, se = predicted_residual(loop, fit)
     return LQGResult(ctrl, fit, model_limit(plant, fit.model), cost, se, beta, mm, plant, spec)
 
