@@ -47,7 +47,7 @@ _HEADER = {"ts": "TS", "delay": "DELAY", "model": "MODEL", "controller": "CONTRO
            "nperseg": "NPERSEG", "window": "WINDOW", "combine": "COMBINE", "gain_max": "GMAX",
            "gain_min": "GMIN", "min_gain_margin": "MINGM", "min_phase_margin": "MINPM",
            "min_improvement": "MINIMPR", "psd_method": "PSDMETH", "n_tapers": "NTAPERS",
-           "optical_gain": "OPTGAIN", "n_filled": "NFILLED", "objective": "OBJECTIV", "path": "POLPATH",
+           "optical_gain": "OPTGAIN", "n_filled": "NFILLED", "objective": "OBJECTIV", "spectrum": "SPECTRUM", "path": "POLPATH",
            "n_frames": "NFRAMES", "command": "COMMAND", "date": "DATE", "version": "VERSION"}
 _COMMENTS = {**{card: comment for card, (_, comment) in CORE_KEYS.items()},
              "NPERSEG": "Welch segment length (frames)",
@@ -58,6 +58,7 @@ _COMMENTS = {**{card: comment for card, (_, comment) in CORE_KEYS.items()},
              "PSDMETH": "PSD estimator", "NTAPERS": "multitaper: sine tapers",
              "OPTGAIN": "optical gain (median if per mode)",
              "NFILLED": "telemetry samples filled (dropouts)", "OBJECTIV": "what the gains minimise",
+             "SPECTRUM": "eq. 2 on the measured PSD or the fitted model",
              "POLPATH": "telemetry path used",
              "NFRAMES": "telemetry frames", "COMMAND": "command that wrote the file"}
 

@@ -41,6 +41,7 @@ each mode is the candidate with the smallest information criterion (BIC by defau
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
 import scipy.ndimage
 import scipy.signal
 import scipy.stats
@@ -369,12 +370,14 @@ def _unit_terms(y, coef, lam, cols=None):
     return quad.reshape(-1, g).sum(axis=1), logdet.reshape(-1, g).sum(axis=1)
 
 
-def _block_terms(y, cols, coef, phi, c, d, sbar, rows_per_pass=64):
+def _block_terms(y, cols, coef, phi, c, d, sbar, rows_per_pass=32):
     """(quadratic form, log det) of the records ``y[:, cols]``, in passes of rows.
 
     Only ``rows_per_pass`` + n rows of the recursion are held (the last n carried over), so
     the working array stays in cache; e'e, U'e and U'U are accumulated pass by pass, and the
-    records are gathered a pass at a time.
+    records are gathered a pass at a time. Once every U column of the block has decayed below
+    1e-20 (U_k = e_1' Phi^k, |U_0| = 1, a stable filter), the rest of the record runs on the
+    innovations alone: U's further terms are below rounding.
     """
     n_frames, width = y.shape[0], cols.size
     n = coef.shape[-1]
@@ -396,6 +399,7 @@ def _block_terms(y, cols, coef, phi, c, d, sbar, rows_per_pass=64):
     contiguous = bool(np.all(np.diff(cols) == 1))
     ys = np.zeros((rows_per_pass + n, width))  # y_{t0-n} .. y_{t1-1}, zero before the record
     prod = np.empty((rows_per_pass, width))
+    with_u = True
     for t0 in range(0, n_frames, rows_per_pass):
         t1 = min(t0 + rows_per_pass, n_frames)
         rows_now = t1 - t0
@@ -408,22 +412,26 @@ def _block_terms(y, cols, coef, phi, c, d, sbar, rows_per_pass=64):
         for i in range(n):
             np.multiply(ys[n - i - 1:n - i - 1 + rows_now], coef[:, i], out=prod[:rows_now])
             v -= prod[:rows_now]
-        blk[:, width:] = 0.0
+        live = buf.shape[1] if with_u else width  # recursion columns still needed
+        if with_u:
+            blk[:, width:] = 0.0
         if t0 == 0:
             for k in range(min(n, t1)):
                 blk[k, width:] = starts[k].T.ravel()
         for k in range(n, n + t1 - t0):  # x_k = in_k - sum_i c_i x_{k-i}
             for i in range(n):
-                np.multiply(buf[k - 1 - i], ct[i], out=tmp)
-                buf[k] -= tmp
+                np.multiply(buf[k - 1 - i, :live], ct[i, :live], out=tmp[:live])
+                buf[k, :live] -= tmp[:live]
         e = blk[:, :width]
-        u = blk[:, width:].reshape(t1 - t0, n, width)
         ee += np.einsum("km,km->m", e, e)
-        for j in range(n):
-            b[:, j] += np.einsum("km,km->m", u[:, j], e)
-            for i in range(j + 1):
-                gram[:, i, j] += np.einsum("km,km->m", u[:, i], u[:, j])
-        buf[:n] = buf[rows_now:rows_now + n]
+        if with_u:
+            u = blk[:, width:].reshape(t1 - t0, n, width)
+            for j in range(n):
+                b[:, j] += np.einsum("km,km->m", u[:, j], e)
+                for i in range(j + 1):
+                    gram[:, i, j] += np.einsum("km,km->m", u[:, i], u[:, j])
+            with_u = np.max(np.abs(blk[-n:, width:]), initial=0.0) >= 1e-20
+        buf[:n, :live] = buf[rows_now:rows_now + n, :live]
         ys[:n] = ys[rows_now:rows_now + n]
     for j in range(n):
         for i in range(j):
@@ -503,11 +511,16 @@ def _profile(y, u, cols=None):
     return -0.5 * (n * np.log(2 * np.pi * q) + logdet + n), q
 
 
-def _batched(fun, y, points):
-    """``fun(y, u, cols)`` at several parameter points (list of (d, M) arrays), in one pass."""
+def _batched(fun, y, points, modes=None):
+    """``fun(y, u, cols)`` at several parameter points (list of (d, m) arrays), in one pass.
+
+    ``modes`` (m,): the records' modes of the points' columns (default all, in order), so a
+    subset of modes is evaluated without copying the records.
+    """
     n_pts = len(points)
-    m = y.shape[1]
-    vals = fun(y, np.concatenate(points, axis=1), np.tile(np.arange(m), n_pts))
+    modes = np.arange(y.shape[1]) if modes is None else modes
+    m = modes.size
+    vals = fun(y, np.concatenate(points, axis=1), np.tile(modes, n_pts))
     return [tuple(v[i * m:(i + 1) * m] for v in vals) if isinstance(vals, tuple) else vals[i * m:(i + 1) * m]
             for i in range(n_pts)]
 
@@ -610,8 +623,8 @@ def _scoring(y, u, bands, n_iter):
         idx = np.nonzero(active)[0]
         if idx.size == 0:
             break
-        ya, ua, fc = y[:, idx], u[:, idx], f0[idx]
-        vals = [v[0] for v in _batched(_profile, ya, [ua + h * eye[i][:, None] for i in range(d)])]
+        ua, fc = u[:, idx], f0[idx]
+        vals = [v[0] for v in _batched(_profile, y, [ua + h * eye[i][:, None] for i in range(d)], idx)]
         grad = np.stack([(vals[i] - fc) / h for i in range(d)])  # (d, m)
         info = y.shape[2] * _profile_information(_u_scores(ua, wb), nb)
         info += 1e-6 * np.trace(info, axis1=1, axis2=2)[:, None, None] / d * eye  # scale-free damping
@@ -626,7 +639,7 @@ def _scoring(y, u, bands, n_iter):
             sub = np.nonzero(~taken)[0]
             dsub = direction[:, sub]
             dsub = dsub / np.maximum(np.abs(dsub).max(axis=0), 1.0)
-            ft = _profile(ya[:, sub], ua[:, sub] + s * dsub)[0]
+            ft = _profile(y, ua[:, sub] + s * dsub, idx[sub])[0]
             better = ft > best[sub]
             sel = sub[better]
             newu[:, sel] = ua[:, sel] + s * dsub[:, better]
@@ -644,7 +657,7 @@ def _scoring(y, u, bands, n_iter):
 def _periodogram(y):
     """Periodogram (K, M) of records (N, M, g), mean over each mode's g records, DC dropped."""
     n = y.shape[0]
-    spec = np.mean(np.abs(np.fft.rfft(y, axis=0)[1:(n + 1) // 2]) ** 2, axis=2) / n
+    spec = np.mean(np.abs(scipy.fft.rfft(y, axis=0, workers=-1)[1:(n + 1) // 2]) ** 2, axis=2) / n
     return spec, 2 * np.pi * np.arange(1, (n + 1) // 2) / n
 
 
@@ -668,12 +681,26 @@ def _whittle_values(bands, coef, lam):
     """Banded Whittle log-likelihood, the scale profiled, of per-mode (coef (M, n), lam (M,)).
 
     -sum_b n_b [log S(w_b) + Ibar_b / S(w_b)] over the band-averaged periodogram (Whittle
-    1953; :func:`_bands`): no recursion, so it screens many candidates cheaply.
+    1953; :func:`_bands`): no recursion, so it screens many candidates cheaply (real
+    arithmetic: |A|^2 = (1 - sum a_i cos i w)^2 + (sum a_i sin i w)^2).
     """
+    return _whittle_from_ar(bands, _ar_power(bands[0], coef), lam)
+
+
+def _ar_power(w, coef):
+    """1 / |A(e^{-i w})|^2 of per-mode AR coefficients at frequencies w, (K, M)."""
+    re = np.ones((w.size, coef.shape[0]))
+    im = np.zeros((w.size, coef.shape[0]))
+    for i in range(coef.shape[-1]):
+        re -= np.cos((i + 1) * w)[:, None] * coef[:, i]
+        im += np.sin((i + 1) * w)[:, None] * coef[:, i]
+    return 1.0 / (re * re + im * im)
+
+
+def _whittle_from_ar(bands, ar, lam):
+    """:func:`_whittle_values` from 1 / |A|^2 on the bands."""
     wb, nb, spec = bands
-    zinv = np.exp(-1j * wb)[:, None]
-    a = 1 - sum(coef[:, i] * zinv ** (i + 1) for i in range(coef.shape[-1]))
-    g = 1.0 / np.abs(a) ** 2 + lam
+    g = ar + lam
     total = nb.sum()
     return -total * np.log(nb @ (spec / g) / total) - nb @ np.log(g)
 
@@ -698,8 +725,8 @@ def _start_ar1(bands):
     The grid covers the slow, noise-buried modes whose exact likelihood has a second, spurious
     maximum near p = 0 (white noise).
     """
-    poles = np.r_[0.0, 0.5, 1 - np.geomspace(0.3, 3e-4, 14)]
-    lams = np.geomspace(1e-4, 1e5, 19)
+    poles = np.r_[0.0, 0.3, 0.5, 1 - np.geomspace(0.4, 1e-4, 40)]
+    lams = np.geomspace(1e-4, 1e5, 37)
     cand = [((p,), lam) for p in poles for lam in lams]
     pick = _whittle_best(bands, cand)
     p0 = np.array([c[0][0] for c in cand])[pick]
@@ -708,10 +735,10 @@ def _start_ar1(bands):
 
 
 def _autocovariance(y, n_lags):
-    """Sample autocovariances gamma_0..gamma_{n_lags} of every mode (zero-padded FFT), (L, M)."""
+    """Sample autocovariances gamma_0..gamma_{n_lags} of every mode, (L, M): lagged products,
+    mean over each mode's records."""
     n = y.shape[0]
-    spec = np.mean(np.abs(np.fft.rfft(y, 2 * n, axis=0)) ** 2, axis=2)
-    return np.fft.irfft(spec, 2 * n, axis=0)[:n_lags + 1] / n
+    return np.stack([np.einsum("tmg,tmg->m", y[:n - k], y[k:]) for k in range(n_lags + 1)]) / (n * y.shape[2])
 
 
 def _moments_ar2(acov):
@@ -763,15 +790,19 @@ def _ar2_candidates(y, spec, w, bands):
     w0 = w[np.argmax(smooth, axis=0)]
     shapes = [(np.full(m, rho), w0) for rho in (0.9, 0.97, 0.99, 0.997, 0.999)]
     shapes += [(np.full(m, rho), np.zeros(m)) for rho in (0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999)]
-    cands = [_moments_ar2(acov)]
+    shape_u = [_moments_ar2(acov)]
     for rho, w_osc in shapes:
         k2 = np.clip(-rho * rho, -0.9999, 0.9999)
         k1 = np.clip(2 * rho * np.cos(w_osc) / (1 - k2), -0.99999, 0.99999)
-        cands.append(np.stack([np.arctanh(k1), np.arctanh(k2),
-                               _log_noise_ratio(acov, _step_up(np.stack([k1, k2], -1)))]))
-    cands = [c + np.array([[0.0], [0.0], [shift]]) for c in cands for shift in (-2.3, 0.0, 2.3)]
-    vals = np.stack([_whittle_values(bands, _step_up(np.tanh(c[:2].T)), np.exp(c[2])) for c in cands])
-    return np.stack(cands), vals
+        shape_u.append(np.stack([np.arctanh(k1), np.arctanh(k2),
+                                 _log_noise_ratio(acov, _step_up(np.stack([k1, k2], -1)))]))
+    cands, vals = [], []
+    for c in shape_u:  # |A|^2 once per shape, three noise ratios on it
+        ar = _ar_power(bands[0], _step_up(np.tanh(c[:2].T)))
+        for shift in (-2.3, 0.0, 2.3):
+            cands.append(c + np.array([[0.0], [0.0], [shift]]))
+            vals.append(_whittle_from_ar(bands, ar, np.exp(c[2] + shift)))
+    return np.stack(cands), np.stack(vals)
 
 
 def _start_ar2(y, cands, vals, u1):

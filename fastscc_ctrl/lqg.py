@@ -160,30 +160,34 @@ def _sub(model, idx):
 
 
 def _noise_scales(plant, model, bound):
-    """The smallest beta >= 1 per mode whose Kalman controller meets the modulus-margin bound."""
+    """The smallest beta >= 1 per mode whose Kalman controller meets the modulus-margin bound,
+    and that controller's modulus margin."""
     beta = np.ones(model.n_modes)
-    ok = _margin_of(plant, model, beta) >= bound
+    mm = _margin_of(plant, model, beta)
+    ok = mm >= bound
     lo = np.ones(model.n_modes)
     for b in _BETA_GRID:  # geometric grid on the failing modes
         idx = np.nonzero(~ok)[0]
         if idx.size == 0:
             break
-        passed = _margin_of(plant, _sub(model, idx), np.full(idx.size, b)) >= bound
-        beta[idx[passed]] = b
+        got = _margin_of(plant, _sub(model, idx), np.full(idx.size, b))
+        passed = got >= bound
+        beta[idx[passed]], mm[idx[passed]] = b, got[passed]
         lo[idx[~passed]] = b
         ok[idx[passed]] = True
     if not ok.all():
         raise ValueError(f"{int((~ok).sum())} modes meet the modulus margin {bound} with no noise "
                          f"inflation up to {_BETA_GRID[-1]:.3g}")
     idx = np.nonzero(beta > 1)[0]
-    hi, low = beta[idx], lo[idx]
+    hi, low, mm_hi = beta[idx], lo[idx], mm[idx]
     for _ in range(8 if idx.size else 0):  # bisection in log beta, vectorised over the bound modes
         mid = np.sqrt(hi * low)
-        passed = _margin_of(plant, _sub(model, idx), mid) >= bound
-        hi = np.where(passed, mid, hi)
+        got = _margin_of(plant, _sub(model, idx), mid)
+        passed = got >= bound
+        hi, mm_hi = np.where(passed, mid, hi), np.where(passed, got, mm_hi)
         low = np.where(passed, low, mid)
-    beta[idx] = hi
-    return beta
+    beta[idx], mm[idx] = hi, mm_hi
+    return beta, mm
 
 
 def _stationary(coef):
@@ -261,10 +265,9 @@ def lqg_controllers(fit, plant, spec=LQGSpec()):
     plant = as_plant(plant, "discrete")
     if not isinstance(fit, ARNoiseFit):
         raise TypeError(f"fit must be an ARNoiseFit, got {type(fit).__name__}")
-    beta = _noise_scales(plant, fit.model, spec.min_modulus_margin)
+    beta, mm = _noise_scales(plant, fit.model, spec.min_modulus_margin)
     ctrl = kalman_controller(plant, fit.model, beta)
     loop = LoopModel(plant, ctrl)
-    mm = modulus_margin(loop)
     cost, se = predicted_residual(loop, fit)
     return LQGResult(ctrl, fit, model_limit(plant, fit.model), cost, se, beta, mm, plant, spec)
 

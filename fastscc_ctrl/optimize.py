@@ -50,14 +50,17 @@ from .controllers import LeakyIntegrator, LinearController
 from .dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES, fill_dropouts
 from .gainmap import (FLAG_LOW_SNR, FLAG_MARGIN_BOUND, FLAG_MASKED, FLAG_NO_SIGNAL, FLAG_SWITCHED_OFF,
                       GainMap, now_utc)
-from .gains import GainSearch, improvement_standard_error, minimize_cost, rejection_coefficients
+from .crossings import golden_section_min
+from .gains import GainSearch, gain_grid, improvement_standard_error, minimize_cost, rejection_coefficients
+from .identify import fit_ar_noise
+from .limits import model_residual
 from .loop import LoopModel, Plant
 from .margins import crossover_margins, is_stable, margin_limited_gain
 from .psd import DEFAULT_TAPERS
 from .spectra import POL_METHODS, Estimator, open_loop_spectrum
 from .science import ScienceSpectra, minimize_science_cost
 
-__all__ = ["optimize_gains", "DEFAULT_LEAKS", "POL_METHODS", "OBJECTIVES"]
+__all__ = ["optimize_gains", "model_gains", "DEFAULT_LEAKS", "POL_METHODS", "OBJECTIVES", "SPECTRA"]
 
 #: Leak grid of the leaky controller's joint optimisation.
 DEFAULT_LEAKS = tuple(np.round(np.linspace(0.9, 1.0, 11), 10))
@@ -76,11 +79,50 @@ def _split(series):
     return series if isinstance(series, tuple) else (series,)
 
 
+#: What ``optimize_gains`` minimises eq. 2 on.
+SPECTRA = ("measured", "model")
+
+
+def model_gains(model, plant, leak, gain_min, gain_max, n_grid=64):
+    """Per-mode gain of g / (1 - l z^-1) minimising the exact frame residual on a model.
+
+    Parameters
+    ----------
+    model : ARNoiseModel
+        AR(n) + noise of every mode (M,).
+    plant : Plant
+        The sampled loop (discrete model).
+    leak : float
+        Leak l in (0, 1].
+    gain_min, gain_max : float
+        The gain bounds (the margins' bound above).
+    n_grid : int
+        Grid gains (:func:`fastscc_ctrl.gains.gain_grid`) before the golden-section refinement
+        between the grid minimum's neighbours.
+
+    Returns
+    -------
+    gains, costs : ndarray (M,)
+        The optimum and :func:`fastscc_ctrl.limits.model_residual` there.
+    """
+    m = model.n_modes
+
+    def cost(g):
+        return model_residual(LoopModel(plant, LeakyIntegrator(g, leak)), model)
+
+    grid = gain_grid(gain_min, gain_max, n_grid)
+    values = np.stack([cost(np.full(m, g)) for g in grid])  # a loop over grid gains, all modes each
+    k = np.argmin(values, axis=0)
+    g, j = golden_section_min(cost, grid[np.maximum(k - 1, 0)], grid[np.minimum(k + 1, grid.size - 1)], 60)
+    better = values[k, np.arange(m)] < j
+    return np.where(better, grid[k], g), np.where(better, values[k, np.arange(m)], j)
+
+
 def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
                    combine="sum", search=None, leaks=DEFAULT_LEAKS, closed_loop_gain=None,
                    closed_loop_leak=1.0, commands=None, pol_method="time", mask=None,
                    objective="frame", n_tapers=DEFAULT_TAPERS, optical_gain=1.0,
-                   dropouts="error", max_gap=DEFAULT_MAX_GAP):
+                   dropouts="error", max_gap=DEFAULT_MAX_GAP, spectrum="measured"):
     """Optimise a gain (and leak) per mode from telemetry.
 
     Parameters
@@ -131,6 +173,13 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         frames) filled by linear interpolation (:mod:`fastscc_ctrl.dropouts`).
     max_gap : int
         Longest gap filled (frames).
+    spectrum : {"measured", "model"}
+        Minimise paper eq. 2 on the measured PSD (default), or exactly on each mode's
+        maximum-likelihood AR(1)/AR(2) + noise model of the (pseudo) open-loop series
+        (:func:`fastscc_ctrl.identify.fit_ar_noise`; the residual by
+        :func:`fastscc_ctrl.limits.model_residual`, minimised on the gain grid and refined by
+        golden-section search); frame objective only. The switch-off test stays on the
+        measured PSD.
 
     Returns
     -------
@@ -163,6 +212,10 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     if dropouts not in DROPOUT_MODES:
         raise ValueError(f"dropouts must be one of {DROPOUT_MODES}, got {dropouts!r}")
+    if spectrum not in SPECTRA:
+        raise ValueError(f"spectrum must be one of {SPECTRA}, got {spectrum!r}")
+    if spectrum == "model" and objective != "frame":
+        raise ValueError("spectrum='model' needs objective='frame' (the model is of the frames)")
     if combine == "amplitude" and isinstance(coeffs, tuple):
         warnings.warn("combine='amplitude' (the paper's sqrt(cos^2 + sin^2)) shows the optimiser "
                       "an SNR 0.43x or less of the pair's and lowers the gains of faint modes (see "
@@ -226,6 +279,11 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     highs = []
     spectra = (ScienceSpectra.from_measured(f, psd2[:, active], sampled, weights=w)
                if objective == "science" else None)
+    fitted = None
+    if spectrum == "model":  # in loop-gain units: the series carry the optical gain
+        fit = fit_ar_noise(tuple(x.reshape(x.shape[0], -1)[:, active] for x in series)
+                           if isinstance(series, tuple) else series.reshape(series.shape[0], -1)[:, active])
+        fitted = fit.model
     up_a = np.zeros(active.sum(), bool)
     for lk in leak_grid:  # a loop over candidate leaks, each vectorised over all modes
         g_hi = search.gain_max or min(margin_limited_gain(
@@ -235,7 +293,10 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
             raise ValueError(f"gain bound {g_hi:.4g} (from the margins at leak {lk}) is not above "
                              f"gain_min = {search.gain_min}")
         highs.append(g_hi)
-        if spectra is None:
+        if fitted is not None:
+            g, j = model_gains(fitted, sampled, lk, search.gain_min, g_hi, search.n_grid)
+            low = g <= search.gain_min * (1 + 1e-9)
+        elif spectra is None:
             g, j, low = minimize_cost(f, psd2[:, active], rejection_coefficients(plant, f, lk),
                                       search.gain_min, g_hi, search.n_grid, weights=w)
         else:
@@ -284,7 +345,8 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
             "min_improvement": float(search.min_improvement),
             "optical_gain": float(og_modes.flat[0] if uniform_og else np.median(og_modes)),
             "n_filled": int(n_filled), "path": path,
-            "objective": objective, "n_frames": int(n_frames), "date": now_utc(), "version": __version__}
+            "objective": objective, "spectrum": spectrum, "n_frames": int(n_frames), "date": now_utc(),
+            "version": __version__}
     meta = {k: v for k, v in meta.items() if v is not None}  # a FITS card cannot hold None
     og_flat = og_modes.ravel()
     diag = {"f": f, "psd": psd2 / og_flat ** 2, "weights": w, "dof": spec.dof, "spectrum": spec,

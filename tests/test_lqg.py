@@ -180,3 +180,26 @@ def test_refusals():
         LQGSpec(min_modulus_margin=1.0)
     with pytest.raises(TypeError, match="ARNoiseFit"):
         lqg_controllers(ARNoiseModel([[0.5]], 1.0, 1.0), PLANT)
+
+
+def test_gains_on_the_model_spectrum_minimise_the_model_residual():
+    # optimize_gains(spectrum="model"): every active gain is the minimum of the exact residual
+    # on the mode's fitted model (checked at +-1 %), and on the truth the map is within 10 %
+    # of the best integrator chosen with the truth, summed (the measured-PSD map: 1.064 x on
+    # the 200-mode case of reports/lqg)
+    truth = ARNoiseModel(np.repeat(1 - np.geomspace(0.1, 0.002, 8), 3)[:, None], 1.0, 0.0)
+    truth = ARNoiseModel(truth.coef, 1 - truth.coef[:, 0] ** 2, np.tile([0.01, 0.3, 3.0], 8))
+    y = _records(truth, 4000, seed=8)
+    gm = optimize_gains(y, PLANT, spectrum="model")
+    g = gm.gains.ravel()
+    on = g > 0
+    model = fit_ar_noise(y).model
+    at = model_residual(LoopModel(PLANT, Integrator(g)), model)
+    for k in (0.99, 1.01):
+        assert np.all(model_residual(LoopModel(PLANT, Integrator(np.where(on, g * k, g))), model)[on]
+                      >= at[on] * (1 - 1e-9))
+    grid = np.geomspace(1e-4, 1.2, 400)
+    best = np.min([model_residual(LoopModel(PLANT, Integrator(np.full(24, x))), truth) for x in grid], axis=0)
+    assert model_residual(LoopModel(PLANT, Integrator(g)), truth).sum() <= 1.10 * best.sum()
+    with pytest.raises(ValueError, match="objective='frame'"):
+        optimize_gains(y, PLANT, spectrum="model", objective="science")

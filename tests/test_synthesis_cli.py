@@ -62,7 +62,7 @@ def test_json_and_files_agree_and_pass_independent_checks(telemetry, tmp_path, c
         if method == "youla":  # integral action (the default): A(1) = 0, a pole of C at z = 1
             assert abs(np.sum(ctrl.a[i])) < 1e-9
     assert {p.name for p in (tmp_path / "rep").iterdir()} == {"synthesis.md", "cost_ratio.png",
-                                                             "loop_shapes.png"}
+                                                             "loop_shapes.png", "model_psd.png"}
     # no overwrite without --force, and the file is untouched
     before = out.read_bytes()
     assert main(argv[:-3]) == 2

@@ -12,7 +12,7 @@ from .._atomic import check_writable
 from ..gains import GainSearch
 from ..loop import Plant
 from ..dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES
-from ..optimize import DEFAULT_LEAKS, OBJECTIVES, optimize_gains
+from ..optimize import DEFAULT_LEAKS, OBJECTIVES, SPECTRA, optimize_gains
 from ..psd import DEFAULT_TAPERS
 from ..rejection import empirical_rejection, fit_rejection
 from ..telemetry import FITS_SUFFIXES, load_mode_array, load_telemetry
@@ -151,6 +151,10 @@ def add_parser(subparsers):
                    help="what the gains minimise: the frame-averaged residual the telemetry "
                    "sees (paper eq. 2, default) or the within-frame residual the science camera "
                    "integrates (exact sampled loop, power-law PSD model above Nyquist)")
+    p.add_argument("--spectrum", choices=SPECTRA, default="measured",
+                   help="minimise eq. 2 on the measured PSD (default) or exactly on each mode's "
+                   "maximum-likelihood AR(1)/AR(2) + noise model (frame objective; 15-50x slower, "
+                   "reports/lqg)")
     p.add_argument("--nperseg", type=positive_int,
                    help="Welch PSD with this segment length (frames; 256: the paper's); default: "
                    "whole-record sine multitaper, which resolves slow modes")
@@ -266,7 +270,8 @@ def run(args):
         gm = optimize_gains(tel.series, Plant(ts, delay, args.model), args.controller, args.nperseg,
                             args.combine, search, DEFAULT_LEAKS, g_cl, l_cl, commands,
                             args.pol_method, mask, objective=args.objective, n_tapers=args.tapers,
-                            optical_gain=optical, dropouts=args.dropouts, max_gap=args.max_gap)
+                            optical_gain=optical, dropouts=args.dropouts, max_gap=args.max_gap,
+                            spectrum=args.spectrum)
     if command_line(args):  # provenance: the COMMAND of the file
         gm = dataclasses.replace(gm, meta={**gm.meta, "command": command_line(args)})
     for w in caught:

@@ -1,9 +1,12 @@
-"""Synthesis report: per-mode cost against the optimal integrators, and loop shapes.
+"""Synthesis report: per-mode cost against the optimal integrators, loop shapes, fitted models.
 
-Figures: (a) the predicted cost of each mode's synthesised controller and of its optimal
-leaky integrator relative to its optimal integrator (same modulus margin); (b) |H_rej|^2 and
-|H_n|^2 of a bright and a faint mode, synthesised against integrator, over the measured PSD
-(Gerard et al. 2018, figure 5a presentation). Table: the summed costs and the modes.
+Figures: (a) the predicted cost of each mode's written controller (LQG, Youla or integrator,
+``synthesize --method``) and of its optimal leaky integrator relative to its optimal
+integrator (same modulus margin); (b) |H_rej|^2 and |H_n|^2 of a bright and a faint mode,
+written against integrator, over the measured PSD (Gerard et al. 2018, figure 5a
+presentation); (c) the fitted AR(n) + noise model's PSD beside the measured one for a
+bright, a middle and a faint mode. Tables: the summed costs, the limit of any causal
+controller on the fitted models against what the written controllers leave, and the modes.
 """
 
 from pathlib import Path
@@ -16,10 +19,11 @@ from ..loop import LoopModel
 from ._files import save_figure, staged_dir
 
 __all__ = ["write_synthesis_report", "REPORT_FILES", "figure_cost_ratio", "figure_loop_shapes",
+           "figure_model_psd",
            "figure_synthesis_gains", "figure_objectives", "figure_tail_sensitivity",
            "figure_adaptive"]
 
-REPORT_FILES = ("synthesis.md", "cost_ratio.png", "loop_shapes.png")
+REPORT_FILES = ("synthesis.md", "cost_ratio.png", "loop_shapes.png", "model_psd.png")
 
 _LABEL = {"frame": "frame-averaged residual (paper eq. 2)",
           "science": "within-frame (science) residual"}
@@ -43,7 +47,7 @@ def figure_cost_ratio(result):
         r_leak = result.leaky_cost / result.integrator_cost
     k = np.arange(result.n_modes)
     ax.plot(k, r_leak, "s", ms=4, mfc="none", color="tab:orange", label="optimal leaky integrator")
-    ax.plot(k, r_syn, "o", ms=4, color="tab:blue", label=f"synthesised (order {result.spec.order})")
+    ax.plot(k, r_syn, "o", ms=4, color="tab:blue", label="written controller")
     ax.axhline(1.0, color="0.4", lw=1, ls="--", label="optimal integrator")
     ax.set_xlabel("mode index")
     ax.set_ylabel("predicted cost / optimal integrator's")
@@ -77,7 +81,7 @@ def figure_loop_shapes(result, spectra):
     fig = Figure(figsize=(11, 4.5))
     axes = fig.subplots(1, 2, sharey=True)
     for ax, k, name in zip(axes, _bright_faint(result), ("bright", "faint")):
-        for ctrl, lab, ls in ((result.controller[k], "synthesised", "-"),
+        for ctrl, lab, ls in ((result.controller[k], "written", "-"),
                               (Integrator(result.integrator_gain[k]), "integrator", "--")):
             loop = LoopModel(result.plant, ctrl)
             ax.loglog(f, np.abs(loop.h_rej(f)) ** 2, ls, color="tab:blue", label=f"|H_rej|^2 {lab}")
@@ -96,17 +100,75 @@ def figure_loop_shapes(result, spectra):
     return fig
 
 
+def figure_model_psd(result, spectra):
+    """(c) The fitted model's PSD beside the measured PSD, three modes.
+
+    Parameters
+    ----------
+    result : fastscc_ctrl.synthesis.SynthesisResult
+        With ``fit`` (``--method lqg`` or ``auto``); without one only the measured PSDs.
+    spectra : fastscc_ctrl.science.ScienceSpectra
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    on = np.nonzero(np.sum(spectra.s_y, axis=-1) > 0)[0]
+    by_gain = on[np.argsort(result.integrator_gain[on])]
+    picks = [int(by_gain[-1]), int(by_gain[by_gain.size // 2]), int(by_gain[0])]
+    fig = Figure(figsize=(12, 4))
+    axes = fig.subplots(1, 3)
+    f = spectra.f[spectra.f > 0]
+    for ax, k, name in zip(axes, picks, ("bright", "middle", "faint")):
+        ax.loglog(spectra.f, spectra.s_y[k], color="0.6", lw=1, label="measured PSD")
+        title = f"{name} mode {k}"
+        if result.fit is not None:
+            ax.loglog(f, result.fit.model.psd(f, result.ts)[k], color="tab:blue",
+                      label=f"fitted AR({int(result.fit.order[k])}) + noise")
+            title += f": {result.method[k]}, Bartlett p = {result.bartlett_p[k]:.2g}"
+        ax.set_xlabel("frequency (Hz)")
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8, loc="lower left")
+    axes[0].set_ylabel("PSD (units$^2$/Hz)")
+    fig.tight_layout()
+    return fig
+
+
+def _limit_lines(result):
+    """What the written controllers leave against the limit on the fitted models."""
+    counts = ", ".join(f"{k} {int(np.sum(result.method == k))}" for k in ("lqg", "youla", "integrator", "off")
+                       if result.method is not None and np.any(result.method == k))
+    if result.limit is None:
+        return [f"Controllers: {counts}." if counts else "", ""]
+    tot_l, tot_m = float(np.sum(result.limit)), float(np.sum(result.model_cost))
+    se = float(np.sqrt(np.sum(result.model_cost_se ** 2)))
+    on = result.limit > 0
+    ratio = result.model_cost[on] / result.limit[on]
+    return ["## Against the limit of any causal controller", "",
+            f"Controllers: {counts}. On each mode's fitted AR(n) + noise model "
+            f"(`fastscc_ctrl.identify`, orders {np.bincount(result.fit.order, minlength=3)[1:].tolist()} "
+            "of AR(1), AR(2)) the written controllers leave a summed frame residual of "
+            f"{tot_m:.5g} +- {se:.2g} against the limit {tot_l:.5g} ({tot_m / tot_l:.3f} x; per mode "
+            f"median {np.median(ratio):.3f}, worst {np.max(ratio):.3f}): what is left on the table, "
+            "as far as the models hold (Bartlett's test p-value per mode in the table).", ""]
+
+
 def _table(result, max_rows=64):
-    head = ("| mode | integrator g | integrator cost | leaky (g, l) | leaky cost | synthesised cost "
-            "| ratio | modulus margin | fallback |\n|" + "---|" * 9 + "\n")
+    model = result.limit is not None
+    head = ("| mode | method | integrator g | integrator cost | leaky (g, l) | leaky cost | written cost "
+            "| ratio | modulus margin |" + (" limit | model cost | Bartlett p |" if model else "")
+            + "\n|" + "---|" * (9 + 3 * model) + "\n")
     rows = []
     n = result.n_modes
+    method = result.method if result.method is not None else np.where(result.fallback, "integrator", "youla")
     for i in range(min(n, max_rows)):
         ratio = result.predicted_cost[i] / result.integrator_cost[i] if result.integrator_cost[i] else 1.0
-        rows.append(f"| {i} | {result.integrator_gain[i]:.4g} | {result.integrator_cost[i]:.4g} "
+        rows.append(f"| {i} | {method[i]} | {result.integrator_gain[i]:.4g} | {result.integrator_cost[i]:.4g} "
                     f"| {result.leaky_gain[i]:.3g}, {result.leaky_leak[i]:.2f} | {result.leaky_cost[i]:.4g} "
-                    f"| {result.predicted_cost[i]:.4g} | {ratio:.3f} | {result.modulus_margin[i]:.3f} "
-                    f"| {'yes' if result.fallback[i] else 'no'} |")
+                    f"| {result.predicted_cost[i]:.4g} | {ratio:.3f} | {result.modulus_margin[i]:.3f} |"
+                    + (f" {result.limit[i]:.4g} | {result.model_cost[i]:.4g} +- {result.model_cost_se[i]:.2g} "
+                       f"| {result.bartlett_p[i]:.2g} |" if model else ""))
     more = f"\n({n - max_rows} more modes in the output file.)\n" if n > max_rows else "\n"
     return head + "\n".join(rows) + more
 
@@ -134,23 +196,25 @@ def write_synthesis_report(result, spectra, out_dir, force=False, command=None):
     with staged_dir(out_dir, REPORT_FILES, force) as tmp:
         save_figure(figure_cost_ratio(result), tmp / "cost_ratio.png")
         save_figure(figure_loop_shapes(result, spectra), tmp / "loop_shapes.png")
+        save_figure(figure_model_psd(result, spectra), tmp / "model_psd.png")
         tot_s, tot_i, tot_l = (float(np.sum(v)) for v in
                                (result.predicted_cost, result.integrator_cost, result.leaky_cost))
         lines = [
             "# Synthesised controllers", "",
             (f"Made by `{command}`." if command else ""), "",
-            f"Frame period {1e3 * result.ts:g} ms, delay {1e3 * result.delay:g} ms; Youla "
-            f"parameter Q = Q_0 + FIR of {result.spec.order} taps (Q_0: the optimal integrator), "
+            f"Frame period {1e3 * result.ts:g} ms, delay {1e3 * result.delay:g} ms; LQG: the "
+            "Kalman controller of each mode's fitted model; Youla: "
+            f"Q = Q_0 + FIR of {result.spec.order} taps (Q_0: the optimal integrator); "
             f"objective: {_LABEL[result.spec.objective]}; every loop has modulus margin >= "
             f"{result.spec.min_modulus_margin} (checked on the written b, a)"
             + (f", |H_n| <= {result.spec.max_noise_gain}" if result.spec.max_noise_gain else "") + ".",
             "",
-            f"Summed predicted cost: synthesised {tot_s:.5g}, optimal integrators {tot_i:.5g} "
-            f"({100 * (1 - tot_s / tot_i):.1f} % lower), optimal leaky integrators {tot_l:.5g}. "
-            f"{int(result.fallback.sum())} of {result.n_modes} modes keep their integrator. "
-            f"Solve time {1e3 * result.timing['solve_s_per_mode']:.1f} ms per mode.", "",
+            f"Summed predicted cost on the measured PSD: written controllers {tot_s:.5g}, optimal "
+            f"integrators {tot_i:.5g} ({100 * (1 - tot_s / tot_i):.1f} % lower), optimal leaky "
+            f"integrators {tot_l:.5g}. {int(result.fallback.sum())} of {result.n_modes} modes keep "
+            "their integrator.", "", *_limit_lines(result),
             "![cost ratio](cost_ratio.png)", "", "![loop shapes](loop_shapes.png)", "",
-            _table(result)]
+            "![fitted model PSD](model_psd.png)", "", _table(result)]
         (tmp / "synthesis.md").write_text("\n".join(lines) + "\n")
     return Path(out_dir) / "synthesis.md"
 
