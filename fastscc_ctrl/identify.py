@@ -602,13 +602,14 @@ def _profile_information(g, wts):
 
 
 def _scoring(y, u, bands, n_iter):
-    """Fisher scoring ascent of the exact profile likelihood, all modes at once.
+    """Quasi-Newton ascent of the exact profile likelihood, all modes at once.
 
     The gradient is the exact likelihood's (forward differences from the current point, one
     batched pass: their bias, h / 2 times the curvature, moves the stationary point by about
-    h / 2 = 5e-7 in u, far below any standard error); the curvature is Whittle's expected
-    information on bands (:func:`_profile_information`, a curvature only: the likelihood is
-    exact), positive definite, so every step is an ascent direction; steps are shortened
+    h / 2 = 5e-7 in u, far below any standard error); the curvature starts as Whittle's
+    expected information on bands (:func:`_profile_information`: Fisher scoring) and is
+    updated by BFGS from the gradients' changes, positive definite throughout (updates that
+    would break it are skipped), so every step is an ascent direction; steps are shortened
     until log L rises, and a mode stops when a step raises it by less than ``_LL_TOL`` per
     record.
     """
@@ -619,16 +620,30 @@ def _scoring(y, u, bands, n_iter):
     wb, nb = bands[0], bands[1]
     active = np.ones(m, bool)
     eye = np.eye(d)
-    for _ in range(n_iter):
+    curv = np.zeros((m, d, d))  # the curvature model of each mode: Whittle, then BFGS updates
+    g_prev, u_prev = np.zeros((d, m)), None
+    for it in range(n_iter):
         idx = np.nonzero(active)[0]
         if idx.size == 0:
             break
         ua, fc = u[:, idx], f0[idx]
         vals = [v[0] for v in _batched(_profile, y, [ua + h * eye[i][:, None] for i in range(d)], idx)]
         grad = np.stack([(vals[i] - fc) / h for i in range(d)])  # (d, m)
-        info = y.shape[2] * _profile_information(_u_scores(ua, wb), nb)
-        info += 1e-6 * np.trace(info, axis1=1, axis2=2)[:, None, None] / d * eye  # scale-free damping
-        step = np.nan_to_num(np.linalg.solve(info, grad.T[..., None])[..., 0].T)
+        if it == 0:
+            info = y.shape[2] * _profile_information(_u_scores(ua, wb), nb)
+            curv[idx] = info + 1e-6 * np.trace(info, axis1=1, axis2=2)[:, None, None] / d * eye
+        else:  # BFGS on B ~ -Hessian (Nocedal & Wright, Numerical Optimization, eq. 6.19)
+            sv = (ua - u_prev[:, idx]).T
+            yv = (g_prev[:, idx] - grad).T
+            bs = np.einsum("mij,mj->mi", curv[idx], sv)
+            sbs, ys = np.einsum("mi,mi->m", sv, bs), np.einsum("mi,mi->m", yv, sv)
+            ok = (ys > 1e-12 * np.maximum(sbs, 1e-300)) & (sbs > 0)
+            upd = (-bs[:, :, None] * bs[:, None, :] / np.where(ok, sbs, 1.0)[:, None, None]
+                   + yv[:, :, None] * yv[:, None, :] / np.where(ok, ys, 1.0)[:, None, None])
+            curv[idx] += np.where(ok[:, None, None], upd, 0.0)
+        u_prev = u.copy()
+        g_prev[:, idx] = grad
+        step = np.nan_to_num(np.linalg.solve(curv[idx], grad.T[..., None])[..., 0].T)
         ascent = grad / np.maximum(np.abs(grad).max(axis=0), 1e-300)  # the fallback direction
         best, taken = fc.copy(), np.zeros(idx.size, bool)
         newu = ua.copy()
@@ -867,7 +882,7 @@ def _records(series):
     return y - y.mean(axis=0)
 
 
-def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=30):
+def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=20):
     """Maximum-likelihood AR(n) + white noise of every mode, the order by an information criterion.
 
     Parameters
