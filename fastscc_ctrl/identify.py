@@ -643,7 +643,15 @@ def _scoring(y, u, bands, n_iter):
             curv[idx] += np.where(ok[:, None, None], upd, 0.0)
         u_prev = u.copy()
         g_prev[:, idx] = grad
-        step = np.nan_to_num(np.linalg.solve(curv[idx], grad.T[..., None])[..., 0].T)
+        c_now = curv[idx]
+        with np.errstate(invalid="ignore"):
+            eig = np.linalg.eigvalsh(np.nan_to_num(c_now))
+        bad = ~(np.all(np.isfinite(c_now), axis=(1, 2)) & (eig[:, 0] > 1e-12 * np.abs(eig[:, -1])))
+        if bad.any():  # a degenerate curvature model: steepest ascent, scaled, from here on
+            scale = np.where(np.isfinite(eig[bad, -1]) & (eig[bad, -1] > 0), eig[bad, -1], 1.0)
+            c_now[bad] = scale[:, None, None] * eye
+            curv[idx[bad]] = c_now[bad]
+        step = np.nan_to_num(np.linalg.solve(c_now, grad.T[..., None])[..., 0].T)
         ascent = grad / np.maximum(np.abs(grad).max(axis=0), 1e-300)  # the fallback direction
         best, taken = fc.copy(), np.zeros(idx.size, bool)
         newu = ua.copy()
