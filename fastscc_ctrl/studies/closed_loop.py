@@ -100,7 +100,7 @@ class SimulationConfig:
         Default False.
     synthesis_order : int
         With a value in [1, 64], one more loop, ``synthesised``: per pair the controller
-        ``fastscc-ctrl synthesize TELEMETRY --order N --objective OBJ`` writes from the
+        ``fastscc-ctrl synthesize TELEMETRY --method youla --order N --objective OBJ`` writes from the
         open-loop telemetry (Youla + FIR of N taps on the discrete plant,
         :mod:`fastscc_ctrl.synthesis`; ``controllers.fits``), and with ``closed_loop_map``
         ``synthesised_closed_loop`` from the closed-loop record. 0 (default) for none.
@@ -469,8 +469,8 @@ def _gain_map_file(config, pair_shape, ts):
 
 
 def _synthesis(telemetry_path, config, objective, path, pair_shape):
-    """What ``fastscc-ctrl synthesize TELEMETRY --order N --min-modulus-margin M --objective OBJ
-    --nperseg NPERSEG --out PATH`` does; the controllers as read back from PATH, in the pair
+    """What ``fastscc-ctrl synthesize TELEMETRY --method youla --order N --min-modulus-margin M
+    --objective OBJ --nperseg NPERSEG --out PATH`` does; the controllers as read back from PATH, in the pair
     layout, and a summary of the synthesis."""
     from ..controllers import FilterController, Integrator
     from ..loop import LoopModel
