@@ -12,7 +12,8 @@ Three candidates per mode, each margin-checked on its written (b, a):
 ``method="auto"`` (the default) takes LQG where the fitted model explains the record (Bartlett's
 cumulative-periodogram test, :func:`fastscc_ctrl.identify.cumulative_periodogram_test`, p >=
 ``BARTLETT_LEVEL``) and Youla where it does not (a broadband, band-pass or multi-line spectrum);
-``"lqg"`` and ``"youla"`` take one of them everywhere. LQG replaces the integrator wherever it
+``"lqg"`` and ``"youla"`` take one of them everywhere. The Kalman controller minimises the
+frame residual: with the science objective ``auto`` is ``youla`` and ``lqg`` is refused. LQG replaces the integrator wherever it
 meets the bounds (on the known-truth cases of ``reports/lqg`` a check of it against the
 integrator on the measured PSD picks the integrator wrongly: that estimate's bias at a slow
 mode's bandwidth favours the integrator); Youla replaces what a mode has only where its cost
@@ -130,6 +131,11 @@ def design_controllers(series, loop, spectra, spec=SynthesisSpec(), method="auto
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if not z >= 0:
         raise ValueError(f"z must be >= 0, got {z}")
+    if spec.objective != "frame":  # the Kalman controller minimises the frame residual
+        if method == "lqg":
+            raise ValueError("method 'lqg' minimises the frame residual (objective 'frame'); use "
+                             "method 'youla' for the science objective")
+        method = "youla"
     raw = series if isinstance(series, tuple) else (series,)
     raw = tuple(np.asarray(p, dtype=float) for p in raw)
     n_frames = raw[0].shape[0]

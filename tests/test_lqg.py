@@ -178,6 +178,11 @@ def test_refusals():
         design_controllers(y, PLANT, spectra, z=-1.0)
     with pytest.raises(ValueError, match="min_modulus_margin"):
         LQGSpec(min_modulus_margin=1.0)
+    science = SynthesisSpec(4, 0.5, objective="science")
+    with pytest.raises(ValueError, match="frame residual"):
+        design_controllers(y, PLANT, spectra, science, method="lqg")
+    # the science objective: auto is Youla (the Kalman controller minimises the frame residual)
+    assert set(design_controllers(y, PLANT, spectra, science).method) <= {"youla", "integrator"}
     with pytest.raises(TypeError, match="ARNoiseFit"):
         lqg_controllers(ARNoiseModel([[0.5]], 1.0, 1.0), PLANT)
 

@@ -63,7 +63,8 @@ def add_parser(subparsers):
     p.add_argument("--method", choices=METHODS, default="auto",
                    help="lqg: the fitted model's Kalman controller everywhere; youla: the FIR "
                    "synthesis on the measured PSD; auto (default): LQG where the model passes "
-                   "the cumulative-periodogram test, Youla where not")
+                   "the cumulative-periodogram test, Youla where not (with --objective science: "
+                   "Youla; lqg minimises the frame residual only)")
     p.add_argument("--order", type=order_type, default=8,
                    help="FIR taps of the Youla parameter, an integer in [1, 256] (default 8)")
     p.add_argument("--min-modulus-margin", type=float_in(0.0, 1.0, low_open=True, high_open=True),
