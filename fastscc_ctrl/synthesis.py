@@ -437,9 +437,13 @@ class SynthesisResult(HasPlant):
                 d.update(limit=float(self.limit[i]), model_cost=float(self.model_cost[i]),
                          model_cost_se=float(self.model_cost_se[i]), bartlett_p=float(self.bartlett_p[i]),
                          model_order=int(self.fit.order[i]), model=self.fit.model_dict(i))
+            det = self.model_cost_se < self.model_cost  # the model determines the prediction
             extra = {"limit_total": float(np.sum(self.limit)),
                      "model_cost_total": float(np.sum(self.model_cost)),
-                     "model_cost_total_se": float(np.sqrt(np.sum(self.model_cost_se ** 2)))}
+                     "model_cost_total_se": float(np.sqrt(np.sum(self.model_cost_se ** 2))),
+                     "n_determined": int(det.sum()),
+                     "limit_determined": float(np.sum(self.limit[det])),
+                     "model_cost_determined": float(np.sum(self.model_cost[det]))}
         if self.method is not None:
             extra["methods"] = {k: int(np.sum(self.method == k)) for k in ("integrator", "lqg", "youla", "off")}
         return {"n_modes": self.n_modes, "order": self.spec.order, "ts": self.ts,

@@ -167,8 +167,10 @@ def main(argv=None):
             true_auto = out["auto (default)"]
             ratio = auto.model_cost / true_auto
             keep = ratio <= np.percentile(ratio, 95)  # without the 5 % most pessimistic modes
+            det = auto.model_cost_se < auto.model_cost  # what --json's *_determined sums hold
             pred_rows.append(f"| {name} | {rec} | {auto.model_cost.sum() / true_auto.sum():.3f} | "
                              f"{auto.model_cost[keep].sum() / true_auto[keep].sum():.3f} | "
+                             f"{auto.model_cost[det].sum() / true_auto[det].sum():.3f} ({int(det.sum())}) | "
                              f"{np.median(np.abs(auto.model_cost - true_auto) / auto.model_cost_se):.2f} |")
             methods_rows.append(f"| {name} | {rec} | " + " | ".join(
                 str(int(np.sum(auto.method == k))) for k in ("lqg", "youla", "integrator")) + " |")
@@ -216,11 +218,13 @@ def main(argv=None):
              "`model_cost`: the written controller's residual on its fitted model, with a delta-method "
              "standard error (`fastscc_ctrl.lqg.predicted_residual`). Where a few modes' fitted models hold far "
              "more variance than the truth the summed prediction is pessimistic; the second column leaves out the "
-             "5 % of modes of largest predicted / true. In the broadband case the model is rejected (Bartlett's "
+             "5 % of modes of largest predicted / true, the third only the modes whose prediction their model "
+             "determines (standard error below it; their number in brackets), the sums `synthesize --json` "
+             "gives as `model_cost_determined`. In the broadband case the model is rejected (Bartlett's "
              "test) on the modes that got Youla, so there it is no prediction.", "",
              "| case | record | summed predicted / summed true | same, without the 5 % most pessimistic modes "
-             "| median of \\|predicted - true\\| / SE |",
-             "|---|---|---|---|---|"] + pred_rows + ["",
+             "| same, determined modes | median of \\|predicted - true\\| / SE |",
+             "|---|---|---|---|---|---|"] + pred_rows + ["",
              "![true residual over the limit against SNR](ratio_to_limit.png)", "",
              "![fitted model PSD beside the estimate](model_psd.png)", "",
              "## Time", "", "; ".join(timing) + ".", ""]

@@ -43,6 +43,9 @@ def test_json_and_files_agree_and_pass_independent_checks(telemetry, tmp_path, c
         assert sum(d["methods"].values()) == 6
         assert d["limit_total"] == pytest.approx(sum(m["limit"] for m in d["modes"]))
         assert all(m["model_cost"] >= m["limit"] * (1 - 1e-9) for m in d["modes"])
+        det = [m for m in d["modes"] if m["model_cost_se"] < m["model_cost"]]
+        assert d["n_determined"] == len(det)
+        assert d["model_cost_determined"] == pytest.approx(sum(m["model_cost"] for m in det))
         from astropy.io import fits
 
         with fits.open(out) as hdul:

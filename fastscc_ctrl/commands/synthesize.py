@@ -171,9 +171,12 @@ def run(args):
                            if np.any(result.method == k))
         limit = ""
         if result.limit is not None:
+            det = result.model_cost_se < result.model_cost
             limit = (f"; on the fitted models {np.sum(result.model_cost):.4g} +- "
                      f"{np.sqrt(np.sum(result.model_cost_se ** 2)):.2g} against the limit "
-                     f"{np.sum(result.limit):.4g} ({np.sum(result.model_cost) / np.sum(result.limit):.3f} x)")
+                     f"{np.sum(result.limit):.4g} ({np.sum(result.model_cost) / np.sum(result.limit):.3f} x; "
+                     f"{int(det.sum())} modes whose model determines the prediction: "
+                     f"{np.sum(result.model_cost[det]):.4g} against {np.sum(result.limit[det]):.4g})")
         sys.stdout.write(
             f"{result.n_modes} modes ({counts}), objective {spec.objective}: summed predicted cost "
             f"{np.sum(result.predicted_cost):.4g} on the measured PSD against {np.sum(result.integrator_cost):.4g} "

@@ -145,13 +145,16 @@ def _limit_lines(result):
     se = float(np.sqrt(np.sum(result.model_cost_se ** 2)))
     on = result.limit > 0
     ratio = result.model_cost[on] / result.limit[on]
+    det = result.model_cost_se < result.model_cost
     return ["## Against the limit of any causal controller", "",
             f"Controllers: {counts}. On each mode's fitted AR(n) + noise model "
             f"(`fastscc_ctrl.identify`, orders {np.bincount(result.fit.order, minlength=3)[1:].tolist()} "
             "of AR(1), AR(2)) the written controllers leave a summed frame residual of "
             f"{tot_m:.5g} +- {se:.2g} against the limit {tot_l:.5g} ({tot_m / tot_l:.3f} x; per mode "
             f"median {np.median(ratio):.3f}, worst {np.max(ratio):.3f}): what is left on the table, "
-            "as far as the models hold (Bartlett's test p-value per mode in the table).", ""]
+            "as far as the models hold (Bartlett's test p-value per mode in the table). Over the "
+            f"{int(det.sum())} modes whose prediction its model determines (standard error below it): "
+            f"{float(np.sum(result.model_cost[det])):.5g} against {float(np.sum(result.limit[det])):.5g}.", ""]
 
 
 def _table(result, max_rows=64):
