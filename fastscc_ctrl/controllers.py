@@ -28,6 +28,7 @@ __all__ = [
     "controller_from_dict",
     "polyval_zinv",
     "fir_columns",
+    "conv_rows",
     "difference_recursion",
 ]
 
@@ -286,6 +287,32 @@ class LinearController:
         """
         b, a = self.coefficients()
         return FilterState(b, a)
+
+
+def conv_rows(x, y):
+    """Row-wise polynomial products: each mode's coefficients times its (or one shared) other.
+
+    Parameters
+    ----------
+    x : ndarray (M, p)
+        One polynomial per row (ascending powers).
+    y : ndarray (M, q) or (q,)
+        One per row, or one for every row.
+
+    Returns
+    -------
+    ndarray (M, p + q - 1)
+
+    Examples
+    --------
+    >>> conv_rows(np.array([[1.0, 1.0]]), np.array([1.0, -1.0])).tolist()
+    [[1.0, 0.0, -1.0]]
+    """
+    y = np.broadcast_to(y, (x.shape[0], np.shape(y)[-1]))
+    out = np.zeros((x.shape[0], x.shape[1] + y.shape[1] - 1))
+    for j in range(y.shape[1]):  # a loop over coefficients, vectorised over modes
+        out[:, j:j + x.shape[1]] += x * y[:, j:j + 1]
+    return out
 
 
 def fir_columns(coeffs, x):

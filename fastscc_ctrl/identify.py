@@ -47,7 +47,7 @@ import scipy.signal
 import scipy.stats
 
 __all__ = ["ARNoiseModel", "ARNoiseFit", "fit_ar_noise", "log_likelihood", "kalman_terms",
-           "det_coefficients", "cumulative_periodogram_test", "ORDERS", "CRITERIA"]
+           "det_coefficients", "cumulative_periodogram_test", "is_stationary", "ORDERS", "CRITERIA"]
 
 #: Candidate AR orders of :func:`fit_ar_noise`.
 ORDERS = (1, 2)
@@ -89,7 +89,7 @@ class ARNoiseModel:
         object.__setattr__(self, "coef", coef)
         object.__setattr__(self, "q", q)
         object.__setattr__(self, "r", r)
-        if np.any(np.abs(self.poles()) >= 1):
+        if not np.all(is_stationary(coef)):
             raise ValueError("every mode's AR part must be stationary (all poles inside the unit circle)")
 
     @property
@@ -247,6 +247,22 @@ class ARNoiseFit:
 
 
 # ----------------------------------------------------------------------------- state space
+def is_stationary(coef):
+    """Whether each row of AR coefficients has all its poles inside the unit circle.
+
+    Parameters
+    ----------
+    coef : ndarray (M, n)
+        a_1..a_n per row.
+
+    Returns
+    -------
+    ndarray of bool (M,)
+    """
+    coef = np.atleast_2d(coef)
+    return np.all(np.abs(np.linalg.eigvals(_companion(coef))) < 1, axis=-1)
+
+
 def _companion(coef):
     n = coef.shape[-1]
     f = np.zeros(coef.shape[:-1] + (n, n))

@@ -51,12 +51,12 @@ recursion, no frequency grid).
 
 import numpy as np
 
-from .controllers import FilterController
+from .controllers import FilterController, conv_rows
 from .identify import ARNoiseModel, det_coefficients, kalman_terms
 from .loop import as_loop, as_plant
 
 __all__ = ["ar1_limit", "ar1_optimal_controller", "model_limit", "kalman_controller", "model_residual",
-           "white_noise_gain"]
+           "component_residual", "white_noise_gain"]
 
 _LAM_MIN = 1e-12  # r / q below this: treated as this (a noise-free record's Riccati limit)
 
@@ -135,14 +135,11 @@ def ar1_optimal_controller(plant, pole, q, r):
     plant, p, q, r = _ar1_args(plant, pole, q, r)
     _, k = _riccati(p, q, r)
     m = plant.m
-    d = np.array([1.0 - plant.a, plant.a])
     den = np.zeros(p.shape + (2 + m,))
     den[..., 0] = 1.0
     den[..., 1] -= (1 - k) * p
     den[..., 1 + m] -= k * p ** (1 + m)
-    a = np.zeros(p.shape + (den.shape[-1] + 1,))
-    for j, dj in enumerate(d):
-        a[..., j:j + den.shape[-1]] += dj * den
+    a = conv_rows(den.reshape(-1, den.shape[-1]), np.array([1.0 - plant.a, plant.a])).reshape(p.shape + (-1,))
     b = (p ** (1 + m) * k)[..., None]
     return FilterController(b, a)
 
@@ -241,19 +238,7 @@ def kalman_controller(plant, model, noise_scale=1.0):
     den = np.zeros((model.n_modes, n + m + 2))
     den[:, :n + 1] = c
     den[:, 1 + m:1 + m + n] -= num
-    d = np.array([1.0 - plant.a, plant.a])
-    a = np.zeros((model.n_modes, den.shape[1] + 1))
-    for j, dj in enumerate(d):
-        a[:, j:j + den.shape[1]] += dj * den
-    return FilterController(num, a)
-
-
-def _conv_rows(x, y):
-    """Row-wise polynomial products, (M, p) x (M, q) -> (M, p + q - 1)."""
-    out = np.zeros((x.shape[0], x.shape[1] + y.shape[1] - 1))
-    for j in range(y.shape[1]):  # a loop over coefficients, vectorised over modes
-        out[:, j:j + x.shape[1]] += x * y[:, j:j + 1]
-    return out
+    return FilterController(num, conv_rows(den, np.array([1.0 - plant.a, plant.a])))
 
 
 def white_noise_gain(num, den):
@@ -317,8 +302,35 @@ def model_residual(loop, model):
         The frame-averaged residual variance (units of the model's q and r); inf for an
         unstable loop.
     """
+    ar = np.concatenate([np.ones((model.n_modes, 1)), -model.coef], axis=1)
+    return component_residual(loop, [(np.ones((model.n_modes, 1)), ar, model.q)], model.r)
+
+
+def component_residual(loop, components, r):
+    """Frame residual of each mode's loop on turbulence made of rational components plus noise.
+
+    phi = sum_c (N_c / D_c) w_c (white w_c of variance q_c, independent) and white noise of
+    variance r: with chi the loop's characteristic polynomial and C = B / A_c, the residual is
+    sum_c q_c |N_c A_c / (D_c chi)|^2_2 + r |z^-(1+m) D B / chi|^2_2 (:func:`model_residual`,
+    each term by :func:`white_noise_gain`).
+
+    Parameters
+    ----------
+    loop : LoopModel
+        Any controllers, one per mode (or one broadcast); its model is ignored.
+    components : sequence of (num, den, q)
+        Per component: numerator and denominator coefficients (M, .) in ascending powers of
+        z^-1 (den stable) and the driving variance (M,).
+    r : ndarray (M,)
+        Noise variance per frame.
+
+    Returns
+    -------
+    ndarray (M,)
+        The frame-averaged residual variance; inf for an unstable loop.
+    """
     loop = as_loop(loop)
-    m = model.n_modes
+    m = np.shape(r)[0]
     b, ac = (np.broadcast_to(c, (m, c.shape[-1])) for c in loop.controller.coefficients())
     chi = np.broadcast_to(loop.characteristic_polynomial(), (m, loop.characteristic_polynomial().shape[-1]))
     off = ~np.any(b != 0, axis=1)  # C = 0: H_rej = 1 exactly (A_c's roots cancel in A_c / chi)
@@ -326,7 +338,5 @@ def model_residual(loop, model):
         ac, chi = ac.copy(), chi.copy()
         ac[off], chi[off] = 0.0, 0.0
         ac[off, 0], chi[off, 0] = 1.0, 1.0
-    ar = np.concatenate([np.ones((m, 1)), -model.coef], axis=1)
-    bp = _conv_rows(b, np.broadcast_to(loop.plant.coefficients(), (m, loop.plant.coefficients().size)))
-    return (model.q * white_noise_gain(ac, _conv_rows(chi, ar))
-            + model.r * white_noise_gain(bp, chi))
+    out = sum(q * white_noise_gain(conv_rows(num, ac), conv_rows(den, chi)) for num, den, q in components)
+    return out + r * white_noise_gain(conv_rows(b, loop.plant.coefficients()), chi)

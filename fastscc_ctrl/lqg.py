@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import FilterController
-from .identify import ORDERS, ARNoiseFit, ARNoiseModel, fit_ar_noise
+from .identify import ORDERS, ARNoiseFit, ARNoiseModel, fit_ar_noise, is_stationary
 from .limits import kalman_controller, model_limit, model_residual
 from .loop import HasPlant, LoopModel, Plant, as_plant
 from .crossings import golden_section_min
@@ -190,15 +190,6 @@ def _noise_scales(plant, model, bound):
     return beta, mm
 
 
-def _stationary(coef):
-    """Whether each row of AR coefficients has all its poles inside the unit circle."""
-    comp = np.zeros(coef.shape + (coef.shape[-1],))
-    comp[:, 0, :] = coef
-    for i in range(1, coef.shape[-1]):
-        comp[:, i, i - 1] = 1.0
-    return np.all(np.abs(np.linalg.eigvals(comp)) < 1, axis=-1)
-
-
 def _residual_gradient(loop, fit):
     """Residual of each loop on its fitted model and its gradient in (a, log q, log r), (M, d)."""
     model = fit.model
@@ -213,7 +204,7 @@ def _residual_gradient(loop, fit):
         for sign in (1.0, -1.0):
             t = theta.copy()
             t[:, i] += sign * h
-            t = np.where(_stationary(t[:, :n])[:, None], t, theta)  # no step out of stationarity
+            t = np.where(is_stationary(t[:, :n])[:, None], t, theta)  # no step out of stationarity
             vals.append(model_residual(loop, ARNoiseModel(t[:, :n], np.exp(t[:, n]), np.exp(t[:, n + 1]))))
         grad[:, i] = (vals[0] - vals[1]) / (2 * h)
     return cost, grad

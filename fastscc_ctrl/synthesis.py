@@ -45,7 +45,7 @@ from ._atomic import atomic_path
 from ._version import __version__
 from .controller_file import (FILTER_KEYS, PROVENANCE_KEYS, TABLE_COLUMNS, core_cards,
                               read_controller_file)
-from .controllers import FilterController, Integrator
+from .controllers import FilterController, Integrator, conv_rows
 from .gainmap import now_utc
 from .loop import HasPlant, LoopModel, Plant, as_plant
 from .margins import margins
@@ -208,15 +208,6 @@ def best_integrators(cost, spec, leaks=(1.0,)):
     return g_best, l_best, best
 
 
-def _conv_rows(x, y):
-    """Row-wise polynomial product of x (M, p) and y (M, q) or (q,): shape (M, p + q - 1)."""
-    y = np.broadcast_to(y, (x.shape[0], np.shape(y)[-1]))
-    out = np.zeros((x.shape[0], x.shape[1] + y.shape[1] - 1))
-    for j in range(y.shape[1]):  # a loop over coefficients, vectorised over modes
-        out[:, j:j + x.shape[1]] += x * y[:, j:j + 1]
-    return out
-
-
 def youla_controller(plant, g0, taps):
     """C(z) = (g_0 + D_0 F) / ((1 - z^-1) - P D_0 F) of each mode (module docstring).
 
@@ -241,10 +232,10 @@ def youla_controller(plant, g0, taps):
     d0 = g0[:, None] * p[None, :]
     d0[:, 0] += 1.0
     d0[:, 1] -= 1.0
-    d0f = _conv_rows(d0, taps)
+    d0f = conv_rows(d0, taps)
     b = d0f.copy()
     b[:, 0] += g0
-    a = -_conv_rows(d0f, p)
+    a = -conv_rows(d0f, p)
     a[:, 0] += 1.0
     a[:, 1] -= 1.0
     return FilterController(b, a)
@@ -409,6 +400,12 @@ class SynthesisResult(HasPlant):
         """Number of modes."""
         return int(self.predicted_cost.size)
 
+    @property
+    def determined(self):
+        """Modes whose fitted model determines the prediction (standard error below it), or
+        None without a fit."""
+        return None if self.model_cost is None else self.model_cost_se < self.model_cost
+
     def to_dict(self):
         """Everything as plain lists (JSON), one object per mode under ``modes``.
 
@@ -437,7 +434,7 @@ class SynthesisResult(HasPlant):
                 d.update(limit=float(self.limit[i]), model_cost=float(self.model_cost[i]),
                          model_cost_se=float(self.model_cost_se[i]), bartlett_p=float(self.bartlett_p[i]),
                          model_order=int(self.fit.order[i]), model=self.fit.model_dict(i))
-            det = self.model_cost_se < self.model_cost  # the model determines the prediction
+            det = self.determined
             extra = {"limit_total": float(np.sum(self.limit)),
                      "model_cost_total": float(np.sum(self.model_cost)),
                      "model_cost_total_se": float(np.sqrt(np.sum(self.model_cost_se ** 2))),

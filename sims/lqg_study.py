@@ -33,7 +33,7 @@ from fastscc_ctrl import Integrator, LoopModel, Plant
 from fastscc_ctrl._atomic import OutputExistsError
 from fastscc_ctrl.design import design_controllers
 from fastscc_ctrl.identify import ARNoiseModel
-from fastscc_ctrl.limits import model_limit, white_noise_gain
+from fastscc_ctrl.limits import component_residual, model_limit, white_noise_gain
 from fastscc_ctrl.optimize import optimize_gains
 from fastscc_ctrl.report._files import check_report_dir, save_figure, staged_dir
 from fastscc_ctrl.science import spectra_from_telemetry
@@ -47,10 +47,6 @@ N_FRAMES = 4000
 SPEC = SynthesisSpec(8, 0.5)
 FILES = ("README.md", "ratio_to_limit.png", "model_psd.png")
 CONTROLLERS = ("integrator map", "youla", "lqg", "auto (default)")
-
-
-def _conv(x, y):
-    return np.stack([np.convolve(xi, yi) for xi, yi in zip(x, y)])
 
 
 class RationalCase:
@@ -69,16 +65,8 @@ class RationalCase:
         return phi + rng.standard_normal(phi.shape) * np.sqrt(self.r)
 
     def residual(self, ctrl):
-        """Exact true frame residual of each mode's loop (Åström's recursion per component)."""
-        loop = LoopModel(PLANT, ctrl)
-        b, ac = (np.broadcast_to(c, (self.m, c.shape[-1])) for c in ctrl.coefficients())
-        chi = np.broadcast_to(loop.characteristic_polynomial(), (self.m, loop.characteristic_polynomial().shape[-1]))
-        off = ~np.any(b != 0, axis=1)  # C = 0: H_rej = 1 exactly
-        ac, chi = ac.copy(), chi.copy()
-        ac[off], chi[off] = 0.0, 0.0
-        ac[off, 0] = chi[off, 0] = 1.0
-        out = sum(q * white_noise_gain(_conv(num, ac), _conv(den, chi)) for num, den, q in self.comps)
-        return out + self.r * white_noise_gain(_conv(b, np.tile(PLANT.coefficients(), (self.m, 1))), chi)
+        """Exact true frame residual of each mode's loop (:func:`fastscc_ctrl.limits.component_residual`)."""
+        return component_residual(LoopModel(PLANT, ctrl), self.comps, self.r)
 
 
 def ar_case(coef, q, r):
@@ -157,7 +145,6 @@ def main(argv=None):
     for name, (case, truth, snr) in cases().items():
         best_int = np.min([case.residual(Integrator(np.full(case.m, g))) for g in gains], axis=0)
         ref = model_limit(PLANT, truth) if truth is not None else best_int
-        ref_name = "limit" if truth is not None else "best integrator"
         acc = {c: [] for c in CONTROLLERS}
         for rec in range(a.records):
             y, out, results, t = run_case(case, truth, seed=[7, rec])
@@ -167,7 +154,7 @@ def main(argv=None):
             true_auto = out["auto (default)"]
             ratio = auto.model_cost / true_auto
             keep = ratio <= np.percentile(ratio, 95)  # without the 5 % most pessimistic modes
-            det = auto.model_cost_se < auto.model_cost  # what --json's *_determined sums hold
+            det = auto.determined  # what --json's *_determined sums hold
             pred_rows.append(f"| {name} | {rec} | {auto.model_cost.sum() / true_auto.sum():.3f} | "
                              f"{auto.model_cost[keep].sum() / true_auto[keep].sum():.3f} | "
                              f"{auto.model_cost[det].sum() / true_auto[det].sum():.3f} ({int(det.sum())}) | "

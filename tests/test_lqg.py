@@ -14,7 +14,7 @@ import scipy.signal
 from fastscc_ctrl import Integrator, LoopModel, Plant
 from fastscc_ctrl.design import cost_difference_se, design_controllers
 from fastscc_ctrl.identify import ARNoiseModel, fit_ar_noise
-from fastscc_ctrl.limits import model_limit, model_residual, white_noise_gain
+from fastscc_ctrl.limits import component_residual, model_limit, model_residual, white_noise_gain
 from fastscc_ctrl.lqg import LQGSpec, lqg_controllers, lqg_from_telemetry
 from fastscc_ctrl.modal import ModalLoop, TimeSeriesTurbulence
 from fastscc_ctrl.optimize import optimize_gains
@@ -98,15 +98,11 @@ def test_lqg_meets_a_binding_margin_with_the_least_noise_inflation():
     assert np.all(free.predicted_cost <= res.predicted_cost * (1 + 1e-12))  # the bound costs
 
 
-def _conv(x, y):
-    return np.stack([np.convolve(xi, yi) for xi, yi in zip(x, y)])
-
-
 def test_broadband_band_pass_modes_keep_the_youla_advantage():
     # three boiling frozen-flow lines and a slow component per mode, all high-passed by a
     # first-stage AO loop's rejection (1 - z^-1) / (1 - 0.7 z^-1), mostly bright: no AR(1) or
     # AR(2) + noise follows it; the truth of any loop is the sum of the rational components'
-    # white-noise gains (Åström's recursion, checked in test_limits.py)
+    # white-noise gains (component_residual, Åström's recursion: checked in test_limits.py)
     rng = np.random.default_rng(11)
     m, n = 40, 4000
     hp_num, hp_den = np.array([1.0, -1.0]), np.array([1.0, -0.7])
@@ -127,11 +123,7 @@ def test_broadband_band_pass_modes_keep_the_youla_advantage():
     y = phi + rng.standard_normal((n, m)) * np.sqrt(r)
 
     def truth(ctrl):
-        loop = LoopModel(PLANT, ctrl)
-        b, ac = (np.broadcast_to(c, (m, c.shape[-1])) for c in ctrl.coefficients())
-        chi = np.broadcast_to(loop.characteristic_polynomial(), (m, loop.characteristic_polynomial().shape[-1]))
-        out = sum(q * white_noise_gain(_conv(nu, ac), _conv(de, chi)) for nu, de, q in comps)
-        return out + r * white_noise_gain(_conv(b, np.tile(PLANT.coefficients(), (m, 1))), chi)
+        return component_residual(LoopModel(PLANT, ctrl), comps, r)
 
     gains = np.geomspace(1e-3, 1.2, 120)
     best_integrator = np.min([truth(Integrator(np.full(m, g))) for g in gains], axis=0)

@@ -171,7 +171,7 @@ def run(args):
                            if np.any(result.method == k))
         limit = ""
         if result.limit is not None:
-            det = result.model_cost_se < result.model_cost
+            det = result.determined
             limit = (f"; on the fitted models {np.sum(result.model_cost):.4g} +- "
                      f"{np.sqrt(np.sum(result.model_cost_se ** 2)):.2g} against the limit "
                      f"{np.sum(result.limit):.4g} ({np.sum(result.model_cost) / np.sum(result.limit):.3f} x; "

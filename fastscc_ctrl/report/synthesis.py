@@ -145,7 +145,7 @@ def _limit_lines(result):
     se = float(np.sqrt(np.sum(result.model_cost_se ** 2)))
     on = result.limit > 0
     ratio = result.model_cost[on] / result.limit[on]
-    det = result.model_cost_se < result.model_cost
+    det = result.determined
     return ["## Against the limit of any causal controller", "",
             f"Controllers: {counts}. On each mode's fitted AR(n) + noise model "
             f"(`fastscc_ctrl.identify`, orders {np.bincount(result.fit.order, minlength=3)[1:].tolist()} "
