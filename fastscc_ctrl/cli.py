@@ -130,6 +130,10 @@ OPTION_OF = {
     "max_gap": "--max-gap",
     "max_delay": "--max-delay",
     "nperseg": "--nperseg",
+    "spectrum='model'": "--spectrum model",
+    "objective='frame'": "--objective frame",
+    "method='lqg'": "--method lqg",
+    "method='youla'": "--method youla",
 }
 
 

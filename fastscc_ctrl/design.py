@@ -133,8 +133,8 @@ def design_controllers(series, loop, spectra, spec=SynthesisSpec(), method="auto
         raise ValueError(f"z must be >= 0, got {z}")
     if spec.objective != "frame":  # the Kalman controller minimises the frame residual
         if method == "lqg":
-            raise ValueError("method 'lqg' minimises the frame residual (objective 'frame'); use "
-                             "method 'youla' for the science objective")
+            raise ValueError("method='lqg' minimises the frame residual (objective='frame'); use "
+                             "method='youla' for the science objective")
         method = "youla"
     raw = series if isinstance(series, tuple) else (series,)
     raw = tuple(np.asarray(p, dtype=float) for p in raw)

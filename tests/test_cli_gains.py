@@ -422,3 +422,16 @@ def test_rejection_gain_from_a_controller_file(tmp_path, run_cli, write_controll
     assert r.code == 2 and r.out == ""
     lines = r.err.strip().splitlines()
     assert len(lines) == 1 and "--gain" in lines[0] and "filter controllers" in lines[0]
+
+
+def test_model_spectrum_needs_the_frame_objective(tmp_path, run_cli):
+    # one line naming both options, exit 2, no gain map written
+    rng = np.random.default_rng(0)
+    np.save(tmp_path / "ol.npy", rng.standard_normal((512, 3)))
+    out = tmp_path / "g.fits"
+    r = run_cli("gains", tmp_path / "ol.npy", "--ts", "0.004", "--delay", "0.001", "--spectrum", "model",
+                "--objective", "science", "--out", out)
+    assert r.code == 2 and "Traceback" not in r.err
+    lines = r.err.strip().splitlines()
+    assert len(lines) == 1 and "--spectrum model" in lines[0] and "--objective frame" in lines[0]
+    assert not out.exists()

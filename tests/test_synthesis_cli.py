@@ -76,7 +76,8 @@ def test_json_and_files_agree_and_pass_independent_checks(telemetry, tmp_path, c
     (["--order", "0"], "--order"), (["--order", "2.5"], "--order"),
     (["--min-modulus-margin", "1"], "--min-modulus-margin"), (["--ts", "-1"], "--ts"),
     (["--objective", "contrast"], "--objective"), (["--nperseg", "7"], "--nperseg"),
-    (["--out", "c.txt"], "--out")])
+    (["--out", "c.txt"], "--out"), (["--method", "h2"], "--method"),
+    (["--method", "lqg", "--objective", "science"], "--method lqg")])
 def test_bad_input_is_one_line_exit_2_and_no_file(telemetry, tmp_path, extra, name, run_cli, monkeypatch):
     # In process (the console script's exit code and streams, tests/conftest.py), from
     # tmp_path so that the relative "c.txt" would land there.
