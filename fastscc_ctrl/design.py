@@ -39,8 +39,7 @@ from .loop import LoopModel, as_plant
 from .lqg import LQGSpec, lqg_controllers, predicted_residual
 from .margins import margins
 from .pol import pseudo_open_loop
-from .quadratic_cost import QuadraticCost
-from .synthesis import DEFAULT_LEAKS, SynthesisResult, SynthesisSpec, best_integrators, synthesize
+from .synthesis import DEFAULT_LEAKS, SynthesisResult, SynthesisSpec, integrator_baseline, synthesize
 
 __all__ = ["METHODS", "BARTLETT_LEVEL", "cost_difference_se", "design_controllers"]
 
@@ -214,18 +213,14 @@ def _expand_rows(rows, sel, m):
 
 def _integrators_only(cost, spec, leaks):
     """A SynthesisResult of the integrators alone (every mode falls back)."""
-    active = np.sum(cost.s_uu, axis=-1) > 0
-    sub = QuadraticCost(cost.plant, cost.f, cost.weights, cost.s_uu[active], cost.cross[active],
-                        np.broadcast_to(cost.constant, cost.shape)[active])
+    active, _, (g0, j0), (gl0, ll0, jl0) = integrator_baseline(cost, spec, leaks)
     m = cost.shape[0]
     const = np.broadcast_to(cost.constant, (m,)).astype(float)
     g, gl, ll = np.zeros(m), np.zeros(m), np.ones(m)
-    j0, jl = const.copy(), const.copy()
-    if active.any():
-        g[active], _, j0[active] = best_integrators(sub, spec)
-        gl[active], ll[active], jl[active] = best_integrators(sub, spec, leaks)
+    j, jl = const.copy(), const.copy()
+    g[active], j[active], gl[active], ll[active], jl[active] = g0, j0, gl0, ll0, jl0
     ctrl = Integrator(g).as_filter()
-    return SynthesisResult(ctrl, j0, g, j0, gl, ll, jl, np.full(m, np.nan), np.ones(m, bool),
+    return SynthesisResult(ctrl, j, g, j, gl, ll, jl, np.full(m, np.nan), np.ones(m, bool),
                            np.zeros((m, spec.order)), cost.plant, spec, {"setup_s": 0.0,
                                                                           "solve_s_per_mode": 0.0,
                                                                           "n_active": int(active.sum())})

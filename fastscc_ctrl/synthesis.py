@@ -56,6 +56,7 @@ __all__ = [
     "SynthesisResult",
     "modulus_limited_gain",
     "best_integrators",
+    "integrator_baseline",
     "youla_controller",
     "YoulaProblem",
     "synthesize",
@@ -206,6 +207,37 @@ def best_integrators(cost, spec, leaks=(1.0,)):
         better = j < best
         best[better], g_best[better], l_best[better] = j[better], g[better], lk
     return g_best, l_best, best
+
+
+def integrator_baseline(full, spec, leaks=DEFAULT_LEAKS):
+    """The modes with signal and their optimal integrators and leaky integrators.
+
+    Parameters
+    ----------
+    full : QuadraticCost
+        The objective of every mode (M,).
+    spec : SynthesisSpec
+        Supplies the modulus-margin bound and the lower gain bound.
+    leaks : sequence of float
+        Leak grid of the leaky integrators.
+
+    Returns
+    -------
+    active : ndarray of bool (M,)
+        Modes with a non-zero PSD (a mode without signal gets no controller).
+    cost : QuadraticCost
+        The objective of the active modes.
+    (g0, j0), (gl, ll, jl) : ndarrays over the active modes
+        The optimal integrator (gain, cost) and leaky integrator (gain, leak, cost),
+        :func:`best_integrators`.
+    """
+    active = np.sum(full.s_uu, axis=-1) > 0
+    cost = QuadraticCost(full.plant, full.f, full.weights, full.s_uu[active],
+                         full.cross[active], np.broadcast_to(full.constant, full.shape)[active])
+    if not active.any():
+        return active, cost, (np.zeros(0), np.zeros(0)), (np.zeros(0), np.ones(0), np.zeros(0))
+    g0, _, j0 = best_integrators(cost, spec)
+    return active, cost, (g0, j0), best_integrators(cost, spec, leaks)
 
 
 def youla_controller(plant, g0, taps):
@@ -568,14 +600,10 @@ def synthesize(spectra, spec=SynthesisSpec(), leaks=DEFAULT_LEAKS):
     full = spectra.cost(spec.objective)
     if len(full.shape) != 1:
         raise ValueError(f"spectra must hold a 1-d array of modes, got shape {full.shape}")
-    active = np.sum(full.s_uu, axis=-1) > 0  # a mode without signal gets no controller
-    if not active.any():
+    if not np.any(np.sum(full.s_uu, axis=-1) > 0):
         raise ValueError("no mode has a non-zero PSD: nothing to control")
-    cost = QuadraticCost(full.plant, full.f, full.weights, full.s_uu[active],
-                         full.cross[active], np.broadcast_to(full.constant, full.shape)[active])
     t0 = time.perf_counter()
-    g0, _, j0 = best_integrators(cost, spec)
-    gl, ll, jl = best_integrators(cost, spec, leaks)
+    active, cost, (g0, j0), (gl, ll, jl) = integrator_baseline(full, spec, leaks)
     q0 = LoopModel(cost.plant, Integrator(g0)).h_u(cost.f)
     hmat, c = _toeplitz_terms(cost, q0, spec.order)
     scale = np.where(np.abs(j0) > 0, np.abs(j0), 1.0)
