@@ -158,17 +158,21 @@ def design_controllers(series, loop, spectra, spec=SynthesisSpec(), method="auto
         if isinstance(loop, LoopModel):  # in the telemetry's mode layout, the loop's
             cmds = commands if isinstance(commands, tuple) else (commands,) * len(raw)
             parts = tuple(pseudo_open_loop(p, loop, c).reshape(-1, m) for p, c in zip(raw, cmds))
-        pol = parts if len(parts) > 1 else parts[0]
+        fitted = np.nonzero(active)[0]  # a mode without signal has no model to fit
+        pol = tuple(p[:, fitted] for p in parts)
+        pol = pol if len(pol) > 1 else pol[0]
         fit = fit_ar_noise(pol)
-        lq = lqg_controllers(fit, plant, LQGSpec(spec.min_modulus_margin))
-        p_value = cumulative_periodogram_test(pol, fit.model)[1]
-        candidates[1], cand_cost[1] = lq.controller, cost.of(lq.controller)
-        ok = np.ones(m, bool)
+        lq = lqg_controllers(fit, plant, LQGSpec(spec.min_modulus_margin, integral_action=spec.integral_action))
+        p_value = np.full(m, np.nan)
+        p_value[fitted] = cumulative_periodogram_test(pol, fit.model)[1]
+        candidates[1] = _combine([integ, _expand(lq.controller, active, m)], active.astype(int))
+        cand_cost[1] = cost.of(candidates[1])
+        ok = active.copy()
         if spec.max_noise_gain is not None:  # LQG knows no |H_n| bound: check it on a fine grid
             f = plant.nyquist_hz * np.arange(16 * spec.n_constraint + 1) / (16 * spec.n_constraint)
-            ok &= np.abs(LoopModel(plant, lq.controller).h_n(f)).max(axis=-1) <= spec.max_noise_gain * (1 + 1e-3)
+            ok &= np.abs(LoopModel(plant, candidates[1]).h_n(f)).max(axis=-1) <= spec.max_noise_gain * (1 + 1e-3)
         use[ok] = 1
-    doubt = np.ones(m, bool) if method == "youla" else (p_value < BARTLETT_LEVEL if method == "auto"
+    doubt = np.ones(m, bool) if method == "youla" else ((p_value < BARTLETT_LEVEL) & active if method == "auto"
                                                          else np.zeros(m, bool))
     sub = None
     if doubt.any():  # Youla where the model is not trusted, against what the mode has so far
@@ -193,10 +197,13 @@ def design_controllers(series, loop, spectra, spec=SynthesisSpec(), method="auto
     names = np.array(["integrator", "lqg" if method != "youla" else "youla", "youla"])[use]
     names[~active] = "off"
     extra = {"method": names}
-    if fit is not None:
-        model_cost, model_se = predicted_residual(final_loop, fit)
-        extra.update(limit=lq.limit, model_cost=model_cost, model_cost_se=model_se,
-                     bartlett_p=p_value, fit=fit)
+    if fit is not None:  # on the fitted modes; a mode without signal has residual 0
+        limit, model_cost, model_se = np.zeros(m), np.zeros(m), np.zeros(m)
+        sub_loop = LoopModel(plant, FilterController(b[fitted], a[fitted]))
+        model_cost[fitted], model_se[fitted] = predicted_residual(sub_loop, fit)
+        limit[fitted] = lq.limit
+        extra.update(limit=limit, model_cost=model_cost, model_cost_se=model_se,
+                     bartlett_p=p_value, fit=fit, fit_modes=fitted)
     taps = np.zeros((m, spec.order))
     youla_modes = names == "youla"
     if youla_modes.any():

@@ -210,6 +210,10 @@ class ARNoiseFit:
         The candidate orders.
     n_frames : int
         Frames of each record.
+    offset_power : ndarray (M,)
+        The squared mean of each mode's record (averaged over its records), removed before
+        the fit: the static part that integral action takes out
+        (:class:`fastscc_ctrl.lqg.LQGSpec`).
     """
 
     model: ARNoiseModel
@@ -222,6 +226,7 @@ class ARNoiseFit:
     criterion: np.ndarray
     orders: tuple
     n_frames: int
+    offset_power: np.ndarray
 
     @property
     def n_modes(self):
@@ -281,24 +286,34 @@ def _lyapunov(f):
     return np.linalg.solve(np.eye(n * n) - kron, rhs[..., None])[..., 0].reshape(f.shape)
 
 
-def _dare(f, lam, n_iter=64):
-    """Kalman prediction covariance P = F P F' - F P e_1 (P_11 + lam)^-1 e_1' P F' + e_1 e_1'.
+def _dare(f, lam, n_iter=64, obs=None, drive=None):
+    """Kalman prediction covariance P = F P F' - F P h (h' P h + lam)^-1 h' P F' + Q.
 
     The structure-preserving doubling algorithm (Chu, Fan & Lin, *Linear Algebra Appl.* 396,
-    2005) on the dual control DARE with A = F', G = e_1 e_1' / lam, H = e_1 e_1'; quadratic
-    convergence, stopped when every mode's update is below 1e-14 relative.
+    2005) on the dual control DARE with A = F', G = h h' / lam, H = Q; quadratic
+    convergence, stopped when every mode's update is below 1e-13 relative. By default the
+    observation is h = e_1 and the drive Q = e_1 e_1' (the companion form of AR(n), unit q);
+    ``obs`` (M, n) and ``drive`` (M, n, n) give another state-space model (an offset state,
+    :func:`fastscc_ctrl.limits.kalman_controller`), which needs a stabilising solution:
+    (F, h') detectable and no mode of F on the unit circle that Q does not drive.
     """
     n = f.shape[-1]
-    if n == 1:  # the scalar Riccati equation's positive root (limits module docstring)
+    if n == 1 and obs is None and drive is None:  # the scalar Riccati equation's positive root
         p2 = f[..., 0, 0] ** 2
         bq = lam * (1 - p2) - 1
         return (0.5 * (-bq + np.sqrt(bq * bq + 4 * lam)))[..., None, None]
     eye = np.eye(n)
     a = np.swapaxes(f, -1, -2).copy()
-    g = np.zeros_like(a)
-    g[..., 0, 0] = 1.0 / lam
-    h = np.zeros_like(a)
-    h[..., 0, 0] = 1.0
+    if obs is None:
+        g = np.zeros_like(a)
+        g[..., 0, 0] = 1.0 / lam
+    else:
+        g = obs[..., :, None] * obs[..., None, :] / np.asarray(lam)[..., None, None]
+    if drive is None:
+        h = np.zeros_like(a)
+        h[..., 0, 0] = 1.0
+    else:
+        h = np.broadcast_to(drive, a.shape).copy()
     for _ in range(n_iter):
         w = eye + g @ h
         wa = np.linalg.solve(w, a)
@@ -906,6 +921,13 @@ def _records(series):
     return y - y.mean(axis=0)
 
 
+def _offset_power(series):
+    """Each mode's squared record mean, averaged over its records, (M,)."""
+    parts = series if isinstance(series, tuple) else (series,)
+    mean = np.stack([np.asarray(p, dtype=float).reshape(np.shape(p)[0], -1).mean(axis=0) for p in parts])
+    return np.mean(mean ** 2, axis=0)
+
+
 def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=20):
     """Maximum-likelihood AR(n) + white noise of every mode, the order by an information criterion.
 
@@ -982,7 +1004,7 @@ def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=20):
     var = np.diagonal(cov, axis1=1, axis2=2)
     se = np.sqrt(np.where(var >= 0, var, np.nan))
     return ARNoiseFit(ARNoiseModel(coef, q, r), order, se[:, :nmax], q * se[:, nmax],
-                      r * se[:, nmax + 1], cov, ll, ic, orders, int(n_frames))
+                      r * se[:, nmax + 1], cov, ll, ic, orders, int(n_frames), _offset_power(series))
 
 
 def cumulative_periodogram_test(series, model):

@@ -52,7 +52,7 @@ recursion, no frequency grid).
 import numpy as np
 
 from .controllers import FilterController, conv_rows
-from .identify import ARNoiseModel, det_coefficients, kalman_terms
+from .identify import ARNoiseModel, _dare, det_coefficients, kalman_terms
 from .loop import as_loop, as_plant
 
 __all__ = ["ar1_limit", "ar1_optimal_controller", "model_limit", "kalman_controller", "model_residual",
@@ -154,12 +154,49 @@ def _model_args(plant, model):
     return plant, model
 
 
-def _filter(model, noise_scale=1.0):
-    """F, filtered covariance P_f and gain K of the steady-state Kalman filter (unit q)."""
+def _drift(model, drift):
+    """The drift variances (M,) checked, or None."""
+    if drift is None:
+        return None
+    d = np.broadcast_to(np.asarray(drift, dtype=float), (model.n_modes,))
+    if not (np.all(d > 0) and np.all(np.isfinite(d))):
+        raise ValueError("drift (the offset's random-walk step variance) must be finite and > 0")
+    return d
+
+
+def _state_space(model, drift):
+    """F (M, N, N), observation h (M, N) and drive Q (M, N, N) of the model in units of q:
+    the AR(n) companion form, with ``drift`` an offset state c_(k+1) = c_k + v_k appended."""
+    f = model.transition()
+    n = model.order
+    obs = np.zeros((model.n_modes, n + (drift is not None)))
+    obs[:, 0] = 1.0
+    drive = np.zeros((model.n_modes,) + (obs.shape[1],) * 2)
+    drive[:, 0, 0] = 1.0
+    if drift is None:
+        return f, obs, drive
+    fa = np.zeros(drive.shape)
+    fa[:, :n, :n] = f
+    fa[:, n, n] = 1.0
+    obs[:, n] = 1.0
+    drive[:, n, n] = drift / model.q
+    return fa, obs, drive
+
+
+def _filter(model, noise_scale=1.0, drift=None):
+    """F, h, Q, filtered covariance P_f and gain K of the steady-state Kalman filter (unit q)."""
     lam = np.maximum(noise_scale * model.r / model.q, _LAM_MIN)
-    f, p, _, gain, sbar = kalman_terms(model.coef, lam)
-    pf = p - p[..., :, :1] * p[..., :1, :] / sbar[:, None, None]
-    return f, pf, gain
+    f, obs, drive = _state_space(model, drift)
+    if drift is None:
+        f, p, _, gain, sbar = kalman_terms(model.coef, lam)
+    else:
+        p = _dare(f, lam, obs=obs, drive=drive)
+        ph = np.einsum("mij,mj->mi", p, obs)
+        sbar = np.einsum("mi,mi->m", obs, ph) + lam
+        gain = ph / sbar[:, None]
+    ph = np.einsum("mij,mj->mi", p, obs)
+    pf = p - ph[:, :, None] * ph[:, None, :] / sbar[:, None, None]
+    return f, obs, drive, pf, gain
 
 
 def _powers(f, k):
@@ -170,7 +207,7 @@ def _powers(f, k):
     return out
 
 
-def model_limit(plant, model):
+def model_limit(plant, model, drift=None):
     """The smallest frame residual any causal controller reaches on each mode's model.
 
     Parameters
@@ -179,11 +216,15 @@ def model_limit(plant, model):
         Frame period and delay, tau = (m + a) T with a < 1/2 (module docstring).
     model : ARNoiseModel
         AR(n) turbulence plus white noise of every mode (:mod:`fastscc_ctrl.identify`).
+    drift : array_like (M,), optional
+        With a value (> 0), the turbulence also holds a random-walk offset of this step
+        variance per frame (:func:`kalman_controller`), and the limit is that model's.
 
     Returns
     -------
     ndarray (M,)
-        J_lim = e_1' [F^(1+m) P_f F^(1+m)' + q sum_{j<=m} F^j e_1 e_1' F^j'] e_1.
+        J_lim = h' [F^(1+m) P_f F^(1+m)' + sum_{j<=m} F^j Q F^j'] h, times q (for AR(n) alone
+        h = e_1 and Q = e_1 e_1').
 
     Examples
     --------
@@ -195,15 +236,15 @@ def model_limit(plant, model):
     True
     """
     plant, model = _model_args(plant, model)
-    f, pf, _ = _filter(model)
+    f, obs, drive, pf, _ = _filter(model, 1.0, _drift(model, drift))
     pw = _powers(f, plant.m + 1)
     ahead = pw[plant.m + 1]
     pred = ahead @ pf @ np.swapaxes(ahead, -1, -2)
-    drive = sum(pw[j][..., 0, 0] ** 2 for j in range(plant.m + 1))
-    return model.q * (pred[..., 0, 0] + drive)
+    total = pred + sum(pw[j] @ drive @ np.swapaxes(pw[j], -1, -2) for j in range(plant.m + 1))
+    return model.q * np.einsum("mi,mij,mj->m", obs, total, obs)
 
 
-def kalman_controller(plant, model, noise_scale=1.0):
+def kalman_controller(plant, model, noise_scale=1.0, drift=None):
     """The controller that reaches :func:`model_limit`, one per mode (module docstring).
 
     Parameters
@@ -214,21 +255,29 @@ def kalman_controller(plant, model, noise_scale=1.0):
         Design for a noise variance ``noise_scale * r`` (>= 1 gives a more cautious filter:
         the family the margin-bounded controllers of :mod:`fastscc_ctrl.lqg` search); 1 is
         the optimum.
+    drift : array_like (M,), optional
+        Integral action: the model's turbulence also holds an offset c that drifts as a random
+        walk, c_(k+1) = c_k + v_k with var v = ``drift`` (> 0, the model's units per frame),
+        state (x, c), observation h = (e_1, 1). Its Kalman predictor follows any constant, so
+        the controller's denominator vanishes at z = 1 (H_rej(1) = 0, as an integrator's).
+        The step variance sets how fast an offset is taken out: about sqrt(drift / S) of it
+        per frame, S the innovation variance (:func:`fastscc_ctrl.lqg.lqg_controllers`).
 
     Returns
     -------
     FilterController
-        b = N_T (n taps), a = D (C_T - z^-(1+m) N_T), shapes (M, n) and (M, n + m + 3).
+        b = N_T (N taps), a = D (C_T - z^-(1+m) N_T), shapes (M, N) and (M, N + m + 3), N the
+        state dimension (n, or n + 1 with ``drift``).
     """
     plant, model = _model_args(plant, model)
     scale = np.broadcast_to(np.asarray(noise_scale, dtype=float), (model.n_modes,))
     if not np.all(scale > 0):
         raise ValueError("noise_scale must be > 0")
-    f, _, gain = _filter(model, scale)
-    n, m = model.order, plant.m
-    psi = (np.eye(n) - gain[..., :, None] * np.eye(n)[0]) @ f
+    f, obs, _, _, gain = _filter(model, scale, _drift(model, drift))
+    n, m = f.shape[-1], plant.m
+    psi = f - gain[..., :, None] * np.einsum("mi,mij->mj", obs, f)[..., None, :]  # (I - K h') F
     c = np.concatenate([np.ones((model.n_modes, 1)), det_coefficients(psi)], axis=1)  # (M, n + 1)
-    lead = _powers(f, m + 1)[m + 1][..., 0, :]  # e_1' F^(1+m), (M, n)
+    lead = np.einsum("mi,mij->mj", obs, _powers(f, m + 1)[m + 1])  # h' F^(1+m), (M, n)
     num = np.empty((model.n_modes, n))
     bj = np.broadcast_to(np.eye(n), psi.shape).copy()
     for j in range(n):

@@ -16,6 +16,19 @@ the smallest beta >= 1 that meets it (a geometric grid, then bisection in log be
 cautious filter, lower bandwidth, larger margin. This is the best controller of that family
 under the bound, not of all controllers.
 
+**Integral action** (``LQGSpec(integral_action=True)``). A record's mean (a static
+aberration, removed before the fit) is modelled as an offset c that drifts as a random walk,
+c_(k+1) = c_k + v_k, added to the AR(n) turbulence (:func:`fastscc_ctrl.limits.kalman_controller`
+with ``drift`` = var v): the Kalman predictor follows any constant, so the controller has a pole
+at z = 1. The step variance sets the rate kappa at which an offset mu is taken out, kappa ~
+sqrt(var v / S) for var v << S (S the innovation variance; the scalar Riccati equation of a
+random walk in noise). Over a horizon of N frames the correction's transient costs sum_k
+(1 - kappa)^(2k) mu^2 ~ mu^2 / (2 kappa) and the noise the integral action lets through ~ N kappa
+S / 2; their sum is least at kappa = mu / sqrt(N S), i.e. var v = mu^2 / N, with mu^2 the
+record's squared mean (:attr:`fastscc_ctrl.identify.ARNoiseFit.offset_power`) and N the record's
+length unless ``horizon`` says otherwise. The predicted residual and the limit stay those of
+the stationary model (the offset is a transient).
+
 **Predicted residual.** The written controller's frame residual on the fitted model
 (:func:`fastscc_ctrl.limits.model_residual`), with a standard error by the delta method over
 the fit's covariance of (a, log q, log r) (central differences of the residual with the
@@ -37,6 +50,7 @@ __all__ = ["LQGSpec", "LQGResult", "lqg_controllers", "lqg_from_telemetry", "pre
            "modulus_margin"]
 
 _BETA_GRID = 2.0 ** (np.arange(1, 61) / 2)  # noise inflation factors tried, up to 2^30
+_DRIFT_FLOOR = 1e-12  # the offset power, relative to the record's variance, below which it is this
 
 
 @dataclass(frozen=True)
@@ -52,16 +66,44 @@ class LQGSpec:
         Candidate AR orders (:data:`fastscc_ctrl.identify.ORDERS`).
     criterion : {"bic", "aic"}
         The order choice.
+    integral_action : bool
+        Model each mode's record mean as an offset that drifts (module docstring,
+        **Integral action**): the controller then has a pole at z = 1 and takes out static
+        aberrations (default False: the mean is left alone, the stationary optimum).
+    horizon : int or None
+        Frames over which the offset's correction is balanced against the noise it lets
+        through (>= 1; None: the record's length).
     """
 
     min_modulus_margin: float = 0.5
     orders: tuple = ORDERS
     criterion: str = "bic"
+    integral_action: bool = False
+    horizon: int = None
 
     def __post_init__(self):
         if not 0 < self.min_modulus_margin < 1:
             raise ValueError(f"min_modulus_margin must be in (0, 1), got {self.min_modulus_margin}")
         object.__setattr__(self, "orders", tuple(int(o) for o in self.orders))
+        if self.horizon is not None and (int(self.horizon) != self.horizon or self.horizon < 1):
+            raise ValueError(f"horizon must be an integer >= 1 or None, got {self.horizon!r}")
+
+    def drift(self, fit):
+        """The offset's random-walk step variance per mode (module docstring), or None.
+
+        Parameters
+        ----------
+        fit : ARNoiseFit
+
+        Returns
+        -------
+        ndarray (M,) or None
+        """
+        if not self.integral_action:
+            return None
+        horizon = fit.n_frames if self.horizon is None else self.horizon
+        floor = _DRIFT_FLOOR * (fit.model.variance() + fit.model.r)
+        return np.maximum(fit.offset_power, floor) / horizon
 
 
 @dataclass(frozen=True)
@@ -136,7 +178,9 @@ def modulus_margin(loop, n_grid=4096, block=1024):
     for lo in range(0, m, block):  # polynomials on the grid as matrix products, by blocks
         sl = slice(lo, min(lo + block, m))
         bb, aa = b[sl], a[sl]
-        ret = np.abs(1 + (bb @ powers[:bb.shape[1]]) / (aa @ powers[:aa.shape[1]]) * plant_f)
+        with np.errstate(divide="ignore", invalid="ignore"):  # |1 + H_OL| = inf at a pole on the circle
+            ret = np.abs(1 + (bb @ powers[:bb.shape[1]]) / (aa @ powers[:aa.shape[1]]) * plant_f)
+        ret[np.isnan(ret)] = np.inf
         k = np.argmin(ret, axis=1)
         rows = np.arange(ret.shape[0])
 
@@ -144,33 +188,35 @@ def modulus_margin(loop, n_grid=4096, block=1024):
             zinv = np.exp(-2j * np.pi * x * loop.ts)
             num = sum(bb[:, j] * zinv ** j for j in range(bb.shape[1]))
             den = sum(aa[:, j] * zinv ** j for j in range(aa.shape[1]))
-            return np.abs(1 + num / den * sum(c * zinv ** j for j, c in enumerate(p)))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                val = np.abs(1 + num / den * sum(c * zinv ** j for j, c in enumerate(p)))
+            return np.where(np.isnan(val), np.inf, val)
 
         _, val = golden_section_min(dist, f[np.maximum(k - 1, 0)], f[np.minimum(k + 1, n_grid - 1)])
         out[sl] = np.minimum(val, ret[rows, k])
     return out
 
 
-def _margin_of(plant, model, beta):
-    return modulus_margin(LoopModel(plant, kalman_controller(plant, model, beta)))
+def _margin_of(plant, model, beta, drift, idx=None):
+    """Modulus margins of the Kalman controllers of the modes ``idx`` (default all)."""
+    if idx is not None:
+        model = ARNoiseModel(model.coef[idx], model.q[idx], model.r[idx])
+        drift = None if drift is None else drift[idx]
+    return modulus_margin(LoopModel(plant, kalman_controller(plant, model, beta, drift)))
 
 
-def _sub(model, idx):
-    return ARNoiseModel(model.coef[idx], model.q[idx], model.r[idx])
-
-
-def _noise_scales(plant, model, bound):
+def _noise_scales(plant, model, bound, drift=None):
     """The smallest beta >= 1 per mode whose Kalman controller meets the modulus-margin bound,
     and that controller's modulus margin."""
     beta = np.ones(model.n_modes)
-    mm = _margin_of(plant, model, beta)
+    mm = _margin_of(plant, model, beta, drift)
     ok = mm >= bound
     lo = np.ones(model.n_modes)
     for b in _BETA_GRID:  # geometric grid on the failing modes
         idx = np.nonzero(~ok)[0]
         if idx.size == 0:
             break
-        got = _margin_of(plant, _sub(model, idx), np.full(idx.size, b))
+        got = _margin_of(plant, model, np.full(idx.size, b), drift, idx)
         passed = got >= bound
         beta[idx[passed]], mm[idx[passed]] = b, got[passed]
         lo[idx[~passed]] = b
@@ -182,7 +228,7 @@ def _noise_scales(plant, model, bound):
     hi, low, mm_hi = beta[idx], lo[idx], mm[idx]
     for _ in range(8 if idx.size else 0):  # bisection in log beta, vectorised over the bound modes
         mid = np.sqrt(hi * low)
-        got = _margin_of(plant, _sub(model, idx), mid)
+        got = _margin_of(plant, model, mid, drift, idx)
         passed = got >= bound
         hi, mm_hi = np.where(passed, mid, hi), np.where(passed, got, mm_hi)
         low = np.where(passed, low, mid)
@@ -256,8 +302,9 @@ def lqg_controllers(fit, plant, spec=LQGSpec()):
     plant = as_plant(plant, "discrete")
     if not isinstance(fit, ARNoiseFit):
         raise TypeError(f"fit must be an ARNoiseFit, got {type(fit).__name__}")
-    beta, mm = _noise_scales(plant, fit.model, spec.min_modulus_margin)
-    ctrl = kalman_controller(plant, fit.model, beta)
+    drift = spec.drift(fit)
+    beta, mm = _noise_scales(plant, fit.model, spec.min_modulus_margin, drift)
+    ctrl = kalman_controller(plant, fit.model, beta, drift)
     loop = LoopModel(plant, ctrl)
     cost, se = predicted_residual(loop, fit)
     return LQGResult(ctrl, fit, model_limit(plant, fit.model), cost, se, beta, mm, plant, spec)

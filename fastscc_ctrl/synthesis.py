@@ -397,7 +397,10 @@ class SynthesisResult(HasPlant):
     bartlett_p : ndarray (M,), optional
         p-value of the fitted model's cumulative-periodogram test.
     fit : ARNoiseFit, optional
-        The fitted models.
+        The fitted models, of the modes ``fit_modes``.
+    fit_modes : ndarray of int, optional
+        The mode of each of ``fit``'s rows (the modes with signal; the others have no model,
+        limit and model cost 0, ``bartlett_p`` NaN).
     """
 
     controller: FilterController
@@ -419,6 +422,7 @@ class SynthesisResult(HasPlant):
     model_cost_se: np.ndarray = None
     bartlett_p: np.ndarray = None
     fit: object = None
+    fit_modes: np.ndarray = None
 
     def __post_init__(self):
         n = np.size(self.predicted_cost)
@@ -464,8 +468,10 @@ class SynthesisResult(HasPlant):
         if self.limit is not None:
             for i, d in enumerate(modes):
                 d.update(limit=float(self.limit[i]), model_cost=float(self.model_cost[i]),
-                         model_cost_se=float(self.model_cost_se[i]), bartlett_p=float(self.bartlett_p[i]),
-                         model_order=int(self.fit.order[i]), model=self.fit.model_dict(i))
+                         model_cost_se=float(self.model_cost_se[i]))
+            for row, i in enumerate(self.fit_modes):
+                modes[i].update(bartlett_p=float(self.bartlett_p[i]), model_order=int(self.fit.order[row]),
+                                model=self.fit.model_dict(row))
             det = self.determined
             extra = {"limit_total": float(np.sum(self.limit)),
                      "model_cost_total": float(np.sum(self.model_cost)),

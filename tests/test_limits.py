@@ -158,3 +158,39 @@ def test_refusals():
         ar1_limit(Plant(TS, 0.001), 1.0, 0.1, 0.1)
     with pytest.raises(ValueError, match="r \\(the noise variance\\)"):
         ar1_optimal_controller(Plant(TS, 0.001), 0.9, 0.19, -1.0)
+
+
+def test_drift_gives_integral_action_and_python_controls_kalman_filter():
+    # AR(2) and AR(1) turbulence plus a random-walk offset of step variance d: the limit from
+    # python-control's steady-state Kalman filter (control.dlqe: the a priori covariance P of
+    # the augmented state (x, c), observation h = (e_1, 1)) is h'(F P_f F' + Q) h for m = 0
+    # (limits module docstring), P_f = P - P h h' P / (h' P h + r).
+    import control
+
+    plant = Plant(TS, 0.001)
+    model = ARNoiseModel([[1.6, -0.8], [0.95, 0.0]], [0.1, 0.2], [0.5, 2.0])
+    drift = np.array([1e-3, 1e-5])
+    want = []
+    for j in range(2):
+        n = 3
+        f = np.zeros((n, n))
+        f[0, :2], f[1, 0], f[2, 2] = model.coef[j], 1.0, 1.0
+        h = np.array([[1.0, 0.0, 1.0]])
+        q = np.diag([model.q[j], 0.0, drift[j]])
+        _, p, _ = control.dlqe(f, np.eye(n), h, q, np.array([[model.r[j]]]))
+        ph = p @ h.T
+        pf = p - ph @ ph.T / ((h @ ph).item() + model.r[j])
+        want.append((h @ (f @ pf @ f.T + q) @ h.T).item())
+    np.testing.assert_allclose(model_limit(plant, model, drift), want, rtol=1e-9)
+    # more uncertainty than the stationary model; continuous as the drift vanishes
+    assert np.all(model_limit(plant, model, drift) > model_limit(plant, model))
+    np.testing.assert_allclose(model_limit(plant, model, np.full(2, 1e-14)), model_limit(plant, model), rtol=1e-5)
+    ctrl = kalman_controller(plant, model, drift=drift)
+    b, a = ctrl.coefficients()
+    np.testing.assert_allclose(a.sum(axis=1), 0.0, atol=1e-12)  # the pole at z = 1
+    loop = LoopModel(plant, ctrl)
+    assert np.all(is_stable(loop))
+    low = np.abs(loop.h_rej(np.array([1e-6, 1e-5])))
+    np.testing.assert_allclose(low[:, 1] / low[:, 0], 10.0, rtol=1e-3)  # H_rej ~ f: a zero at z = 1
+    with pytest.raises(ValueError, match="drift"):
+        kalman_controller(plant, model, drift=[0.0, 1e-3])

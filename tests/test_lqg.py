@@ -200,3 +200,33 @@ def test_gains_on_the_model_spectrum_minimise_the_model_residual():
     assert model_residual(LoopModel(PLANT, Integrator(g)), truth).sum() <= 1.10 * best.sum()
     with pytest.raises(ValueError, match="objective='frame'"):
         optimize_gains(y, PLANT, spectrum="model", objective="science")
+
+
+def test_integral_action_takes_out_an_offset_at_little_cost():
+    # Records with static offsets (the SCC's static speckles): LQGSpec(integral_action=True)
+    # models each record's mean as a drifting offset of step variance mean^2 / N (lqg module
+    # docstring). Over the horizon of N frames the offset's cost is sum_k (mu s_k)^2, s the
+    # step response of H_rej (1 - the share of the offset taken out by frame k); without
+    # integral action s_k -> H_rej(1) > 0 and the cost grows as N mu^2 H_rej(1)^2. Integral
+    # action must lower the total (offset + N x stationary residual on the true model) and raise
+    # the stationary residual by less than 1 %.
+    truth = ARNoiseModel([[0.99], [0.9]], [1 - 0.99 ** 2, 1 - 0.9 ** 2], [0.1, 1.0])
+    y = _records(truth, 4000, seed=3) + np.array([3.0, 0.5])
+    fit = fit_ar_noise(y)
+    np.testing.assert_allclose(fit.offset_power, y.mean(axis=0) ** 2, rtol=1e-12)
+    spec = LQGSpec(integral_action=True)
+    np.testing.assert_allclose(spec.drift(fit), fit.offset_power / 4000, rtol=1e-12)
+    totals, stationary = [], []
+    for s in (LQGSpec(), spec):
+        res = lqg_controllers(fit, PLANT, s)
+        loop = LoopModel(PLANT, res.controller)
+        b, a = res.controller.coefficients()
+        chi = loop.characteristic_polynomial()
+        step = np.stack([scipy.signal.lfilter(a[j], chi[j], np.ones(4000)) for j in range(2)])
+        j_stat = model_residual(loop, truth)
+        stationary.append(j_stat)
+        totals.append(fit.offset_power * np.sum(step ** 2, axis=1) + 4000 * j_stat)
+        if s.integral_action:
+            np.testing.assert_allclose(step[:, -1], 0.0, atol=1e-3)
+    assert np.all(totals[1] < totals[0])
+    assert np.all(stationary[1] < 1.01 * stationary[0])

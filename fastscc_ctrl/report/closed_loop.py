@@ -21,10 +21,11 @@ _LABELS = {"open_loop": "open loop (g = 0)", "optimised": "optimised map", "opti
            "optimised map (discrete model)", "optimised_hybrid": "optimised map (hybrid model)",
            "gain_map": "controller file (gain_map)", "optimised_floor": "optimised map, gain floor",
            "optimised_closed_loop": "map from closed-loop telemetry", "synthesised": "synthesised controllers",
-           "synthesised_closed_loop": "synthesised from closed-loop telemetry"}
+           "synthesised_closed_loop": "synthesised from closed-loop telemetry", "lqg": "LQG controllers",
+           "lqg_closed_loop": "LQG from closed-loop telemetry"}
 _COLORS = {"open_loop": "0.35", "optimised": "C2", "optimised_discrete": "C4", "optimised_hybrid": "C4",
            "gain_map": "C5", "optimised_floor": "C8", "optimised_closed_loop": "C9", "synthesised": "navy",
-           "synthesised_closed_loop": "goldenrod"}  # outside the constant gains' cycle (_color)
+           "synthesised_closed_loop": "goldenrod", "lqg": "crimson", "lqg_closed_loop": "darkviolet"}  # outside the constant gains' cycle (_color)
 _SUFFIXES = ("_science", "_frame")
 
 #: The figure comparing controllers and objectives, written when the run has them.
@@ -79,6 +80,10 @@ def _comparisons(config):
             ref, new = f"optimised{src}{sfx}", f"synthesised{src}{sfx}"
             if ref in names and new in names:
                 out.append((f"synthesised / integrator map ({tag}, {obj})", ref, new))
+    for src, tag in (("", "open-loop telemetry"), ("_closed_loop", "closed-loop record")):
+        ref, new = f"optimised{src}{config.suffix('frame')}", f"lqg{src}"
+        if ref in names and new in names:
+            out.append((f"LQG / integrator map ({tag}, frame)", ref, new))
     for obj in config.objectives[1:]:
         for base in ("optimised", "synthesised", "optimised_closed_loop", "synthesised_closed_loop"):
             if f"{base}_{obj}" in names and base in names:
@@ -92,7 +97,7 @@ def _beyond_figure(data, config):
     for i, (label, ref, new) in enumerate(_comparisons(config)):
         r, c_new = data["curves"][new]
         _, c_ref = data["curves"][ref]
-        ax.plot(r, c_new / c_ref, color=f"C{i}", ls="-" if label.startswith("synth") else "--", marker=".",
+        ax.plot(r, c_new / c_ref, color=f"C{i}", ls="-" if label.startswith(("synth", "LQG")) else "--", marker=".",
                 label=label)
     ax.axhline(1.0, color="k", lw=0.8)
     ax.axvline(config.scc.dark_hole_size, color="0.6", lw=0.8, ls=":", label="dark-hole half-width")
@@ -309,18 +314,27 @@ def _beyond_markdown(summary, config):
         return []
     cdh, ann, mr = summary["contrast_dh"], summary["contrast_dh_annular"], summary.get("measured_residual") or {}
     inner, outer, syn = summary["contrast_inner"], summary["contrast_outer"], summary.get("synthesis") or {}
-    lines = ["", "## Beyond the integrator: synthesised controllers and the two objectives", "",
-             "Synthesised: per pair the controller `fastscc-ctrl synthesize TELEMETRY --order "
-             f"{config.synthesis_order} --min-modulus-margin {config.min_modulus_margin:g} --objective OBJ "
-             f"{_estimator_option(config)}` writes (Youla parameter Q_0 + FIR on the discrete plant, integral action "
-             "kept), from the same telemetry as the integrator map beside it. Objectives: 'frame' is this paper's eq. 2 "
+    what = []
+    if config.synthesis_order:
+        what.append("Synthesised: per pair the controller `fastscc-ctrl synthesize TELEMETRY --method youla --order "
+                    f"{config.synthesis_order} --min-modulus-margin {config.min_modulus_margin:g} --objective OBJ "
+                    f"{_estimator_option(config)}` writes (Youla parameter Q_0 + FIR on the discrete plant, integral "
+                    "action kept, where it beats the integrator by more than its standard error), from the same "
+                    "telemetry as the integrator map beside it.")
+    if config.lqg:
+        what.append("LQG: per pair the controller `fastscc-ctrl synthesize TELEMETRY --method lqg "
+                    f"--min-modulus-margin {config.min_modulus_margin:g}` writes (a maximum-likelihood AR(n) + noise "
+                    "model of the pair's cosine and sine records, its Kalman controller under the modulus-margin bound, "
+                    "integral action for the static speckles: `fastscc_ctrl.lqg`), from the same telemetry.")
+    lines = ["", "## Beyond the integrator: synthesised and LQG controllers, the two objectives", "",
+             " ".join(what) + " Objectives: 'frame' is this paper's eq. 2 "
              "(the measured, frame-averaged residual), 'science' the within-frame residual the science image "
              "integrates (`fastscc_ctrl.science`). Predicted: the objective's value on the telemetry's PSDs, summed "
-             "over the controlled pairs, for the synthesised controllers over that of the optimal integrators under "
+             "over the controlled pairs, for the controllers over that of the optimal integrators under "
              "the same modulus margin.", "",
              "| loop | full DH | annuli (G18) | inner | outer | measured residual | predicted cost / integrator's |",
              "|---|---|---|---|---|---|---|"]
-    shown = [n for n in config.run_names if _base(n)[0].startswith(("optimised", "synthesised"))
+    shown = [n for n in config.run_names if _base(n)[0].startswith(("optimised", "synthesised", "lqg"))
              and not n.startswith(("optimised_hybrid", "optimised_discrete", "optimised_floor"))]
     for n in shown:
         pred = (f"{syn[n]['predicted_cost'] / syn[n]['integrator_cost']:.3f}" if n in syn else "")
@@ -332,11 +346,20 @@ def _beyond_markdown(summary, config):
         lines.append(f"| {label} | {cdh[new] / cdh[ref]:.3f} | {ann[new] / ann[ref]:.3f} | "
                      f"{inner[new] / inner[ref]:.3f} | {outer[new] / outer[ref]:.3f} | "
                      + (f"{mr[new] / mr[ref]:.3f} |" if ref in mr and new in mr else " |"))
-    if syn:
+    youla = {n: s for n, s in syn.items() if s.get("method", "youla") == "youla"}
+    lq = {n: s for n, s in syn.items() if s.get("method") == "lqg"}
+    if youla:
         lines += ["", "Synthesis: " + "; ".join(
             f"{_label(n)}: {s['n_controlled']} pairs, {s['n_fallback']} kept their integrator, smallest modulus "
             f"margin {s['smallest_modulus_margin']:.3f}, {1e3 * s['solve_s_per_mode']:.1f} ms per conic solve"
-            for n, s in syn.items()) + "."]
+            for n, s in youla.items()) + "."]
+    if lq:
+        lines += ["", "LQG: " + "; ".join(
+            f"{_label(n)}: {s['n_controlled']} pairs ({s['n_lqg']} LQG, the others their integrator), smallest "
+            f"modulus margin {s['smallest_modulus_margin']:.3f}; on the fitted models the controllers leave "
+            f"{s['model_cost']:.4g} +- {s['model_cost_se']:.2g} against their limit {s['limit']:.4g} "
+            f"({s['model_cost'] / s['limit']:.3f} x; probe units, summed over the pairs)"
+            for n, s in lq.items()) + "."]
     lines += ["", f"![controllers and objectives compared]({BEYOND_FILE})", ""]
     return lines
 

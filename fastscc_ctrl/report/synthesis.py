@@ -123,8 +123,9 @@ def figure_model_psd(result, spectra):
         ax.loglog(spectra.f, spectra.s_y[k], color="0.6", lw=1, label="measured PSD")
         title = f"{name} mode {k}"
         if result.fit is not None:
-            ax.loglog(f, result.fit.model.psd(f, result.ts)[k], color="tab:blue",
-                      label=f"fitted AR({int(result.fit.order[k])}) + noise")
+            row = int(np.searchsorted(result.fit_modes, k))  # modes with signal are the fitted ones
+            ax.loglog(f, result.fit.model.psd(f, result.ts)[row], color="tab:blue",
+                      label=f"fitted AR({int(result.fit.order[row])}) + noise")
             title += f": {result.method[k]}, Bartlett p = {result.bartlett_p[k]:.2g}"
         ax.set_xlabel("frequency (Hz)")
         ax.set_title(title, fontsize=9)

@@ -104,8 +104,16 @@ class SimulationConfig:
         open-loop telemetry (Youla + FIR of N taps on the discrete plant,
         :mod:`fastscc_ctrl.synthesis`; ``controllers.fits``), and with ``closed_loop_map``
         ``synthesised_closed_loop`` from the closed-loop record. 0 (default) for none.
+    lqg : bool
+        One more loop, ``lqg``: per pair the LQG controller ``fastscc-ctrl synthesize
+        TELEMETRY --method lqg`` writes from the open-loop telemetry (a maximum-likelihood AR(n)
+        + noise model per pair, its Kalman controller under the modulus-margin bound, with
+        integral action for the static speckles, :mod:`fastscc_ctrl.lqg`;
+        ``controllers_lqg.fits``), and with ``closed_loop_map`` ``lqg_closed_loop`` from the
+        closed-loop record. It minimises the frame residual (eq. 2) whatever
+        ``gain_objective`` says. Default False.
     min_modulus_margin : float
-        Modulus margin the synthesis requires, in (0, 1). Default 0.5.
+        Modulus margin the synthesis and the LQG controllers require, in (0, 1). Default 0.5.
     gain_map : str
         A per-mode controller file in the pair layout ``(n_ky, n_kx)``, run as one more loop,
         ``"gain_map"``: a gain map (FITS, JSON or ``.npy``) or the synthesised controllers of
@@ -148,6 +156,7 @@ class SimulationConfig:
     compare_models: bool = True
     compare_objectives: bool = False
     synthesis_order: int = 0
+    lqg: bool = False
     min_modulus_margin: float = 0.5
     gain_map: str = ""
     map_gain_floor: float = 0.0
@@ -180,7 +189,7 @@ class SimulationConfig:
         if self.gain_model not in _MODELS:
             raise ValueError(f"gain_model must be one of {_MODELS}, got {self.gain_model!r}")
         for name in ("compare_models", "compare_objectives", "photon_noise", "static_aberrations",
-                     "closed_loop_map"):
+                     "closed_loop_map", "lqg"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not isinstance(self.gain_map, str):
@@ -243,7 +252,7 @@ class SimulationConfig:
     def run_names(self):
         """Names of the runs, in order: ``open_loop``, ``g<gain>`` for each gain, ``optimised``
         (and ``optimised_<other model>``, ``optimised_<other objective>``, ``synthesised``,
-        ``gain_map``, ``optimised_floor``), then the closed-loop-record runs
+        ``lqg``, ``gain_map``, ``optimised_floor``), then the closed-loop-record runs
         (:attr:`closed_loop_run_names`)."""
         names = ["open_loop"] + [f"g{g:g}" for g in self.gains] + ["optimised"]
         if self.compare_models:
@@ -252,6 +261,8 @@ class SimulationConfig:
             names.append(f"optimised_{obj}")
         if self.synthesis_order:
             names += [f"synthesised{self.suffix(obj)}" for obj in self.objectives]
+        if self.lqg:
+            names.append("lqg")
         if self.gain_map:
             names.append("gain_map")
         if self.map_gain_floor > 0:
@@ -262,11 +273,12 @@ class SimulationConfig:
     def closed_loop_run_names(self):
         """The runs made from the closed-loop record of the highest constant gain (run after the
         others): ``optimised_closed_loop`` (and ``synthesised_closed_loop``, with the other
-        objective's suffix for each) with ``closed_loop_map``, else none."""
+        objective's suffix for each, and ``lqg_closed_loop``) with ``closed_loop_map``, else none."""
         if not self.closed_loop_map:
             return ()
         kinds = ("optimised", "synthesised") if self.synthesis_order else ("optimised",)
-        return tuple(f"{k}_closed_loop{self.suffix(obj)}" for obj in self.objectives for k in kinds)
+        names = tuple(f"{k}_closed_loop{self.suffix(obj)}" for obj in self.objectives for k in kinds)
+        return names + (("lqg_closed_loop",) if self.lqg else ())
 
     @property
     def data_files(self):
@@ -277,7 +289,8 @@ class SimulationConfig:
         tuple of str
             ``results.json``, ``telemetry.fits``, ``images.npz``, a gain map per optimised
             map (``gain_map_<model>[_<objective>].fits``, ``gain_map_closed_loop[...]``), the
-            controllers of each synthesis (``controllers[_closed_loop][_<objective>].fits``) and
+            controllers of each synthesis (``controllers[_closed_loop][_<objective>].fits``), the
+            LQG controllers (``controllers_lqg[_closed_loop].fits``) and
             ``telemetry_closed_loop.fits`` with ``closed_loop_map``.
         """
         files = ["results.json", "telemetry.fits", "images.npz"]
@@ -291,6 +304,8 @@ class SimulationConfig:
                 files.append(f"gain_map_closed_loop{sfx}.fits")
                 if self.synthesis_order:
                     files.append(f"controllers_closed_loop{sfx}.fits")
+        if self.lqg:
+            files += ["controllers_lqg.fits"] + (["controllers_lqg_closed_loop.fits"] if self.closed_loop_map else [])
         if self.closed_loop_map:
             files.append("telemetry_closed_loop.fits")
         return tuple(files)
@@ -468,21 +483,23 @@ def _gain_map_file(config, pair_shape, ts):
     return GainMap.read(config.gain_map), None
 
 
-def _synthesis(telemetry_path, config, objective, path, pair_shape):
-    """What ``fastscc-ctrl synthesize TELEMETRY --method youla --order N --min-modulus-margin M
+def _synthesis(telemetry_path, config, objective, path, pair_shape, method="youla"):
+    """What ``fastscc-ctrl synthesize TELEMETRY --method METHOD --order N --min-modulus-margin M
     --objective OBJ --nperseg NPERSEG --out PATH`` does; the controllers as read back from PATH, in the pair
     layout, and a summary of the synthesis."""
     from ..controllers import FilterController, Integrator
+    from ..design import design_controllers
     from ..loop import LoopModel
     from ..science import spectra_from_telemetry
-    from ..synthesis import SynthesisSpec, read_controllers, synthesize
+    from ..synthesis import SynthesisSpec, read_controllers
     from ..telemetry import load_telemetry
 
     tel = load_telemetry(telemetry_path)
     recorded = LoopModel(tel.plant(), Integrator(tel.gain)) if tel.gain else tel.plant()
     spectra = spectra_from_telemetry(tel.series, recorded, estimator=config.estimator)
-    spec = SynthesisSpec(config.synthesis_order, config.min_modulus_margin, objective=objective)
-    res = synthesize(spectra, spec)
+    spec = SynthesisSpec(config.synthesis_order or SynthesisSpec().order, config.min_modulus_margin,
+                         objective=objective)
+    res = design_controllers(tel.series, recorded, spectra, spec, method)
     res.write(path, force=True, mode_shape=pair_shape)
     ctrl, _ = read_controllers(path)
     b, a = ctrl.coefficients()
@@ -492,7 +509,12 @@ def _synthesis(telemetry_path, config, objective, path, pair_shape):
                "smallest_modulus_margin": float(np.min(res.modulus_margin[on])),
                "predicted_cost": float(res.predicted_cost[on].sum()),
                "integrator_cost": float(res.integrator_cost[on].sum()),
-               "solve_s_per_mode": float(res.timing["solve_s_per_mode"]), "file": Path(path).name}
+               "solve_s_per_mode": float(res.timing["solve_s_per_mode"]), "file": Path(path).name,
+               "method": method}
+    if res.limit is not None:  # LQG: the fitted models' limit and the prediction on them
+        summary.update(n_lqg=int(np.sum(res.method[on] == "lqg")), limit=float(res.limit[on].sum()),
+                       model_cost=float(res.model_cost[on].sum()),
+                       model_cost_se=float(np.sqrt(np.sum(res.model_cost_se[on] ** 2))))
     return FilterController(b.reshape(pair_shape + b.shape[-1:]), a.reshape(pair_shape + a.shape[-1:])), summary
 
 
@@ -590,6 +612,8 @@ def _simulate(config, seed, workdir, progress, extra):
             sfx = config.suffix(obj)
             synth[f"synthesised{sfx}"] = _synthesis(tel_path, config, obj, workdir / f"controllers{sfx}.fits",
                                                     modes.pair_shape)
+    if config.lqg:
+        synth["lqg"] = _synthesis(tel_path, config, "frame", workdir / "controllers_lqg.fits", modes.pair_shape, "lqg")
     file_runs = {}
     if file_map is not None:  # a gain map joins the maps; synthesised controllers the other runs
         maps["gain_map"] = file_map
@@ -627,6 +651,10 @@ def _simulate(config, seed, workdir, progress, extra):
             if config.synthesis_order:
                 second_synth[f"synthesised_closed_loop{sfx}"] = _synthesis(
                     cl_path, config, obj, workdir / f"controllers_closed_loop{sfx}.fits", modes.pair_shape)
+        if config.lqg:
+            second_synth["lqg_closed_loop"] = _synthesis(cl_path, config, "frame",
+                                                         workdir / "controllers_lqg_closed_loop.fits",
+                                                         modes.pair_shape, "lqg")
         ctrl = _controllers(config, modes, second_maps, {n: c for n, (c, _) in second_synth.items()})
         maps.update(second_maps)
         synth.update(second_synth)

@@ -26,7 +26,7 @@ def _quick(**kw):
 def beyond(tmp_path_factory):
     """Quick configuration with order-4 synthesis, both objectives, closed-loop-record runs."""
     out = tmp_path_factory.mktemp("beyond")
-    cfg = _quick(synthesis_order=4, compare_objectives=True, closed_loop_map=True)
+    cfg = _quick(synthesis_order=4, compare_objectives=True, closed_loop_map=True, lqg=True)
     return cfg, run_simulation(cfg, seed=1, out=out), out
 
 
@@ -34,10 +34,11 @@ def test_run_names_and_files(beyond):
     cfg, res, out = beyond
     assert list(res["contrast_dh"]) == list(cfg.run_names)
     for name in ("synthesised", "synthesised_science", "optimised_science", "synthesised_closed_loop",
-                 "synthesised_closed_loop_science", "optimised_closed_loop_science"):
+                 "synthesised_closed_loop_science", "optimised_closed_loop_science", "lqg", "lqg_closed_loop"):
         assert name in res["contrast_dh"]
     assert sorted(p.name for p in out.iterdir()) == sorted(cfg.data_files)
-    assert set(res["synthesis"]) == {n for n in cfg.run_names if n.startswith("synthesised")}
+    assert set(res["synthesis"]) == {n for n in cfg.run_names if n.startswith(("synthesised", "lqg"))}
+    assert {res["synthesis"][n]["method"] for n in ("lqg", "lqg_closed_loop")} == {"lqg"}
 
 
 def _independent_checks(b, a):
@@ -87,6 +88,26 @@ def test_synthesised_controllers_lower_the_measured_residual(beyond):
     assert mr["synthesised_closed_loop"] < 0.97 * mr["optimised_closed_loop"]
 
 
+def test_lqg_controllers_have_integral_action_and_lower_the_measured_residual(beyond):
+    # The SCC's coefficients carry the static speckles as each record's mean: the LQG
+    # controllers model it as a drifting offset (LQGSpec(integral_action=True), synthesize's
+    # default), so every controlled pair's denominator vanishes at z = 1 (H_rej(1) = 0).
+    # Their loops and the integrator maps' run over the same atmosphere; the measured residuals
+    # are variances over > 10^4 independent samples (test above: relative SE < 1 %), so a
+    # margin of 10 % below the map cannot be reached by chance.
+    _, res, out = beyond
+    for name in ("lqg", "lqg_closed_loop"):
+        ctrl, _ = read_controllers(out / res["synthesis"][name]["file"])
+        b, a = ctrl.coefficients()
+        on = ~np.all(b == 0, axis=1)
+        assert on.sum() == res["synthesis"][name]["n_lqg"] > 0
+        assert_allclose(a[on].sum(axis=1), 0.0, atol=1e-9)
+        assert np.all(b[on].sum(axis=1) != 0)
+    mr = res["measured_residual"]
+    assert mr["lqg"] < 0.9 * mr["optimised"]
+    assert mr["lqg_closed_loop"] < 0.9 * mr["optimised_closed_loop"]
+
+
 def test_report_has_the_comparison_section(tmp_path):
     cfg = tmp_path / "q.toml"
     cfg.write_text(QUICK.read_text().replace("nperseg = 128", "nperseg = 128\nsynthesis_order = 2\n"
@@ -106,6 +127,7 @@ def test_report_has_the_comparison_section(tmp_path):
     ({"min_modulus_margin": 1.0}, ["min_modulus_margin", "(0, 1)"]),
     ({"min_modulus_margin": 0}, ["min_modulus_margin", "(0, 1)"]),
     ({"compare_objectives": "yes"}, ["compare_objectives", "true or false"]),
+    ({"lqg": 1}, ["lqg", "true or false"]),
 ])
 def test_bad_synthesis_keys(kw, words):
     with pytest.raises(ValueError) as exc:
