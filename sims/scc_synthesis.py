@@ -1,7 +1,7 @@
 """Synthesised controllers and both objectives in the SCC closed loop: contrast beyond the integrator.
 
 Runs ``fastscc-ctrl simulate sims/configs/paper_synthesis.toml`` for seeds 1 and 2 (the paper's
-SCC set-up; integrator maps and order-8 synthesised controllers, from the open-loop telemetry and
+SCC set-up; integrator maps, order-8 synthesised and LQG controllers, from the open-loop telemetry and
 from the g = 1.1 closed-loop record, each for the frame and the science objective, 2 s closed
 loops over the same atmosphere) into ``reports/synthesis/scc/`` and ``reports/synthesis/scc/seed2/``,
 then writes the section "Contrast in the SCC closed loop" of ``reports/synthesis/README.md`` from
@@ -41,7 +41,16 @@ PAIRS = (("synthesised / integrator map, open-loop telemetry, eq. 2", "optimised
           "optimised_closed_loop_science"),
          ("science / eq. 2 objective, synthesised (open-loop telemetry)", "synthesised", "synthesised_science"),
          ("science / eq. 2 objective, synthesised (closed-loop record)", "synthesised_closed_loop",
-          "synthesised_closed_loop_science"))
+          "synthesised_closed_loop_science"),
+         ("LQG / integrator map, open-loop telemetry, eq. 2", "optimised", "lqg"),
+         ("LQG / integrator map, closed-loop record, eq. 2", "optimised_closed_loop", "lqg_closed_loop"),
+         ("LQG / synthesised, open-loop telemetry, eq. 2", "synthesised", "lqg"),
+         ("LQG / synthesised, closed-loop record, eq. 2", "synthesised_closed_loop", "lqg_closed_loop"))
+
+
+def _youla(synthesis):
+    """The Youla syntheses of a results.json "synthesis" object (not the LQG entries)."""
+    return {n: s for n, s in synthesis.items() if s.get("method", "youla") == "youla"}
 
 
 def scc_section(results):
@@ -84,11 +93,11 @@ def scc_section(results):
                      f"{ratio('contrast_inner', ref, new)} | {ratio('contrast_outer', ref, new)} | "
                      f"{ratio('measured_residual', ref, new)} |")
     r1 = results[seeds[0]]
-    syn = r1["synthesis"]
+    syn = _youla(r1["synthesis"])
     lines += ["", "Contrast after 2 s, seed " + str(seeds[0]) + ": "
               + ", ".join(f"{n} {r1['contrast_dh'][n]:.3g} (annuli {r1['contrast_dh_annular'][n]:.3g})"
-                          for n in ("g1.1", "optimised", "synthesised", "optimised_closed_loop",
-                                    "synthesised_closed_loop")) + ".", "",
+                          for n in ("g1.1", "optimised", "synthesised", "lqg", "optimised_closed_loop",
+                                    "synthesised_closed_loop", "lqg_closed_loop")) + ".", "",
               "Predicted cost of the synthesised controllers over their integrators' (seed 1): "
               + ", ".join(f"{n} {s['predicted_cost'] / s['integrator_cost']:.3f}" for n, s in syn.items())
               + "; pairs that kept their integrator: " + ", ".join(f"{s['n_fallback']} of {s['n_controlled']}"
@@ -140,7 +149,11 @@ def findings(results):
 
     synth = [x for x in PAIRS if x[2].startswith("synthesised") and x[1].startswith("optimised")]
     sci = [x for x in PAIRS if x[2].endswith("_science") and not x[1].endswith("_science")]
-    pred = [s["predicted_cost"] / s["integrator_cost"] for r in results.values() for s in r["synthesis"].values()]
+    pred = [s["predicted_cost"] / s["integrator_cost"] for r in results.values() for s in _youla(r["synthesis"]).values()]
+    lqg = [x for x in PAIRS if x[2].startswith("lqg") and x[1].startswith("optimised")]
+    lqg_vs = [x for x in PAIRS if x[2].startswith("lqg") and x[1].startswith("synthesised")]
+    lq_info = [(s["model_cost"] / s["limit"], s["n_lqg"], s["n_controlled"]) for r in results.values()
+               for n, s in r["synthesis"].items() if s.get("method") == "lqg"]
     floor = min(r["pinhole_floor"]["contrast_dh"] for r in results.values())
     curves = [np.asarray(r["contrast_curve"]["contrast"][new], float)
               / np.asarray(r["contrast_curve"]["contrast"][ref], float)
@@ -189,7 +202,21 @@ def findings(results):
         + " (annular contrast " + ", ".join(
             f"{r['contrast_dh_annular']['optimised_closed_loop']:.3g} against {r['contrast_dh_annular']['optimised']:.3g}"
             for r in results.values()) + "; the open loop's extra photon noise, `reports/closed_loop`); adaptive "
-        "updates in closed loop make such maps while the loop runs (`reports/adaptive/scc`).", ""]
+        "updates in closed loop make such maps while the loop runs (`reports/adaptive/scc`).",
+        ("- LQG (a maximum-likelihood AR(n) + noise model per pair, its Kalman controller with integral action) "
+         + ("beats the integrator map made from the same data on every seed and from either telemetry: "
+            if min(gains("contrast_dh_annular", lqg)) > 0 and min(gains("measured_residual", lqg)) > 0
+            else "does not beat the integrator map on every seed and telemetry: ")
+         + f"{_span(gains('contrast_dh_annular', lqg))} % lower annular contrast, "
+         f"{_span(gains('measured_residual', lqg))} % lower measured residual (full dark hole "
+         f"{_span(gains('contrast_dh', lqg))} %); against the synthesised controllers "
+         f"{_span(gains('contrast_dh_annular', lqg_vs))} % (annuli) and {_span(gains('measured_residual', lqg_vs))} % "
+         "(measured residual). "
+         f"{min(n for _, n, _ in lq_info)}-{max(n for _, n, _ in lq_info)} of {lq_info[0][2]} controlled pairs got "
+         f"their LQG controller (the rest kept the integrator), and on the fitted models the controllers sit at "
+         f"{_span([x for x, _, _ in lq_info], '{:.3f}')} x their limit. The predictions are on each record's own "
+         "noise: the open-loop telemetry carries more photon noise than the closed loop will (above), so the models "
+         "made from it are cautious."), ""]
 
 
 def write_section(readme, results):
