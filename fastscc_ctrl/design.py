@@ -36,8 +36,7 @@ import numpy as np
 from .controllers import FilterController, Integrator
 from .identify import cumulative_periodogram_test, fit_ar_noise
 from .loop import LoopModel, as_plant
-from .lqg import LQGSpec, lqg_controllers, predicted_residual
-from .margins import margins
+from .lqg import LQGSpec, lqg_controllers, modulus_margin, predicted_residual
 from .pol import pseudo_open_loop
 from .synthesis import DEFAULT_LEAKS, SynthesisResult, SynthesisSpec, integrator_baseline, synthesize
 
@@ -193,7 +192,7 @@ def design_controllers(series, loop, spectra, spec=SynthesisSpec(), method="auto
     a[~active, 0] = 1.0
     ctrl = FilterController(b, a)
     final_loop = LoopModel(plant, ctrl)
-    mm = np.asarray(margins(final_loop).modulus_margin, dtype=float)
+    mm = modulus_margin(final_loop)
     names = np.array(["integrator", "lqg" if method != "youla" else "youla", "youla"])[use]
     names[~active] = "off"
     extra = {"method": names}

@@ -22,20 +22,24 @@ so, with det L = 1, the exact log-likelihood of s ~ N(0, Sigma) is
 
 G = U'U / Sbar, b = U'e (the matrix determinant lemma and the Woodbury identity; an n x n
 problem per mode). e and U are one linear recursion x_k = in_k - sum c_i x_{k-i} (U's
-columns obey C's recursion, Cayley-Hamilton), a Python loop over the frames vectorised over
-the modes. This equals the prediction-error decomposition of the time-varying Kalman filter
+columns obey C's recursion, Cayley-Hamilton), compiled and threaded over the records
+(:mod:`fastscc_ctrl._recursion`). This equals the prediction-error decomposition of the time-varying Kalman filter
 (Harvey, *Forecasting, Structural Time Series Models and the Kalman Filter*, 1989, sec. 3.4)
 and the dense Gaussian density (checked in the tests).
 
 **Fit.** The parameters are the partial autocorrelations kappa_1..n of the AR part (|kappa| < 1
 is stationarity; Levinson's step-up gives a), q and lambda = r / q. q is profiled out
 (q = mean of the unit-q quadratic form), leaving n + 1 parameters per mode, found by a
-damped Newton iteration on all modes at once (central differences, step halving) from the
-best of several starts (a Whittle-likelihood grid for AR(1), Whittle 1953; for AR(2) the AR(1)
-fit and oscillators at the periodogram's peak). Standard errors: the inverse observed
-information (central differences of the full likelihood in (a, log q, log r)). The order of
-each mode is the candidate with the smallest information criterion (BIC by default, Schwarz
-1978: -2 log L + (n + 2) log N; AIC: -2 log L + 2 (n + 2)).
+quasi-Newton ascent of the exact likelihood on all modes at once (:func:`_scoring`: exact
+gradients by forward differences, Whittle's information as the first curvature, BFGS
+updates, steps shortened until log L rises) from the best of several starts (a Whittle-likelihood
+grid for AR(1), Whittle 1953; for AR(2) the AR(1) fit and screened oscillators, double poles and
+the modified Yule-Walker estimate). :func:`refine_ar_noise` runs the same ascent from a given
+model. Standard errors: the inverse of Whittle's expected information in (a, log q, log r).
+The order of each mode is the candidate with the smallest information criterion (BIC by
+default, Schwarz 1978: -2 log L + (n + 2) log N, plus log(N / 2) for the oscillator's
+frequency, searched over the N / 2 Fourier frequencies; AIC: -2 log L + 2 (n + 2)); AR(2) is
+fitted only where a Whittle screen says it could win.
 """
 
 from dataclasses import dataclass
@@ -43,10 +47,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 import scipy.ndimage
-import scipy.signal
 import scipy.stats
 
-__all__ = ["ARNoiseModel", "ARNoiseFit", "fit_ar_noise", "log_likelihood", "kalman_terms",
+from ._recursion import innovation_sums
+
+__all__ = ["ARNoiseModel", "ARNoiseFit", "fit_ar_noise", "refine_ar_noise", "log_likelihood", "kalman_terms",
            "det_coefficients", "cumulative_periodogram_test", "is_stationary", "ORDERS", "CRITERIA"]
 
 #: Candidate AR orders of :func:`fit_ar_noise`.
@@ -57,8 +62,6 @@ CRITERIA = ("bic", "aic")
 _KAPPA_MAX = 1 - 1e-7  # |partial autocorrelation| below this: a stationary process
 _LAM_RANGE = (1e-8, 1e8)  # noise-to-drive variance ratio r / q
 _LL_TOL = 1e-3  # a step that raises log L by less than this per record ends the iteration
-_CHUNK = 8192  # recursion columns per block of the likelihood loop
-_NARROW = 384  # at most this many recursion columns: a C-level filter per column
 
 
 @dataclass(frozen=True)
@@ -379,7 +382,8 @@ def _unit_terms(y, coef, lam, cols=None):
 
     ``y`` (N, M, g): g independent records per mode sharing one model (a Fourier pair's
     cosine and sine: g = 2). Per parameter column j, on the records ``y[:, cols[j]]``
-    (``cols`` None: column j).
+    (``cols`` None: column j). The recursions run compiled
+    (:func:`fastscc_ctrl._recursion.innovation_sums`).
     """
     n_frames, n_modes, g = y.shape
     n = coef.shape[-1]
@@ -388,86 +392,18 @@ def _unit_terms(y, coef, lam, cols=None):
     phi = f - (f @ gain[..., :, None]) * np.eye(n)[0]  # F (I - K e_1')
     c = det_coefficients(phi)
     d = pi - p
+    # the inputs that start C's recursion at U_0 .. U_{n-1} (U_k = e_1' Phi^k, U_0 = e_1')
+    rows = [np.broadcast_to(np.eye(n)[0], coef.shape)]
+    for _ in range(1, n):
+        rows.append(np.einsum("mi,mij->mj", rows[-1], phi))
+    starts = np.stack([rows[k] + sum(c[:, i - 1, None] * rows[k - i] for i in range(1, k + 1))
+                       for k in range(n)])  # (n, M, n)
     flat = y.reshape(n_frames, n_modes * g)
     ycols = (cols[:, None] * g + np.arange(g)).ravel()  # every record of each parameter column
     rep = np.repeat(np.arange(cols.size), g)
-    quad = np.empty(ycols.size)
-    logdet = np.empty(ycols.size)
-    step = max(1, _CHUNK // (n + 1))
-    for lo in range(0, ycols.size, step):  # blocks of columns: the recursion's memory
-        sl = slice(lo, min(lo + step, ycols.size))
-        k = rep[sl]
-        quad[sl], logdet[sl] = _block_terms(flat, ycols[sl], coef[k], phi[k], c[k], d[k], sbar[k])
+    ee, b, gram = innovation_sums(flat, ycols, coef[rep], c[rep], starts[:, rep])
+    quad, logdet = _combine(n_frames, ee, b, gram, d[rep], sbar[rep])
     return quad.reshape(-1, g).sum(axis=1), logdet.reshape(-1, g).sum(axis=1)
-
-
-def _block_terms(y, cols, coef, phi, c, d, sbar, rows_per_pass=32):
-    """(quadratic form, log det) of the records ``y[:, cols]``, in passes of rows.
-
-    Only ``rows_per_pass`` + n rows of the recursion are held (the last n carried over), so
-    the working array stays in cache; e'e, U'e and U'U are accumulated pass by pass, and the
-    records are gathered a pass at a time. Once every U column of the block has decayed below
-    1e-20 (U_k = e_1' Phi^k, |U_0| = 1, a stable filter), the rest of the record runs on the
-    innovations alone: U's further terms are below rounding.
-    """
-    n_frames, width = y.shape[0], cols.size
-    n = coef.shape[-1]
-    buf = np.zeros((n + rows_per_pass, (n + 1) * width))
-    # the columns of U_k = e_1' Phi^k: inputs that start C's recursion at U_0 .. U_{n-1}
-    row = np.zeros((width, n))
-    row[:, 0] = 1.0
-    rows = [row]
-    for _ in range(1, n):
-        rows.append(np.einsum("mi,mij->mj", rows[-1], phi))
-    starts = [rows[k] + sum(c[:, i - 1, None] * rows[k - i] for i in range(1, k + 1)) for k in range(n)]
-    ct = np.tile(c.T, (1, n + 1))  # (n, (n + 1) width)
-    tmp = np.empty(buf.shape[1])
-    ee = np.zeros(width)
-    b = np.zeros((width, n))
-    gram = np.zeros((width, n, n))
-    if width * (n + 1) <= _NARROW:
-        return _narrow_terms(y[:, cols], coef, starts, c, d, sbar)
-    contiguous = bool(np.all(np.diff(cols) == 1))
-    ys = np.zeros((rows_per_pass + n, width))  # y_{t0-n} .. y_{t1-1}, zero before the record
-    prod = np.empty((rows_per_pass, width))
-    with_u = True
-    for t0 in range(0, n_frames, rows_per_pass):
-        t1 = min(t0 + rows_per_pass, n_frames)
-        rows_now = t1 - t0
-        blk = buf[n:n + rows_now]
-        lo = max(t0 - n, 0)
-        src = y[lo:t1, cols[0]:cols[-1] + 1] if contiguous else y[lo:t1][:, cols]
-        ys[n - (t0 - lo):n + rows_now] = src
-        v = blk[:, :width]
-        v[...] = ys[n:n + rows_now]  # v = A(z) y, zero initial conditions
-        for i in range(n):
-            np.multiply(ys[n - i - 1:n - i - 1 + rows_now], coef[:, i], out=prod[:rows_now])
-            v -= prod[:rows_now]
-        live = buf.shape[1] if with_u else width  # recursion columns still needed
-        if with_u:
-            blk[:, width:] = 0.0
-        if t0 == 0:
-            for k in range(min(n, t1)):
-                blk[k, width:] = starts[k].T.ravel()
-        for k in range(n, n + t1 - t0):  # x_k = in_k - sum_i c_i x_{k-i}
-            for i in range(n):
-                np.multiply(buf[k - 1 - i, :live], ct[i, :live], out=tmp[:live])
-                buf[k, :live] -= tmp[:live]
-        e = blk[:, :width]
-        ee += np.einsum("km,km->m", e, e)
-        if with_u:
-            u = blk[:, width:].reshape(t1 - t0, n, width)
-            for j in range(n):
-                b[:, j] += np.einsum("km,km->m", u[:, j], e)
-                for i in range(j + 1):
-                    gram[:, i, j] += np.einsum("km,km->m", u[:, i], u[:, j])
-            with_u = np.max(np.abs(blk[-n:, width:]), initial=0.0) >= 1e-20
-        buf[:n, :live] = buf[rows_now:rows_now + n, :live]
-        ys[:n] = ys[rows_now:rows_now + n]
-    for j in range(n):
-        for i in range(j):
-            gram[:, j, i] = gram[:, i, j]
-    return _combine(n_frames, ee, b, gram, d, sbar)
 
 
 def _combine(n_frames, ee, b, gram, d, sbar):
@@ -478,25 +414,6 @@ def _combine(n_frames, ee, b, gram, d, sbar):
     sol = np.linalg.solve(eye + gram @ d, b[..., None])[..., 0]
     quad = (ee - np.einsum("mi,mij,mj->m", b, d, sol) / sbar) / sbar
     return quad, logdet
-
-
-def _narrow_terms(y, coef, starts, c, d, sbar):
-    """:func:`_block_terms` for a few columns: one C-level filter per column (scipy.signal.lfilter)
-    instead of a Python loop over the frames, for the last modes of an iteration."""
-    n_frames, width = y.shape
-    n = coef.shape[-1]
-    impulse = np.zeros(n_frames)
-    impulse[0] = 1.0
-    ee, b, gram = np.empty(width), np.empty((width, n)), np.empty((width, n, n))
-    for j in range(width):
-        den = np.r_[1.0, c[j]]
-        e = scipy.signal.lfilter(np.r_[1.0, -coef[j]], den, y[:, j])
-        u = np.stack([scipy.signal.lfilter(np.array([st[j, i] for st in starts]), den, impulse)
-                      for i in range(n)])
-        ee[j] = e @ e
-        b[j] = u @ e
-        gram[j] = u @ u.T
-    return _combine(n_frames, ee, b, gram, d, sbar)
 
 
 def log_likelihood(y, coef, q, r):
@@ -918,7 +835,10 @@ def _records(series):
     if y.shape[0] < 64 or not np.all(np.isfinite(y)):
         raise ValueError(f"series must be finite with at least 64 frames on axis 0, got shape "
                          f"{np.shape(arrs[0])}")
-    return y - y.mean(axis=0)
+    # each record contiguous (the compiled recursion reads records whole), seen as (N, M, g)
+    yt = np.ascontiguousarray(np.moveaxis(y, 0, -1))
+    yt -= yt.mean(axis=-1, keepdims=True)
+    return yt.transpose(2, 0, 1)
 
 
 def _offset_power(series):
@@ -982,7 +902,17 @@ def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=20):
             fits[n] = _fit_order(y, n, spec, w, bands, u1, n_iter, needed)
             u1 = fits[n][0] if n == 1 else u1
     ic = np.stack([-2 * fits[n][4] + (n + 2) * penalty + (search if n >= 2 else 0.0) for n in orders])
+    return _assemble(series, w, orders, ic, fits)
+
+
+def _assemble(series, w, orders, ic, fits):
+    """The ARNoiseFit of the order each mode's criterion ``ic`` (len(orders), M) picks, from
+    ``fits[n] = (u, coef, q, r, loglik)``, with standard errors from Whittle's information."""
+    n_frames = np.shape(series[0] if isinstance(series, tuple) else series)[0]
+    n_rec = len(series) if isinstance(series, tuple) else 1
     pick = np.argmin(ic, axis=0)
+    m = pick.size
+    nmax = orders[-1]
     order = np.asarray(orders)[pick]
     coef = np.zeros((m, nmax))
     q, r, ll = np.empty(m), np.empty(m), np.empty(m)
@@ -1005,6 +935,61 @@ def fit_ar_noise(series, orders=ORDERS, criterion="bic", n_iter=20):
     se = np.sqrt(np.where(var >= 0, var, np.nan))
     return ARNoiseFit(ARNoiseModel(coef, q, r), order, se[:, :nmax], q * se[:, nmax],
                       r * se[:, nmax + 1], cov, ll, ic, orders, int(n_frames), _offset_power(series))
+
+
+def _step_down(coef):
+    """Partial autocorrelations of stationary AR coefficients (M, n): :func:`_step_up`'s inverse,
+    a^(j-1)_i = (a^(j)_i + kappa_j a^(j)_(j-i)) / (1 - kappa_j^2)."""
+    a = np.array(coef, dtype=float)
+    kappa = np.zeros(a.shape)
+    for j in range(a.shape[-1] - 1, -1, -1):
+        kappa[..., j] = a[..., j]
+        k = kappa[..., j, None]
+        a[..., :j] = (a[..., :j] + k * a[..., :j][..., ::-1]) / (1 - k * k)
+    return kappa
+
+
+def refine_ar_noise(series, model, n_iter=20):
+    """The exact-likelihood maximum nearest a given model: the ascent of :func:`fit_ar_noise`
+    started from ``model``, its order kept.
+
+    For a warm start (the previous block's fit of a running loop) or a diagnostic: started
+    from the true model of a simulated record it finds the maximum likelihood estimate that a
+    perfect global search of the order ``model.order`` would (``reports/lqg``).
+
+    Parameters
+    ----------
+    series : ndarray (n_frames, ...) or tuple (cos, sin)
+        As for :func:`fit_ar_noise`.
+    model : ARNoiseModel
+        One model per mode (modes flattened in C order), order in :data:`ORDERS`.
+    n_iter : int
+        Most quasi-Newton steps.
+
+    Returns
+    -------
+    ARNoiseFit
+        Every mode of order ``model.order``; ``criterion`` holds the BIC.
+    """
+    if not isinstance(model, ARNoiseModel):
+        raise TypeError(f"model must be an ARNoiseModel, got {type(model).__name__}")
+    if model.order not in ORDERS:
+        raise ValueError(f"model.order must be one of {ORDERS}, got {model.order}")
+    y = _records(series)
+    n_frames, m, n_rec = y.shape
+    if model.n_modes != m:
+        raise ValueError(f"model holds {model.n_modes} modes, series {m}")
+    spec, w = _periodogram(y)
+    bands = _bands(spec, w)
+    n = model.order
+    kappa = np.clip(_step_down(model.coef), -_KAPPA_MAX, _KAPPA_MAX)
+    u0 = np.concatenate([np.arctanh(kappa).T, np.log(np.clip(model.r / model.q, *_LAM_RANGE))[None]])
+    u, ll = _scoring(y, u0, bands, n_iter)
+    _, q = _profile(y, u)
+    lam = np.clip(np.exp(u[-1]), *_LAM_RANGE)
+    fits = {n: (u, _step_up(np.clip(np.tanh(u[:-1].T), -_KAPPA_MAX, _KAPPA_MAX)), q, q * lam, ll)}
+    ic = (-2 * ll + (n + 2) * np.log(n_frames * n_rec))[None]
+    return _assemble(series, w, (n,), ic, fits)
 
 
 def cumulative_periodogram_test(series, model):

@@ -18,8 +18,10 @@ on the true model; for the broadband case the sum over its rational components):
 Controllers: the best integrator chosen with the truth; the integrator map
 (:func:`fastscc_ctrl.optimize.optimize_gains`); ``synthesize --method youla`` (order 8,
 modulus margin 0.5); ``--method lqg``; ``--method auto`` (the default,
-:func:`fastscc_ctrl.design.design_controllers`). Without ``--force`` an existing report is kept
-and the script exits with code 2.
+:func:`fastscc_ctrl.design.design_controllers`), LQG and Youla with integral action (the
+command's default); and, for the AR cases, the identification floor: LQG on the maximum-likelihood
+fit refined from the true model (:func:`fastscc_ctrl.identify.refine_ar_noise`). Without
+``--force`` an existing report is kept and the script exits with code 2.
 """
 
 import argparse
@@ -32,8 +34,9 @@ import scipy.signal
 from fastscc_ctrl import Integrator, LoopModel, Plant
 from fastscc_ctrl._atomic import OutputExistsError
 from fastscc_ctrl.design import design_controllers
-from fastscc_ctrl.identify import ARNoiseModel
+from fastscc_ctrl.identify import ARNoiseModel, refine_ar_noise
 from fastscc_ctrl.limits import component_residual, model_limit, white_noise_gain
+from fastscc_ctrl.lqg import LQGSpec, lqg_controllers
 from fastscc_ctrl.optimize import optimize_gains
 from fastscc_ctrl.report._files import check_report_dir, save_figure, staged_dir
 from fastscc_ctrl.science import spectra_from_telemetry
@@ -47,6 +50,7 @@ N_FRAMES = 4000
 SPEC = SynthesisSpec(8, 0.5)
 FILES = ("README.md", "ratio_to_limit.png", "model_psd.png")
 CONTROLLERS = ("integrator map", "youla", "lqg", "auto (default)")
+FLOOR = "LQG on the ML fit refined from the truth"
 
 
 class RationalCase:
@@ -115,6 +119,10 @@ def run_case(case, truth, seed):
         t[method] = time.perf_counter() - t0
         results[method] = res
         out["auto (default)" if method == "auto" else method] = case.residual(res.controller)
+    if truth is not None:  # the identification floor: ML with a perfect search and the order known
+        fit = refine_ar_noise(y, truth)
+        out[FLOOR] = case.residual(lqg_controllers(fit, PLANT, LQGSpec(SPEC.min_modulus_margin,
+                                                                       integral_action=True)).controller)
     return y, out, results, t
 
 
@@ -145,10 +153,10 @@ def main(argv=None):
     for name, (case, truth, snr) in cases().items():
         best_int = np.min([case.residual(Integrator(np.full(case.m, g))) for g in gains], axis=0)
         ref = model_limit(PLANT, truth) if truth is not None else best_int
-        acc = {c: [] for c in CONTROLLERS}
+        acc = {c: [] for c in CONTROLLERS + ((FLOOR,) if truth is not None else ())}
         for rec in range(a.records):
             y, out, results, t = run_case(case, truth, seed=[7, rec])
-            for c in CONTROLLERS:
+            for c in acc:
                 acc[c].append(out[c])
             auto = results["auto"]
             true_auto = out["auto (default)"]
@@ -171,7 +179,7 @@ def main(argv=None):
         rows.append(f"| {name} | best integrator (truth) | {best_int.sum() / ref.sum():.3f} | "
                     f"{np.median(best_int / ref):.3f} | {np.percentile(best_int / ref, 90):.3f} | "
                     f"{np.max(best_int / ref):.2f} | - |")
-        for c in CONTROLLERS:
+        for c in acc:
             j = np.array(acc[c])
             ratio = j / ref
             rows.append(f"| {name} | {c} | {np.mean(j.sum(axis=1) / ref.sum()):.3f} | "
@@ -198,7 +206,12 @@ def main(argv=None):
              "of `sims/lqg_study.py`.", "",
              "| case | controller | summed J / reference | median | p90 | worst | modes worse than 1.02 x the map (%) |",
              "|---|---|---|---|---|---|---|"] + rows + ["",
-             "Reference: the limit for AR(1) and AR(2), the best integrator for the broadband case.", "",
+             "Reference: the limit for AR(1) and AR(2), the best integrator for the broadband case. "
+             f"The last row of AR(1) and AR(2), *{FLOOR}*, is a diagnostic, not a controller one could "
+             "build: the LQG controller (integral action as the default's) of the maximum-likelihood fit that "
+             "`fastscc_ctrl.identify.refine_ar_noise` reaches started from the true model, i.e. with a perfect "
+             "global search and the order known. What it leaves above the limit is the estimation error of "
+             f"{N_FRAMES} frames (faint narrow lines chiefly), which no choice of start or order removes.", "",
              "## Which controller each mode got (`--method auto`)", "",
              "| case | record | LQG | Youla | integrator |", "|---|---|---|---|---|"] + methods_rows + ["",
              "## The predicted residual against the truth (`--method auto`)", "",

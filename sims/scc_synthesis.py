@@ -154,6 +154,8 @@ def findings(results):
     lqg_vs = [x for x in PAIRS if x[2].startswith("lqg") and x[1].startswith("synthesised")]
     lq_info = [(s["model_cost"] / s["limit"], s["n_lqg"], s["n_controlled"]) for r in results.values()
                for n, s in r["synthesis"].items() if s.get("method") == "lqg"]
+    first = next(iter(results.values()))
+    g_best = min(first["config"]["gains"], key=lambda g: first["contrast_dh_annular"][f"g{g:g}"])
     floor = min(r["pinhole_floor"]["contrast_dh"] for r in results.values())
     curves = [np.asarray(r["contrast_curve"]["contrast"][new], float)
               / np.asarray(r["contrast_curve"]["contrast"][ref], float)
@@ -212,11 +214,18 @@ def findings(results):
          f"{_span(gains('contrast_dh', lqg))} %); against the synthesised controllers "
          f"{_span(gains('contrast_dh_annular', lqg_vs))} % (annuli) and {_span(gains('measured_residual', lqg_vs))} % "
          "(measured residual). "
-         f"{min(n for _, n, _ in lq_info)}-{max(n for _, n, _ in lq_info)} of {lq_info[0][2]} controlled pairs got "
-         f"their LQG controller (the rest kept the integrator), and on the fitted models the controllers sit at "
-         f"{_span([x for x, _, _ in lq_info], '{:.3f}')} x their limit. The predictions are on each record's own "
-         "noise: the open-loop telemetry carries more photon noise than the closed loop will (above), so the models "
-         "made from it are cautious."), ""]
+         + (f"All {lq_info[0][2]} controlled pairs got their LQG controller"
+            if all(n == t for _, n, t in lq_info) else
+            f"{_span([n for _, n, _ in lq_info])} of {lq_info[0][2]} controlled pairs got their LQG controller "
+            "(the rest kept the integrator)")
+         + f", and on the fitted models the controllers sit at {_span([x for x, _, _ in lq_info], '{:.3f}')} x "
+         "their limit. Against the best constant gain g = " + f"{g_best:g}, annular contrast: " + "; ".join(
+             f"seed {sd} {r['contrast_dh_annular']['lqg']:.3g} (open-loop telemetry) and "
+             f"{r['contrast_dh_annular']['lqg_closed_loop']:.3g} (closed-loop record) against "
+             f"{r['contrast_dh_annular'][f'g{g_best:g}']:.3g}" for sd, r in results.items())
+         + "; made from the closed-loop record (the noise its loop really has) LQG's annular contrast is "
+         f"{_span([100 * (1 - r['contrast_dh_annular']['lqg_closed_loop'] / r['contrast_dh_annular']['lqg']) for r in results.values()])} "
+         "% lower than made from the open-loop telemetry."), ""]
 
 
 def write_section(readme, results):

@@ -36,24 +36,24 @@ def _dense_logpdf(y, coef, q, r):
     return scipy.stats.multivariate_normal(np.zeros(n), gamma[lag] + r * np.eye(n)).logpdf(y)
 
 
-@pytest.mark.parametrize("narrow", [False, True])
-def test_exact_likelihood_equals_the_dense_gaussian_density(narrow, monkeypatch):
-    # the wide path (a Python loop over frames, all modes at once) and the narrow one (a
-    # C-level filter per mode) must both be the exact density
-    if narrow:
-        monkeypatch.setattr(identify, "_NARROW", 10 ** 9)
-    else:
-        monkeypatch.setattr(identify, "_NARROW", 0)
+@pytest.mark.parametrize("n_frames, n_cols, fast_only", [(60, 5, False), (60, 300, False), (200, 140, True)])
+def test_exact_likelihood_equals_the_dense_gaussian_density(n_frames, n_cols, fast_only):
+    # the compiled recursion (fastscc_ctrl._recursion): one block of columns, several blocks on
+    # threads (BLOCK = 128 columns), and a block of fast modes only, whose U columns decay below
+    # U_FLOOR within the record (the innovations-only rest of the recursion)
     rng = np.random.default_rng(2)
-    y = rng.standard_normal((60, 5))
+    y = rng.standard_normal((n_frames, n_cols))
     coef = np.array([[0.3, 0.0], [0.9, 0.0], [1.6, -0.8], [0.5, 0.3], [-1.2, -0.9]])
     q = np.array([0.5, 0.1, 2.0, 0.3, 1.0])
     r = np.array([0.2, 1.0, 0.01, 1e-3, 4.0])
-    got = log_likelihood(y, coef, q, r)
-    for j in range(5):
-        assert got[j] == pytest.approx(_dense_logpdf(y[:, j], coef[j], q[j], r[j]), rel=1e-10)
+    pick = np.zeros(n_cols, int) if fast_only else np.arange(n_cols) % 5
+    got = log_likelihood(y, coef[pick], q[pick], r[pick])
+    for j in range(0, n_cols, max(1, n_cols // 12)):
+        k = pick[j]
+        assert got[j] == pytest.approx(_dense_logpdf(y[:, j], coef[k], q[k], r[k]), rel=1e-10)
     # an AR(1) written with one coefficient is the same model
-    np.testing.assert_allclose(log_likelihood(y[:, :2], coef[:2, :1], q[:2], r[:2]), got[:2], rtol=1e-12)
+    np.testing.assert_allclose(log_likelihood(y[:, :2], coef[pick[:2], :1], q[pick[:2]], r[pick[:2]]), got[:2],
+                               rtol=1e-12)
 
 
 def test_ar1_case_with_a_known_answer():
@@ -135,3 +135,26 @@ def test_refusals():
         fit_ar_noise(np.random.default_rng(0).standard_normal((100, 1)), criterion="hqc")
     with pytest.raises(ValueError, match="stationary"):
         ARNoiseModel([[1.0]], 1.0, 0.0)
+
+
+def test_refine_from_the_truth_and_from_the_fit():
+    # partial autocorrelations: the step-down inverts the step-up (Levinson)
+    kappa = np.random.default_rng(5).uniform(-0.95, 0.95, (50, 2))
+    np.testing.assert_allclose(identify._step_down(identify._step_up(kappa)), kappa, rtol=1e-12, atol=1e-14)
+    rho, w0 = np.array([0.99, 0.995, 0.97]), np.array([0.3, 1.2, 2.0])
+    coef = np.stack([2 * rho * np.cos(w0), -rho ** 2], axis=1)
+    truth = ARNoiseModel(coef, 1.0, [10.0, 1.0, 0.1])
+    y = ar_records(coef, 1.0, truth.r[None], 3000, seed=4)
+    got = identify.refine_ar_noise(y, truth)
+    # an ascent from the truth: the maximum it reaches is at least the truth's likelihood
+    assert np.all(got.loglik >= log_likelihood(y - y.mean(axis=0), coef, truth.q, truth.r) - 1e-6)
+    assert np.all(got.order == 2) and got.orders == (2,)
+    # started at fit_ar_noise's AR(2) maximum, the ascent stays there (fit_ar_noise stops
+    # where a step gains < _LL_TOL = 1e-3; a few more such steps gain < 0.01)
+    fit = fit_ar_noise(y, orders=(2,))
+    again = identify.refine_ar_noise(y, fit.model)
+    assert np.all(again.loglik >= fit.loglik - 1e-9 * np.abs(fit.loglik))
+    assert np.all(again.loglik - fit.loglik < 0.01)
+    np.testing.assert_allclose(again.model.coef, fit.model.coef, atol=1e-3)
+    with pytest.raises(ValueError, match="modes"):
+        identify.refine_ar_noise(y[:, :2], truth)

@@ -174,3 +174,22 @@ def test_closed_loop_gain_from_a_controller_file(telemetry, tmp_path, capsys, ru
     assert len(lines) == 1 and "--closed-loop-gain" in lines[0] and "mode layout (2, 3)" in lines[0]
     r = run_cli(*base, "--closed-loop-gain", tmp_path / "none.fits")
     assert r.code == 2 and "--closed-loop-gain" in r.err and len(r.err.strip().splitlines()) == 1
+
+
+def test_a_mode_without_signal_is_off_and_changes_nothing_else(telemetry, tmp_path, capsys):
+    # real telemetry has dead modes (the SCC's coefficients outside the controlled region are 0):
+    # such a mode gets no model and no controller, and every other mode's result is what it is
+    # without it (each mode's fit, LQG and synthesis are its own)
+    y = np.load(telemetry)
+    np.save(tmp_path / "dead.npy", np.concatenate([y[:, :3], np.zeros((y.shape[0], 1)), y[:, 3:]], axis=1))
+    out = []
+    for path in (telemetry, tmp_path / "dead.npy"):
+        assert main(["synthesize", str(path), "--ts", str(TS), "--delay", str(DELAY), "--order", "4",
+                     "--json"]) == 0
+        out.append(json.loads(capsys.readouterr().out))
+    dead = out[1]["modes"].pop(3)
+    assert dead["method"] == "off" and not any(dead["b"]) and dead["limit"] == dead["model_cost"] == 0
+    assert "model" not in dead
+    for a, b in zip(out[0]["modes"], out[1]["modes"]):
+        assert a["method"] == b["method"] and a["model"] == b["model"]
+        np.testing.assert_allclose(b["b"], a["b"], rtol=1e-10, atol=1e-12)

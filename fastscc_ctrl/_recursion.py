@@ -1,0 +1,161 @@
+"""The innovations recursion of the exact AR(n) + noise likelihood, compiled (numba).
+
+:func:`innovation_sums` runs, for every record column (threads over the columns, each
+record contiguous in memory), the two linear recursions of
+:mod:`fastscc_ctrl.identify`'s likelihood: the innovations e = (A(z) / C(z)) y with zero
+initial conditions, and the n columns of U_k = e_1' Phi^k, which obey C's recursion from
+their first n values (Cayley-Hamilton); it returns e'e, U'e and U'U, from which the
+likelihood's determinant-lemma and Woodbury terms follow. Once the U columns of a record have
+decayed below :data:`U_FLOOR` (a stable filter), the rest of its record runs on
+the innovations alone: U's further terms are below rounding.
+"""
+
+import numba
+import numpy as np
+
+__all__ = ["innovation_sums", "U_FLOOR"]
+
+#: |U_k| below this for the last n frames of a column: its U is dropped.
+U_FLOOR = 1e-20
+_CHECK = 32  # frames between the checks of U's decay
+
+
+@numba.njit(parallel=True, cache=True)
+def _sums(yt, cols, coef, c, starts, ee, b, gram):  # pragma: no cover - compiled
+    n_frames = yt.shape[1]
+    width, n = coef.shape
+    for j in numba.prange(width):
+        x = yt[cols[j]]
+        eprev = np.zeros(n)  # e_(k-1) .. e_(k-n)
+        uprev = np.zeros((n, n))  # [U column l, lag i]
+        acc = 0.0
+        live = True
+        for k in range(n_frames):
+            v = x[k]
+            for i in range(min(n, k)):
+                v -= coef[j, i] * x[k - 1 - i]
+            e = v
+            for i in range(n):
+                e -= c[j, i] * eprev[i]
+            acc += e * e
+            for i in range(n - 1, 0, -1):
+                eprev[i] = eprev[i - 1]
+            eprev[0] = e
+            if live:
+                for l in range(n):
+                    u = starts[k, j, l] if k < n else 0.0
+                    for i in range(n):
+                        u -= c[j, i] * uprev[l, i]
+                    for i in range(n - 1, 0, -1):
+                        uprev[l, i] = uprev[l, i - 1]
+                    uprev[l, 0] = u
+                    b[j, l] += u * e
+                for l in range(n):
+                    for m in range(l + 1):
+                        gram[j, m, l] += uprev[m, 0] * uprev[l, 0]
+                if k >= n and (k + 1) % _CHECK == 0:
+                    biggest = 0.0
+                    for l in range(n):
+                        for i in range(n):
+                            biggest = max(biggest, abs(uprev[l, i]))
+                    live = biggest >= U_FLOOR
+        ee[j] = acc
+        for l in range(n):
+            for m in range(l):
+                gram[j, l, m] = gram[j, m, l]
+
+
+@numba.njit(parallel=True, cache=True)
+def _sums1(yt, cols, coef, c, starts, ee, b, gram):  # pragma: no cover - compiled
+    """:func:`_sums` for n = 1, the state in scalars."""
+    n_frames = yt.shape[1]
+    for j in numba.prange(cols.size):
+        x = yt[cols[j]]
+        a1, c1 = coef[j, 0], c[j, 0]
+        e1 = 0.0
+        u1 = 0.0
+        acc, bu, gu = 0.0, 0.0, 0.0
+        k_live = n_frames
+        xp = 0.0
+        for k in range(n_frames):
+            e = x[k] - a1 * xp - c1 * e1
+            xp = x[k]
+            acc += e * e
+            e1 = e
+            if k < k_live:
+                u = (starts[0, j, 0] if k == 0 else 0.0) - c1 * u1
+                u1 = u
+                bu += u * e
+                gu += u * u
+                if (k + 1) % _CHECK == 0 and abs(u) < U_FLOOR:
+                    k_live = k
+        ee[j], b[j, 0], gram[j, 0, 0] = acc, bu, gu
+
+
+@numba.njit(parallel=True, cache=True)
+def _sums2(yt, cols, coef, c, starts, ee, b, gram):  # pragma: no cover - compiled
+    """:func:`_sums` for n = 2, the state in scalars."""
+    n_frames = yt.shape[1]
+    for j in numba.prange(cols.size):
+        x = yt[cols[j]]
+        a1, a2, c1, c2 = coef[j, 0], coef[j, 1], c[j, 0], c[j, 1]
+        e1 = e2 = 0.0
+        p1 = p2 = 0.0  # U's first column at lags 1, 2
+        q1 = q2 = 0.0  # its second
+        acc = b0 = b1 = g00 = g01 = g11 = 0.0
+        x1 = x2 = 0.0
+        live = True
+        for k in range(n_frames):
+            e = x[k] - a1 * x1 - a2 * x2 - c1 * e1 - c2 * e2
+            x2, x1 = x1, x[k]
+            e2, e1 = e1, e
+            acc += e * e
+            if live:
+                u = -c1 * p1 - c2 * p2
+                w = -c1 * q1 - c2 * q2
+                if k < 2:
+                    u += starts[k, j, 0]
+                    w += starts[k, j, 1]
+                p2, p1 = p1, u
+                q2, q1 = q1, w
+                b0 += u * e
+                b1 += w * e
+                g00 += u * u
+                g01 += u * w
+                g11 += w * w
+                if (k + 1) % _CHECK == 0:
+                    live = max(abs(p1), abs(p2), abs(q1), abs(q2)) >= U_FLOOR
+        ee[j], b[j, 0], b[j, 1] = acc, b0, b1
+        gram[j, 0, 0], gram[j, 0, 1], gram[j, 1, 0], gram[j, 1, 1] = g00, g01, g01, g11
+
+
+def innovation_sums(y, cols, coef, c, starts):
+    """e'e, U'e and U'U of the record columns ``y[:, cols]`` (module docstring).
+
+    Parameters
+    ----------
+    y : ndarray (N, K)
+        Records, one per column (float64), best held as the transpose of a C-ordered (K, N)
+        array (each record contiguous; any other layout is copied into that one).
+    cols : ndarray of int (W,)
+        The record column of each parameter column.
+    coef : ndarray (W, n)
+        AR coefficients a_1..a_n (A(z) = 1 - sum a_i z^-i).
+    c : ndarray (W, n)
+        c_1..c_n of C(z) = det(I - z^-1 Phi) = 1 + sum c_i z^-i.
+    starts : ndarray (n, W, n)
+        Inputs of U's recursion at frames 0..n-1 (:mod:`fastscc_ctrl.identify`).
+
+    Returns
+    -------
+    ee : ndarray (W,)
+    b : ndarray (W, n)
+    gram : ndarray (W, n, n)
+    """
+    width, n = coef.shape
+    ee, b, gram = np.zeros(width), np.zeros((width, n)), np.zeros((width, n, n))
+    kernel = {1: _sums1, 2: _sums2}.get(n, _sums)
+    kernel(np.ascontiguousarray(np.asarray(y, dtype=np.float64).T), np.ascontiguousarray(cols, dtype=np.int64),
+          np.ascontiguousarray(coef, dtype=np.float64), np.ascontiguousarray(c, dtype=np.float64),
+          np.ascontiguousarray(starts, dtype=np.float64), ee, b, gram)
+    return ee, b, gram
