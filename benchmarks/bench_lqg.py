@@ -2,10 +2,12 @@
 
 Telemetry: half AR(1) modes (poles 0.9-0.999), half damped oscillators (frozen-flow lines),
 SNR 0.1-100, unit variance. Ours: :func:`fastscc_ctrl.identify.fit_ar_noise` and
-:func:`fastscc_ctrl.lqg.lqg_controllers` on all modes (vectorised over modes, a Python loop
-over frames). Baseline (same process, same code): the same two calls one mode at a time, on
-``--baseline-modes`` modes, scaled to all modes. Prints both times, their ratio and the
-largest difference between the two paths' controllers.
+:func:`fastscc_ctrl.lqg.lqg_controllers` on all modes (vectorised over modes; the likelihood's
+recursion and the Riccati doubling compiled, :mod:`fastscc_ctrl._compiled`). Baseline (same
+process, same code): the same two calls one mode at a time, on ``--baseline-modes`` modes,
+scaled to all modes. Prints both times, their ratio, the first call's extra time (the compiled
+kernels loaded from numba's cache) and the largest difference between the two paths'
+controllers.
 
     python benchmarks/bench_lqg.py [--modes 1024] [--frames 2000] [--baseline-modes 32]
     python benchmarks/bench_lqg.py --modes 16384 --frames 4096
@@ -51,6 +53,9 @@ def main():
     ap.add_argument("--baseline-modes", type=int, default=32)
     args = ap.parse_args()
     y = telemetry(args.modes, args.frames)
+    t0 = time.perf_counter()  # the first call of the process: numba's kernels loaded from its cache
+    lqg_controllers(fit_ar_noise(y[:, :8]), PLANT)
+    t_load = time.perf_counter() - t0
     t0 = time.perf_counter()
     fit = fit_ar_noise(y)
     t_fit = time.perf_counter() - t0
@@ -67,7 +72,8 @@ def main():
         diffs.append(np.max(np.abs(b1[:, :nb] - b[:, :nb])))
     t_base = (time.perf_counter() - t0) * args.modes / pick.size
     print(f"{args.modes} modes x {args.frames} frames: identification {t_fit:.2f} s, + LQG "
-          f"{t_all - t_fit:.2f} s, total {t_all:.2f} s; one mode at a time (from {pick.size} modes) "
+          f"{t_all - t_fit:.2f} s, total {t_all:.2f} s (+ {t_load:.2f} s for the first call of a process, "
+          f"8 modes: the compiled kernels loaded); one mode at a time (from {pick.size} modes) "
           f"{t_base:.1f} s; ratio {t_base / t_all:.1f}x; largest controller difference "
           f"{max(diffs):.2g}; orders {np.bincount(fit.order, minlength=3)[1:].tolist()}")
 

@@ -23,7 +23,7 @@ so, with det L = 1, the exact log-likelihood of s ~ N(0, Sigma) is
 G = U'U / Sbar, b = U'e (the matrix determinant lemma and the Woodbury identity; an n x n
 problem per mode). e and U are one linear recursion x_k = in_k - sum c_i x_{k-i} (U's
 columns obey C's recursion, Cayley-Hamilton), compiled and threaded over the records
-(:mod:`fastscc_ctrl._recursion`). This equals the prediction-error decomposition of the time-varying Kalman filter
+(:mod:`fastscc_ctrl._compiled`). This equals the prediction-error decomposition of the time-varying Kalman filter
 (Harvey, *Forecasting, Structural Time Series Models and the Kalman Filter*, 1989, sec. 3.4)
 and the dense Gaussian density (checked in the tests).
 
@@ -49,7 +49,7 @@ import scipy.fft
 import scipy.ndimage
 import scipy.stats
 
-from ._recursion import innovation_sums
+from ._compiled import dare_doubling, innovation_sums
 
 __all__ = ["ARNoiseModel", "ARNoiseFit", "fit_ar_noise", "refine_ar_noise", "log_likelihood", "kalman_terms",
            "det_coefficients", "cumulative_periodogram_test", "is_stationary", "ORDERS", "CRITERIA"]
@@ -294,7 +294,8 @@ def _dare(f, lam, n_iter=64, obs=None, drive=None):
 
     The structure-preserving doubling algorithm (Chu, Fan & Lin, *Linear Algebra Appl.* 396,
     2005) on the dual control DARE with A = F', G = h h' / lam, H = Q; quadratic
-    convergence, stopped when every mode's update is below 1e-13 relative. By default the
+    convergence, each mode stopped when its update is below 1e-13 relative
+    (:func:`fastscc_ctrl._compiled.dare_doubling`). By default the
     observation is h = e_1 and the drive Q = e_1 e_1' (the companion form of AR(n), unit q);
     ``obs`` (M, n) and ``drive`` (M, n, n) give another state-space model (an offset state,
     :func:`fastscc_ctrl.limits.kalman_controller`), which needs a stabilising solution:
@@ -305,30 +306,18 @@ def _dare(f, lam, n_iter=64, obs=None, drive=None):
         p2 = f[..., 0, 0] ** 2
         bq = lam * (1 - p2) - 1
         return (0.5 * (-bq + np.sqrt(bq * bq + 4 * lam)))[..., None, None]
-    eye = np.eye(n)
-    a = np.swapaxes(f, -1, -2).copy()
+    a = np.swapaxes(f, -1, -2)
     if obs is None:
-        g = np.zeros_like(a)
+        g = np.zeros(a.shape)
         g[..., 0, 0] = 1.0 / lam
     else:
         g = obs[..., :, None] * obs[..., None, :] / np.asarray(lam)[..., None, None]
     if drive is None:
-        h = np.zeros_like(a)
+        h = np.zeros(a.shape)
         h[..., 0, 0] = 1.0
     else:
-        h = np.broadcast_to(drive, a.shape).copy()
-    for _ in range(n_iter):
-        w = eye + g @ h
-        wa = np.linalg.solve(w, a)
-        wg = np.linalg.solve(w, g)
-        h_new = h + np.swapaxes(a, -1, -2) @ h @ wa
-        g = g + a @ wg @ np.swapaxes(a, -1, -2)
-        a = a @ wa
-        done = np.all(np.abs(h_new - h) <= 1e-13 * np.abs(h_new).max(axis=(-1, -2), keepdims=True))
-        h = 0.5 * (h_new + np.swapaxes(h_new, -1, -2))
-        if done:
-            break
-    return h
+        h = np.broadcast_to(drive, a.shape)
+    return dare_doubling(a, g, h, 1e-13, n_iter)
 
 
 def det_coefficients(phi):
@@ -383,7 +372,7 @@ def _unit_terms(y, coef, lam, cols=None):
     ``y`` (N, M, g): g independent records per mode sharing one model (a Fourier pair's
     cosine and sine: g = 2). Per parameter column j, on the records ``y[:, cols[j]]``
     (``cols`` None: column j). The recursions run compiled
-    (:func:`fastscc_ctrl._recursion.innovation_sums`).
+    (:func:`fastscc_ctrl._compiled.innovation_sums`).
     """
     n_frames, n_modes, g = y.shape
     n = coef.shape[-1]

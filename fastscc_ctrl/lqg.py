@@ -148,7 +148,8 @@ def modulus_margin(loop, n_grid=4096, block=1024):
     """min_f |1 + H_OL(f)| of every mode's loop: a grid, then golden-section refinement.
 
     The minimum over ``n_grid`` frequencies on [0, f_n], refined in the two grid cells
-    around it by golden-section search to double precision (the minimum of the grid's
+    around it by 40 golden-section steps (0.618^40 ~ 4e-9 of the bracket: the value to
+    rounding; the minimum of the grid's
     bracket is the margin's when the grid resolves |1 + H_OL|'s features, as 4,096 points
     do for these controllers; :func:`fastscc_ctrl.margins.margins` gives the same value
     with its crossings, at many times the cost). The sampled loop is the discrete one.
@@ -185,14 +186,15 @@ def modulus_margin(loop, n_grid=4096, block=1024):
         rows = np.arange(ret.shape[0])
 
         def dist(x, bb=bb, aa=aa):
-            zinv = np.exp(-2j * np.pi * x * loop.ts)
-            num = sum(bb[:, j] * zinv ** j for j in range(bb.shape[1]))
-            den = sum(aa[:, j] * zinv ** j for j in range(aa.shape[1]))
+            zpow = np.exp(-2j * np.pi * x * loop.ts)[:, None] ** np.arange(n_pow)  # (m, n)
+            num = np.einsum("mj,mj->m", bb, zpow[:, :bb.shape[1]])
+            den = np.einsum("mj,mj->m", aa, zpow[:, :aa.shape[1]])
             with np.errstate(divide="ignore", invalid="ignore"):
-                val = np.abs(1 + num / den * sum(c * zinv ** j for j, c in enumerate(p)))
+                val = np.abs(1 + num / den * (zpow[:, :p.size] @ p))
             return np.where(np.isnan(val), np.inf, val)
 
-        _, val = golden_section_min(dist, f[np.maximum(k - 1, 0)], f[np.minimum(k + 1, n_grid - 1)])
+        # 40 steps leave 0.618^40 ~ 4e-9 of the two-cell bracket: the margin to rounding
+        _, val = golden_section_min(dist, f[np.maximum(k - 1, 0)], f[np.minimum(k + 1, n_grid - 1)], 40)
         out[sl] = np.minimum(val, ret[rows, k])
     return out
 

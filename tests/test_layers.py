@@ -23,7 +23,7 @@ LAYERS = {
     "controller_file": 1,  # per-mode controller files (gain maps, synthesised controllers)
     "gains": 2, "optimize": 2, "rejection": 2, "science": 2, "quadratic_cost": 2, "limits": 2, "identify": 2,  # per-mode optimisation
     "synthesis": 2, "adaptive": 2, "lqg": 2, "design": 2,
-    "_recursion": 2,  # the compiled likelihood recursion of identify
+    "_compiled": 2,  # the compiled likelihood recursion of identify
     "__init__": 2,  # the package's public API: what ``import fastscc_ctrl`` loads
     "modal": 3,  # the modal loop simulator
     "scc": 4,  # the SCC simulator

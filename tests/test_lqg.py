@@ -230,3 +230,19 @@ def test_integral_action_takes_out_an_offset_at_little_cost():
             np.testing.assert_allclose(step[:, -1], 0.0, atol=1e-3)
     assert np.all(totals[1] < totals[0])
     assert np.all(stationary[1] < 1.01 * stationary[0])
+
+
+def test_modulus_margin_equals_the_crossing_based_one():
+    # lqg.modulus_margin (grid + 40 golden-section steps) against margins() (crossings and
+    # bisection) on Kalman controllers with and without integral action and on integrators
+    from fastscc_ctrl.lqg import modulus_margin
+    from fastscc_ctrl.margins import margins
+
+    full = _ar1_case()
+    model = ARNoiseModel(full.coef[::5], full.q[::5], full.r[::5])  # 40 of its modes
+    fit = fit_ar_noise(_records(model, 2000, seed=8))
+    for ctrl in (lqg_controllers(fit, PLANT).controller,
+                 lqg_controllers(fit, PLANT, LQGSpec(integral_action=True)).controller,
+                 Integrator(np.linspace(0.05, 1.5, 40))):
+        loop = LoopModel(PLANT, ctrl)
+        np.testing.assert_allclose(modulus_margin(loop), margins(loop).modulus_margin, rtol=1e-12)

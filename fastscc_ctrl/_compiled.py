@@ -1,4 +1,4 @@
-"""The innovations recursion of the exact AR(n) + noise likelihood, compiled (numba).
+"""Compiled kernels of the identification (numba): the likelihood's recursion, the DARE.
 
 :func:`innovation_sums` runs, for every record column (threads over the columns, each
 record contiguous in memory), the two linear recursions of
@@ -13,7 +13,7 @@ the innovations alone: U's further terms are below rounding.
 import numba
 import numpy as np
 
-__all__ = ["innovation_sums", "U_FLOOR"]
+__all__ = ["innovation_sums", "dare_doubling", "U_FLOOR"]
 
 #: |U_k| below this for the last n frames of a column: its U is dropped.
 U_FLOOR = 1e-20
@@ -159,3 +159,102 @@ def innovation_sums(y, cols, coef, c, starts):
           np.ascontiguousarray(coef, dtype=np.float64), np.ascontiguousarray(c, dtype=np.float64),
           np.ascontiguousarray(starts, dtype=np.float64), ee, b, gram)
     return ee, b, gram
+
+
+@numba.njit(cache=True, inline="always")
+def _matmul(x, y, out):  # pragma: no cover - compiled
+    n = x.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += x[i, k] * y[k, j]
+            out[i, j] = acc
+
+
+@numba.njit(cache=True, inline="always")
+def _solve(w, rhs, lu, out):  # pragma: no cover - compiled
+    """out = w^-1 rhs by Gaussian elimination with partial pivoting (w, rhs kept)."""
+    n = w.shape[0]
+    lu[:, :] = w
+    out[:, :] = rhs
+    for col in range(n):
+        piv = col
+        for i in range(col + 1, n):
+            if abs(lu[i, col]) > abs(lu[piv, col]):
+                piv = i
+        if piv != col:
+            for k in range(n):
+                lu[col, k], lu[piv, k] = lu[piv, k], lu[col, k]
+                out[col, k], out[piv, k] = out[piv, k], out[col, k]
+        for i in range(col + 1, n):
+            fac = lu[i, col] / lu[col, col]
+            for k in range(col, n):
+                lu[i, k] -= fac * lu[col, k]
+            for k in range(n):
+                out[i, k] -= fac * out[col, k]
+    for col in range(n - 1, -1, -1):
+        for k in range(n):
+            acc = out[col, k]
+            for i in range(col + 1, n):
+                acc -= lu[col, i] * out[i, k]
+            out[col, k] = acc / lu[col, col]
+
+
+@numba.njit(parallel=True, cache=True)
+def _doubling(a0, g0, h0, tol, n_iter, out):  # pragma: no cover - compiled
+    n = a0.shape[-1]
+    for j in numba.prange(a0.shape[0]):
+        a, g, h = a0[j].copy(), g0[j].copy(), h0[j].copy()
+        w, wa, wg, lu = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+        t1, t2, h_new = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+        for _ in range(n_iter):
+            _matmul(g, h, w)
+            for i in range(n):
+                w[i, i] += 1.0
+            _solve(w, a, lu, wa)
+            _solve(w, g, lu, wg)
+            _matmul(a.T, h, t1)  # H + A' H W^-1 A
+            _matmul(t1, wa, h_new)
+            _matmul(a, wg, t1)  # G + A W^-1 G A'
+            _matmul(t1, a.T, t2)
+            big, change = 0.0, 0.0
+            for i in range(n):
+                for k in range(n):
+                    h_new[i, k] += h[i, k]
+                    g[i, k] += t2[i, k]
+                    big = max(big, abs(h_new[i, k]))
+                    change = max(change, abs(h_new[i, k] - h[i, k]))
+            _matmul(a, wa, t1)
+            a[:, :] = t1
+            for i in range(n):
+                for k in range(n):
+                    h[i, k] = 0.5 * (h_new[i, k] + h_new[k, i])
+            if change <= tol * big:
+                break
+        out[j] = h
+
+
+def dare_doubling(a, g, h, tol=1e-13, n_iter=64):
+    """The structure-preserving doubling algorithm of the DARE, each mode to its own tolerance.
+
+    Iterates W = I + G H, H <- H + A' H W^-1 A, G <- G + A W^-1 G A', A <- A W^-1 A from
+    (A, G, H) (Chu, Fan & Lin, *Linear Algebra Appl.* 396, 2005) until a mode's update of H
+    is below ``tol`` relative; :func:`fastscc_ctrl.identify._dare` sets it up for the Kalman
+    filter (A = F', G = h h' / lambda, H = Q).
+
+    Parameters
+    ----------
+    a, g, h : ndarray (M, n, n)
+    tol : float
+    n_iter : int
+
+    Returns
+    -------
+    ndarray (M, n, n)
+        The converged H of every mode.
+    """
+    out = np.empty(np.shape(h))
+    _doubling(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(g, dtype=np.float64),
+              np.ascontiguousarray(h, dtype=np.float64), float(tol), int(n_iter), out)
+    return out
