@@ -52,6 +52,7 @@ from .gainmap import (FLAG_LOW_SNR, FLAG_MARGIN_BOUND, FLAG_MASKED, FLAG_NO_SIGN
                       GainMap, now_utc)
 from .crossings import golden_section_min
 from .gains import GainSearch, gain_grid, improvement_standard_error, minimize_cost, rejection_coefficients
+from .sensor_noise import AffineNoise
 from .identify import fit_ar_noise
 from .limits import model_residual
 from .loop import LoopModel, Plant
@@ -118,11 +119,69 @@ def model_gains(model, plant, leak, gain_min, gain_max, n_grid=64):
     return np.where(better, grid[k], g), np.where(better, values[k, np.arange(m)], j)
 
 
+def noise_law_gains(f, weights, s_phi, coeffs, floor, own, other, gain_min, gain_max, n_grid=64):
+    """Per-mode gain minimising the self-consistent frame residual under a noise law.
+
+    With the law's own-mode term sigma^2 = floor + other + own J (:mod:`fastscc_ctrl.sensor_noise`),
+    the residual of g / (1 - l z^-1) is J(g) = (a(g) + b(g) (floor + other)) / (1 - b(g) own),
+    a(g) = int S_phi |H_rej|^2, b(g) = int |H_n|^2 / f_n (unit white noise), |H_rej|^2 =
+    A / (A + 2 g B + g^2 C) and |H_n|^2 = g^2 C / (A + 2 g B + g^2 C)
+    (:func:`fastscc_ctrl.gains.rejection_coefficients`); infinite where b(g) own >= 1 (the noise
+    would feed itself without bound).
+
+    Parameters
+    ----------
+    f, weights : ndarray (K,)
+        Frequencies (Hz) and quadrature weights (Hz; weights @ psd = variance).
+    s_phi : ndarray (K, M)
+        The turbulence PSD (the measured one less the recorded noise's white floor).
+    coeffs : tuple of ndarray (K,)
+        From :func:`fastscc_ctrl.gains.rejection_coefficients` (the leak chosen).
+    floor, own, other : ndarray (M,)
+        alpha, B_ii and sum_{j != i} B_ij J_j of the law.
+    gain_min, gain_max : float
+    n_grid : int
+
+    Returns
+    -------
+    gains, residual, noise : ndarray (M,)
+        The optimum, J there and the noise variance there.
+    """
+    a_c, b_c, c_c = coeffs
+    w = np.asarray(weights, dtype=float)
+    level = 1.0 / w.sum()  # white PSD level of unit variance
+
+    def parts(g):  # a, b for per-mode gains g (M,) or a grid (G,) broadcast against the modes
+        den = a_c[:, None] + 2 * g[None, :] * b_c[:, None] + g[None, :] ** 2 * c_c[:, None]
+        hn = level * (w[:, None] * g[None, :] ** 2 * c_c[:, None] / den).sum(axis=0)
+        return w[:, None] * a_c[:, None] / den, hn
+
+    def residual(a, b):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            j = (a + b * (floor + other)) / (1 - b * own)
+        return np.where(b * own < 1, j, np.inf)
+
+    grid = gain_grid(gain_min, gain_max, n_grid)
+    rej, hn = parts(grid)  # (K, G), (G,)
+    values = residual((s_phi.T @ rej).T, hn[:, None])  # (G, M)
+    m = s_phi.shape[1]
+    k = np.argmin(values, axis=0)
+
+    def cost(g):
+        rej_m, hn_m = parts(g)
+        return residual(np.einsum("km,km->m", s_phi, rej_m), hn_m)
+
+    g, j = golden_section_min(cost, grid[np.maximum(k - 1, 0)], grid[np.minimum(k + 1, grid.size - 1)], 60)
+    better = values[k, np.arange(m)] < j
+    g, j = np.where(better, grid[k], g), np.where(better, values[k, np.arange(m)], j)
+    return g, j, floor + other + own * j
+
+
 def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
                    combine="sum", search=None, leaks=DEFAULT_LEAKS, closed_loop_gain=None,
                    closed_loop_leak=1.0, commands=None, pol_method="time", mask=None,
                    objective="frame", n_tapers=DEFAULT_TAPERS, optical_gain=1.0,
-                   dropouts="error", max_gap=DEFAULT_MAX_GAP, spectrum="measured"):
+                   dropouts="error", max_gap=DEFAULT_MAX_GAP, spectrum="measured", noise=None):
     """Optimise a gain (and leak) per mode from telemetry.
 
     Parameters
@@ -180,6 +239,15 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         :func:`fastscc_ctrl.limits.model_residual`, minimised on the gain grid and refined by
         golden-section search); frame objective only. The switch-off test stays on the
         measured PSD.
+    noise : AffineNoise, optional
+        The sensor's noise as a function of the residual (:mod:`fastscc_ctrl.sensor_noise`,
+        one entry per flattened mode, in the telemetry's units; e.g.
+        :func:`fastscc_ctrl.scc.noise.photon_noise_law`): the white noise the record carries
+        (from its mean square) is taken out of the measured PSD, and each mode's gain minimises
+        the self-consistent frame residual with the noise its own loop will have
+        (:func:`noise_law_gains`), the other modes' contributions iterated to their fixed
+        point. Integrators and leaky integrators on the measured spectrum, frame objective.
+        None (default): the noise is the record's, as measured.
 
     Returns
     -------
@@ -216,6 +284,10 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         raise ValueError(f"spectrum must be one of {SPECTRA}, got {spectrum!r}")
     if spectrum == "model" and objective != "frame":
         raise ValueError("spectrum='model' needs objective='frame' (the model is of the frames)")
+    if noise is not None and not isinstance(noise, AffineNoise):
+        raise ValueError(f"noise must be an AffineNoise or None, got {type(noise).__name__}")
+    if noise is not None and (objective != "frame" or spectrum != "measured"):
+        raise ValueError("noise (a noise law) needs objective='frame' and spectrum='measured'")
     if combine == "amplitude" and isinstance(coeffs, tuple):
         warnings.warn("combine='amplitude' (the paper's sqrt(cos^2 + sin^2)) shows the optimiser "
                       "an SNR 0.43x or less of the pair's and lowers the gains of faint modes (see "
@@ -285,6 +357,19 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
                            if isinstance(series, tuple) else series.reshape(series.shape[0], -1)[:, active])
         fitted = fit.model
     up_a = np.zeros(active.sum(), bool)
+    law = None
+    if noise is not None:
+        if noise.n_modes != n_modes:
+            raise ValueError(f"noise holds {noise.n_modes} modes, the telemetry {n_modes}")
+        # the recorded noise from the records' mean square (the raw, recorded coefficients,
+        # pairs summed as their PSDs are), taken out of the PSD as a white floor
+        mean_sq = sum(np.mean(np.asarray(p, dtype=float).reshape(n_frames, -1) ** 2, axis=0) for p in parts)
+        j_rec, noise_rec = noise.recorded(mean_sq / og_modes.ravel() ** 2)
+        og2 = og_modes.ravel()[active] ** 2  # the PSD is in loop-gain units
+        s_phi = psd2[:, active] - noise_rec[active] * og2 / w.sum()
+        own = np.diag(noise.coupling)[active]
+        law = (s_phi, noise, j_rec, own, og2)
+        res_cl, noise_cl = np.zeros(active.sum()), np.zeros(active.sum())
     for lk in leak_grid:  # a loop over candidate leaks, each vectorised over all modes
         g_hi = search.gain_max or min(margin_limited_gain(
             plant.with_model(mdl), lk, search.min_gain_margin, search.min_phase_margin)
@@ -296,6 +381,8 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         if fitted is not None:
             g, j = model_gains(fitted, sampled, lk, search.gain_min, g_hi, search.n_grid)
             low = g <= search.gain_min * (1 + 1e-9)
+        elif law is not None:
+            g, j, low, j_law, var_law = _law_gains(f, w, plant, lk, search, g_hi, active, law)
         elif spectra is None:
             g, j, low = minimize_cost(f, psd2[:, active], rejection_coefficients(plant, f, lk),
                                       search.gain_min, g_hi, search.n_grid, weights=w)
@@ -303,6 +390,8 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
             g, j, low = minimize_science_cost(spectra, lk, search.gain_min, g_hi, search.n_grid)
         better = j < best_j
         best_j[better], gains_a[better], leaks_a[better], low_a[better] = j[better], g[better], lk, low[better]
+        if law is not None:
+            res_cl[better], noise_cl[better] = j_law[better], var_law[better]
         up_a[better] = g[better] >= g_hi * (1 - 1e-12)
 
     # switched off: the best loop does not lower the measured variance J(0) by the margin,
@@ -354,6 +443,11 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
             "cost": best_j, "cost_open": j_open, "active": active, "loop_gains": gains,
             "optical_gain": og_flat, "combine": combine, "n_tapers": n_tapers,
             "science_spectra": spectra,  # the active modes' (objective "science"), else None
+            # with a noise law (telemetry units): the record's noise and residual (all modes),
+            # the predicted closed-loop residual and noise of the active modes at their gains
+            "noise_recorded": None if law is None else noise_rec, "residual_recorded": None if law is None else j_rec,
+            "residual_closed_loop": None if law is None else res_cl,
+            "noise_closed_loop": None if law is None else noise_cl,
             # the (pseudo) open-loop series the PSD came from, for a report's estimator study
             "series": series}
     return GainMap((gains / og_flat).reshape(mode_shape),
@@ -361,6 +455,25 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
                    cm["phase_margin_deg"].reshape(mode_shape), cm["gain_margin"].reshape(mode_shape),
                    flags.reshape(mode_shape), meta, diag,
                    optical_gain=None if uniform_og else np.array(og_modes, dtype=float))
+
+
+def _law_gains(f, w, plant, leak, search, g_hi, active, law, n_outer=8):
+    """:func:`noise_law_gains` on the active modes, the other modes' noise contributions
+    iterated to their fixed point (the inactive modes keep their recorded residual); the cost
+    returned is the predicted measured variance J + sigma^2, in loop-gain units."""
+    s_phi, noise, j_rec, own, og2 = law
+    b_other = noise.coupling - np.diag(np.diag(noise.coupling))
+    j_all = j_rec.copy()
+    coeffs = rejection_coefficients(plant, f, leak)
+    for _ in range(n_outer):
+        other = (b_other @ j_all)[active]
+        g, j, var = noise_law_gains(f, w, s_phi / og2, coeffs, noise.floor[active], own, other,
+                                    search.gain_min, g_hi, search.n_grid)
+        change = np.max(np.abs(j - j_all[active]) / np.maximum(j, 1e-300), initial=0.0)
+        j_all[active] = j
+        if change < 1e-6:
+            break
+    return g, (j + var) * og2, g <= search.gain_min * (1 + 1e-9), j, var
 
 
 def _check_margins(gains, cm, stable, search, model):

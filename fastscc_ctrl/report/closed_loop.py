@@ -22,10 +22,12 @@ _LABELS = {"open_loop": "open loop (g = 0)", "optimised": "optimised map", "opti
            "gain_map": "controller file (gain_map)", "optimised_floor": "optimised map, gain floor",
            "optimised_closed_loop": "map from closed-loop telemetry", "synthesised": "synthesised controllers",
            "synthesised_closed_loop": "synthesised from closed-loop telemetry", "lqg": "LQG controllers",
-           "lqg_closed_loop": "LQG from closed-loop telemetry"}
+           "lqg_closed_loop": "LQG from closed-loop telemetry",
+           "optimised_noise_law": "map with the photon-noise law"}
 _COLORS = {"open_loop": "0.35", "optimised": "C2", "optimised_discrete": "C4", "optimised_hybrid": "C4",
            "gain_map": "C5", "optimised_floor": "C8", "optimised_closed_loop": "C9", "synthesised": "navy",
-           "synthesised_closed_loop": "goldenrod", "lqg": "crimson", "lqg_closed_loop": "darkviolet"}  # outside the constant gains' cycle (_color)
+           "synthesised_closed_loop": "goldenrod", "lqg": "crimson", "lqg_closed_loop": "darkviolet",
+           "optimised_noise_law": "teal"}  # outside the constant gains' cycle (_color)
 _SUFFIXES = ("_science", "_frame")
 
 #: The figure comparing controllers and objectives, written when the run has them.
@@ -364,6 +366,39 @@ def _beyond_markdown(summary, config):
     return lines
 
 
+def _noise_markdown(summary):
+    """The section on the photon-noise law (empty without ``noise_law``)."""
+    checks = summary.get("noise_law")
+    if not checks:
+        return []
+    cdh, ann, mr = summary["contrast_dh"], summary["contrast_dh_annular"], summary.get("measured_residual") or {}
+    rows = [(n, c) for n, c in checks.items() if n != "map_prediction"]
+    worst = max(abs(c["db"]) for _, c in rows)
+    lines = ["## The noise each loop has: the photon-noise law", "",
+             "Each coefficient is linear in the image, so its photon-noise variance is the reconstructor's squared "
+             "pixel weights times the mean image over the photo-electrons (`fastscc_ctrl.scc.noise`): the floor "
+             "(pinhole reference and coronagraph leak) plus the speckles the residual leaves, an affine law in the "
+             "residual variances. Predicted: the law from each record's mean square; measured: the record's PSD "
+             "over the upper half of the band divided there by the loop's |H_rej|^2; summed over the controlled "
+             "pairs (probe units^2).", "",
+             "| record | predicted noise | measured noise | predicted / measured (dB) |", "|---|---|---|---|"]
+    lines += [f"| {'open-loop telemetry' if n == 'open_loop' else _label(n)} | {c['predicted']:.4g} | "
+              f"{c['measured']:.4g} | {c['db']:+.2f} |" for n, c in rows]
+    ol = checks["open_loop"]["measured"]
+    closed = [c["measured"] / ol for n, c in rows if n != "open_loop"]
+    lines += ["", f"- The law holds within {worst:.2f} dB on every record. The closed loops carry "
+              f"{-10 * np.log10(max(closed)):.1f} to {-10 * np.log10(min(closed)):.1f} dB less noise than the open-loop "
+              "telemetry (measured): a map optimised on that telemetry as measured assumes too much noise."]
+    if "optimised_noise_law" in cdh:
+        lines.append(f"- The map optimised with the law (`gain_map_noise_law.fits`) predicted "
+                     f"{checks['map_prediction']:.4g} for its own loop's noise, measured "
+                     f"{checks['optimised_noise_law']['measured']:.4g}; its loop reaches {_e(cdh['optimised_noise_law'])} "
+                     f"over the full dark hole (annuli {_e(ann['optimised_noise_law'])}) against {_e(cdh['optimised'])} "
+                     f"({_e(ann['optimised'])}) for the map made without it, measured residual "
+                     f"{_e(mr.get('optimised_noise_law'))} against {_e(mr.get('optimised'))}.")
+    return lines + [""]
+
+
 def closed_loop_markdown(summary, config, command=None, load=None):
     """README.md of the closed-loop report.
 
@@ -522,6 +557,7 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         "",
     ]
     lines += _beyond_markdown(summary, config)
+    lines += _noise_markdown(summary)
     lines += [
         "## Figures",
         "",

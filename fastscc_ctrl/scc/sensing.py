@@ -256,6 +256,7 @@ class SideLobeSensor:
         self._by = (np.exp(2j * np.pi * np.outer(self.v, f[rows])) / n).astype(cdt)
         self._bxt = (np.exp(2j * np.pi * np.outer(self.u, f[cols] - sep)) / n).T.astype(cdt)
         self.dtype = np.dtype(dtype)
+        self._ay = (np.exp(-2j * np.pi * np.outer(f[rows], ud)) * w).astype(cdt)  # (2r - 1, n): all lobe rows
         # Positions of (Re, Im) of each inside point in the complex grid read as real pairs.
         inside = np.flatnonzero(self.inside.ravel())
         self._gather = np.empty(2 * inside.size, dtype=np.intp)
@@ -313,6 +314,32 @@ class SideLobeSensor:
         """
         z = self(image)[..., self.inside]
         return np.concatenate([z.real, z.imag], axis=-1)
+
+    def adjoint(self, weights):
+        """The images g with ``sum(g * X) == weights @ vector(X)`` for every real image X.
+
+        :meth:`vector` is real-linear, ``z = B_y (m1 o (A_y X A_x^T)) B_x^T`` at the inside points
+        and ``vector = [Re z, Im z]``, so with C the grid of ``w_re - i w_im`` at the inside
+        points (0 elsewhere), ``weights @ vector(X) = Re sum(C o z)``, and moving the products to
+        C gives ``g = Re(A_y^T ((B_y^T C B_x) o m1) A_x)``. Row k of a reconstructor matrix
+        gives the pixels' weights in coefficient k (the photon-noise propagation of
+        :mod:`fastscc_ctrl.scc.noise`).
+
+        Parameters
+        ----------
+        weights : ndarray, shape (..., 2 * n_points)
+            In :meth:`vector` order.
+
+        Returns
+        -------
+        ndarray, shape (..., n_det, n_det)
+        """
+        w = np.asarray(weights, dtype=float)
+        k = self.n_points
+        c = np.zeros(w.shape[:-1] + self.inside.shape, dtype=self._cdtype)
+        c[..., self.inside] = w[..., :k] - 1j * w[..., k:]
+        d = (self._by.T @ c @ self._bxt.T) * self._m1
+        return (self._ay.T @ d @ self._axt.T).real
 
     def interleaved_vector(self, image):
         """The I_- vector as ``[Re_0, Im_0, Re_1, Im_1, ...]`` (the order an RTC reads).

@@ -44,7 +44,7 @@ REJECTION_NPERSEG = 256
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular",
              "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "measured_residual", "low_gain_region", "pinhole_floor",
-             "rejection", "gain_map", "synthesis", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
+             "rejection", "gain_map", "synthesis", "noise_law", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
 
 _OBJECTIVES = ("frame", "science")
 
@@ -123,6 +123,13 @@ class SimulationConfig:
         With a value in (0, 4], one more loop, ``optimised_floor``: the optimised map with
         every controlled pair's gain raised to at least this (integral action on the static
         and quasi-static speckles that the detrended PSDs do not see); 0 (default) for none.
+    noise_law : bool
+        One more loop, ``optimised_noise_law``: the map optimised (``gain_model``, frame objective)
+        from the open-loop telemetry with the SCC's photon-noise law
+        (:func:`fastscc_ctrl.scc.noise.photon_noise_law`: each pair's noise as a function of the
+        residual its loop leaves; :func:`fastscc_ctrl.optimize_gains` ``noise=``), written as
+        ``gain_map_noise_law.fits``; and the results' ``noise_law``: every loop's noise predicted by
+        the law from its record against the noise measured in it. Default False.
     closed_loop_map : bool
         One more loop after the others, ``optimised_closed_loop``: the map optimised (in
         ``gain_model``) from the closed-loop record of the highest constant gain (a telemetry
@@ -157,6 +164,7 @@ class SimulationConfig:
     compare_objectives: bool = False
     synthesis_order: int = 0
     lqg: bool = False
+    noise_law: bool = False
     min_modulus_margin: float = 0.5
     gain_map: str = ""
     map_gain_floor: float = 0.0
@@ -189,7 +197,7 @@ class SimulationConfig:
         if self.gain_model not in _MODELS:
             raise ValueError(f"gain_model must be one of {_MODELS}, got {self.gain_model!r}")
         for name in ("compare_models", "compare_objectives", "photon_noise", "static_aberrations",
-                     "closed_loop_map", "lqg"):
+                     "closed_loop_map", "lqg", "noise_law"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not isinstance(self.gain_map, str):
@@ -263,6 +271,8 @@ class SimulationConfig:
             names += [f"synthesised{self.suffix(obj)}" for obj in self.objectives]
         if self.lqg:
             names.append("lqg")
+        if self.noise_law:
+            names.append("optimised_noise_law")
         if self.gain_map:
             names.append("gain_map")
         if self.map_gain_floor > 0:
@@ -304,6 +314,8 @@ class SimulationConfig:
                 files.append(f"gain_map_closed_loop{sfx}.fits")
                 if self.synthesis_order:
                     files.append(f"controllers_closed_loop{sfx}.fits")
+        if self.noise_law:
+            files.append("gain_map_noise_law.fits")
         if self.lqg:
             files += ["controllers_lqg.fits"] + (["controllers_lqg_closed_loop.fits"] if self.closed_loop_map else [])
         if self.closed_loop_map:
@@ -445,9 +457,10 @@ def _check_extra(config, controllers):
     return controllers
 
 
-def _gain_map(telemetry_path, config, model, path, objective=None):
+def _gain_map(telemetry_path, config, model, path, objective=None, noise=None):
     """What ``fastscc-ctrl gains TELEMETRY --model MODEL --objective OBJ --nperseg N --out PATH`` does
-    (``objective`` defaults to ``config.gain_objective``)."""
+    (``objective`` defaults to ``config.gain_objective``; ``noise``: a noise law,
+    :func:`fastscc_ctrl.optimize_gains`)."""
     from .. import GainMap, optimize_gains
     from ..gains import GainSearch
     from ..optimize import DEFAULT_LEAKS
@@ -457,9 +470,12 @@ def _gain_map(telemetry_path, config, model, path, objective=None):
     # a record with GAIN > 0 is closed-loop: the command turns it into pseudo open-loop data
     gm = optimize_gains(tel.series, tel.plant(model), "integrator", config.estimator.nperseg, "sum",
                         GainSearch(), DEFAULT_LEAKS, closed_loop_gain=tel.gain or None,
-                        objective=objective or config.gain_objective)
+                        objective=objective or config.gain_objective, noise=noise)
     gm.write(path, force=True)
-    return GainMap.read(path)
+    out = GainMap.read(path)
+    if noise is not None:  # the map's own prediction of its closed-loop noise, for the results
+        out.diagnostics["noise_closed_loop"] = gm.diagnostics["noise_closed_loop"]
+    return out
 
 
 def _gain_map_file(config, pair_shape, ts):
@@ -606,6 +622,13 @@ def _simulate(config, seed, workdir, progress, extra):
     for obj in config.objectives[1:]:
         maps[f"optimised_{obj}"] = _gain_map(tel_path, config, config.gain_model,
                                              workdir / f"gain_map_{config.gain_model}_{obj}.fits", obj)
+    law = None
+    if config.noise_law:
+        from ..scc.noise import pair_law, photon_noise_law
+
+        law = pair_law(photon_noise_law(system, recon), modes)
+        maps["optimised_noise_law"] = _gain_map(tel_path, config, config.gain_model,
+                                                workdir / "gain_map_noise_law.fits", "frame", law)
     synth = {}
     if config.synthesis_order:
         for obj in config.objectives:
@@ -656,6 +679,7 @@ def _simulate(config, seed, workdir, progress, extra):
                                                          workdir / "controllers_lqg_closed_loop.fits",
                                                          modes.pair_shape, "lqg")
         ctrl = _controllers(config, modes, second_maps, {n: c for n, (c, _) in second_synth.items()})
+        controllers = {**controllers, **ctrl}
         maps.update(second_maps)
         synth.update(second_synth)
         prof["gain_maps"] += time.perf_counter() - t0
@@ -694,6 +718,8 @@ def _simulate(config, seed, workdir, progress, extra):
         "rejection": rejection,
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "synthesis": {name: info for name, (_, info) in synth.items()},
+        "noise_law": None if law is None else _noise_check(law, (cos, sin), runs, modes, config, controllers,
+                                                           maps.get("optimised_noise_law")),
         # the science image's mean over the dark hole: the within-frame residual (plus the
         # pinhole PSF's floor), the quantity the science objective minimises
         "mean_intensity_dh": {k: float(im[dh].mean() / peak) for k, im in images.items()},
@@ -790,6 +816,53 @@ def _measured_residual(runs, modes, config):
     active = np.asarray(modes.active, bool)
     return {r.name: float(np.var(r.coeffs[settle:, active].astype(float), axis=0).sum() / (active.sum() / 2))
             for r in runs}
+
+
+def _noise_check(law, telemetry, runs, modes, config, controllers, law_map):
+    """Each record's noise, predicted by the law from the record's mean square
+    (:meth:`AffineNoise.recorded`) and measured as its PSD's level over the upper half of the
+    band divided there by the loop's |H_rej|^2 (the residual's own power sits below it: the
+    atmosphere's lines are at k v / D), summed over the controlled pairs (probe units^2); and
+    the map's own prediction of its closed-loop noise."""
+    from scipy.signal import welch
+
+    from ..controllers import FilterController
+    from ..loop import LoopModel
+
+    on = law.floor > 0
+    n_cl = config.closed_loop_frames
+    settle = min(64, n_cl // 4)
+    nper = min(REJECTION_NPERSEG, (n_cl - settle) // 2)
+
+    def measured(cos, sin, ctrl):
+        flat = [np.asarray(x, float).reshape(x.shape[0], -1)[:, on] for x in (cos, sin)]
+        f, p = welch(flat[0], fs=1 / config.ts, nperseg=nper, axis=0)
+        p = p + welch(flat[1], fs=1 / config.ts, nperseg=nper, axis=0)[1]
+        upper = f > 0.5 * f[-1]
+        if ctrl is not None:  # one controller per pair, flattened as the pairs are
+            b, a = ctrl.coefficients()
+            flat_ctrl = FilterController(b.reshape(-1, b.shape[-1])[on], a.reshape(-1, a.shape[-1])[on])
+            p = p.copy()
+            p[upper] /= (np.abs(LoopModel(config.plant, flat_ctrl).h_rej(f[upper])) ** 2).T
+        return float(p[upper].mean(axis=0).sum() * f[-1])
+
+    def predicted(cos, sin):
+        m2 = sum(np.mean(np.asarray(x, float).reshape(x.shape[0], -1) ** 2, axis=0) for x in (cos, sin))
+        return float(law.recorded(m2)[1][on].sum())
+
+    out = {"open_loop": _noise_pair(predicted(*telemetry), measured(*telemetry, None))}
+    for r in runs:
+        if r.name == "open_loop":
+            continue
+        cos, sin = modes.split_pairs(r.coeffs[settle:])
+        out[r.name] = _noise_pair(predicted(cos, sin), measured(cos, sin, controllers[r.name]))
+    if law_map is not None:
+        out["map_prediction"] = float(np.sum(law_map.diagnostics["noise_closed_loop"]))
+    return out
+
+
+def _noise_pair(pred, meas):
+    return {"predicted": pred, "measured": meas, "db": float(10 * np.log10(pred / meas))}
 
 
 def _low_gain_region(gm, modes, images, u, dh, peak, threshold=0.05):

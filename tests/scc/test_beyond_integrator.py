@@ -210,3 +210,63 @@ def test_a_run_longer_than_the_largest_screen_is_refused():
         simulate_adaptive(cfg, AdaptiveScenario(n_blocks=30), seed=1)
     msg = str(exc.value)
     assert "\n" not in msg and "51.2 s" in msg and "wind_speed" in msg
+
+
+@pytest.fixture(scope="module")
+def with_law(tmp_path_factory):
+    """Quick configuration with the noise-law map (a run of its own: adding a loop changes the
+    photon-noise draws of the others)."""
+    cfg = _quick(noise_law=True, closed_loop_map=True)
+    out = tmp_path_factory.mktemp("law")
+    return cfg, run_simulation(cfg, seed=1, out=out), out
+
+
+def test_photon_noise_law_predicts_every_loops_noise_within_1_db(with_law):
+    # per loop, the law's noise from the record's mean square against the record's PSD level
+    # over the upper half band over |H_rej|^2 (studies.closed_loop._noise_check); the measured
+    # level is a mean over ~50 Welch bins x 224 coefficients, its relative scatter ~1 %, so
+    # 1 dB (26 %) is the model's accuracy, not chance
+    cfg, res, out = with_law
+    checks = res["noise_law"]
+    assert {"open_loop", "g0.2", "g1.1", "optimised", "optimised_noise_law", "optimised_closed_loop"} <= set(checks)
+    assert sorted(p.name for p in out.iterdir()) == sorted(cfg.data_files)
+    from fastscc_ctrl.report.closed_loop import closed_loop_markdown
+
+    text = closed_loop_markdown(res, cfg)
+    assert "## The noise each loop has" in text and "map with the photon-noise law" in text
+    for name, c in checks.items():
+        if name != "map_prediction":
+            assert abs(c["db"]) < 1.0, (name, c)
+    # the closed loop has less noise than the open loop's telemetry (fainter speckles): the law
+    # says so and the measurement agrees
+    for name in ("g0.2", "g1.1", "optimised_noise_law"):
+        assert checks[name]["measured"] < 0.7 * checks["open_loop"]["measured"]
+    # the map's own prediction of its closed-loop noise, within 1 dB of what its loop measured
+    meas = checks["optimised_noise_law"]["measured"]
+    assert abs(10 * np.log10(checks["map_prediction"] / meas)) < 1.0
+    # and the map made with the law lowers the measured residual below the plain map's
+    # (higher gains: 10 % here; the variances' relative SE < 1 %, test above)
+    mr = res["measured_residual"]
+    assert mr["optimised_noise_law"] < 0.95 * mr["optimised"]
+
+
+def test_noise_law_floor_matches_poisson_draws():
+    # alpha of the law (no residual) against Poisson noise drawn on the floor image and read by
+    # the reconstructor: the summed variance over ~2 x 112 coefficients from K = 400 draws has
+    # a relative SE of sqrt(2 / K) / sqrt(224) ~ 0.5 %, so 3 % is > 5 SE
+    from fastscc_ctrl.scc import SCCSystem
+    from fastscc_ctrl.scc.calibration import calibrate
+    from fastscc_ctrl.scc.noise import photon_noise_law
+    from fastscc_ctrl.scc.photometry import add_photon_noise
+
+    cfg = _quick()
+    system = SCCSystem(cfg.scc, dtype=np.complex128)
+    recon = calibrate(system)
+    law = photon_noise_law(system, recon)
+    floor = system.image()
+    rng = np.random.default_rng(0)
+    draws = np.stack([recon.coefficients(add_photon_noise(floor, system.n_photons, rng)) for _ in range(400)])
+    on = law.floor > 0
+    assert on.sum() == system.modes.active.sum()
+    ratio = np.var(draws[:, on], axis=0).sum() / law.floor[on].sum()
+    assert abs(ratio - 1) < 0.03

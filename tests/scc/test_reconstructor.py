@@ -27,6 +27,21 @@ def test_interleaved_vector_is_a_permutation_of_vector(system):
     assert_allclose(sensor.interleave_columns(m) @ w, m @ v, rtol=1e-12)
 
 
+def test_adjoint_is_the_transpose_of_the_sensor(system):
+    # <g, X> = w . vector(X) for random real images X and weights w (the definition of the
+    # adjoint of a real-linear map), and vector of a one-pixel image reads g's pixel
+    sensor = SideLobeSensor(system.optics, dtype=np.float64)
+    rng = np.random.default_rng(4)
+    x = rng.standard_normal((3, system.optics.n_det, system.optics.n_det))
+    w = rng.standard_normal((2, 2 * sensor.n_points))
+    g = sensor.adjoint(w)
+    assert g.shape == (2, system.optics.n_det, system.optics.n_det)
+    assert_allclose(np.einsum("aij,bij->ab", g, x), w @ sensor.vector(x).T, rtol=1e-10)
+    one = np.zeros((system.optics.n_det,) * 2)
+    one[5, 7] = 1.0
+    assert_allclose(w @ sensor.vector(one), g[:, 5, 7], rtol=1e-10, atol=1e-14)
+
+
 def test_interleave_columns_rejects_a_wrong_width(system):
     sensor = SideLobeSensor(system.optics)
     with pytest.raises(ValueError, match="columns"):

@@ -1,0 +1,111 @@
+"""Sensor noise that depends on the loop: the law the gain optimiser solves with.
+
+A constant noise, the white floor of the telemetry's PSD, is what a gain map assumes by
+default. A sensor whose photon noise follows the light it sees has a noise that depends on
+what the loop leaves: the self-coherent camera's coefficient noise grows with the speckle
+intensity at each mode's spot (Gerard et al. 2018, section 3.2.1; the law of
+:mod:`fastscc_ctrl.scc.noise`), so open-loop telemetry, whose speckles are bright, carries more
+noise than the closed loop will. :class:`AffineNoise` is the law
+
+    sigma^2 = alpha + B J,
+
+per mode: J (M,) the modes' frame residual variances, alpha (M,) the noise variance with no
+residual, B (M, M) >= 0 how each mode's residual raises each mode's noise (Poisson noise is
+linear in the mean intensity, and the mean speckle intensity is linear in the residual
+variances).
+
+**Telemetry.** A record's measured coefficient is the residual plus the noise, with the
+noise uncorrelated with the residual of the same frame (the loop acts one frame later), so its
+mean square is m2 = J + sigma^2 (the mean included: static speckles are light too), and the
+noise the record carries solves (I + B) J = m2 - alpha (:meth:`AffineNoise.recorded`).
+
+**Closed loop.** For an integrator of gain g (any linear controller) the frame residual is
+J(g) = a(g) + b(g) sigma^2 with a(g) = int S_phi |H_rej|^2 and b(g) = int |H_n|^2 / f_n (white
+noise of unit variance), so with the law's own-mode term sigma^2 = alpha + c + beta J (beta =
+B_ii, c = the other modes' contribution) the self-consistent residual is
+
+    J(g) = (a(g) + b(g) (alpha + c)) / (1 - b(g) beta),
+
+exact per mode; :func:`fastscc_ctrl.optimize.optimize_gains` (``noise=``) minimises it over g
+and iterates c to its fixed point.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["AffineNoise"]
+
+
+@dataclass(frozen=True)
+class AffineNoise:
+    """Noise variance affine in the residual variances: sigma^2 = floor + coupling @ J.
+
+    Parameters
+    ----------
+    floor : ndarray (M,)
+        alpha: the noise variance of each mode with no residual (>= 0), in the telemetry's units.
+    coupling : ndarray (M, M) or (M,)
+        B >= 0: the rise of mode i's noise variance per unit residual variance of mode j; a
+        vector is a diagonal B.
+
+    Examples
+    --------
+    >>> law = AffineNoise([0.1, 0.2], [[0.5, 0.0], [0.1, 0.2]])
+    >>> law.variance([1.0, 2.0]).tolist()
+    [0.6, 0.7000000000000001]
+    """
+
+    floor: np.ndarray
+    coupling: np.ndarray
+
+    def __post_init__(self):
+        floor = np.atleast_1d(np.asarray(self.floor, dtype=float))
+        b = np.asarray(self.coupling, dtype=float)
+        if floor.ndim != 1:
+            raise ValueError(f"floor must be a vector (M,), got shape {floor.shape}")
+        b = np.diag(np.broadcast_to(b, floor.shape)) if b.ndim <= 1 else b
+        if b.shape != (floor.size, floor.size):
+            raise ValueError(f"coupling must be (M,) or (M, M) with M = {floor.size}, got shape {b.shape}")
+        if not (np.all(np.isfinite(floor)) and np.all(floor >= 0) and np.all(np.isfinite(b)) and np.all(b >= 0)):
+            raise ValueError("floor and coupling must be finite and >= 0")
+        object.__setattr__(self, "floor", floor)
+        object.__setattr__(self, "coupling", b)
+
+    @property
+    def n_modes(self):
+        """Number of modes."""
+        return int(self.floor.size)
+
+    def variance(self, residual):
+        """sigma^2 = floor + coupling @ residual.
+
+        Parameters
+        ----------
+        residual : array_like (M,)
+            Frame residual variances J.
+
+        Returns
+        -------
+        ndarray (M,)
+        """
+        return self.floor + self.coupling @ np.asarray(residual, dtype=float)
+
+    def recorded(self, mean_square):
+        """The residual and the noise of a record whose coefficients have this mean square.
+
+        Solves (I + B) J = m2 - alpha (module docstring), J clipped at 0.
+
+        Parameters
+        ----------
+        mean_square : array_like (M,)
+            Mean over frames of each mode's squared coefficient (its mean included).
+
+        Returns
+        -------
+        residual, noise : ndarray (M,)
+        """
+        m2 = np.asarray(mean_square, dtype=float)
+        j = np.linalg.solve(np.eye(self.n_modes) + self.coupling, m2 - self.floor)
+        j = np.maximum(j, 0.0)
+        return j, self.variance(j)
