@@ -24,6 +24,7 @@ LAYERS = {
     "gains": 2, "optimize": 2, "rejection": 2, "science": 2, "quadratic_cost": 2, "limits": 2, "identify": 2,  # per-mode optimisation
     "synthesis": 2, "adaptive": 2, "lqg": 2, "design": 2,
     "_compiled": 2,  # the compiled likelihood recursion of identify
+    "sensor_noise": 1,  # the noise law of a sensor (used by the optimisers)
     "__init__": 2,  # the package's public API: what ``import fastscc_ctrl`` loads
     "modal": 3,  # the modal loop simulator
     "scc": 4,  # the SCC simulator

@@ -164,10 +164,10 @@ class SimulationConfig:
     compare_objectives: bool = False
     synthesis_order: int = 0
     lqg: bool = False
-    noise_law: bool = False
     min_modulus_margin: float = 0.5
     gain_map: str = ""
     map_gain_floor: float = 0.0
+    noise_law: bool = False
     closed_loop_map: bool = False
     nperseg: int = 0
     photon_noise: bool = True
