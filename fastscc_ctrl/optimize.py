@@ -242,9 +242,11 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     noise : AffineNoise, optional
         The sensor's noise as a function of the residual (:mod:`fastscc_ctrl.sensor_noise`,
         one entry per flattened mode, in the telemetry's units; e.g.
-        :func:`fastscc_ctrl.scc.noise.photon_noise_law`): the white noise the record carries
-        (from its mean square) is taken out of the measured PSD, and each mode's gain minimises
-        the self-consistent frame residual with the noise its own loop will have
+        :func:`fastscc_ctrl.scc.noise.photon_noise_law`). The noise the record carries is
+        measured, as its PSD's white floor over the upper half of the band (the turbulence
+        below it), and taken out of the PSD; the record's residual is its mean square less that
+        noise; each mode's gain
+        minimises the self-consistent frame residual with the noise its own loop will have
         (:func:`noise_law_gains`), the other modes' contributions iterated to their fixed
         point. Integrators and leaky integrators on the measured spectrum, frame objective.
         None (default): the noise is the record's, as measured.
@@ -361,14 +363,15 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     if noise is not None:
         if noise.n_modes != n_modes:
             raise ValueError(f"noise holds {noise.n_modes} modes, the telemetry {n_modes}")
-        # the recorded noise from the records' mean square (the raw, recorded coefficients,
-        # pairs summed as their PSDs are), taken out of the PSD as a white floor
+        # the recorded noise, measured: the PSD's white floor over the upper half of the band;
+        # the residual the record left is its mean square (the raw, recorded coefficients, pairs
+        # summed as their PSDs are) less that noise
         mean_sq = sum(np.mean(np.asarray(p, dtype=float).reshape(n_frames, -1) ** 2, axis=0) for p in parts)
-        j_rec, noise_rec = noise.recorded(mean_sq / og_modes.ravel() ** 2)
-        og2 = og_modes.ravel()[active] ** 2  # the PSD is in loop-gain units
-        s_phi = psd2[:, active] - noise_rec[active] * og2 / w.sum()
+        noise_rec = psd2[f > 0.5 * f[-1]].mean(axis=0) * w.sum()
+        j_rec = np.maximum(mean_sq - noise_rec, 0.0)
+        s_phi = psd2[:, active] - noise_rec[active] / w.sum()
         own = np.diag(noise.coupling)[active]
-        law = (s_phi, noise, j_rec, own, og2)
+        law = (s_phi, noise, j_rec, own)
         res_cl, noise_cl = np.zeros(active.sum()), np.zeros(active.sum())
     for lk in leak_grid:  # a loop over candidate leaks, each vectorised over all modes
         g_hi = search.gain_max or min(margin_limited_gain(
@@ -460,20 +463,20 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
 def _law_gains(f, w, plant, leak, search, g_hi, active, law, n_outer=8):
     """:func:`noise_law_gains` on the active modes, the other modes' noise contributions
     iterated to their fixed point (the inactive modes keep their recorded residual); the cost
-    returned is the predicted measured variance J + sigma^2, in loop-gain units."""
-    s_phi, noise, j_rec, own, og2 = law
+    returned is the predicted measured variance J + sigma^2."""
+    s_phi, noise, j_rec, own = law
     b_other = noise.coupling - np.diag(np.diag(noise.coupling))
     j_all = j_rec.copy()
     coeffs = rejection_coefficients(plant, f, leak)
     for _ in range(n_outer):
         other = (b_other @ j_all)[active]
-        g, j, var = noise_law_gains(f, w, s_phi / og2, coeffs, noise.floor[active], own, other,
+        g, j, var = noise_law_gains(f, w, s_phi, coeffs, noise.floor[active], own, other,
                                     search.gain_min, g_hi, search.n_grid)
         change = np.max(np.abs(j - j_all[active]) / np.maximum(j, 1e-300), initial=0.0)
         j_all[active] = j
         if change < 1e-6:
             break
-    return g, (j + var) * og2, g <= search.gain_min * (1 + 1e-9), j, var
+    return g, j + var, g <= search.gain_min * (1 + 1e-9), j, var
 
 
 def _check_margins(gains, cm, stable, search, model):

@@ -17,7 +17,9 @@ variances).
 **Telemetry.** A record's measured coefficient is the residual plus the noise, with the
 noise uncorrelated with the residual of the same frame (the loop acts one frame later), so its
 mean square is m2 = J + sigma^2 (the mean included: static speckles are light too), and the
-noise the record carries solves (I + B) J = m2 - alpha (:meth:`AffineNoise.recorded`).
+law's noise of the record solves (I + B) J = m2 - alpha (:meth:`AffineNoise.recorded`; the
+check of a law against a record). The optimiser measures the record's noise instead (its PSD's
+white floor), which needs no law, and uses the law for the loop to come.
 
 **Closed loop.** For an integrator of gain g (any linear controller) the frame residual is
 J(g) = a(g) + b(g) sigma^2 with a(g) = int S_phi |H_rej|^2 and b(g) = int |H_n|^2 / f_n (white

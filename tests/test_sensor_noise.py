@@ -57,16 +57,20 @@ def test_self_consistent_residual_is_the_fixed_point_and_its_minimum():
 
 
 def test_without_coupling_the_law_is_the_measured_noise():
-    # B = 0 and alpha the simulated white noise (0.3^2): the same map as from the measured PSD,
-    # up to the estimate's own floor (the telemetry's measured noise is 0.09 within ~2 %)
+    # the record's noise is measured as the PSD's floor over the upper half band (the simulated
+    # white noise 0.3^2 = 0.09: ~1 % scatter, plus the leakage of the brightest mode's line,
+    # 5 % on mode 0); a law with B = 0 and that floor is a constant noise equal to the
+    # record's: the same map as from the measured PSD
     m = 6
     turb = FrozenFlowTurbulence(np.geomspace(1.0, 0.05, m), np.linspace(3.0, 25.0, m))
     y = ModalLoop(PLANT, n_sub=4).simulate(turb, 0.3, 4096, open_loop=True,
                                            rng=np.random.default_rng(5)).measurements
     plain = optimize_gains(y, PLANT)
-    law = optimize_gains(y, PLANT, noise=AffineNoise(np.full(m, 0.09), np.zeros(m)))
+    probe = optimize_gains(y, PLANT, noise=AffineNoise(np.full(m, 0.09), np.zeros(m)))
+    floor = probe.diagnostics["noise_recorded"]
+    np.testing.assert_allclose(floor, 0.09, rtol=0.08)
+    law = optimize_gains(y, PLANT, noise=AffineNoise(floor, np.zeros(m)))
     np.testing.assert_allclose(law.gains, plain.gains, rtol=2e-3, atol=1e-6)
-    np.testing.assert_allclose(law.diagnostics["noise_recorded"], 0.09)
     # a noise that falls in closed loop (coupling > 0: the record's noise is above the floor)
     # raises every controlled gain
     lower = optimize_gains(y, PLANT, noise=AffineNoise(np.full(m, 0.03), np.full(m, 0.06)))
