@@ -386,7 +386,7 @@ def _noise_markdown(summary):
               f"{c['measured']:.4g} | {c['db']:+.2f} |" for n, c in rows]
     ol = checks["open_loop"]["measured"]
     closed = [c["measured"] / ol for n, c in rows if n != "open_loop"]
-    lines += ["", f"- The law holds within {worst:.2f} dB on every record. The closed loops carry "
+    lines += ["", f"- Predicted and measured agree within {worst:.2f} dB on every record. The closed loops carry "
               f"{-10 * np.log10(max(closed)):.1f} to {-10 * np.log10(min(closed)):.1f} dB less noise than the open-loop "
               "telemetry (measured): a map optimised on that telemetry as measured assumes too much noise."]
     if "optimised_noise_law" in cdh:
