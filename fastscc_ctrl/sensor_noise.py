@@ -53,9 +53,10 @@ class AffineNoise:
 
     Examples
     --------
+    >>> import numpy as np
     >>> law = AffineNoise([0.1, 0.2], [[0.5, 0.0], [0.1, 0.2]])
-    >>> law.variance([1.0, 2.0]).tolist()
-    [0.6, 0.7000000000000001]
+    >>> np.round(law.variance([1.0, 2.0]), 12).tolist()
+    [0.6, 0.7]
     """
 
     floor: np.ndarray
