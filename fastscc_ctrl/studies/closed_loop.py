@@ -9,9 +9,11 @@ command's defaults, :meth:`GainMap.write`, :meth:`GainMap.read`) -> closed loops
 (500 frames) with each constant gain, the optimised map (and the map of the other loop
 model), beside the open loop over the same 2 s of atmosphere -> 5-sigma contrasts, photon-noise
 limits, contrast curves, images and the measured rejection. Optionally (``synthesis_order``,
-``compare_objectives``, ``closed_loop_map``) also the controllers ``fastscc-ctrl synthesize``
-writes from the same telemetry, the maps and controllers of the other objective, and those made
-from the closed-loop record of the highest constant gain.
+``lqg``, ``compare_objectives``, ``noise_law``, ``closed_loop_map``) also the controllers
+``fastscc-ctrl synthesize`` writes from the same telemetry (Youla, LQG), the maps and controllers
+of the other objective, the map made with the SCC's photon-noise law (and every loop's noise
+against the law's prediction), and those made from the closed-loop record of the highest
+constant gain.
 
 The frames, the atmosphere, the photon noise and the real-time path of every loop are
 those of the SCC closed-loop engine (:mod:`fastscc_ctrl.scc.engine`).
