@@ -367,7 +367,8 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         # the residual the record left is its mean square (the raw, recorded coefficients, pairs
         # summed as their PSDs are) less that noise
         mean_sq = sum(np.mean(np.asarray(p, dtype=float).reshape(n_frames, -1) ** 2, axis=0) for p in parts)
-        noise_rec = psd2[f > 0.5 * f[-1]].mean(axis=0) * w.sum()
+        upper = f > 0.5 * f[-1]  # the floor's level, a weighted mean (multitaper bands widen with f)
+        noise_rec = (w[upper] @ psd2[upper]) / w[upper].sum() * w.sum()
         j_rec = np.maximum(mean_sq - noise_rec, 0.0)
         s_phi = psd2[:, active] - noise_rec[active] / w.sum()
         own = np.diag(noise.coupling)[active]
