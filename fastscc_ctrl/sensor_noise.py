@@ -30,11 +30,19 @@ B_ii, c = the other modes' contribution) the self-consistent residual is
 
 exact per mode; :func:`fastscc_ctrl.optimize.optimize_gains` (``noise=``) minimises it over g
 and iterates c to its fixed point.
+
+**File.** :meth:`AffineNoise.write` / :meth:`AffineNoise.read`: a ``.npz`` archive with the
+arrays ``floor`` (M,) and ``coupling`` (M, M), modes in the telemetry's flattened (C) order
+(``fastscc-ctrl gains --noise-law FILE``; ``fastscc-ctrl simulate`` writes the SCC's as
+``noise_law.npz`` with ``noise_law = true``).
 """
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+from ._atomic import atomic_path
 
 __all__ = ["AffineNoise"]
 
@@ -112,3 +120,42 @@ class AffineNoise:
         j = np.linalg.solve(np.eye(self.n_modes) + self.coupling, m2 - self.floor)
         j = np.maximum(j, 0.0)
         return j, self.variance(j)
+
+    def write(self, path, force=False):
+        """Write the law as ``.npz`` (module docstring), atomically.
+
+        Parameters
+        ----------
+        path : str or Path
+            Ending in ``.npz``.
+        force : bool
+            Replace an existing file.
+        """
+        if not str(path).lower().endswith(".npz"):
+            raise ValueError(f"a noise law is written as .npz, got {str(path)!r}")
+        with atomic_path(path, force) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, floor=self.floor, coupling=self.coupling)
+
+    @classmethod
+    def read(cls, path):
+        """Read a law written by :meth:`write`.
+
+        Parameters
+        ----------
+        path : str or Path
+
+        Returns
+        -------
+        AffineNoise
+        """
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                if not {"floor", "coupling"} <= set(data.files):
+                    raise ValueError(f"noise law {path}: needs the arrays 'floor' and 'coupling', has "
+                                     f"{sorted(data.files)}")
+                return cls(data["floor"], data["coupling"])
+        except (OSError, EOFError) as exc:
+            raise ValueError(f"noise law {path}: cannot read it as .npz ({exc})") from None
+

@@ -15,6 +15,7 @@ from ..dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES
 from ..optimize import DEFAULT_LEAKS, OBJECTIVES, SPECTRA, optimize_gains
 from ..psd import DEFAULT_TAPERS
 from ..rejection import empirical_rejection, fit_rejection
+from ..sensor_noise import AffineNoise
 from ..telemetry import FITS_SUFFIXES, load_mode_array, load_telemetry
 from ._common import (CONTROLLER_FILES, add_common_options, command_line, float_in,
                       nonnegative_float, positive_float, positive_int, print_json,
@@ -193,6 +194,9 @@ def add_parser(subparsers):
                    help="pseudo open-loop without commands: time-domain rebuild (default) or "
                    "PSD_CL/|H_rej|^2")
     p.add_argument("--mask", metavar="FILE", help="boolean mode layout, True = not controlled")
+    p.add_argument("--noise-law", metavar="FILE",
+                   help="the sensor's noise as a law of the residual (.npz: floor, coupling; e.g. the "
+                        "noise_law.npz of simulate): each gain for the noise its own loop will have")
     p.add_argument("--fit-open-loop", metavar="OL", help="open-loop record for --delay auto")
     p.add_argument("--fit-closed-loop", metavar="CL", help="closed-loop record for --delay auto")
     p.add_argument("--fit-gain", type=positive_float, help="gain of the --fit-closed-loop record, > 0")
@@ -260,6 +264,15 @@ def run(args):
             raise ValueError("--commands needs --closed-loop-gain (the telemetry is then closed-loop)")
         cmd = load_telemetry(args.commands)
         commands = cmd.series
+    noise = None
+    if args.noise_law:
+        noise = AffineNoise.read(args.noise_law)
+        n_modes = int(np.prod(tel.mode_shape))
+        if noise.n_modes != n_modes:
+            raise ValueError(f"--noise-law {args.noise_law}: holds {noise.n_modes} modes, the telemetry "
+                             f"{n_modes} (its mode layout {tuple(tel.mode_shape)} flattened)")
+        if args.objective != "frame" or args.spectrum != "measured":
+            raise ValueError("--noise-law needs --objective frame and --spectrum measured")
     optical = args.optical_gain
     if isinstance(optical, str):
         optical = np.asarray(load_mode_array(optical, "optical gain"), dtype=float)
@@ -271,7 +284,7 @@ def run(args):
                             args.combine, search, DEFAULT_LEAKS, g_cl, l_cl, commands,
                             args.pol_method, mask, objective=args.objective, n_tapers=args.tapers,
                             optical_gain=optical, dropouts=args.dropouts, max_gap=args.max_gap,
-                            spectrum=args.spectrum)
+                            spectrum=args.spectrum, noise=noise)
     if command_line(args):  # provenance: the COMMAND of the file
         gm = dataclasses.replace(gm, meta={**gm.meta, "command": command_line(args)})
     for w in caught:

@@ -130,8 +130,9 @@ class SimulationConfig:
         from the open-loop telemetry with the SCC's photon-noise law
         (:func:`fastscc_ctrl.scc.noise.photon_noise_law`: each pair's noise as a function of the
         residual its loop leaves; :func:`fastscc_ctrl.optimize_gains` ``noise=``), written as
-        ``gain_map_noise_law.fits``; and the results' ``noise_law``: every loop's noise predicted by
-        the law from its record against the noise measured in it. Default False.
+        ``gain_map_noise_law.fits`` (the law: ``noise_law.npz``, for ``gains --noise-law``);
+        and the results' ``noise_law``: every loop's noise predicted by the law from its record
+        against the noise measured in it. Default False.
     closed_loop_map : bool
         One more loop after the others, ``optimised_closed_loop``: the map optimised (in
         ``gain_model``) from the closed-loop record of the highest constant gain (a telemetry
@@ -317,7 +318,7 @@ class SimulationConfig:
                 if self.synthesis_order:
                     files.append(f"controllers_closed_loop{sfx}.fits")
         if self.noise_law:
-            files.append("gain_map_noise_law.fits")
+            files += ["gain_map_noise_law.fits", "noise_law.npz"]
         if self.lqg:
             files += ["controllers_lqg.fits"] + (["controllers_lqg_closed_loop.fits"] if self.closed_loop_map else [])
         if self.closed_loop_map:
@@ -629,6 +630,7 @@ def _simulate(config, seed, workdir, progress, extra):
         from ..scc.noise import pair_law, photon_noise_law
 
         law = pair_law(photon_noise_law(system, recon), modes)
+        law.write(workdir / "noise_law.npz", force=True)  # what `gains --noise-law` reads
         maps["optimised_noise_law"] = _gain_map(tel_path, config, config.gain_model,
                                                 workdir / "gain_map_noise_law.fits", "frame", law)
     synth = {}

@@ -270,3 +270,26 @@ def test_noise_law_floor_matches_poisson_draws():
     assert on.sum() == system.modes.active.sum()
     ratio = np.var(draws[:, on], axis=0).sum() / law.floor[on].sum()
     assert abs(ratio - 1) < 0.03
+
+
+def test_gains_with_the_noise_law_file_is_the_simulated_map(with_law, tmp_path, capsys):
+    # what simulate wrote (noise_law.npz, telemetry.fits) through the command line: the same
+    # gains as the study's map made with the law (the same library call)
+    cfg, _, out = with_law
+    target = tmp_path / "map.fits"
+    assert main(["gains", str(out / "telemetry.fits"), "--model", cfg.gain_model, "--nperseg", str(cfg.nperseg),
+                 "--noise-law", str(out / "noise_law.npz"), "--out", str(target)]) == 0
+    from fastscc_ctrl import GainMap
+
+    np.testing.assert_allclose(GainMap.read(target).gains, GainMap.read(out / "gain_map_noise_law.fits").gains,
+                               rtol=1e-12)
+    capsys.readouterr()
+    # a law of another layout, or for the science objective: one line, exit 2, no file
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, floor=np.ones(3), coupling=np.zeros(3))
+    for extra, words in ((["--noise-law", str(bad)], "holds 3 modes"),
+                         (["--noise-law", str(out / "noise_law.npz"), "--objective", "science"], "--objective frame")):
+        no = tmp_path / "no.fits"
+        assert main(["gains", str(out / "telemetry.fits"), "--out", str(no)] + extra) == 2
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1 and not no.exists()
