@@ -245,11 +245,10 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         :func:`fastscc_ctrl.scc.noise.photon_noise_law`). The noise the record carries is
         measured, as its PSD's white floor over the upper half of the band (the turbulence
         below it), and taken out of the PSD; the record's residual is its mean square less that
-        noise; each mode's gain
-        minimises the self-consistent frame residual with the noise its own loop will have
-        (:func:`noise_law_gains`), the other modes' contributions iterated to their fixed
-        point. Integrators and leaky integrators on the measured spectrum, frame objective.
-        None (default): the noise is the record's, as measured.
+        noise; each mode's gain minimises the self-consistent frame residual with the noise its
+        own loop will have (:func:`noise_law_gains`), the other modes' contributions iterated
+        to their fixed point. Integrators and leaky integrators on the measured spectrum, frame
+        objective. None (default): the noise is the record's, as measured.
 
     Returns
     -------
