@@ -459,19 +459,23 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         "",
         "5σ contrast = 5 × standard deviation / unocculted PSF peak, over the full dark hole outside the "
         "effective IWA (`contrast_dh`), and the same with the standard deviation taken in 1 λ/D annuli "
-        "(G18's definition, which leaves out the pinhole PSF's radial slope: `contrast_dh_annular`). "
+        "(G18's definition, which leaves out the pinhole PSF's radial slope: `contrast_dh_annular`), and over "
+        "the full dark hole after the pinhole PSF's image is removed with its amplitude fitted by least squares "
+        "(the speckles alone: `contrast_dh_floor_fitted`). "
         f"Inner: r <= {split:g} λ/D, outer: {split:g} < r <= {c.dark_hole_size:g} λ/D. Photon-noise limit: "
         "5 sqrt(mean intensity / photo-electrons of the exposure) / peak over the dark hole.",
         "",
-        "| loop | full DH | full DH, annuli (G18) | inner | outer | photon-noise limit | contrast / limit |",
-        "|---|---|---|---|---|---|---|",
+        "| loop | full DH | full DH, annuli (G18) | full DH, floor fitted | inner | outer | photon-noise limit "
+        "| contrast / limit |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+    fitted = summary.get("contrast_dh_floor_fitted") or {}
     for n in names:
-        lines.append(f"| {_label(n)} | {_e(cdh[n])} | {_e(ann[n])} | {_e(inner[n])} | {_e(outer[n])} | "
-                     f"{_e(lim[n])} | {_e(cdh[n] / lim[n]) if lim[n] else 'n/a'} |")
+        lines.append(f"| {_label(n)} | {_e(cdh[n])} | {_e(ann[n])} | {_e(fitted.get(n))} | {_e(inner[n])} | "
+                     f"{_e(outer[n])} | {_e(lim[n])} | {_e(cdh[n] / lim[n]) if lim[n] else 'n/a'} |")
     lines += [
         f"| pinhole PSF alone (no aberration, no noise) | {_e(floor['contrast_dh'])} | "
-        f"{_e(floor['contrast_dh_annular'])} | | | | |",
+        f"{_e(floor['contrast_dh_annular'])} | 0 | | | | |",
         "",
         "## Answers",
         "",

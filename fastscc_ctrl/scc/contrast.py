@@ -8,7 +8,8 @@ the square dark hole, so beyond its half-width (16 lambda/D) only its corners co
 
 import numpy as np
 
-__all__ = ["dark_hole_mask", "contrast_5sigma", "contrast_annular", "contrast_curve", "photon_noise_limit"]
+__all__ = ["dark_hole_mask", "contrast_5sigma", "contrast_annular", "contrast_floor_fitted", "contrast_curve",
+           "photon_noise_limit"]
 
 
 def dark_hole_mask(u, size, half=True, inner=0.0):
@@ -98,6 +99,40 @@ def contrast_annular(image, u, peak, mask, width=1.0):
     resid = flat - means[:, ring]
     out = 5 * np.sqrt(np.mean(resid**2, axis=-1)) / peak
     return float(out[0]) if x.ndim == 1 else out.reshape(x.shape[:-1])
+
+
+def contrast_floor_fitted(image, floor, peak, mask):
+    """5-sigma contrast over a region after the floor's image is removed by least squares.
+
+    The pinhole reference's own PSF (and the coronagraph's leak) lies under every SCC image;
+    in the loop it is dimmer than without aberrations (the atmosphere lowers its Strehl ratio),
+    so subtracting it as is leaves a residual of its shape. Here its amplitude is fitted over the
+    region, ``a = sum(I F) / sum(F^2)``, and the contrast is ``5 std(I - a F) / peak`` over it:
+    the speckles alone, the floor's radial slope removed (unlike :func:`contrast_5sigma`) and its
+    azimuthal structure too (unlike :func:`contrast_annular`).
+
+    Parameters
+    ----------
+    image : ndarray, shape (n, n)
+        Intensity.
+    floor : ndarray, shape (n, n)
+        The floor's image (the system without aberrations, e.g. ``SCCSystem(config).image()``).
+    peak : float
+        Unocculted PSF peak.
+    mask : ndarray of bool, shape (n, n)
+
+    Returns
+    -------
+    contrast, amplitude : float
+        The contrast and the fitted amplitude a (the floor's, and that of any light of its
+        shape, such as a speckle halo that falls with radius as the floor does).
+    """
+    if not mask.any():
+        raise ValueError("mask must select at least one pixel")
+    x = np.asarray(image, dtype=float)[mask]
+    f = np.asarray(floor, dtype=float)[mask]
+    a = float(x @ f / (f @ f)) if np.any(f) else 0.0
+    return float(5 * np.std(x - a * f) / peak), a
 
 
 def photon_noise_limit(mean_image, peak, mask, n_photons):

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..scc.config import SCCConfig
-from ..scc.contrast import contrast_annular, contrast_curve, photon_noise_limit
+from ..scc.contrast import contrast_annular, contrast_curve, contrast_floor_fitted, photon_noise_limit
 from ..scc.engine import ClosedLoopEngine, progress_bar
 from ..scc.system import SCCSystem
 from ..telemetry import write_telemetry
@@ -44,7 +44,7 @@ _MODELS = ("hybrid", "discrete")
 REJECTION_NPERSEG = 256
 
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
-JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular",
+JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular", "contrast_dh_floor_fitted",
              "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "measured_residual", "low_gain_region", "pinhole_floor",
              "rejection", "gain_map", "synthesis", "noise_law", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
 
@@ -712,13 +712,18 @@ def _simulate(config, seed, workdir, progress, extra):
                      "images_computed": (n_ol + n_cl * len(runs)) * eng.mid.size},
         "wall_s": None,
         "contrast_dh_annular": {r.name: r.annular_t[-1] for r in runs},
+        "contrast_dh_floor_fitted": {k: contrast_floor_fitted(im, floor_img, peak, dh)[0] for k, im in images.items()},
         "algorithmic_photon_noise_limit": runs[0].limit_t[-1],
         "contrast_inner": {k: _c5(im, inner, peak) for k, im in images.items()},
         "contrast_outer": {k: _c5(im, outer, peak) for k, im in images.items()},
         "measured_residual": _measured_residual(runs, modes, config),
         "low_gain_region": _low_gain_region(maps.get("optimised"), modes, images, u_det, dh, peak),
         "pinhole_floor": {"contrast_dh": system.contrast(floor_img),
-                          "contrast_dh_annular": contrast_annular(floor_img, u_det, peak, dh)},
+                          "contrast_dh_annular": contrast_annular(floor_img, u_det, peak, dh),
+                          # the floor's least-squares amplitude in each loop's image (the floor's and
+                          # any light of its shape)
+                          "amplitude_in_loop": {k: contrast_floor_fitted(im, floor_img, peak, dh)[1]
+                                                for k, im in images.items()}},
         "rejection": rejection,
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "synthesis": {name: info for name, (_, info) in synth.items()},

@@ -74,3 +74,24 @@ def test_photon_noise_limit_matches_poisson_statistics():
     # std of a mean of n Poisson frames of rate lambda = I N: sqrt(I / (n N)); the sample std
     # over ~3,000 pixels scatters by 1/sqrt(2 * 3000) = 1.3 %: tolerance 5 % (~4 sigma).
     assert measured == pytest.approx(photon_noise_limit(mean, 1.0, mask, n_frames * n_ph), rel=0.05)
+
+
+def test_floor_fitted_contrast_recovers_the_amplitude_and_the_speckles():
+    # image = a F + n with n orthogonal to F over the mask (least squares then returns a
+    # exactly): the contrast is 5 std(n) / peak, and the floor alone has contrast 0
+    from fastscc_ctrl.scc.contrast import contrast_floor_fitted
+
+    rng = np.random.default_rng(3)
+    floor = rng.uniform(0.5, 2.0, (32, 32)) * 1e-5
+    mask = np.zeros((32, 32), bool)
+    mask[4:28, 6:30] = True
+    n = rng.standard_normal((32, 32)) * 1e-6
+    f, x = floor[mask], n[mask]
+    n[mask] = x - (x @ f) / (f @ f) * f
+    c, a = contrast_floor_fitted(0.87 * floor + n, floor, 2.0, mask)
+    assert a == pytest.approx(0.87, rel=1e-12)
+    assert c == pytest.approx(5 * np.std(n[mask]) / 2.0, rel=1e-10)
+    c0, a0 = contrast_floor_fitted(floor, floor, 2.0, mask)
+    assert a0 == pytest.approx(1.0, rel=1e-12) and c0 < 1e-12
+    with pytest.raises(ValueError, match="mask"):
+        contrast_floor_fitted(floor, floor, 2.0, np.zeros((32, 32), bool))
