@@ -38,9 +38,9 @@ def _dense_logpdf(y, coef, q, r):
 
 @pytest.mark.parametrize("n_frames, n_cols, fast_only", [(60, 5, False), (60, 300, False), (200, 140, True)])
 def test_exact_likelihood_equals_the_dense_gaussian_density(n_frames, n_cols, fast_only):
-    # the compiled recursion (fastscc_ctrl._compiled): one block of columns, several blocks on
-    # threads (BLOCK = 128 columns), and a block of fast modes only, whose U columns decay below
-    # U_FLOOR within the record (the innovations-only rest of the recursion)
+    # the compiled recursion (fastscc_ctrl._compiled): a few columns, many columns on threads,
+    # and fast modes only, whose U columns decay below U_FLOOR within the record (the
+    # innovations-only rest of the recursion)
     rng = np.random.default_rng(2)
     y = rng.standard_normal((n_frames, n_cols))
     coef = np.array([[0.3, 0.0], [0.9, 0.0], [1.6, -0.8], [0.5, 0.3], [-1.2, -0.9]])
