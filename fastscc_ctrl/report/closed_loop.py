@@ -366,6 +366,25 @@ def _beyond_markdown(summary, config):
     return lines
 
 
+def _snr_markdown(summary, config):
+    """The SNR regime per radius (empty for results without it)."""
+    snr = summary.get("snr_regime")
+    if not snr:
+        return []
+    shown = [n for n in ["open_loop"] + [f"g{g:g}" for g in config.gains] + ["optimised", "optimised_noise_law"]
+             if n in snr]
+    lines = ["## The SNR regime per radius", "",
+             "Per 1 λ/D bin of the controlled pairs' spot radius, the residual's variance (the record's mean square, "
+             "static speckles included, less its noise) over the noise's (the PSD's level over the upper half of the "
+             "band over the loop's |H_rej|^2), summed over the bin's pairs: above 1 the loop sees its speckles, below "
+             "1 mostly its noise.", "",
+             "| radius (λ/D) | " + " | ".join(_label(n) for n in shown) + " |",
+             "|---|" + "---|" * len(shown)]
+    for i, r in enumerate(snr["radius"]):
+        lines.append(f"| {r:g} | " + " | ".join(f"{snr[n][i]:.3g}" for n in shown) + " |")
+    return lines + [""]
+
+
 def _noise_markdown(summary):
     """The section on the photon-noise law (empty without ``noise_law``)."""
     checks = summary.get("noise_law")
@@ -561,6 +580,7 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         "",
     ]
     lines += _beyond_markdown(summary, config)
+    lines += _snr_markdown(summary, config)
     lines += _noise_markdown(summary)
     lines += [
         "## Figures",

@@ -46,7 +46,7 @@ REJECTION_NPERSEG = 256
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular", "contrast_dh_floor_fitted",
              "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "measured_residual", "low_gain_region", "pinhole_floor",
-             "rejection", "gain_map", "synthesis", "noise_law", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
+             "rejection", "gain_map", "synthesis", "noise_law", "snr_regime", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
 
 _OBJECTIVES = ("frame", "science")
 
@@ -705,6 +705,7 @@ def _simulate(config, seed, workdir, progress, extra):
     inner = dh & (r_grid <= split)
     outer = dh & (r_grid > split) & (r_grid <= c.dark_hole_size)
     rejection = _rejection(runs, modes, config)
+    records = _records((cos, sin), runs, modes, config, controllers)
     summary = {
         "contrast_dh": {r.name: r.contrast_t[-1] for r in runs},
         "photon_noise_limit": {r.name: r.limit_t[-1] for r in runs},
@@ -727,8 +728,8 @@ def _simulate(config, seed, workdir, progress, extra):
         "rejection": rejection,
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "synthesis": {name: info for name, (_, info) in synth.items()},
-        "noise_law": None if law is None else _noise_check(law, (cos, sin), runs, modes, config, controllers,
-                                                           maps.get("optimised_noise_law")),
+        "noise_law": None if law is None else _noise_check(law, records, config, maps.get("optimised_noise_law")),
+        "snr_regime": _snr_regime(records, modes, config),
         # the science image's mean over the dark hole: the within-frame residual (plus the
         # pinhole PSF's floor), the quantity the science objective minimises
         "mean_intensity_dh": {k: float(im[dh].mean() / peak) for k, im in images.items()},
@@ -827,46 +828,72 @@ def _measured_residual(runs, modes, config):
             for r in runs}
 
 
-def _noise_check(law, telemetry, runs, modes, config, controllers, law_map):
-    """Each record's noise, predicted by the law from the record's mean square
-    (:meth:`AffineNoise.recorded`) and measured as its PSD's level over the upper half of the
-    band divided there by the loop's |H_rej|^2 (the residual's own power sits below it: the
-    atmosphere's lines are at k v / D), summed over the controlled pairs (probe units^2); and
-    the map's own prediction of its closed-loop noise."""
+def _records(telemetry, runs, modes, config, controllers):
+    """(name, cos, sin, controller) of the open-loop telemetry (controller None) and of each
+    closed loop after its first ``min(64, n / 4)`` frames."""
+    settle = min(64, config.closed_loop_frames // 4)
+    out = [("open_loop", telemetry[0], telemetry[1], None)]
+    for r in runs:
+        if r.name != "open_loop":
+            out.append((r.name, *modes.split_pairs(r.coeffs[settle:]), controllers[r.name]))
+    return out
+
+
+def _measured_noise(cos, sin, ctrl, config, on):
+    """Per pair of ``on`` (flattened pair layout): the noise variance measured in a record, its
+    PSD's level over the upper half of the band divided there by the loop's |H_rej|^2 (the
+    residual's own power sits below it: the atmosphere's lines are at k v / D), and the record's
+    mean square (cos + sin, probe units^2)."""
     from scipy.signal import welch
 
     from ..controllers import FilterController
     from ..loop import LoopModel
 
-    on = law.floor > 0
     n_cl = config.closed_loop_frames
-    settle = min(64, n_cl // 4)
-    nper = min(REJECTION_NPERSEG, (n_cl - settle) // 2)
+    nper = min(REJECTION_NPERSEG, (n_cl - min(64, n_cl // 4)) // 2)
+    flat = [np.asarray(x, float).reshape(x.shape[0], -1)[:, on] for x in (cos, sin)]
+    f, p = welch(flat[0], fs=1 / config.ts, nperseg=nper, axis=0)
+    p = p + welch(flat[1], fs=1 / config.ts, nperseg=nper, axis=0)[1]
+    upper = f > 0.5 * f[-1]
+    if ctrl is not None:  # one controller per pair, flattened as the pairs are
+        b, a = ctrl.coefficients()
+        flat_ctrl = FilterController(b.reshape(-1, b.shape[-1])[on], a.reshape(-1, a.shape[-1])[on])
+        p = p.copy()
+        p[upper] /= (np.abs(LoopModel(config.plant, flat_ctrl).h_rej(f[upper])) ** 2).T
+    return p[upper].mean(axis=0) * f[-1], sum(np.mean(x ** 2, axis=0) for x in flat)
 
-    def measured(cos, sin, ctrl):
-        flat = [np.asarray(x, float).reshape(x.shape[0], -1)[:, on] for x in (cos, sin)]
-        f, p = welch(flat[0], fs=1 / config.ts, nperseg=nper, axis=0)
-        p = p + welch(flat[1], fs=1 / config.ts, nperseg=nper, axis=0)[1]
-        upper = f > 0.5 * f[-1]
-        if ctrl is not None:  # one controller per pair, flattened as the pairs are
-            b, a = ctrl.coefficients()
-            flat_ctrl = FilterController(b.reshape(-1, b.shape[-1])[on], a.reshape(-1, a.shape[-1])[on])
-            p = p.copy()
-            p[upper] /= (np.abs(LoopModel(config.plant, flat_ctrl).h_rej(f[upper])) ** 2).T
-        return float(p[upper].mean(axis=0).sum() * f[-1])
 
-    def predicted(cos, sin):
-        m2 = sum(np.mean(np.asarray(x, float).reshape(x.shape[0], -1) ** 2, axis=0) for x in (cos, sin))
-        return float(law.recorded(m2)[1][on].sum())
-
-    out = {"open_loop": _noise_pair(predicted(*telemetry), measured(*telemetry, None))}
-    for r in runs:
-        if r.name == "open_loop":
-            continue
-        cos, sin = modes.split_pairs(r.coeffs[settle:])
-        out[r.name] = _noise_pair(predicted(cos, sin), measured(cos, sin, controllers[r.name]))
+def _noise_check(law, records, config, law_map):
+    """Each record's noise, predicted by the law from the record's mean square
+    (:meth:`AffineNoise.recorded`) and measured (:func:`_measured_noise`), summed over the
+    controlled pairs (probe units^2); and the map's own prediction of its closed-loop noise."""
+    on = law.floor > 0
+    out = {}
+    for name, cos, sin, ctrl in records:
+        noise, m2 = _measured_noise(cos, sin, ctrl, config, on)
+        full = np.zeros(on.size)
+        full[on] = m2
+        out[name] = _noise_pair(float(law.recorded(full)[1][on].sum()), float(noise.sum()))
     if law_map is not None:
         out["map_prediction"] = float(np.sum(law_map.diagnostics["noise_closed_loop"]))
+    return out
+
+
+def _snr_regime(records, modes, config):
+    """Per 1 lambda/D radius bin of the controlled pairs' spots, each record's SNR: the
+    atmosphere's (residual's) variance over the noise's, sum_bin (m2 - noise) / sum_bin noise
+    (:func:`_measured_noise`)."""
+    on = modes.split_pairs(modes.active)[0].ravel()
+    ky, kx = np.unique(modes.ky), np.unique(modes.kx)
+    radius = np.hypot(kx[None, :], ky[:, None]).ravel()[on]
+    edges = np.arange(np.floor(radius.min()), np.ceil(radius.max()) + 1.0)
+    k = np.clip(np.digitize(radius, edges) - 1, 0, edges.size - 2)
+    filled = np.unique(k)
+    out = {"radius": [float(0.5 * (edges[i] + edges[i + 1])) for i in filled]}
+    for name, cos, sin, ctrl in records:
+        noise, m2 = _measured_noise(cos, sin, ctrl, config, on)
+        sig = np.bincount(k, weights=m2 - noise, minlength=edges.size - 1)[filled]
+        out[name] = (sig / np.bincount(k, weights=noise, minlength=edges.size - 1)[filled]).tolist()
     return out
 
 

@@ -293,3 +293,17 @@ def test_gains_with_the_noise_law_file_is_the_simulated_map(with_law, tmp_path, 
         assert main(["gains", str(out / "telemetry.fits"), "--out", str(no)] + extra) == 2
         err = capsys.readouterr().err
         assert words in err and err.count("\n") == 1 and not no.exists()
+
+
+def test_snr_regime_per_radius(with_law):
+    # the loop takes out the atmosphere and the static speckles, the noise less: in every radius
+    # bin the closed loops' SNR is below the open loop's, and the report shows the table
+    cfg, res, _ = with_law
+    snr = res["snr_regime"]
+    assert len(snr["radius"]) >= 4 and snr["radius"] == sorted(snr["radius"])
+    for name in ("g0.2", "g1.1", "optimised_noise_law"):
+        assert np.all(np.array(snr[name]) < np.array(snr["open_loop"]))
+    assert np.all(np.array(snr["g1.1"]) < np.array(snr["g0.2"]))
+    from fastscc_ctrl.report.closed_loop import closed_loop_markdown
+
+    assert "## The SNR regime per radius" in closed_loop_markdown(res, cfg)
