@@ -52,7 +52,7 @@ recursion, no frequency grid).
 import numpy as np
 
 from .controllers import FilterController, conv_rows
-from .identify import ARNoiseModel, _dare, det_coefficients, kalman_terms
+from .identify import ARNoiseModel, _dare, det_coefficients
 from .loop import as_loop, as_plant
 
 __all__ = ["ar1_limit", "ar1_optimal_controller", "model_limit", "kalman_controller", "model_residual",
@@ -187,16 +187,11 @@ def _filter(model, noise_scale=1.0, drift=None):
     """F, h, Q, filtered covariance P_f and gain K of the steady-state Kalman filter (unit q)."""
     lam = np.maximum(noise_scale * model.r / model.q, _LAM_MIN)
     f, obs, drive = _state_space(model, drift)
-    if drift is None:
-        f, p, _, gain, sbar = kalman_terms(model.coef, lam)
-    else:
-        p = _dare(f, lam, obs=obs, drive=drive)
-        ph = np.einsum("mij,mj->mi", p, obs)
-        sbar = np.einsum("mi,mi->m", obs, ph) + lam
-        gain = ph / sbar[:, None]
+    p = _dare(f, lam) if drift is None else _dare(f, lam, obs=obs, drive=drive)
     ph = np.einsum("mij,mj->mi", p, obs)
+    sbar = np.einsum("mi,mi->m", obs, ph) + lam
     pf = p - ph[:, :, None] * ph[:, None, :] / sbar[:, None, None]
-    return f, obs, drive, pf, gain
+    return f, obs, drive, pf, ph / sbar[:, None]
 
 
 def _powers(f, k):

@@ -56,6 +56,18 @@ def test_exact_likelihood_equals_the_dense_gaussian_density(n_frames, n_cols, fa
                                rtol=1e-12)
 
 
+def test_exact_likelihood_of_a_third_order_model():
+    # orders above 2 run the general compiled kernel (fastscc_ctrl._compiled._sums) and the
+    # general Riccati doubling: the same dense density
+    rng = np.random.default_rng(6)
+    y = rng.standard_normal((80, 3))
+    coef = np.array([[0.5, 0.2, -0.1], [1.2, -0.5, 0.1], [0.1, 0.0, 0.6]])
+    q, r = np.array([0.4, 1.0, 0.2]), np.array([0.3, 0.05, 2.0])
+    got = log_likelihood(y, coef, q, r)
+    for j in range(3):
+        assert got[j] == pytest.approx(_dense_logpdf(y[:, j], coef[j], q[j], r[j]), rel=1e-10)
+
+
 def test_ar1_case_with_a_known_answer():
     # 60 modes: poles 0.9-0.999 x SNR 0.01-100 (unit variance), 4,000 frames
     pole = np.repeat(1 - np.geomspace(0.1, 0.001, 6), 10)
