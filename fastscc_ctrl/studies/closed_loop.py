@@ -705,7 +705,7 @@ def _simulate(config, seed, workdir, progress, extra):
     inner = dh & (r_grid <= split)
     outer = dh & (r_grid > split) & (r_grid <= c.dark_hole_size)
     rejection = _rejection(runs, modes, config)
-    records = _records((cos, sin), runs, modes, config, controllers)
+    measured = _measured_noise((cos, sin), runs, modes, config, controllers)
     summary = {
         "contrast_dh": {r.name: r.contrast_t[-1] for r in runs},
         "photon_noise_limit": {r.name: r.limit_t[-1] for r in runs},
@@ -728,8 +728,8 @@ def _simulate(config, seed, workdir, progress, extra):
         "rejection": rejection,
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "synthesis": {name: info for name, (_, info) in synth.items()},
-        "noise_law": None if law is None else _noise_check(law, records, config, maps.get("optimised_noise_law")),
-        "snr_regime": _snr_regime(records, modes, config),
+        "noise_law": None if law is None else _noise_check(law, measured, modes, maps.get("optimised_noise_law")),
+        "snr_regime": _snr_regime(measured, modes),
         # the science image's mean over the dark hole: the within-frame residual (plus the
         # pinhole PSF's floor), the quantity the science objective minimises
         "mean_intensity_dh": {k: float(im[dh].mean() / peak) for k, im in images.items()},
@@ -828,49 +828,46 @@ def _measured_residual(runs, modes, config):
             for r in runs}
 
 
-def _records(telemetry, runs, modes, config, controllers):
-    """(name, cos, sin, controller) of the open-loop telemetry (controller None) and of each
-    closed loop after its first ``min(64, n / 4)`` frames."""
-    settle = min(64, config.closed_loop_frames // 4)
-    out = [("open_loop", telemetry[0], telemetry[1], None)]
-    for r in runs:
-        if r.name != "open_loop":
-            out.append((r.name, *modes.split_pairs(r.coeffs[settle:]), controllers[r.name]))
-    return out
-
-
-def _measured_noise(cos, sin, ctrl, config, on):
-    """Per pair of ``on`` (flattened pair layout): the noise variance measured in a record, its
-    PSD's level over the upper half of the band divided there by the loop's |H_rej|^2 (the
-    residual's own power sits below it: the atmosphere's lines are at k v / D), and the record's
-    mean square (cos + sin, probe units^2)."""
+def _measured_noise(telemetry, runs, modes, config, controllers):
+    """Per record, the open-loop telemetry (``open_loop``) and each closed loop after its first
+    ``min(64, n / 4)`` frames: on the controlled pairs (flattened pair layout), the noise
+    variance measured in it, its PSD's level over the upper half of the band divided there by
+    the loop's |H_rej|^2 (the residual's own power sits below it: the atmosphere's lines are at
+    k v / D), and its mean square (cos + sin, probe units^2). Returns ``{name: (noise, m2)}``."""
     from scipy.signal import welch
 
     from ..controllers import FilterController
     from ..loop import LoopModel
 
+    on = modes.split_pairs(modes.active)[0].ravel()
     n_cl = config.closed_loop_frames
-    nper = min(REJECTION_NPERSEG, (n_cl - min(64, n_cl // 4)) // 2)
-    flat = [np.asarray(x, float).reshape(x.shape[0], -1)[:, on] for x in (cos, sin)]
-    f, p = welch(flat[0], fs=1 / config.ts, nperseg=nper, axis=0)
-    p = p + welch(flat[1], fs=1 / config.ts, nperseg=nper, axis=0)[1]
-    upper = f > 0.5 * f[-1]
-    if ctrl is not None:  # one controller per pair, flattened as the pairs are
-        b, a = ctrl.coefficients()
-        flat_ctrl = FilterController(b.reshape(-1, b.shape[-1])[on], a.reshape(-1, a.shape[-1])[on])
-        p = p.copy()
-        p[upper] /= (np.abs(LoopModel(config.plant, flat_ctrl).h_rej(f[upper])) ** 2).T
-    return p[upper].mean(axis=0) * f[-1], sum(np.mean(x ** 2, axis=0) for x in flat)
+    settle = min(64, n_cl // 4)
+    nper = min(REJECTION_NPERSEG, (n_cl - settle) // 2)
+    records = [("open_loop", telemetry, None)]
+    records += [(r.name, modes.split_pairs(r.coeffs[settle:]), controllers[r.name]) for r in runs
+                if r.name != "open_loop"]
+    out = {}
+    for name, (cos, sin), ctrl in records:
+        flat = [np.asarray(x, float).reshape(x.shape[0], -1)[:, on] for x in (cos, sin)]
+        f, p = welch(flat[0], fs=1 / config.ts, nperseg=nper, axis=0)
+        p = p + welch(flat[1], fs=1 / config.ts, nperseg=nper, axis=0)[1]
+        upper = f > 0.5 * f[-1]
+        if ctrl is not None:  # one controller per pair, flattened as the pairs are
+            b, a = ctrl.coefficients()
+            flat_ctrl = FilterController(b.reshape(-1, b.shape[-1])[on], a.reshape(-1, a.shape[-1])[on])
+            p = p.copy()
+            p[upper] /= (np.abs(LoopModel(config.plant, flat_ctrl).h_rej(f[upper])) ** 2).T
+        out[name] = (p[upper].mean(axis=0) * f[-1], sum(np.mean(x ** 2, axis=0) for x in flat))
+    return out
 
 
-def _noise_check(law, records, config, law_map):
+def _noise_check(law, measured, modes, law_map):
     """Each record's noise, predicted by the law from the record's mean square
     (:meth:`AffineNoise.recorded`) and measured (:func:`_measured_noise`), summed over the
     controlled pairs (probe units^2); and the map's own prediction of its closed-loop noise."""
-    on = law.floor > 0
+    on = modes.split_pairs(modes.active)[0].ravel()
     out = {}
-    for name, cos, sin, ctrl in records:
-        noise, m2 = _measured_noise(cos, sin, ctrl, config, on)
+    for name, (noise, m2) in measured.items():
         full = np.zeros(on.size)
         full[on] = m2
         out[name] = _noise_pair(float(law.recorded(full)[1][on].sum()), float(noise.sum()))
@@ -879,7 +876,7 @@ def _noise_check(law, records, config, law_map):
     return out
 
 
-def _snr_regime(records, modes, config):
+def _snr_regime(measured, modes):
     """Per 1 lambda/D radius bin of the controlled pairs' spots, each record's SNR: the
     atmosphere's (residual's) variance over the noise's, sum_bin (m2 - noise) / sum_bin noise
     (:func:`_measured_noise`)."""
@@ -890,8 +887,7 @@ def _snr_regime(records, modes, config):
     k = np.clip(np.digitize(radius, edges) - 1, 0, edges.size - 2)
     filled = np.unique(k)
     out = {"radius": [float(0.5 * (edges[i] + edges[i + 1])) for i in filled]}
-    for name, cos, sin, ctrl in records:
-        noise, m2 = _measured_noise(cos, sin, ctrl, config, on)
+    for name, (noise, m2) in measured.items():
         sig = np.bincount(k, weights=m2 - noise, minlength=edges.size - 1)[filled]
         out[name] = (sig / np.bincount(k, weights=noise, minlength=edges.size - 1)[filled]).tolist()
     return out
