@@ -113,10 +113,18 @@ def model_gains(model, plant, leak, gain_min, gain_max, n_grid=64):
 
     grid = gain_grid(gain_min, gain_max, n_grid)
     values = np.stack([cost(np.full(m, g)) for g in grid])  # a loop over grid gains, all modes each
+    return _refine(cost, grid, values)
+
+
+def _refine(cost, grid, values):
+    """Each mode's minimum of ``cost`` (per-mode gains -> costs): golden-section search between
+    the neighbours of its grid minimum (``values`` (G, M) on ``grid``), kept where it beats the
+    grid point; returns the gains and costs."""
     k = np.argmin(values, axis=0)
+    at = values[k, np.arange(values.shape[1])]
     g, j = golden_section_min(cost, grid[np.maximum(k - 1, 0)], grid[np.minimum(k + 1, grid.size - 1)], 60)
-    better = values[k, np.arange(m)] < j
-    return np.where(better, grid[k], g), np.where(better, values[k, np.arange(m)], j)
+    better = at < j
+    return np.where(better, grid[k], g), np.where(better, at, j)
 
 
 def noise_law_gains(f, weights, s_phi, coeffs, floor, own, other, gain_min, gain_max, n_grid=64):
@@ -164,16 +172,12 @@ def noise_law_gains(f, weights, s_phi, coeffs, floor, own, other, gain_min, gain
     grid = gain_grid(gain_min, gain_max, n_grid)
     rej, hn = parts(grid)  # (K, G), (G,)
     values = residual((s_phi.T @ rej).T, hn[:, None])  # (G, M)
-    m = s_phi.shape[1]
-    k = np.argmin(values, axis=0)
 
     def cost(g):
         rej_m, hn_m = parts(g)
         return residual(np.einsum("km,km->m", s_phi, rej_m), hn_m)
 
-    g, j = golden_section_min(cost, grid[np.maximum(k - 1, 0)], grid[np.minimum(k + 1, grid.size - 1)], 60)
-    better = values[k, np.arange(m)] < j
-    g, j = np.where(better, grid[k], g), np.where(better, values[k, np.arange(m)], j)
+    g, j = _refine(cost, grid, values)
     return g, j, floor + other + own * j
 
 
