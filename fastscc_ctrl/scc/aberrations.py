@@ -11,7 +11,7 @@ G18 (section 3) and this paper (section 3.1) use 25 nm rms, p = 1.5 static phase
 import numpy as np
 import scipy.fft
 
-__all__ = ["power_law_screen", "static_aberrations", "FrozenFlowScreen"]
+__all__ = ["power_law_screen", "static_aberrations", "FrozenFlowScreen", "projection_variance", "modal_variance"]
 
 
 def _power_law_spectrum(n, exponent, rng):
@@ -184,3 +184,81 @@ class FrozenFlowScreen:
         """
         w = self._window(float(t))
         return w - w[self._pupil > 0].mean()
+
+
+def projection_variance(n, exponent, rms, pupil, patterns):
+    """Expected square of a power-law screen's projections, exactly from its spectrum.
+
+    The screen of :func:`power_law_screen` (``mask = pupil``) is ``Re(ifft2(a xi))`` with
+    ``a_f = |f|^(-exponent/2)`` and complex white ``xi`` (E|xi_f|^2 = 2), so for a pattern Q,
+    ``E[<s, Q>^2] = sum_f a_f^2 |ifft2(Q)_f|^2`` and the pupil's mean square after piston removal
+    is ``E[m] = sum_f a_f^2 (1 - |mean_pupil(e^(2 pi i f x))|^2) / n^4`` (Wiener-Khinchin on the
+    periodic grid). The rms scaling is taken in expectation, ``rms^2 / E[m]`` (exact in the
+    limit of many modes; it is the one approximation).
+
+    Parameters
+    ----------
+    n : int
+        Screen pixels per side (the screen is periodic over n).
+    exponent, rms : float
+        PSD exponent and rms over the pupil after piston removal.
+    pupil : ndarray, shape (n, n)
+        Support of the rms and the piston.
+    patterns : ndarray, shape (n_patterns, n, n)
+        Weights Q of the projections ``<s, Q> = sum_x s(x) Q(x)``; each pattern should have
+        zero sum over the pupil (the piston is removed from the screen).
+
+    Returns
+    -------
+    ndarray, shape (n_patterns,)
+    """
+    k = np.fft.fftfreq(n)
+    k2 = k[None, :] ** 2 + k[:, None] ** 2
+    k2[0, 0] = np.inf
+    a2 = k2 ** (-exponent / 2)
+    sel = pupil > 0
+    piston = np.fft.ifft2(sel.astype(float)) * n * n / sel.sum()
+    mean_square = float(np.sum(a2 * (1 - np.abs(piston) ** 2))) / n**4
+    out = np.empty(len(patterns))
+    for lo in range(0, len(patterns), 64):
+        q = np.fft.ifft2(patterns[lo:lo + 64])
+        out[lo:lo + 64] = np.einsum("kij,ij->k", np.abs(q) ** 2, a2)
+    return out * (rms**2 / mean_square if mean_square > 0 else 0.0)
+
+
+def modal_variance(config, probe_opd, pupil):
+    """Expected variance of each mode's coefficient under the static phase and the atmosphere.
+
+    A coefficient is the least-squares projection of the pupil OPD on the mode's pupil OPD P_k
+    (the probe, coefficient 1 = one probe amplitude), ``c_k = <phi, P_k> / <P_k, P_k>`` over the
+    pupil, with phi the static phase screen plus the residual atmosphere, independent power
+    laws (:func:`projection_variance` for each; module docstring for the parameters). Both are
+    taken on the pupil's periodic grid: the frozen-flow screen is larger than the pupil, and its
+    extra power below 1 cycle/D lowers the variance at the controlled frequencies a little
+    (``tests/scc/test_map_reconstructor.py`` measures by how much). The prior of the MAP
+    reconstructor (:mod:`fastscc_ctrl.scc.calibration`).
+
+    Parameters
+    ----------
+    config : SCCConfig
+        ``static_phase_rms``/``_exponent``, ``atmosphere_rms``/``_exponent``, ``n_pupil``.
+    probe_opd : ndarray, shape (n_modes, n_pupil, n_pupil)
+        Pupil OPD (m) of each mode at coefficient 1.
+    pupil : ndarray, shape (n_pupil, n_pupil)
+        Pupil support (:func:`~fastscc_ctrl.scc.optics.pupil_support`).
+
+    Returns
+    -------
+    ndarray, shape (n_modes,)
+        In coefficient units squared (probe amplitudes squared).
+    """
+    pupil = (np.asarray(pupil) > 0).astype(float)
+    q = probe_opd * pupil
+    q = q - pupil * (q.sum(axis=(-2, -1)) / pupil.sum())[:, None, None]
+    norm = np.einsum("kij,kij->k", q, probe_opd)
+    var = np.zeros(len(probe_opd))
+    for exponent, rms in ((config.static_phase_exponent, config.static_phase_rms),
+                          (config.atmosphere_exponent, config.atmosphere_rms)):
+        if rms > 0:
+            var += projection_variance(config.n_pupil, exponent, rms, pupil, q)
+    return var / norm**2

@@ -12,16 +12,35 @@ C = R R^T, and for a target image with vector t the least-squares coefficients
 with a relative SVD cutoff (numpy's ``rcond``; 1 would zero the inverse; the paper's 0.15,
 tuned on its system, is ``SCCConfig.svd_cutoff``'s 3e-3 here, tuned on the closed loop). The DM
 correction is ``-sum_k c_k probe_k`` (an optical subtraction).
+
+The truncated SVD has one number tuned at one star. The default reconstructor is the
+maximum a posteriori (MAP) estimate instead (Fusco et al. 2001, JOSA A 18, 2527, eq. 8;
+Béchet, Tallon & Thiébaut 2009 for the closed loop): with the measurement t = R^T c + n, the
+noise n of covariance N (diagonal: each I_- element's photon-noise variance
+``sum_p S_qp^2 I_p / N_ph`` at the open loop's mean image, exact through the side-lobe sensor's
+adjoint) and the prior c ~ N(0, Sigma) (Sigma diagonal: each mode's expected variance under the
+static phase and the atmosphere, :func:`~fastscc_ctrl.scc.aberrations.modal_variance`),
+
+    c = (R N^-1 R^T + Sigma^-1)^-1 R N^-1 t.
+
+Nothing is tuned: the regularisation follows the star's flux (through N) and the aberrations'
+power (through Sigma). In the whitened problem the reconstructor keeps each direction with the
+filter factor theta / (1 + theta) (theta: the direction's signal-to-noise ratio, the
+eigenvalues of Sigma^(1/2) R N^-1 R^T Sigma^(1/2)); its effective rank is their sum, the trace
+of the response ``W R^T`` (for the truncated SVD, the number of directions kept).
 """
 
 import time
 
 import numpy as np
 
+from .aberrations import modal_variance
+from .dm import DeformableMirror
+from .optics import pupil_support
 from .reconstructor import RealTimeReconstructor
 from .sensing import SideLobeSensor
 
-__all__ = ["calibrate", "Reconstructor"]
+__all__ = ["calibrate", "Reconstructor", "element_noise", "noise_to_dm"]
 
 
 class Reconstructor:
@@ -39,21 +58,33 @@ class Reconstructor:
     probe_amplitude : float
         Probe amplitude (m OPD).
     svd_cutoff : float
-        Relative cutoff of the pseudo-inverse.
+        Relative cutoff of the pseudo-inverse (the truncated SVD, without ``prior``).
     calibration_s : float
         Wall time the calibration took (s).
+    prior : ndarray, shape (n_modes,), optional
+        Prior variance of each coefficient (> 0 on the active modes): with ``noise``, the MAP
+        reconstructor (module docstring) instead of the truncated SVD.
+    noise : ndarray, shape (n_vector,), optional
+        Noise variance of each element of the I_- vector (:func:`element_noise`).
 
     Attributes
     ----------
+    kind : str
+        ``"map"`` or ``"tsvd"``.
     matrix : ndarray, shape (n_modes, n_vector)
-        ``pinv(C) R``: coefficients = matrix @ t.
+        Coefficients = matrix @ t: ``pinv(C) R``, or the MAP matrix.
     singular_values : ndarray
         Singular values of C (descending).
     n_kept : int
-        Number of singular values above the cutoff.
+        Directions kept: singular values above the cutoff; for the MAP, directions with
+        signal-to-noise ratio theta >= 1 (filter factor >= 1/2).
+    effective_rank : float
+        Trace of the response ``matrix @ references.T`` (the number of directions the
+        reconstructor passes, each weighted by its filter factor).
     """
 
-    def __init__(self, optics, modes, references, probe_amplitude, svd_cutoff, calibration_s=float("nan")):
+    def __init__(self, optics, modes, references, probe_amplitude, svd_cutoff, calibration_s=float("nan"),
+                 prior=None, noise=None):
         self.optics = optics
         self.modes = modes
         self.references = references
@@ -63,8 +94,17 @@ class Reconstructor:
         self.sensor = SideLobeSensor(optics, dtype=np.float64)
         cov = references @ references.T
         self.singular_values = np.linalg.svd(cov, compute_uv=False)
-        self.n_kept = int(np.sum(self.singular_values > svd_cutoff * self.singular_values[0]))
-        self.matrix = np.linalg.pinv(cov, rcond=svd_cutoff, hermitian=True) @ references
+        if (prior is None) != (noise is None):
+            raise ValueError("prior and noise go together (the MAP reconstructor needs both)")
+        self.kind = "tsvd" if prior is None else "map"
+        if prior is None:
+            self.n_kept = int(np.sum(self.singular_values > svd_cutoff * self.singular_values[0]))
+            self.matrix = np.linalg.pinv(cov, rcond=svd_cutoff, hermitian=True) @ references
+        else:
+            self.matrix, theta = _map_matrix(references, modes.active, np.asarray(prior, float),
+                                             np.asarray(noise, float))
+            self.n_kept = int(np.sum(theta >= 1.0))
+        self.effective_rank = float(np.einsum("ij,ij->", self.matrix, references))
 
     def coefficients(self, image):
         """Least-squares coefficients of the probes that match the image's I_-.
@@ -102,17 +142,22 @@ class Reconstructor:
         return RealTimeReconstructor(self.optics, self.modes, self.matrix, self.probe_amplitude)
 
 
-def calibrate(system, batch=32, progress=None):
+def calibrate(system, batch=32, progress=None, mean_image=None):
     """Record the probe images and build the reconstructor (section 3.1 of the paper).
 
     Parameters
     ----------
     system : SCCSystem
         Instrument (with its static aberrations; no photon noise: daytime calibration).
+        ``config.reconstructor`` chooses the MAP (default) or the truncated SVD.
     batch : int
         Probe images propagated per batch (memory vs speed).
     progress : callable, optional
         Called as ``progress(done, total)`` after each batch (probe images recorded so far).
+    mean_image : ndarray, shape (n_det, n_det), optional
+        The open loop's mean image (fractions of the entrance flux), whose photon noise the MAP
+        reconstructor weighs (:func:`element_noise`); default the flat-DM image of ``system``
+        (no atmosphere).
 
     Returns
     -------
@@ -134,4 +179,103 @@ def calibrate(system, batch=32, progress=None):
         refs[idx] = sensor.vector(diff)
         if progress is not None:
             progress(start + idx.size, active.size)
-    return Reconstructor(system.optics, modes, refs, amp, system.config.svd_cutoff, time.perf_counter() - t0)
+    prior = noise = None
+    if system.config.reconstructor == "map":
+        prior = np.zeros(modes.n_modes)
+        prior[active] = modal_variance(system.config, system.dm.opd(amp * modes.patterns[active]),
+                                       pupil_support(system.config))
+        noise = element_noise(system.optics, flat if mean_image is None else mean_image, system.n_photons)
+    return Reconstructor(system.optics, modes, refs, amp, system.config.svd_cutoff, time.perf_counter() - t0,
+                         prior=prior, noise=noise)
+
+
+def _map_matrix(references, active, prior, noise):
+    """MAP matrix on the active modes (module docstring) and the directions' SNRs theta."""
+    idx = np.flatnonzero(active)
+    if np.any(prior[idx] <= 0) or np.any(noise <= 0):
+        raise ValueError("the MAP reconstructor needs a positive prior on every active mode and positive noise")
+    r = references[idx]
+    rw = r / noise
+    normal = rw @ r.T
+    root = np.sqrt(prior[idx])
+    theta = np.linalg.eigvalsh(root[:, None] * normal * root[None, :])
+    normal[np.diag_indices_from(normal)] += 1.0 / prior[idx]
+    matrix = np.zeros_like(references)
+    matrix[idx] = np.linalg.solve(normal, rw)
+    return matrix, theta
+
+
+def element_noise(optics, mean_image, n_photons, batch=256):
+    """Photon-noise variance of each element of the I_- vector, exactly.
+
+    Element q of :meth:`SideLobeSensor.vector` is ``sum_p S_qp X_p``; with Poisson counts the
+    pixels are independent with variance ``I_p / N`` (image in fractions of the entrance
+    flux, :func:`~fastscc_ctrl.scc.photometry.add_photon_noise`), so its variance is
+    ``sum_p S_qp^2 I_p / N``; row q of S is the sensor's adjoint of the unit vector e_q.
+
+    Parameters
+    ----------
+    optics : OpticalTrain
+    mean_image : ndarray, shape (n_det, n_det)
+        Mean image (fractions of the entrance flux).
+    n_photons : float
+        Photo-electrons per frame entering the optics.
+    batch : int
+        Rows computed at once.
+
+    Returns
+    -------
+    ndarray, shape (2 * n_points,)
+    """
+    sensor = SideLobeSensor(optics, dtype=np.float32)
+    n = 2 * sensor.n_points
+    image = np.clip(np.asarray(mean_image, float), 0, None).ravel()
+    out = np.empty(n)
+    for lo in range(0, n, batch):
+        rows = np.eye(min(batch, n - lo), n, lo)
+        out[lo:lo + rows.shape[0]] = (sensor.adjoint(rows).reshape(rows.shape[0], -1) ** 2) @ image
+    return out / n_photons
+
+
+def noise_to_dm(reconstructor, mean_image, n_photons, batch=128):
+    """The DM's rms OPD from one frame's photon noise through the reconstructor.
+
+    Each coefficient's variance is ``sum_p G_ip^2 I_p / N`` exactly (G_i: row i of the
+    reconstructor through the sensor's adjoint, :mod:`fastscc_ctrl.scc.noise`); the command
+    ``-a sum_k c_k p_k`` then has the mean square ``sum_k var_k <P_k^2>`` over the pupil (P_k:
+    the mode's pupil OPD at coefficient 1; the modes nearly orthogonal there, their
+    correlations left out).
+
+    Parameters
+    ----------
+    reconstructor : Reconstructor
+    mean_image : ndarray, shape (n_det, n_det)
+        Mean image (fractions of the entrance flux).
+    n_photons : float
+        Photo-electrons per frame.
+    batch : int
+        Rows computed at once.
+
+    Returns
+    -------
+    rms_m : float
+        DM OPD rms over the pupil (m) per frame.
+    variance : ndarray, shape (n_modes,)
+        Each coefficient's noise variance (probe units).
+    """
+    sensor = SideLobeSensor(reconstructor.optics, dtype=np.float32)
+    modes = reconstructor.modes
+    active = np.flatnonzero(modes.active)
+    image = np.clip(np.asarray(mean_image, float), 0, None).ravel()
+    var = np.zeros(modes.n_modes)
+    for lo in range(0, active.size, batch):
+        idx = active[lo:lo + batch]
+        var[idx] = (sensor.adjoint(reconstructor.matrix[idx]).reshape(idx.size, -1) ** 2) @ image / n_photons
+    pupil = pupil_support(reconstructor.optics.config) > 0
+    dm = DeformableMirror(reconstructor.optics.config, reconstructor.optics.x)
+    power = np.zeros(modes.n_modes)
+    for lo in range(0, active.size, batch):
+        idx = active[lo:lo + batch]
+        opd = dm.opd(reconstructor.probe_amplitude * modes.patterns[idx])
+        power[idx] = np.mean(opd[:, pupil] ** 2, axis=1)
+    return float(np.sqrt(np.sum(var * power))), var

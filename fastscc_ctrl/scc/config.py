@@ -18,6 +18,7 @@ __all__ = ["SCCConfig", "load_config"]
 _FPM_KINDS = ("scc", "opaque")
 _DARK_HOLES = ("half", "full")
 _PROBE_NORMS = ("pupil", "actuators")
+_RECONSTRUCTORS = ("map", "tsvd")
 
 
 def _check_range(name, value, low, high, low_open=False, high_open=False):
@@ -136,6 +137,12 @@ class SCCConfig:
         the singular values of R (0.15 -> 0.387, 3e-3 -> 0.055).
     sensing_sampling : int
         Samples per lambda_0/D of the I_- vector used by the reconstructor, in [1, 8].
+    reconstructor : str
+        ``"map"`` (default): the maximum a posteriori reconstructor, regularised by the star's
+        photon noise and the aberrations' modal variance, nothing tuned; ``"tsvd"``: the
+        truncated-SVD least squares with ``svd_cutoff``
+        (:mod:`fastscc_ctrl.scc.calibration`). The truncated SVD tuned at m_H = 0 diverges
+        on a fainter star (``reports/closed_loop``).
     """
 
     wavelength: float = 1.65e-6
@@ -175,6 +182,7 @@ class SCCConfig:
     probe_normalisation: str = "pupil"
     svd_cutoff: float = 3e-3
     sensing_sampling: int = 1
+    reconstructor: str = "map"
 
     def __post_init__(self):
         _check_range("wavelength", self.wavelength, 1e-7, 2e-5)
@@ -221,6 +229,8 @@ class SCCConfig:
             raise ValueError(f"probe_normalisation must be one of {_PROBE_NORMS}, got {self.probe_normalisation!r}")
         _check_range("svd_cutoff", self.svd_cutoff, 0, 1, high_open=True)
         _check_int("sensing_sampling", self.sensing_sampling, 1, 8)
+        if self.reconstructor not in _RECONSTRUCTORS:
+            raise ValueError(f"reconstructor must be one of {_RECONSTRUCTORS}, got {self.reconstructor!r}")
         if self.dark_hole_size > self.detector_radius:
             raise ValueError(
                 f"dark_hole_size must be <= detector_radius ({self.detector_radius}), "

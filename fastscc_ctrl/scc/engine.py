@@ -213,7 +213,13 @@ class ClosedLoopEngine:
             self.system = SCCSystem(c, opd0, amp0)
         else:
             self.system = SCCSystem(c)
-        self.recon = calibrate(self.system)
+        self.mean_image = None
+        if c.reconstructor == "map":
+            # the open loop's long exposure, whose photon noise the MAP reconstructor weighs: the
+            # noiseless images of 8 instants spread over the open-loop window
+            times = np.arange(8) * (config.open_loop_frames * c.frame_time / 8)
+            self.mean_image = np.mean([self.system.image(None, self.atm.opd(t)) for t in times], axis=0)
+        self.recon = calibrate(self.system, mean_image=self.mean_image)
         self.prof["calibration"] = time.perf_counter() - t0
         self.mid, self.weight, self.lag = frame_segments(config.plant, config.substeps)
         self.n_lag = int(self.lag.max())

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..scc.calibration import noise_to_dm
 from ..scc.config import SCCConfig
 from ..scc.contrast import contrast_annular, contrast_curve, contrast_floor_fitted, photon_noise_limit
 from ..scc.engine import ClosedLoopEngine, progress_bar
@@ -46,7 +47,7 @@ REJECTION_NPERSEG = 256
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular", "contrast_dh_floor_fitted",
              "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "measured_residual", "low_gain_region", "pinhole_floor",
-             "rejection", "gain_map", "synthesis", "noise_law", "snr_regime", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
+             "rejection", "optical_gain", "gain_map", "synthesis", "noise_law", "snr_regime", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
 
 _OBJECTIVES = ("frame", "science")
 
@@ -143,6 +144,16 @@ class SimulationConfig:
         0 (default) for the whole-record sine multitaper, the package's estimator, or Welch
         segments of this many frames, in [16, 4096] (256: the paper's). The measured rejection
         (paper eq. 3) is a ratio of Welch PSDs, of min(nperseg or 256, frames / 2) frames.
+    optical_gain : float
+        Dither (coefficient units, in [0, 1]) of the optical-gain measurement: over the last
+        quarter of the open-loop window (at most 500 frames) one more run beside the open loop
+        commands random signs of this amplitude on every mode, and the regression of its
+        coefficients on them measures the SCC's optical gain under the atmosphere
+        (:mod:`fastscc_ctrl.scc.optical_gain`), reported beside the simulator's truth; every
+        map and synthesised controller is then made for it (``optimize_gains(...,
+        optical_gain=G)``, the pseudo open loop of a closed-loop record with G g) and the
+        measured rejection is compared with the model at G g. 0 for none (optical gain 1).
+        Default 0.2.
     photon_noise : bool
         Poisson noise in every frame. Default True.
     static_aberrations : bool
@@ -173,6 +184,7 @@ class SimulationConfig:
     noise_law: bool = False
     closed_loop_map: bool = False
     nperseg: int = 0
+    optical_gain: float = 0.2
     photon_noise: bool = True
     static_aberrations: bool = True
     screen_size: int = 0
@@ -210,6 +222,8 @@ class SimulationConfig:
         _check_number("screen_size", self.screen_size, 0, 64, integer=True)
         _check_number("time_samples", self.time_samples, 2, 1000, integer=True)
         _check_number("map_gain_floor", self.map_gain_floor, 0.0, 4.0)
+        _check_number("optical_gain", self.optical_gain, 0.0, 1.0)
+        object.__setattr__(self, "optical_gain", float(self.optical_gain))
         _check_number("synthesis_order", self.synthesis_order, 0, 64, integer=True)
         mm = self.min_modulus_margin
         if isinstance(mm, bool) or not isinstance(mm, (int, float)) or not 0 < mm < 1:
@@ -460,9 +474,9 @@ def _check_extra(config, controllers):
     return controllers
 
 
-def _gain_map(telemetry_path, config, model, path, objective=None, noise=None):
-    """What ``fastscc-ctrl gains TELEMETRY --model MODEL --objective OBJ --nperseg N --out PATH`` does
-    (``objective`` defaults to ``config.gain_objective``; ``noise``: a noise law,
+def _gain_map(telemetry_path, config, model, path, objective=None, noise=None, optical_gain=1.0):
+    """What ``fastscc-ctrl gains TELEMETRY --model MODEL --objective OBJ --nperseg N --optical-gain G
+    --out PATH`` does (``objective`` defaults to ``config.gain_objective``; ``noise``: a noise law,
     :func:`fastscc_ctrl.optimize_gains`)."""
     from .. import GainMap, optimize_gains
     from ..gains import GainSearch
@@ -473,7 +487,7 @@ def _gain_map(telemetry_path, config, model, path, objective=None, noise=None):
     # a record with GAIN > 0 is closed-loop: the command turns it into pseudo open-loop data
     gm = optimize_gains(tel.series, tel.plant(model), "integrator", config.estimator.nperseg, "sum",
                         GainSearch(), DEFAULT_LEAKS, closed_loop_gain=tel.gain or None,
-                        objective=objective or config.gain_objective, noise=noise)
+                        objective=objective or config.gain_objective, optical_gain=optical_gain, noise=noise)
     gm.write(path, force=True)
     out = GainMap.read(path)
     if noise is not None:  # the map's own prediction of its closed-loop noise, for the results
@@ -502,10 +516,12 @@ def _gain_map_file(config, pair_shape, ts):
     return GainMap.read(config.gain_map), None
 
 
-def _synthesis(telemetry_path, config, objective, path, pair_shape, method="youla"):
+def _synthesis(telemetry_path, config, objective, path, pair_shape, method="youla", optical_gain=1.0):
     """What ``fastscc-ctrl synthesize TELEMETRY --method METHOD --order N --min-modulus-margin M
     --objective OBJ --nperseg NPERSEG --out PATH`` does; the controllers as read back from PATH, in the pair
-    layout, and a summary of the synthesis."""
+    layout, and a summary of the synthesis. With an optical gain G the recorded loop of a
+    closed-loop record ran at G g, and the controllers run are those designed (for the
+    measured coefficients, whose loop gain is 1) divided by G."""
     from ..controllers import FilterController, Integrator
     from ..design import design_controllers
     from ..loop import LoopModel
@@ -514,7 +530,7 @@ def _synthesis(telemetry_path, config, objective, path, pair_shape, method="youl
     from ..telemetry import load_telemetry
 
     tel = load_telemetry(telemetry_path)
-    recorded = LoopModel(tel.plant(), Integrator(tel.gain)) if tel.gain else tel.plant()
+    recorded = LoopModel(tel.plant(), Integrator(optical_gain * tel.gain)) if tel.gain else tel.plant()
     spectra = spectra_from_telemetry(tel.series, recorded, estimator=config.estimator)
     spec = SynthesisSpec(config.synthesis_order or SynthesisSpec().order, config.min_modulus_margin,
                          objective=objective)
@@ -534,7 +550,34 @@ def _synthesis(telemetry_path, config, objective, path, pair_shape, method="youl
         summary.update(n_lqg=int(np.sum(res.method[on] == "lqg")), limit=float(res.limit[on].sum()),
                        model_cost=float(res.model_cost[on].sum()),
                        model_cost_se=float(np.sqrt(np.sum(res.model_cost_se[on] ** 2))))
-    return FilterController(b.reshape(pair_shape + b.shape[-1:]), a.reshape(pair_shape + a.shape[-1:])), summary
+    summary["optical_gain"] = optical_gain
+    return (FilterController(b.reshape(pair_shape + b.shape[-1:]) / optical_gain, a.reshape(pair_shape + a.shape[-1:])),
+            summary)
+
+
+def _optical_gain(eng, dither, truth_states, seed):
+    """The dither run's measurement of the optical gain beside the truth at its states."""
+    from ..scc.optical_gain import OpticalGain, daytime_response, dither_response, pooled_gain, response_diagonal
+
+    modes = eng.modes
+    day = daytime_response(eng.recon)
+    weights = np.bincount(eng.lag, weights=eng.weight)
+    u = modes.join_pairs(np.array(dither.cos_state.history), np.array(dither.sin_state.history))
+    d, se = dither_response(dither.coeffs, u, weights)
+    act = modes.active
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(act, d / day, np.nan)
+        ratio_se = np.where(act, se / day, np.nan)
+    t0 = time.perf_counter()
+    truth, truth_se = response_diagonal(eng.system, eng.recon, np.array(truth_states),
+                                        np.random.default_rng(np.random.SeedSequence([seed, 7])))
+    eng.prof["optics"] += time.perf_counter() - t0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t_ratio = np.where(act, truth / day, np.nan)
+        t_se = np.where(act, truth_se / day, np.nan)
+    g, g_se = pooled_gain(ratio, ratio_se)
+    gt, gt_se = pooled_gain(t_ratio, t_se)
+    return OpticalGain(g, g_se, gt, gt_se, ratio, t_ratio, ratio_se, t_se, np.hypot(modes.kx, modes.ky))
 
 
 def simulate(config, seed=1, workdir=None, progress=False, controllers=None):
@@ -606,25 +649,48 @@ def _simulate(config, seed, workdir, progress, extra):
     n_ol, n_cl = config.open_loop_frames, config.closed_loop_frames
     frame = eng.frame
 
-    # Open loop: the telemetry.
+    # Open loop: the telemetry; over its last quarter (at most 500 frames) the dither run of the
+    # optical-gain measurement beside it, and the truth at 8 of its states.
     ol = eng.new_run("open_loop", None, rt, n_ol)
+    ol_sum = np.zeros_like(floor_img)
+    n_dither = min(500, n_ol // 4) if config.optical_gain > 0 else 0
+    dither = None
+    if n_dither:
+        from ..scc.optical_gain import DitherController
+
+        dither = eng.new_run("dither", DitherController(modes.pair_shape, config.optical_gain, seed), rt, n_dither)
+        truth_frames = set(np.linspace(n_ol - n_dither, n_ol - 1, 8).round().astype(int).tolist())
+        truth_states = []
     with progress_bar(progress, n_ol, "open loop (telemetry)") as bar:
         for k in range(n_ol):
-            _, _, (y,) = frame([ol], k)
-            ol.coeffs[k] = y
+            with_dither = dither is not None and k >= n_ol - n_dither
+            if with_dither and k in truth_frames:  # the dither run's pupil over the frame's last segment
+                truth_states.append(eng.static + eng.atm.opd(k * ts + eng.mid[-1])
+                                    + dither.dm_opd[eng.lag[-1] - 1])
+            clean, _, ys = frame([ol, dither] if with_dither else [ol], k)
+            ol.coeffs[k] = ys[0]
+            ol_sum += clean[0]
+            if with_dither:
+                dither.coeffs[k - (n_ol - n_dither)] = ys[1]
             if bar is not None:
                 bar.update(1)
+    ol_mean = ol_sum / n_ol
+    optical = _optical_gain(eng, dither, truth_states, seed) if dither is not None else None
+    og = 1.0 if optical is None else optical.measured
     t0 = time.perf_counter()
     cos, sin = modes.split_pairs(ol.coeffs)
     tel_path = workdir / "telemetry.fits"
     write_telemetry(tel_path, (cos, sin), config.plant, force=True)
-    maps = {"optimised": _gain_map(tel_path, config, config.gain_model, workdir / f"gain_map_{config.gain_model}.fits")}
+    maps = {"optimised": _gain_map(tel_path, config, config.gain_model, workdir / f"gain_map_{config.gain_model}.fits",
+                                   optical_gain=og)}
     if config.compare_models:
         other = config.other_model
-        maps[f"optimised_{other}"] = _gain_map(tel_path, config, other, workdir / f"gain_map_{other}.fits")
+        maps[f"optimised_{other}"] = _gain_map(tel_path, config, other, workdir / f"gain_map_{other}.fits",
+                                               optical_gain=og)
     for obj in config.objectives[1:]:
         maps[f"optimised_{obj}"] = _gain_map(tel_path, config, config.gain_model,
-                                             workdir / f"gain_map_{config.gain_model}_{obj}.fits", obj)
+                                             workdir / f"gain_map_{config.gain_model}_{obj}.fits", obj,
+                                             optical_gain=og)
     law = None
     if config.noise_law:
         from ..scc.noise import pair_law, photon_noise_law
@@ -632,15 +698,16 @@ def _simulate(config, seed, workdir, progress, extra):
         law = pair_law(photon_noise_law(system, recon), modes)
         law.write(workdir / "noise_law.npz", force=True)  # what `gains --noise-law` reads
         maps["optimised_noise_law"] = _gain_map(tel_path, config, config.gain_model,
-                                                workdir / "gain_map_noise_law.fits", "frame", law)
+                                                workdir / "gain_map_noise_law.fits", "frame", law, og)
     synth = {}
     if config.synthesis_order:
         for obj in config.objectives:
             sfx = config.suffix(obj)
             synth[f"synthesised{sfx}"] = _synthesis(tel_path, config, obj, workdir / f"controllers{sfx}.fits",
-                                                    modes.pair_shape)
+                                                    modes.pair_shape, optical_gain=og)
     if config.lqg:
-        synth["lqg"] = _synthesis(tel_path, config, "frame", workdir / "controllers_lqg.fits", modes.pair_shape, "lqg")
+        synth["lqg"] = _synthesis(tel_path, config, "frame", workdir / "controllers_lqg.fits", modes.pair_shape, "lqg",
+                                  og)
     file_runs = {}
     if file_map is not None:  # a gain map joins the maps; synthesised controllers the other runs
         maps["gain_map"] = file_map
@@ -674,14 +741,16 @@ def _simulate(config, seed, workdir, progress, extra):
         for obj in config.objectives:
             sfx = config.suffix(obj)
             second_maps[f"optimised_closed_loop{sfx}"] = _gain_map(
-                cl_path, config, config.gain_model, workdir / f"gain_map_closed_loop{sfx}.fits", obj)
+                cl_path, config, config.gain_model, workdir / f"gain_map_closed_loop{sfx}.fits", obj,
+                optical_gain=og)
             if config.synthesis_order:
                 second_synth[f"synthesised_closed_loop{sfx}"] = _synthesis(
-                    cl_path, config, obj, workdir / f"controllers_closed_loop{sfx}.fits", modes.pair_shape)
+                    cl_path, config, obj, workdir / f"controllers_closed_loop{sfx}.fits", modes.pair_shape,
+                    optical_gain=og)
         if config.lqg:
             second_synth["lqg_closed_loop"] = _synthesis(cl_path, config, "frame",
                                                          workdir / "controllers_lqg_closed_loop.fits",
-                                                         modes.pair_shape, "lqg")
+                                                         modes.pair_shape, "lqg", og)
         ctrl = _controllers(config, modes, second_maps, {n: c for n, (c, _) in second_synth.items()})
         controllers = {**controllers, **ctrl}
         maps.update(second_maps)
@@ -704,7 +773,7 @@ def _simulate(config, seed, workdir, progress, extra):
     split = split_radius(c)
     inner = dh & (r_grid <= split)
     outer = dh & (r_grid > split) & (r_grid <= c.dark_hole_size)
-    rejection = _rejection(runs, modes, config)
+    rejection = _rejection(runs, modes, config, og)
     measured = _measured_noise((cos, sin), runs, modes, config, controllers)
     summary = {
         "contrast_dh": {r.name: r.contrast_t[-1] for r in runs},
@@ -726,6 +795,11 @@ def _simulate(config, seed, workdir, progress, extra):
                           "amplitude_in_loop": {k: contrast_floor_fitted(im, floor_img, peak, dh)[1]
                                                 for k, im in images.items()}},
         "rejection": rejection,
+        "optical_gain": None if optical is None else {
+            "measured": optical.measured, "measured_error": optical.measured_error,
+            "truth": optical.truth, "truth_error": optical.truth_error,
+            "relative_error": optical.measured / optical.truth - 1, "dither": config.optical_gain,
+            "frames": n_dither, "by_radius": optical.by_radius(np.arange(c.effective_iwa, c.dark_hole_size * 1.5, 2.0))},
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "synthesis": {name: info for name, (_, info) in synth.items()},
         "noise_law": None if law is None else _noise_check(law, measured, modes, maps.get("optimised_noise_law")),
@@ -735,12 +809,15 @@ def _simulate(config, seed, workdir, progress, extra):
         "mean_intensity_dh": {k: float(im[dh].mean() / peak) for k, im in images.items()},
         "contrast_curve": {"separation": next(iter(curves.values()))[0],
                            "contrast": {k: c for k, (_, c) in curves.items()}},
-        "calibration": {"svd_cutoff": c.svd_cutoff, "n_singular_values_kept": recon.n_kept,
+        "calibration": {"reconstructor": recon.kind, "svd_cutoff": c.svd_cutoff,
+                        "n_singular_values_kept": recon.n_kept, "effective_rank": recon.effective_rank,
+                        # one open-loop frame's photon noise on the DM through the reconstructor (nm rms)
+                        "noise_to_dm_nm": 1e9 * noise_to_dm(recon, ol_mean, system.n_photons)[0],
                         "n_active_modes": int(modes.active.sum()), "calibration_s": recon.calibration_s,
                         "photons_per_frame": system.n_photons,
-                        # the least-squares projection pinv(C) C keeps n_kept directions: the
-                        # measured coefficient of a probe is on average this fraction of it
-                        "projection_trace_per_mode": recon.n_kept / int(modes.active.sum())},
+                        # the response W R^T passes effective_rank directions: the measured
+                        # coefficient of a probe is on average this fraction of it
+                        "projection_trace_per_mode": recon.effective_rank / int(modes.active.sum())},
         "profile_s": prof,
         "seed": seed,
         "config": config.to_dict(),
@@ -922,7 +999,7 @@ def _map_summary(gm, modes):
     on = ~gm.masked
     kx = np.unique(modes.kx)
     cols = [(float(k), float(np.mean(gm.gains[:, j][on[:, j]]))) for j, k in enumerate(kx) if on[:, j].any()]
-    return {"min": float(np.min(gm.gains[on])), "max": float(np.max(gm.gains[on])),
+    return {"min": float(np.min(gm.gains[on])), "max": float(np.max(gm.gains[on])), "mean": float(np.mean(gm.gains[on])),
             "n_controlled": int(on.sum()), "n_low_snr": int(gm.low_snr.sum()),
             "mean_by_kx": [[k for k, _ in cols], [m for _, m in cols]]}
 
@@ -961,7 +1038,7 @@ def _limit_curve(mean_image, u, peak, c, n_photons):
     return (edges[:-1] + edges[1:]) / 2, out
 
 
-def _rejection(runs, modes, config):
+def _rejection(runs, modes, config, optical_gain=1.0):
     """Measured |H_rej|^2 of each constant-gain loop against the discrete loop model.
 
     ``sum_m PSD_CL,m(f) / sum_m PSD_OL,m(f)`` over the same frames (the open loop beside the
@@ -992,9 +1069,11 @@ def _rejection(runs, modes, config):
         name = f"g{g:g}"
         _, p_cl = pair_psd(modes.split_pairs(by_name[name].coeffs[settle:]), ts, nperseg)
         p_cl = p_cl.reshape(f.size, -1)[:, bright].astype(float).sum(axis=1)
-        model = 20 * np.log10(np.abs(LoopModel(config.plant, Integrator(g)).h_rej(f)))
+        model = 20 * np.log10(np.abs(LoopModel(config.plant, Integrator(optical_gain * g)).h_rej(f)))
+        nominal = 20 * np.log10(np.abs(LoopModel(config.plant, Integrator(g)).h_rej(f)))
         out[name] = {"f_hz": f.tolist(), "measured_db": (10 * np.log10(p_cl / p_ol)).tolist(),
-                     "model_db": model.tolist(), "n_pairs": int(bright.size), "nperseg": nperseg,
+                     "model_db": model.tolist(), "model_db_nominal": nominal.tolist(),
+                     "optical_gain": optical_gain, "n_pairs": int(bright.size), "nperseg": nperseg,
                      "settle_frames": settle}
     return out
 
