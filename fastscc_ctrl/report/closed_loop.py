@@ -269,7 +269,11 @@ def _rejection_figure(summary, config):
     for i, (name, r) in enumerate(summary["rejection"].items()):
         f = np.asarray(r["f_hz"])
         ax.semilogx(f, r["measured_db"], color=f"C{i}", label=f"{_label(name)}: measured PSD_CL / PSD_OL")
-        ax.semilogx(f, r["model_db"], color=f"C{i}", ls="--", label=f"{_label(name)}: discrete loop model")
+        og = r.get("optical_gain", 1.0)
+        ax.semilogx(f, r["model_db"], color=f"C{i}", ls="--",
+                    label=f"{_label(name)}: discrete loop model" + (f" at G g (G = {og:.3f})" if og != 1.0 else ""))
+        if og != 1.0:
+            ax.semilogx(f, r["model_db_nominal"], color=f"C{i}", ls=":", lw=1, label=f"{_label(name)}: model at g")
     ax.set_xlabel("temporal frequency (Hz)")
     ax.set_ylabel("|H_rej|² (dB)")
     n = next(iter(summary["rejection"].values()))["n_pairs"] if summary["rejection"] else 0
@@ -366,6 +370,45 @@ def _beyond_markdown(summary, config):
     return lines
 
 
+def _reconstructor_text(cal, c):
+    """The set-up line's words on the reconstructor."""
+    if cal.get("reconstructor", "tsvd") == "map":
+        return (f"MAP reconstructor (effective rank {cal['effective_rank']:.0f} of {cal['n_active_modes']} active "
+                f"modes, {cal['n_singular_values_kept']} directions with SNR >= 1)")
+    return (f"SVD cutoff {c.svd_cutoff:g} ({cal['n_singular_values_kept']} of {cal['n_active_modes']} active modes "
+            "kept)")
+
+
+def _sensor_markdown(summary, config):
+    """The reconstructor and the optical gain."""
+    cal = summary["calibration"]
+    lines = ["## The sensor: reconstructor and optical gain", "",
+             f"- Reconstructor: {_reconstructor_text(cal, config.scc)}"
+             + (f"; one open-loop frame's photon noise reaches the DM as {cal['noise_to_dm_nm']:.3g} nm rms"
+                if "noise_to_dm_nm" in cal else "")
+             + (" (MAP: the prior is the static phase's and the atmosphere's modal variance, the noise the star's "
+                "photon noise at the open loop's mean image; nothing tuned, `fastscc_ctrl.scc.calibration`)."
+                if cal.get("reconstructor") == "map" else ".")]
+    og = summary.get("optical_gain")
+    if og:
+        lines += [
+            f"- Optical gain (the coefficients' response under the atmosphere over the daytime calibration's): "
+            f"measured **{og['measured']:.3f} ± {og['measured_error']:.3f}** by a dither of {og['dither']:g} probe "
+            f"units on every mode over the last {og['frames']} open-loop frames, against the simulator's truth "
+            f"{og['truth']:.3f} ± {og['truth_error']:.3f} at the same states (random ± probes on noiseless images; "
+            f"`fastscc_ctrl.scc.optical_gain`): {100 * og['relative_error']:+.1f} %. Every map and controller is "
+            f"made for it (the map's gains are its loop gains over G), and the measured rejection's model is "
+            f"|H_rej(G g)|².",
+            "",
+            "| separation (λ/D) | modes | measured | truth |",
+            "|---|---|---|---|",
+        ]
+        for b in og["by_radius"]:
+            lines.append(f"| {b['r_lo']:g}-{b['r_hi']:g} | {b['n_modes']} | {b['measured']:.3f} ± "
+                         f"{b['measured_error']:.3f} | {b['truth']:.3f} ± {b['truth_error']:.3f} |")
+    return lines + [""]
+
+
 def _snr_markdown(summary, config):
     """The SNR regime per radius (empty for results without it)."""
     snr = summary.get("snr_regime")
@@ -445,6 +488,7 @@ def closed_loop_markdown(summary, config, command=None, load=None):
     t_cl = config.closed_loop_frames * config.ts
     split = split_radius(c)
     best_const = min(consts, key=lambda n: cdh[n])
+    best_ann = min(consts, key=lambda n: ann[n])
     beats = all(cdh["optimised"] < cdh[n] for n in consts)
     beats_ann = all(ann["optimised"] < ann[n] for n in consts)
     hi, lo = f"g{max(config.gains):g}", f"g{min(config.gains):g}"
@@ -460,8 +504,7 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         f"effective IWA {c.effective_iwa:g} λ/D, m_H = {c.star_magnitude:g} "
         f"({summary['calibration'].get('photons_per_frame', float('nan')):.3g} photo-electrons per frame), "
         f"T_s = {config.ts * 1e3:g} ms, τ = {config.delay * 1e3:g} ms, {summary['n_frames']['segments_per_frame']} "
-        f"segments per frame, SVD cutoff {c.svd_cutoff:g} ({summary['calibration']['n_singular_values_kept']} of "
-        f"{summary['calibration']['n_active_modes']} active modes kept), probes normalised in the "
+        f"segments per frame, {_reconstructor_text(summary['calibration'], c)}, probes normalised in the "
         f"{c.probe_normalisation}. Open loop {config.open_loop_frames} frames "
         f"({config.open_loop_frames * config.ts:g} s) -> `telemetry.fits` -> gain maps -> closed loops of "
         f"{config.closed_loop_frames} frames ({t_cl:g} s) beside the open loop over the same atmosphere. "
@@ -476,33 +519,34 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         "",
         f"## Contrast after {t_cl:g} s",
         "",
-        "5σ contrast = 5 × standard deviation / unocculted PSF peak, over the full dark hole outside the "
-        "effective IWA (`contrast_dh`), and the same with the standard deviation taken in 1 λ/D annuli "
-        "(G18's definition, which leaves out the pinhole PSF's radial slope: `contrast_dh_annular`), and over "
-        "the full dark hole after the pinhole PSF's image is removed with its amplitude fitted by least squares "
-        "(the speckles alone: `contrast_dh_floor_fitted`). "
+        "5σ contrast = 5 × standard deviation / unocculted PSF peak over the full dark hole outside the "
+        "effective IWA. The headline is G18's annular definition (the standard deviation taken in 1 λ/D "
+        "annuli, which leaves out the pinhole PSF's radial slope: `contrast_dh_annular`); beside it the "
+        "floor-fitted one (the full dark hole after the in-loop pinhole PSF's image is removed with its "
+        "amplitude fitted by least squares, the speckles alone: `contrast_dh_floor_fitted`) and the plain "
+        "full-dark-hole one (`contrast_dh`). "
         f"Inner: r <= {split:g} λ/D, outer: {split:g} < r <= {c.dark_hole_size:g} λ/D. Photon-noise limit: "
         "5 sqrt(mean intensity / photo-electrons of the exposure) / peak over the dark hole.",
         "",
-        "| loop | full DH | full DH, annuli (G18) | full DH, floor fitted | inner | outer | photon-noise limit "
-        "| contrast / limit |",
+        "| loop | **annular (G18)** | floor fitted | full DH | inner | outer | photon-noise limit "
+        "| full DH / limit |",
         "|---|---|---|---|---|---|---|---|",
     ]
     fitted = summary.get("contrast_dh_floor_fitted") or {}
     for n in names:
-        lines.append(f"| {_label(n)} | {_e(cdh[n])} | {_e(ann[n])} | {_e(fitted.get(n))} | {_e(inner[n])} | "
+        lines.append(f"| {_label(n)} | **{_e(ann[n])}** | {_e(fitted.get(n))} | {_e(cdh[n])} | {_e(inner[n])} | "
                      f"{_e(outer[n])} | {_e(lim[n])} | {_e(cdh[n] / lim[n]) if lim[n] else 'n/a'} |")
     lines += [
-        f"| pinhole PSF alone (no aberration, no noise) | {_e(floor['contrast_dh'])} | "
-        f"{_e(floor['contrast_dh_annular'])} | 0 | | | | |",
+        f"| pinhole PSF alone (no aberration, no noise) | {_e(floor['contrast_dh_annular'])} | 0 | "
+        f"{_e(floor['contrast_dh'])} | | | | |",
         "",
         "## Answers",
         "",
-        f"- Does the optimised map beat both constant gains over the full dark hole? "
-        f"**{'yes' if beats else 'no'}**: {_e(cdh['optimised'])} against "
-        + ", ".join(f"{_e(cdh[n])} ({_label(n)})" for n in consts)
-        + f" (annular definition: {'yes' if beats_ann else 'no'}, {_e(ann['optimised'])} against "
-        + ", ".join(f"{_e(ann[n])}" for n in consts) + f"). Best constant gain: {_label(best_const)}.",
+        f"- Does the optimised map beat every constant gain (annular contrast)? "
+        f"**{'yes' if beats_ann else 'no'}**: {_e(ann['optimised'])} against "
+        + ", ".join(f"{_e(ann[n])} ({_label(n)})" for n in consts)
+        + f" (full dark hole: {'yes' if beats else 'no'}, {_e(cdh['optimised'])} against "
+        + ", ".join(f"{_e(cdh[n])}" for n in consts) + f"). Best constant gain (annular): {_label(best_ann)}.",
         f"- Near the star (inner) the high gain {'wins' if inner[hi] < inner[lo] else 'does not win'} over the "
         f"low one ({_e(inner[hi])} vs {_e(inner[lo])}); far from it (outer) the low gain "
         f"{'wins' if outer[lo] < outer[hi] else 'does not win'} ({_e(outer[lo])} vs {_e(outer[hi])}). "
@@ -579,6 +623,7 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         "ranks the loops on the speckles themselves.",
         "",
     ]
+    lines += _sensor_markdown(summary, config)
     lines += _beyond_markdown(summary, config)
     lines += _snr_markdown(summary, config)
     lines += _noise_markdown(summary)

@@ -81,6 +81,14 @@ class Reconstructor:
     effective_rank : float
         Trace of the response ``matrix @ references.T`` (the number of directions the
         reconstructor passes, each weighted by its filter factor).
+    loop_gain : ndarray, shape (n_modes,)
+        The reconstructor's own gain on what each mode's coefficient sees, ``(M M)_kk / M_kk``
+        with the response M = ``matrix @ references.T``: for M = V diag(mu) V^-1 it is the mean
+        filter factor mu_j over the directions of mode k, weighted by how much of each the
+        coefficient passes (mu_j V_kj V^-1_jk). A projection (the truncated SVD) has M M = M:
+        1 on every mode (the directions it keeps pass whole, the loop's gain there is g); the
+        MAP shrinks each direction by mu_j < 1, so an integrator g runs as g mu_j there. The
+        optimisers take it as part of the optical gain (0 on inactive modes).
     """
 
     def __init__(self, optics, modes, references, probe_amplitude, svd_cutoff, calibration_s=float("nan"),
@@ -105,6 +113,10 @@ class Reconstructor:
                                              np.asarray(noise, float))
             self.n_kept = int(np.sum(theta >= 1.0))
         self.effective_rank = float(np.einsum("ij,ij->", self.matrix, references))
+        response = self.matrix @ references.T
+        diag = np.diag(response)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.loop_gain = np.where(diag > 0, np.einsum("ij,ji->i", response, response) / diag, 0.0)
 
     def coefficients(self, image):
         """Least-squares coefficients of the probes that match the image's I_-.

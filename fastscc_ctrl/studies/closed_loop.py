@@ -47,7 +47,7 @@ REJECTION_NPERSEG = 256
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular", "contrast_dh_floor_fitted",
              "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "measured_residual", "low_gain_region", "pinhole_floor",
-             "rejection", "optical_gain", "gain_map", "synthesis", "noise_law", "snr_regime", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
+             "rejection", "optical_gain", "loop_gain_planned", "gain_map", "synthesis", "noise_law", "snr_regime", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
 
 _OBJECTIVES = ("frame", "science")
 
@@ -550,9 +550,10 @@ def _synthesis(telemetry_path, config, objective, path, pair_shape, method="youl
         summary.update(n_lqg=int(np.sum(res.method[on] == "lqg")), limit=float(res.limit[on].sum()),
                        model_cost=float(res.model_cost[on].sum()),
                        model_cost_se=float(np.sqrt(np.sum(res.model_cost_se[on] ** 2))))
-    summary["optical_gain"] = optical_gain
-    return (FilterController(b.reshape(pair_shape + b.shape[-1:]) / optical_gain, a.reshape(pair_shape + a.shape[-1:])),
-            summary)
+    og = np.asarray(optical_gain, float)
+    summary["optical_gain"] = float(np.median(og))
+    return (FilterController(b.reshape(pair_shape + b.shape[-1:]) / (og[..., None] if og.ndim else og),
+                             a.reshape(pair_shape + a.shape[-1:])), summary)
 
 
 def _optical_gain(eng, dither, truth_states, seed):
@@ -676,7 +677,13 @@ def _simulate(config, seed, workdir, progress, extra):
                 bar.update(1)
     ol_mean = ol_sum / n_ol
     optical = _optical_gain(eng, dither, truth_states, seed) if dither is not None else None
-    og = 1.0 if optical is None else optical.measured
+    # the loop gain the optimisers plan for, per pair: the measured optical gain times the
+    # reconstructor's own gain on each mode (1 for the truncated SVD, the MAP's filter factors)
+    lg_cos, lg_sin = modes.split_pairs(recon.loop_gain)
+    lg = 0.5 * (lg_cos + lg_sin)
+    og = np.where(lg > 0, lg, 1.0) * (1.0 if optical is None else optical.measured)
+    if np.ptp(og) == 0:
+        og = float(og.flat[0])
     t0 = time.perf_counter()
     cos, sin = modes.split_pairs(ol.coeffs)
     tel_path = workdir / "telemetry.fits"
@@ -795,6 +802,7 @@ def _simulate(config, seed, workdir, progress, extra):
                           "amplitude_in_loop": {k: contrast_floor_fitted(im, floor_img, peak, dh)[1]
                                                 for k, im in images.items()}},
         "rejection": rejection,
+        "loop_gain_planned": {"median": float(np.median(og)), "min": float(np.min(og)), "max": float(np.max(og))},
         "optical_gain": None if optical is None else {
             "measured": optical.measured, "measured_error": optical.measured_error,
             "truth": optical.truth, "truth_error": optical.truth_error,
@@ -1039,7 +1047,10 @@ def _limit_curve(mean_image, u, peak, c, n_photons):
 
 
 def _rejection(runs, modes, config, optical_gain=1.0):
-    """Measured |H_rej|^2 of each constant-gain loop against the discrete loop model.
+    """Measured |H_rej|^2 of each constant-gain loop against the discrete loop model at G g.
+
+    G: ``optical_gain`` (scalar or pair layout), the factor of the loop's gain over g (the
+    optical gain times the reconstructor's own gain), averaged over the pairs used.
 
     ``sum_m PSD_CL,m(f) / sum_m PSD_OL,m(f)`` over the same frames (the open loop beside the
     closed loops), summed over the pairs with the most open-loop power (the top quarter of
@@ -1062,6 +1073,8 @@ def _rejection(runs, modes, config, optical_gain=1.0):
     power = (np.var(ol[0], axis=0) + np.var(ol[1], axis=0)).ravel()
     order = np.argsort(np.where(active, power, -np.inf))[::-1]
     bright = order[: max(1, int(active.sum()) // 4)]
+    # the loop gain's factor over g on those pairs (optical gain x the reconstructor's own)
+    optical_gain = float(np.mean(np.broadcast_to(optical_gain, modes.pair_shape).ravel()[bright]))
     f, p_ol = pair_psd(ol, ts, nperseg)
     p_ol = p_ol.reshape(f.size, -1)[:, bright].astype(float).sum(axis=1)
     out = {}

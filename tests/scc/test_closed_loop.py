@@ -120,7 +120,10 @@ def test_measured_rejection_matches_the_discrete_loop_model(quick):
         f = np.asarray(r["f_hz"])
         meas = np.asarray(r["measured_db"])
         df = f[1] - f[0]
-        g = float(name[1:])
+        # the loop runs at G g: the optical gain under the atmosphere times the reconstructor's
+        # own gain on these pairs (the factor the model used; the measured optical gain is
+        # checked against the truth in test_measured_optical_gain_matches_the_truth)
+        g = float(name[1:]) * r["optical_gain"]
         from fastscc_ctrl import Integrator, LoopModel
 
         fine = np.linspace(df / 4, f[-1], 4000)
@@ -139,6 +142,18 @@ def test_measured_rejection_matches_the_discrete_loop_model(quick):
                 continue
             band = h2[np.abs(fine - fk) <= 2 * df]
             assert band.min() - 1.5 <= mk <= band.max() + 1.5, (name, fk, mk, band.min(), band.max())
+
+
+@pytest.mark.slow
+def test_measured_optical_gain_matches_the_truth(quick):
+    summary, _ = quick
+    og = summary["optical_gain"]
+    # the dither's pooled estimate against the random-probe truth at the same states: their
+    # difference within 4 combined standard errors, and the atmosphere lowers the gain (the
+    # truth's error is ~0.6 %: 1 is far outside it)
+    assert abs(og["measured"] - og["truth"]) < 4 * np.hypot(og["measured_error"], og["truth_error"])
+    assert og["truth"] < 1 - 5 * og["truth_error"]
+    assert og["frames"] == 96  # the last quarter of the 384 open-loop frames
 
 
 @pytest.mark.slow

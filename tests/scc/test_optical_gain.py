@@ -1,0 +1,80 @@
+"""The SCC's optical gain: truth by random probes, measurement by a dither (fastscc_ctrl.scc.optical_gain)."""
+
+import numpy as np
+import pytest
+
+from fastscc_ctrl.scc import SCCConfig, SCCSystem, calibrate
+from fastscc_ctrl.scc.aberrations import FrozenFlowScreen
+from fastscc_ctrl.scc.optical_gain import (DitherController, daytime_response, dither_response, pooled_gain,
+                                           response_diagonal)
+
+SMALL = SCCConfig(dark_hole="full", n_pupil=32, n_actuators=16, dark_hole_size=8.0, effective_iwa=3.0,
+                  detector_radius=12.0, detector_sampling=4, fpm_sampling=8)
+
+
+@pytest.fixture(scope="module")
+def small():
+    system = SCCSystem.with_static_aberrations(SMALL, np.random.default_rng(4))
+    return system, calibrate(system)
+
+
+def test_random_probes_recover_the_daytime_response(small):
+    # At the calibration's own state (static aberrations, flat DM) the response is W R^T and
+    # E[c_k eps_k] is its diagonal exactly (to third order in delta); the estimate's error is
+    # its standard error (the other modes' responses, averaged over 64 patterns).
+    system, recon = small
+    day = daytime_response(recon)
+    opd = np.repeat(system.static_opd[None], 8, axis=0)
+    mean, sem = response_diagonal(system, recon, opd, np.random.default_rng(0), n_patterns=8)
+    act = system.modes.active
+    z = (mean[act] - day[act]) / sem[act]
+    assert np.all(np.abs(z) < 5)
+    g, g_se = pooled_gain(mean[act] / day[act], sem[act] / day[act])
+    assert abs(g - 1) < 4 * g_se + 1e-3
+
+
+def test_the_atmosphere_lowers_the_optical_gain(small):
+    # 100 nm rms at 1.65 um is 0.38 rad: the reference's and the probes' coherent parts dim by
+    # about exp(-sigma^2 / 2) each (the Strehl ratio of the light each sees), so the response
+    # falls below its daytime value, but not below their product's scale, exp(-sigma^2) = 0.87
+    # less the extra loss of the higher-order terms (a loose floor of 0.6).
+    system, recon = small
+    atm = FrozenFlowScreen(system.config, np.random.default_rng(1), screen_size=4)
+    opd = np.stack([system.static_opd + atm.opd(0.1 * j) for j in range(6)])
+    mean, sem = response_diagonal(system, recon, opd, np.random.default_rng(1), n_patterns=8)
+    act = system.modes.active
+    day = daytime_response(recon)
+    g, g_se = pooled_gain(mean[act] / day[act], sem[act] / day[act])
+    assert 0.6 < g < 1 - 4 * g_se
+
+
+def test_dither_regression_recovers_a_known_response():
+    # y_t = -d delta x_t + noise with x_t = 0.75 eps_(t-1) + 0.25 eps_(t-2) (the paper's timing):
+    # the least-squares d is unbiased, its error within 4 standard errors, and the standard
+    # error is the true scatter (checked over 400 modes).
+    rng = np.random.default_rng(3)
+    n_modes, t, delta = 400, 500, 0.2
+    d_true = rng.uniform(0.3, 0.6, n_modes)
+    ctrl = DitherController((n_modes,), delta, seed=9)
+    state = ctrl.make_state()
+    u = np.array([state.step(None) for _ in range(t)])
+    assert np.all(np.abs(u) == delta)
+    w = np.array([0.0, 0.75, 0.25])
+    x = np.zeros_like(u)
+    x[1:] += w[1] * u[:-1]
+    x[2:] += w[2] * u[:-2]
+    y = -d_true * x + rng.standard_normal((t, n_modes)) * 0.3
+    d, se = dither_response(y, u, w)
+    z = (d - d_true) / se
+    assert np.all(np.abs(z) < 4.5)
+    assert np.std(z) == pytest.approx(1.0, abs=0.15)  # 400 z-scores: std within ~3 sigma (0.035 each)
+
+
+def test_dither_states_are_independent():
+    ctrl = DitherController((3, 4), 0.5, seed=1)
+    a, b = ctrl.make_state(), ctrl.make_state()
+    ua = np.array([a.step(None) for _ in range(200)])
+    ub = np.array([b.step(None) for _ in range(200)])
+    # two independent +-1 streams: their correlation over 2,400 products is within 4 / sqrt(2400)
+    assert abs(np.mean(ua * ub) / 0.25) < 4 / np.sqrt(ua.size)
+    assert len(a.history) == 200
