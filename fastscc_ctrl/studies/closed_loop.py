@@ -781,7 +781,7 @@ def _simulate(config, seed, workdir, progress, extra):
     inner = dh & (r_grid <= split)
     outer = dh & (r_grid > split) & (r_grid <= c.dark_hole_size)
     rejection = _rejection(runs, modes, config, og)
-    measured = _measured_noise((cos, sin), runs, modes, config, controllers)
+    measured = _measured_noise((cos, sin), runs, modes, config, controllers, og)
     summary = {
         "contrast_dh": {r.name: r.contrast_t[-1] for r in runs},
         "photon_noise_limit": {r.name: r.limit_t[-1] for r in runs},
@@ -810,7 +810,7 @@ def _simulate(config, seed, workdir, progress, extra):
             "frames": n_dither, "by_radius": optical.by_radius(np.arange(c.effective_iwa, c.dark_hole_size * 1.5, 2.0))},
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "synthesis": {name: info for name, (_, info) in synth.items()},
-        "noise_law": None if law is None else _noise_check(law, measured, modes, maps.get("optimised_noise_law")),
+        "noise_law": None if law is None else _noise_check(law, measured, modes, maps["optimised_noise_law"]),
         "snr_regime": _snr_regime(measured, modes),
         # the science image's mean over the dark hole: the within-frame residual (plus the
         # pinhole PSF's floor), the quantity the science objective minimises
@@ -913,12 +913,14 @@ def _measured_residual(runs, modes, config):
             for r in runs}
 
 
-def _measured_noise(telemetry, runs, modes, config, controllers):
+def _measured_noise(telemetry, runs, modes, config, controllers, optical_gain=1.0):
     """Per record, the open-loop telemetry (``open_loop``) and each closed loop after its first
     ``min(64, n / 4)`` frames: on the controlled pairs (flattened pair layout), the noise
     variance measured in it, its PSD's level over the upper half of the band divided there by
     the loop's |H_rej|^2 (the residual's own power sits below it: the atmosphere's lines are at
-    k v / D), and its mean square (cos + sin, probe units^2). Returns ``{name: (noise, m2)}``."""
+    k v / D; the loop's controller times ``optical_gain``, scalar or pair layout, the factor of
+    its loop gain over the controller's), and its mean square (cos + sin, probe units^2).
+    Returns ``{name: (noise, m2)}``."""
     from scipy.signal import welch
 
     from ..controllers import FilterController
@@ -939,7 +941,8 @@ def _measured_noise(telemetry, runs, modes, config, controllers):
         upper = f > 0.5 * f[-1]
         if ctrl is not None:  # one controller per pair, flattened as the pairs are
             b, a = ctrl.coefficients()
-            flat_ctrl = FilterController(b.reshape(-1, b.shape[-1])[on], a.reshape(-1, a.shape[-1])[on])
+            og = np.broadcast_to(optical_gain, modes.pair_shape).ravel()[on]
+            flat_ctrl = FilterController(b.reshape(-1, b.shape[-1])[on] * og[:, None], a.reshape(-1, a.shape[-1])[on])
             p = p.copy()
             p[upper] /= (np.abs(LoopModel(config.plant, flat_ctrl).h_rej(f[upper])) ** 2).T
         out[name] = (p[upper].mean(axis=0) * f[-1], sum(np.mean(x ** 2, axis=0) for x in flat))
@@ -956,8 +959,7 @@ def _noise_check(law, measured, modes, law_map):
         full = np.zeros(on.size)
         full[on] = m2
         out[name] = _noise_pair(float(law.recorded(full)[1][on].sum()), float(noise.sum()))
-    if law_map is not None:
-        out["map_prediction"] = float(np.sum(law_map.diagnostics["noise_closed_loop"]))
+    out["map_prediction"] = float(np.sum(law_map.diagnostics["noise_closed_loop"]))
     return out
 
 
