@@ -249,7 +249,9 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         :func:`fastscc_ctrl.scc.noise.photon_noise_law`). The noise the record carries is
         measured, as its PSD's white floor over the upper half of the band (the turbulence
         below it), and taken out of the PSD; the record's residual is its mean square less that
-        noise; each mode's gain minimises the self-consistent frame residual with the noise its
+        noise; the law's coupling is scaled to reproduce that noise
+        (:meth:`~fastscc_ctrl.sensor_noise.AffineNoise.calibrated`: one factor, the floor kept,
+        ``diagnostics["noise_coupling_scale"]``); each mode's gain minimises the self-consistent frame residual with the noise its
         own loop will have (:func:`noise_law_gains`), the other modes' contributions iterated
         to their fixed point. Integrators and leaky integrators on the measured spectrum, frame
         objective. None (default): the noise is the record's, as measured.
@@ -373,6 +375,9 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         upper = f > 0.5 * f[-1]  # the floor's level, a weighted mean (multitaper bands widen with f)
         noise_rec = (w[upper] @ psd2[upper]) / w[upper].sum() * w.sum()
         j_rec = np.maximum(mean_sq - noise_rec, 0.0)
+        # the law's coupling calibrated on the record: the one scale with which it reproduces the
+        # noise measured there (:meth:`AffineNoise.calibrated`)
+        noise, noise_scale = noise.calibrated(mean_sq, noise_rec, active)
         s_phi = psd2[:, active] - noise_rec[active] / w.sum()
         own = np.diag(noise.coupling)[active]
         law = (s_phi, noise, j_rec, own)
@@ -453,6 +458,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
             # with a noise law (telemetry units): the record's noise and residual (all modes),
             # the predicted closed-loop residual and noise of the active modes at their gains
             "noise_recorded": None if law is None else noise_rec, "residual_recorded": None if law is None else j_rec,
+            "noise_coupling_scale": None if law is None else noise_scale,
             "residual_closed_loop": None if law is None else res_cl,
             "noise_closed_loop": None if law is None else noise_cl,
             # the (pseudo) open-loop series the PSD came from, for a report's estimator study

@@ -21,6 +21,14 @@ law's noise of the record solves (I + B) J = m2 - alpha (:meth:`AffineNoise.reco
 check of a law against a record). The optimiser measures the record's noise instead (its PSD's
 white floor), which needs no law, and uses the law for the loop to come.
 
+**Calibrated on the record.** A law computed from a model of the sensor can miss light that
+grows with the residual (for the SCC: speckles of the wavefront the reconstructor does not see,
+which the measured residual J leaves out). :meth:`AffineNoise.calibrated` scales the coupling
+by the one factor k >= 0 with which the law reproduces the noise measured in a record (summed
+over the modes), the floor kept: one number fitted on the telemetry the gains are made from,
+and the law then predicts the closed loops (``reports/closed_loop`` checks the prediction on
+every loop).
+
 **Closed loop.** For an integrator of gain g (any linear controller) the frame residual is
 J(g) = a(g) + b(g) sigma^2 with a(g) = int S_phi |H_rej|^2 and b(g) = int |H_n|^2 / f_n (white
 noise of unit variance), so with the law's own-mode term sigma^2 = alpha + c + beta J (beta =
@@ -120,6 +128,48 @@ class AffineNoise:
         j = np.linalg.solve(np.eye(self.n_modes) + self.coupling, m2 - self.floor)
         j = np.maximum(j, 0.0)
         return j, self.variance(j)
+
+    def calibrated(self, mean_square, measured_noise, mask=None):
+        """The law with its coupling scaled to reproduce a record's measured noise (module docstring).
+
+        Solves ``sum_mask recorded(m2; floor, k B).noise = sum_mask measured_noise`` for k >= 0
+        (the left side increases with k, from the floor's share at k = 0 to m2 as k grows);
+        k = 0 when the floor alone already exceeds the measured noise.
+
+        Parameters
+        ----------
+        mean_square : array_like (M,)
+            The record's mean square per mode.
+        measured_noise : array_like (M,)
+            The noise variance measured in it (e.g. its PSD's white floor).
+        mask : array_like of bool (M,), optional
+            Modes of the sums (default all).
+
+        Returns
+        -------
+        law : AffineNoise
+        scale : float
+            k.
+        """
+        from scipy.optimize import brentq
+
+        m2 = np.asarray(mean_square, dtype=float)
+        target = np.asarray(measured_noise, dtype=float)
+        sel = np.ones(self.n_modes, bool) if mask is None else np.asarray(mask, bool)
+        goal = float(target[sel].sum())
+
+        def excess(log_k):
+            law = AffineNoise(self.floor, self.coupling * np.exp(log_k))
+            return float(law.recorded(m2)[1][sel].sum()) - goal
+
+        lo, hi = np.log(1e-6), np.log(1e4)
+        if excess(lo) >= 0:
+            k = 0.0
+        elif excess(hi) <= 0:
+            k = float(np.exp(hi))
+        else:
+            k = float(np.exp(brentq(excess, lo, hi, xtol=1e-10)))
+        return AffineNoise(self.floor, self.coupling * k), k
 
     def write(self, path, force=False):
         """Write the law as ``.npz`` (module docstring), atomically.

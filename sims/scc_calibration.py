@@ -52,20 +52,23 @@ def main(argv=None):
     scc, recon = data["system"], data["reconstructor"]
     before = data["images"]["before"]
     static = []
-    for cut in CUTOFFS:
-        r = Reconstructor(scc.optics, scc.modes, recon.references, recon.probe_amplitude, cut)
+    recons = [(cut, Reconstructor(scc.optics, scc.modes, recon.references, recon.probe_amplitude, cut))
+              for cut in CUTOFFS] + ([("map", recon)] if recon.kind == "map" else [])
+    for cut, r in recons:
         after = scc.image(r.dm_command(r.coefficients(before)))
         blocked = scc.image(r.dm_command(r.coefficients(before)), pinhole=False)
-        static.append({"svd_cutoff": cut, "n_kept": r.n_kept, "after": scc.contrast(after),
+        static.append({**({"reconstructor": "map"} if cut == "map" else {"svd_cutoff": cut}), "n_kept": r.n_kept,
+                       "after": scc.contrast(after),
                        "after_annular": contrast_annular(after, scc.optics.u_det, scc.psf_peak, scc.dark_hole()),
                        "after_blocked": scc.contrast(blocked)})
     loop_cfg = dataclasses.replace(SimulationConfig.from_toml(PAPER), closed_loop_frames=args.closed_loop_frames)
-    closed = cutoff_scan(loop_cfg, CUTOFFS, seed=1, progress=True)
+    closed = cutoff_scan(loop_cfg, CUTOFFS, seed=1, progress=True, include_map=True)
     best_gain = f"g{max(loop_cfg.gains):g}"
-    lowest = min(r[best_gain]["contrast_dh"] for r in closed)
+    tsvd = [r for r in closed if "svd_cutoff" in r]
+    lowest = min(r[best_gain]["contrast_dh"] for r in tsvd)
     # the plateau: every cutoff within 2 % of the lowest contrast (the scan's scatter between
     # runs); the largest of them keeps the fewest, best-seen directions
-    tuned = max(r["svd_cutoff"] for r in closed if r[best_gain]["contrast_dh"] <= 1.02 * lowest)
+    tuned = max(r["svd_cutoff"] for r in tsvd if r[best_gain]["contrast_dh"] <= 1.02 * lowest)
     scan = {"static": static, "closed_loop": closed, "closed_loop_s": args.closed_loop_frames * loop_cfg.ts,
             "tuned": tuned}
     factors = write_calibration_report(args.out, config, summary, data, force=args.force,

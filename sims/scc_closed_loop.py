@@ -3,20 +3,22 @@
 Runs ``fastscc-ctrl simulate sims/configs/paper.toml --out reports/closed_loop`` (seed 1):
 calibration, 2,000 open-loop frames, the telemetry FITS file, the gain maps, 2 s closed loops
 with g = 0.2, g = 1.1 and the optimised maps beside the open loop, the report; then the same
-without static aberrations (``sims/configs/paper_no_static.toml``) into
-``reports/closed_loop/no_static/``. Refuses to overwrite an existing report unless
-``--force`` is given (all files or none).
+at m_H = 3 (``sims/configs/paper_m3.toml``) into ``reports/closed_loop/m3/`` and without static
+aberrations (``sims/configs/paper_no_static.toml``) into ``reports/closed_loop/no_static/``.
+Refuses to overwrite an existing report unless ``--force`` is given (all files or none).
 
 Usage::
 
-    python sims/scc_closed_loop.py [--out reports/closed_loop] [--seed 1] [--force] [--only-paper]
+    python sims/scc_closed_loop.py [--out reports/closed_loop] [--seed 1] [--force] [--only-paper] [--jobs 3]
 
 Each configuration takes a few minutes of CPU time (its report says how many).
 """
 
 import argparse
 import json
+import os
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from fastscc_ctrl._atomic import atomic_path
@@ -24,6 +26,7 @@ from fastscc_ctrl.cli import main as cli_main
 
 PAPER = Path(__file__).resolve().parent / "configs" / "paper.toml"
 NO_STATIC = PAPER.with_name("paper_no_static.toml")
+FAINT = PAPER.with_name("paper_m3.toml")
 
 
 def main(argv=None):
@@ -31,21 +34,29 @@ def main(argv=None):
     p.add_argument("--out", default="reports/closed_loop", help="report folder")
     p.add_argument("--seed", type=int, default=1, help="random seed, >= 0")
     p.add_argument("--force", action="store_true", help="overwrite an existing report")
-    p.add_argument("--only-paper", action="store_true", help="skip the run without static aberrations")
+    p.add_argument("--only-paper", action="store_true", help="skip the runs at m_H = 3 and without static aberrations")
+    p.add_argument("--jobs", type=int, default=1, help="configurations run at once, >= 1")
     p.add_argument("--summary-only", action="store_true",
                    help="only rewrite the comparison section from the two results.json files")
     args = p.parse_args(argv)
+    if args.jobs < 1:
+        print(f"--jobs must be an integer >= 1, got {args.jobs}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     runs = [(PAPER, out)]
     if not args.only_paper:
-        runs.append((NO_STATIC, out / "no_static"))
+        runs += [(FAINT, out / "m3"), (NO_STATIC, out / "no_static")]
     if not args.summary_only:
+        argvs = []
         for config, folder in runs:
             config = config.relative_to(Path.cwd()) if config.is_relative_to(Path.cwd()) else config
-            code = cli_main(["simulate", str(config), "--out", str(folder), "--seed", str(args.seed)]
-                            + (["--force"] if args.force else []))
-            if code:
-                return code
+            argvs.append(["simulate", str(config), "--out", str(folder), "--seed", str(args.seed)]
+                         + (["--force"] if args.force else []))
+        os.environ["OMP_NUM_THREADS"] = "1"
+        with ProcessPoolExecutor(args.jobs) as pool:
+            codes = list(pool.map(cli_main, argvs))
+        if any(codes):
+            return max(codes)
     if not args.only_paper:
         append_comparison(out / "README.md", out / "results.json", out / "no_static" / "results.json")
     return 0

@@ -88,24 +88,30 @@ def _curves_figure(data, config):
 def _cutoff_figure(scan):
     fig = Figure(figsize=(11, 5.2), layout="constrained")
     ax_s, ax_c = fig.subplots(1, 2)
-    st = scan["static"]
+    st = [r for r in scan["static"] if "svd_cutoff" in r]
+    maps = [r for r in scan["static"] if "svd_cutoff" not in r]
     cut = [r["svd_cutoff"] for r in st]
     ax_s.loglog(cut, [r["after"] for r in st], "o-", label="after, pinhole open (whole dark hole)")
     ax_s.loglog(cut, [r["after_annular"] for r in st], "o--", label="after, pinhole open (annuli, G18)")
     ax_s.loglog(cut, [r["after_blocked"] for r in st], "s-", label="after, pinhole blocked")
+    for r in maps:
+        ax_s.axhline(r["after"], color="C0", lw=1, ls=":", label="MAP reconstructor (default), pinhole open")
     ax_s.set_xlabel("SVD cutoff on C = R Rᵀ (relative)")
     ax_s.set_ylabel("5σ contrast, half dark hole")
     ax_s.set_title("one static correction, no noise")
     ax_s.invert_xaxis()
     ax_s.grid(True, which="both", alpha=0.3)
     ax_s.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
-    cl = scan["closed_loop"]
+    cl = [r for r in scan["closed_loop"] if "svd_cutoff" in r]
+    cl_map = [r for r in scan["closed_loop"] if "svd_cutoff" not in r]
     cut = [r["svd_cutoff"] for r in cl]
     gains = [k for k in cl[0] if k.startswith("g")]
     for i, g in enumerate(gains):
         ax_c.loglog(cut, [r[g]["contrast_dh"] for r in cl], "o-", color=f"C{i}", label=f"g = {g[1:]}, whole dark hole")
         ax_c.loglog(cut, [r[g]["contrast_dh_annular"] for r in cl], "o--", color=f"C{i}",
                     label=f"g = {g[1:]}, annuli (G18)")
+        for r in cl_map:
+            ax_c.axhline(r[g]["contrast_dh"], color=f"C{i}", lw=1, ls=":", label=f"g = {g[1:]}, MAP (default)")
     ax_c.axvline(scan["tuned"], color="k", ls=":", label=f"tuned default {scan['tuned']:g}")
     ax_c.axvline(0.15, color="0.5", ls=":", label="paper's 0.15")
     ax_c.set_xlabel("SVD cutoff on C = R Rᵀ (relative)")
@@ -247,8 +253,15 @@ def _markdown(config, s, factors, command, bump, cutoff_scan):
         f"before {s['contrast_before_amplitude_fpm']:.2e}, after with its pinhole blocked "
         f"{s['contrast_after_amplitude_fpm_pinhole_blocked']:.2e}, its fringe visibility "
         f"{s['fringe_visibility_amplitude_fpm']:.2e}. Modes: {s['n_modes']} ({s['n_active_modes']} outside the "
-        f"effective IWA), {s['n_singular_values_kept']} singular values kept (cutoff {config.svd_cutoff:g} on the "
-        f"covariance, {config.svd_cutoff ** 0.5:.3g} on the interaction matrix). Calibration {s['calibration_s']:.1f} s, "
+        f"effective IWA), "
+        + (f"MAP reconstructor: effective rank {s['effective_rank']:.0f}, {s['n_singular_values_kept']} directions "
+           "with SNR >= 1 (prior: the aberrations' modal variance; noise: the star's photon noise)"
+           if s.get("reconstructor") == "map" else
+           f"{s['n_singular_values_kept']} singular values kept (cutoff {config.svd_cutoff:g} on the "
+           f"covariance, {config.svd_cutoff ** 0.5:.3g} on the interaction matrix)")
+        + (f"; one frame's photon noise reaches the DM as {s['noise_to_dm_nm']:.3g} nm rms"
+           if "noise_to_dm_nm" in s else "")
+        + f". Calibration {s['calibration_s']:.1f} s, "
         f"one frame {s['frame_ms']:.2f} ms, real-time reconstruction {s['reconstruct_us']:.0f} µs per frame "
         "(median; the paper estimates 350 µs for two FFTs + < 500 µs for the matrix product). The real-time path "
         "is a float32 partial DFT over the side lobe's bounding box (one real and one complex matrix product), the "
@@ -305,24 +318,31 @@ def _markdown(config, s, factors, command, bump, cutoff_scan):
                   "One static correction of this report's system (half dark hole, no noise; same calibration):", "",
                   "| cutoff on C | on R | singular values kept | after, pinhole open | after, open (annuli) | "
                   "after, pinhole blocked |", "|---|---|---|---|---|---|"]
-        lines += [f"| {r['svd_cutoff']:g} | {r['svd_cutoff'] ** 0.5:.3g} | {r['n_kept']} | {r['after']:.2e} | "
+        lines += [(f"| {r['svd_cutoff']:g} | {r['svd_cutoff'] ** 0.5:.3g} " if "svd_cutoff" in r else
+                   "| MAP (default) | - ")
+                  + f"| {r['n_kept']} | {r['after']:.2e} | "
                   f"{r['after_annular']:.2e} | {r['after_blocked']:.2e} |" for r in cutoff_scan["static"]]
-        cl = cutoff_scan["closed_loop"]
+        cl_all = cutoff_scan["closed_loop"]
+        cl = [r for r in cl_all if "svd_cutoff" in r]
         gains = [k for k in cl[0] if k.startswith("g")]
         lines += ["", f"Closed loop with photon noise ({cutoff_scan['closed_loop_s']:g} s from a flat DM, "
                   "`sims/configs/paper.toml`: full dark hole, m_H = 0, T_s = 4 ms, τ = 1 ms, the float32 real-time "
                   "path; 5σ contrast over the full dark hole after the loop, whole / annuli):", "",
                   "| cutoff on C | on R | kept | " + " | ".join(f"g = {g[1:]}" for g in gains) + " |",
                   "|---|---|---|" + "---|" * len(gains)]
-        lines += [f"| {r['svd_cutoff']:g} | {r['interaction_cutoff']:.3g} | {r['n_kept']} | "
+        lines += [(f"| {r['svd_cutoff']:g} | {r['interaction_cutoff']:.3g} " if "svd_cutoff" in r else
+                   f"| MAP (default), effective rank {r['effective_rank']:.0f} | - ")
+                  + f"| {r['n_kept']} | "
                   + " | ".join(f"{r[g]['contrast_dh']:.3e} / {r[g]['contrast_dh_annular']:.3e}" for g in gains)
-                  + " |" for r in cl]
+                  + " |" for r in cl_all]
         best = min(cl, key=lambda r: r[gains[-1]]["contrast_dh"])
         lines += ["", f"Tuned value: {cutoff_scan['tuned']:g}, the largest cutoff whose full-dark-hole contrast with "
                   f"g = {gains[-1][1:]} (the constant gain that does best) is within 2 % of the scan's lowest "
                   f"({best[gains[-1]]['contrast_dh']:.3e} at {best['svd_cutoff']:g}; 1e-3 and 3e-3 trade places "
-                  "between runs at the 1-2 % level); the default `svd_cutoff` is "
-                  f"{config.svd_cutoff:g}. "
+                  "between runs at the 1-2 % level); the default `svd_cutoff` (of `reconstructor = \"tsvd\"`) is "
+                  f"{config.svd_cutoff:g}. The default reconstructor is the MAP one (last row: regularised by the "
+                  "star's photon noise and the aberrations' modal variance, nothing tuned), which does not diverge "
+                  "on a fainter star (`reports/closed_loop/magnitudes`). "
                   "Smaller cutoffs let photon noise through the weakly seen directions; larger ones leave modes "
                   "uncorrected. Without noise, one static correction keeps improving to smaller cutoffs.", "",
                   f"![SVD cutoff]({CUTOFF_FILE})", ""]

@@ -434,21 +434,27 @@ def _noise_markdown(summary):
     if not checks:
         return []
     cdh, ann, mr = summary["contrast_dh"], summary["contrast_dh_annular"], summary.get("measured_residual") or {}
-    rows = [(n, c) for n, c in checks.items() if n != "map_prediction"]
-    worst = max(abs(c["db"]) for _, c in rows)
+    rows = [(n, c) for n, c in checks.items() if isinstance(c, dict)]
+    closed_rows = [c for n, c in rows if n != "open_loop"]
+    worst = max(abs(c["db"]) for c in closed_rows)
     lines = ["## The noise each loop has: the photon-noise law", "",
              "Each coefficient is linear in the image, so its photon-noise variance is the reconstructor's squared "
              "pixel weights times the mean image over the photo-electrons (`fastscc_ctrl.scc.noise`): the floor "
              "(pinhole reference and coronagraph leak) plus the speckles the residual leaves, an affine law in the "
-             "residual variances. Predicted: the law from each record's mean square; measured: the record's PSD "
-             "over the upper half of the band divided there by the loop's |H_rej|^2; summed over the controlled "
-             "pairs (probe units^2).", "",
-             "| record | predicted noise | measured noise | predicted / measured (dB) |", "|---|---|---|---|"]
+             "residual variances. The model misses light that grows with the residual (the speckles of the "
+             "wavefront the reconstructor does not see), so the optimiser calibrates the law's coupling on the "
+             "open-loop telemetry: one factor, with which it reproduces the noise measured there "
+             f"(here {checks['coupling_scale']:.3g}; `AffineNoise.calibrated`); the closed loops' rows are then "
+             "predictions. Predicted: the calibrated law from each record's mean square (the uncalibrated law "
+             "beside it); measured: the record's PSD over the upper half of the band divided there by the "
+             "loop's |H_rej|^2 at its loop gain; summed over the controlled pairs (probe units^2).", "",
+             "| record | predicted noise | measured noise | predicted / measured (dB) | uncalibrated law (dB) |",
+             "|---|---|---|---|---|"]
     lines += [f"| {'open-loop telemetry' if n == 'open_loop' else _label(n)} | {c['predicted']:.4g} | "
-              f"{c['measured']:.4g} | {c['db']:+.2f} |" for n, c in rows]
+              f"{c['measured']:.4g} | {c['db']:+.2f} | {c['law_only_db']:+.2f} |" for n, c in rows]
     ol = checks["open_loop"]["measured"]
     closed = [c["measured"] / ol for n, c in rows if n != "open_loop"]
-    lines += ["", f"- Predicted and measured agree within {worst:.2f} dB on every record. The closed loops carry "
+    lines += ["", f"- Predicted and measured agree within {worst:.2f} dB on every closed loop. The closed loops carry "
               f"{-10 * np.log10(max(closed)):.1f} to {-10 * np.log10(min(closed)):.1f} dB less noise than the open-loop "
               "telemetry (measured): a map optimised on that telemetry as measured assumes too much noise."]
     if "optimised_noise_law" in cdh:

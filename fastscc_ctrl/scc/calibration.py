@@ -40,7 +40,7 @@ from .optics import pupil_support
 from .reconstructor import RealTimeReconstructor
 from .sensing import SideLobeSensor
 
-__all__ = ["calibrate", "Reconstructor", "element_noise", "noise_to_dm"]
+__all__ = ["calibrate", "Reconstructor", "element_noise", "noise_to_dm", "propagated_variance"]
 
 
 class Reconstructor:
@@ -217,17 +217,20 @@ def _map_matrix(references, active, prior, noise):
     return matrix, theta
 
 
-def element_noise(optics, mean_image, n_photons, batch=256):
-    """Photon-noise variance of each element of the I_- vector, exactly.
+def propagated_variance(optics, weights, mean_image, n_photons, batch=256):
+    """Photon-noise variance of linear functions ``weights @ vector(X)`` of an image, exactly.
 
-    Element q of :meth:`SideLobeSensor.vector` is ``sum_p S_qp X_p``; with Poisson counts the
-    pixels are independent with variance ``I_p / N`` (image in fractions of the entrance
-    flux, :func:`~fastscc_ctrl.scc.photometry.add_photon_noise`), so its variance is
-    ``sum_p S_qp^2 I_p / N``; row q of S is the sensor's adjoint of the unit vector e_q.
+    :meth:`SideLobeSensor.vector` is linear, so row w gives ``sum_p g_p X_p`` with g the
+    sensor's adjoint of w (:meth:`SideLobeSensor.adjoint`); with Poisson counts the pixels are
+    independent with variance ``I_p / N`` (image in fractions of the entrance flux,
+    :func:`~fastscc_ctrl.scc.photometry.add_photon_noise`), so its variance is
+    ``sum_p g_p^2 I_p / N``.
 
     Parameters
     ----------
     optics : OpticalTrain
+    weights : ndarray, shape (n_rows, 2 * n_points)
+        In :meth:`SideLobeSensor.vector` order (e.g. a reconstructor's rows).
     mean_image : ndarray, shape (n_det, n_det)
         Mean image (fractions of the entrance flux).
     n_photons : float
@@ -237,16 +240,34 @@ def element_noise(optics, mean_image, n_photons, batch=256):
 
     Returns
     -------
-    ndarray, shape (2 * n_points,)
+    ndarray, shape (n_rows,)
     """
     sensor = SideLobeSensor(optics, dtype=np.float32)
-    n = 2 * sensor.n_points
     image = np.clip(np.asarray(mean_image, float), 0, None).ravel()
-    out = np.empty(n)
-    for lo in range(0, n, batch):
-        rows = np.eye(min(batch, n - lo), n, lo)
+    w = np.asarray(weights, float)
+    out = np.empty(w.shape[0])
+    for lo in range(0, w.shape[0], batch):
+        rows = w[lo:lo + batch]
         out[lo:lo + rows.shape[0]] = (sensor.adjoint(rows).reshape(rows.shape[0], -1) ** 2) @ image
     return out / n_photons
+
+
+def element_noise(optics, mean_image, n_photons):
+    """Photon-noise variance of each element of the I_- vector (:func:`propagated_variance`
+    of the unit rows: element q's variance is ``sum_p S_qp^2 I_p / N``).
+
+    Parameters
+    ----------
+    optics : OpticalTrain
+    mean_image : ndarray, shape (n_det, n_det)
+    n_photons : float
+
+    Returns
+    -------
+    ndarray, shape (2 * n_points,)
+    """
+    n = 2 * SideLobeSensor(optics).n_points
+    return propagated_variance(optics, np.eye(n), mean_image, n_photons)
 
 
 def noise_to_dm(reconstructor, mean_image, n_photons, batch=128):
@@ -275,14 +296,11 @@ def noise_to_dm(reconstructor, mean_image, n_photons, batch=128):
     variance : ndarray, shape (n_modes,)
         Each coefficient's noise variance (probe units).
     """
-    sensor = SideLobeSensor(reconstructor.optics, dtype=np.float32)
     modes = reconstructor.modes
     active = np.flatnonzero(modes.active)
-    image = np.clip(np.asarray(mean_image, float), 0, None).ravel()
     var = np.zeros(modes.n_modes)
-    for lo in range(0, active.size, batch):
-        idx = active[lo:lo + batch]
-        var[idx] = (sensor.adjoint(reconstructor.matrix[idx]).reshape(idx.size, -1) ** 2) @ image / n_photons
+    var[active] = propagated_variance(reconstructor.optics, reconstructor.matrix[active], mean_image, n_photons,
+                                      batch)
     pupil = pupil_support(reconstructor.optics.config) > 0
     dm = DeformableMirror(reconstructor.optics.config, reconstructor.optics.x)
     power = np.zeros(modes.n_modes)

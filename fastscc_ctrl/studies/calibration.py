@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from ..scc.calibration import calibrate
+from ..scc.calibration import calibrate, noise_to_dm
 from ..scc.contrast import contrast_annular, contrast_curve
 from ..scc.sensing import fringe_visibility
 from ..scc.system import SCCSystem
@@ -118,6 +118,10 @@ def _figure4(config, rng, n_timing, step):
         "fringe_visibility_amplitude_fpm": fringe_visibility(before_op, opaque.optics),
         "n_active_modes": int(scc.modes.active.sum()),
         "n_singular_values_kept": recon.n_kept,
+        "reconstructor": recon.kind,
+        "effective_rank": recon.effective_rank,
+        # one frame's photon noise (the star's flux, the uncorrected image) on the DM, nm rms
+        "noise_to_dm_nm": 1e9 * noise_to_dm(recon, before, scc.n_photons)[0],
         "apodizer_throughput": float((scc.optics.apodizer**2).sum() / scc.optics.pupil.sum()),
         "apodizer_eigenvalue": base.optics.apodizer_eigenvalue,
         "svd_cutoff": config.svd_cutoff,

@@ -490,8 +490,9 @@ def _gain_map(telemetry_path, config, model, path, objective=None, noise=None, o
                         objective=objective or config.gain_objective, optical_gain=optical_gain, noise=noise)
     gm.write(path, force=True)
     out = GainMap.read(path)
-    if noise is not None:  # the map's own prediction of its closed-loop noise, for the results
+    if noise is not None:  # the map's own prediction of its closed-loop noise and its law's calibration
         out.diagnostics["noise_closed_loop"] = gm.diagnostics["noise_closed_loop"]
+        out.diagnostics["noise_coupling_scale"] = gm.diagnostics["noise_coupling_scale"]
     return out
 
 
@@ -844,13 +845,14 @@ def _simulate(config, seed, workdir, progress, extra):
     return summary, data
 
 
-def cutoff_scan(config, cutoffs, seed=1, progress=False):
+def cutoff_scan(config, cutoffs, seed=1, progress=False, include_map=False):
     """2 s contrast of the constant-gain closed loops for several SVD cutoffs (photon noise on).
 
     One instrument and calibration (the references do not depend on the cutoff); for each
     cutoff the reconstructor ``pinv(C, cutoff) R`` and, for each gain of ``config.gains``,
     a closed loop of ``config.closed_loop_frames`` frames from a flat DM, all in lockstep
-    over the same atmosphere and with the same frame timing as :func:`simulate`.
+    over the same atmosphere and with the same frame timing as :func:`simulate`; with
+    ``include_map`` the MAP reconstructor's loops beside them (the last row).
 
     Parameters
     ----------
@@ -867,7 +869,9 @@ def cutoff_scan(config, cutoffs, seed=1, progress=False):
     list of dict
         Per cutoff: ``svd_cutoff``, ``n_kept``, ``interaction_cutoff`` (sqrt of the cutoff:
         the same threshold on the singular values of R), and per gain name the 5-sigma
-        full-dark-hole contrast ``contrast_dh`` and ``contrast_dh_annular`` after the run.
+        full-dark-hole contrast ``contrast_dh`` and ``contrast_dh_annular`` after the run; the
+        MAP row has ``reconstructor = "map"``, ``effective_rank`` and ``n_kept`` (directions of
+        SNR >= 1) instead of the cutoffs.
     """
     from threadpoolctl import threadpool_limits
 
@@ -878,17 +882,22 @@ def cutoff_scan(config, cutoffs, seed=1, progress=False):
         _check_number("cutoff", x, 0.0, 1.0)
         if x >= 1:
             raise ValueError(f"cutoff must be in [0, 1), got {x}")
+    if include_map:
+        config = dataclasses.replace(config, scc=dataclasses.replace(config.scc, reconstructor="map"))
     with threadpool_limits(limits=1, user_api="blas"):
         eng = ClosedLoopEngine(config, int(seed))
         base = eng.recon
         runs, meta = [], []
-        for x in cutoffs:
-            r = Reconstructor(eng.system.optics, eng.modes, base.references, base.probe_amplitude, x)
+        recons = [(x, Reconstructor(eng.system.optics, eng.modes, base.references, base.probe_amplitude, x))
+                  for x in cutoffs] + ([("map", base)] if include_map else [])
+        for x, r in recons:
             rt = r.real_time()
-            meta.append({"svd_cutoff": x, "interaction_cutoff": math.sqrt(x), "n_kept": r.n_kept})
+            meta.append({"reconstructor": "map", "effective_rank": r.effective_rank, "n_kept": r.n_kept}
+                        if x == "map" else {"svd_cutoff": x, "interaction_cutoff": math.sqrt(x), "n_kept": r.n_kept})
             controllers = _controllers(config, eng.modes, {})
             for g in config.gains:
-                runs.append(eng.new_run(f"{x:g}|g{g:g}", controllers[f"g{g:g}"], rt, config.closed_loop_frames))
+                runs.append(eng.new_run(f"{x:g}|g{g:g}" if x != "map" else f"map|g{g:g}", controllers[f"g{g:g}"], rt,
+                                        config.closed_loop_frames))
         n = config.closed_loop_frames
         eng.closed_loops(runs, 0, n, {n}, progress, f"SVD cutoff scan ({len(runs)} loops)")
     it = iter(runs)
@@ -950,16 +959,25 @@ def _measured_noise(telemetry, runs, modes, config, controllers, optical_gain=1.
 
 
 def _noise_check(law, measured, modes, law_map):
-    """Each record's noise, predicted by the law from the record's mean square
-    (:meth:`AffineNoise.recorded`) and measured (:func:`_measured_noise`), summed over the
-    controlled pairs (probe units^2); and the map's own prediction of its closed-loop noise."""
+    """Each record's noise, predicted by the law as the map's optimisation calibrated it on the
+    open-loop telemetry (its coupling scaled by ``noise_coupling_scale``,
+    :meth:`AffineNoise.calibrated`) from the record's mean square (:meth:`AffineNoise.recorded`),
+    and measured (:func:`_measured_noise`), summed over the controlled pairs (probe units^2);
+    the uncalibrated law's prediction (``law_only_db``); the scale; and the map's own
+    prediction of its closed-loop noise."""
+    from ..sensor_noise import AffineNoise
+
+    scale = float(law_map.diagnostics["noise_coupling_scale"])
+    calibrated = AffineNoise(law.floor, law.coupling * scale)
     on = modes.split_pairs(modes.active)[0].ravel()
     out = {}
     for name, (noise, m2) in measured.items():
         full = np.zeros(on.size)
         full[on] = m2
-        out[name] = _noise_pair(float(law.recorded(full)[1][on].sum()), float(noise.sum()))
+        out[name] = {**_noise_pair(float(calibrated.recorded(full)[1][on].sum()), float(noise.sum())),
+                     "law_only_db": _noise_pair(float(law.recorded(full)[1][on].sum()), float(noise.sum()))["db"]}
     out["map_prediction"] = float(np.sum(law_map.diagnostics["noise_closed_loop"]))
+    out["coupling_scale"] = scale
     return out
 
 

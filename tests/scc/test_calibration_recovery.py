@@ -25,9 +25,10 @@ from fastscc_ctrl.scc import SCCConfig, SCCSystem, calibrate
 from fastscc_ctrl.scc.calibration import Reconstructor
 
 # Cutoff 1e-5 on C = R R^T keeps singular values of R above 3.2e-3 of the largest
-# (177 of 224 on this system): the directions whose apodized-pupil wavefront carries light.
+# (177 of 224 on this system): the directions whose apodized-pupil wavefront carries light. The
+# least-squares (truncated SVD) reconstructor: these tests are about its projection.
 SMALL = SCCConfig(n_pupil=32, fpm_sampling=8, detector_sampling=4, detector_radius=12, n_actuators=16,
-                  dark_hole_size=8, effective_iwa=3.0, svd_cutoff=1e-5)
+                  dark_hole_size=8, effective_iwa=3.0, svd_cutoff=1e-5, reconstructor="tsvd")
 A0 = SMALL.probe_amplitude
 
 

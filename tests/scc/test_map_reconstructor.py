@@ -12,15 +12,6 @@ from fastscc_ctrl.scc.calibration import Reconstructor, element_noise, noise_to_
 from fastscc_ctrl.scc.optics import pupil_support
 from fastscc_ctrl.scc.sensing import SideLobeSensor
 
-SMALL = SCCConfig(dark_hole="full", n_pupil=32, n_actuators=16, dark_hole_size=8.0, effective_iwa=3.0,
-                  detector_radius=12.0, detector_sampling=4, fpm_sampling=8)
-
-
-@pytest.fixture(scope="module")
-def small():
-    system = SCCSystem.with_static_aberrations(SMALL, np.random.default_rng(3))
-    return system, calibrate(system)
-
 
 def _projections(system):
     c = system.config
@@ -109,13 +100,6 @@ def test_map_has_the_least_bayes_risk():
     prior = np.geomspace(1, 4, n)
     noise = np.full(m, 1e-3)
 
-    class Modes:
-        active = np.ones(n, bool)
-        patterns = np.zeros((n, 2, 2))
-
-    class Optics:
-        config = SMALL
-
     draws = 20000
     c = rng.standard_normal((draws, n)) * np.sqrt(prior)
     t = c @ refs + rng.standard_normal((draws, m)) * np.sqrt(noise)
@@ -125,7 +109,7 @@ def test_map_has_the_least_bayes_risk():
 
     from fastscc_ctrl.scc.calibration import _map_matrix
 
-    w_map, _ = _map_matrix(refs, Modes.active, prior, noise)
+    w_map, _ = _map_matrix(refs, np.ones(n, bool), prior, noise)
     analytic = np.trace(np.linalg.inv((refs / noise) @ refs.T + np.diag(1 / prior)))
     # the Monte Carlo risk's relative std: sum of 30 error components, ~sqrt(2 / 20000) = 1 %
     assert risk(w_map) == pytest.approx(analytic, rel=0.04)
@@ -134,14 +118,14 @@ def test_map_has_the_least_bayes_risk():
         assert risk(w) > 1.05 * analytic
 
 
-def test_noise_to_dm_follows_the_flux_exactly_for_the_tsvd_and_less_for_the_map():
+def test_noise_to_dm_follows_the_flux_exactly_for_the_tsvd_and_less_for_the_map(small_config):
     # A fixed linear reconstructor passes noise of variance ~ 1 / N: 5 magnitudes fainter (100 x
     # fewer photons) is exactly 10 x the DM's noise rms. The MAP reconstructor regularises more
     # on the fainter star, so it grows by less.
     out = {}
     for kind in ("tsvd", "map"):
         for mag in (0.0, 5.0):
-            system = SCCSystem(dataclasses.replace(SMALL, star_magnitude=mag, reconstructor=kind))
+            system = SCCSystem(dataclasses.replace(small_config, star_magnitude=mag, reconstructor=kind))
             rec = calibrate(system)
             out[kind, mag] = noise_to_dm(rec, system.image(), system.n_photons)[0]
     assert out["tsvd", 5.0] / out["tsvd", 0.0] == pytest.approx(10.0, rel=1e-9)

@@ -3,19 +3,9 @@
 import numpy as np
 import pytest
 
-from fastscc_ctrl.scc import SCCConfig, SCCSystem, calibrate
 from fastscc_ctrl.scc.aberrations import FrozenFlowScreen
 from fastscc_ctrl.scc.optical_gain import (DitherController, daytime_response, dither_response, pooled_gain,
                                            response_diagonal)
-
-SMALL = SCCConfig(dark_hole="full", n_pupil=32, n_actuators=16, dark_hole_size=8.0, effective_iwa=3.0,
-                  detector_radius=12.0, detector_sampling=4, fpm_sampling=8)
-
-
-@pytest.fixture(scope="module")
-def small():
-    system = SCCSystem.with_static_aberrations(SMALL, np.random.default_rng(4))
-    return system, calibrate(system)
 
 
 def test_random_probes_recover_the_daytime_response(small):

@@ -13,7 +13,7 @@ from fastscc_ctrl.scc import (FrozenFlowScreen, SCCConfig, SCCSystem, SideLobeSe
 from fastscc_ctrl.scc.photometry import photons_per_frame
 
 SMALL = SCCConfig(n_pupil=32, fpm_sampling=8, detector_sampling=4, detector_radius=12, n_actuators=16,
-                  dark_hole_size=8, effective_iwa=3.0, svd_cutoff=1e-10)
+                  dark_hole_size=8, effective_iwa=3.0, svd_cutoff=1e-10, reconstructor="tsvd")
 
 
 @pytest.fixture(scope="module")
@@ -179,7 +179,7 @@ def test_cli_json_and_report(tmp_path, capsys):
 
     cfg_loaded = load_config(cfg)
     assert cfg_loaded == dataclasses.replace(SCCConfig(), **{k: v for k, v in SMALL.to_dict().items()
-                                                           if k not in ("svd_cutoff",)})
+                                                           if k not in ("svd_cutoff", "reconstructor")})
     scc = SCCSystem.with_static_aberrations(cfg_loaded, np.random.default_rng(1))
     before = scc.image()
     ph, pu = scc.lyot_intensities()
