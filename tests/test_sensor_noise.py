@@ -27,6 +27,24 @@ def test_recorded_inverts_the_law():
         AffineNoise([0.1, 0.1], np.zeros((3, 3)))
 
 
+def test_calibrated_law_reproduces_the_record_and_recovers_a_scaled_coupling():
+    rng = np.random.default_rng(7)
+    m = 12
+    floor = rng.uniform(0.05, 0.2, m)
+    coupling = rng.uniform(0.0, 0.05, (m, m))
+    true = AffineNoise(floor, 2.5 * coupling)
+    j = rng.uniform(0.5, 2.0, m)
+    sigma2 = true.variance(j)
+    m2 = j + sigma2  # a record of this law: mean square = residual + noise
+    law, k = AffineNoise(floor, coupling).calibrated(m2, sigma2)
+    # the record's law has the coupling 2.5 x the model's: the one scale that reproduces its
+    # summed noise is 2.5 (unique: the summed noise increases with the scale)
+    assert k == pytest.approx(2.5, rel=1e-8)
+    assert law.recorded(m2)[1].sum() == pytest.approx(sigma2.sum(), rel=1e-10)
+    # a record with less noise than the floor alone: no coupling
+    assert AffineNoise(floor, coupling).calibrated(m2, 0.5 * floor)[1] == 0.0
+
+
 def test_self_consistent_residual_is_the_fixed_point_and_its_minimum():
     # per mode and gain, iterating sigma^2 <- alpha + beta J(g, sigma^2) from sigma^2 = alpha
     # converges (beta b(g) < 1) to the closed form (sensor_noise module docstring); the chosen

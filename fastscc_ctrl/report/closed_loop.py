@@ -271,7 +271,8 @@ def _rejection_figure(summary, config):
         ax.semilogx(f, r["measured_db"], color=f"C{i}", label=f"{_label(name)}: measured PSD_CL / PSD_OL")
         og = r.get("optical_gain", 1.0)
         ax.semilogx(f, r["model_db"], color=f"C{i}", ls="--",
-                    label=f"{_label(name)}: discrete loop model" + (f" at G g (G = {og:.3f})" if og != 1.0 else ""))
+                    label=f"{_label(name)}: discrete loop model"
+                    + (f" at G g (G = {og:.3f}: optical x reconstructor gain)" if og != 1.0 else ""))
         if og != 1.0:
             ax.semilogx(f, r["model_db_nominal"], color=f"C{i}", ls=":", lw=1, label=f"{_label(name)}: model at g")
     ax.set_xlabel("temporal frequency (Hz)")

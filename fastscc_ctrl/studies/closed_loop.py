@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._atomic import atomic_path
 from ..scc.calibration import noise_to_dm
 from ..scc.config import SCCConfig
 from ..scc.contrast import contrast_annular, contrast_curve, contrast_floor_fitted, photon_noise_limit
@@ -317,8 +318,9 @@ class SimulationConfig:
             ``results.json``, ``telemetry.fits``, ``images.npz``, a gain map per optimised
             map (``gain_map_<model>[_<objective>].fits``, ``gain_map_closed_loop[...]``), the
             controllers of each synthesis (``controllers[_closed_loop][_<objective>].fits``), the
-            LQG controllers (``controllers_lqg[_closed_loop].fits``) and
-            ``telemetry_closed_loop.fits`` with ``closed_loop_map``.
+            LQG controllers (``controllers_lqg[_closed_loop].fits``),
+            ``telemetry_closed_loop.fits`` with ``closed_loop_map``, and ``optical_gain.npy`` (the
+            loop-gain factor per pair the maps were made for) with ``optical_gain`` > 0.
         """
         files = ["results.json", "telemetry.fits", "images.npz"]
         models = (self.gain_model, self.other_model) if self.compare_models else (self.gain_model,)
@@ -337,6 +339,8 @@ class SimulationConfig:
             files += ["controllers_lqg.fits"] + (["controllers_lqg_closed_loop.fits"] if self.closed_loop_map else [])
         if self.closed_loop_map:
             files.append("telemetry_closed_loop.fits")
+        if self.optical_gain > 0:
+            files.append("optical_gain.npy")
         return tuple(files)
 
     @property
@@ -683,6 +687,10 @@ def _simulate(config, seed, workdir, progress, extra):
     lg_cos, lg_sin = modes.split_pairs(recon.loop_gain)
     lg = 0.5 * (lg_cos + lg_sin)
     og = np.where(lg > 0, lg, 1.0) * (1.0 if optical is None else optical.measured)
+    if optical is not None:  # what `gains --optical-gain FILE` reads
+        with atomic_path(workdir / "optical_gain.npy", force=True) as tmp:
+            with open(tmp, "wb") as fh:
+                np.save(fh, og)
     if np.ptp(og) == 0:
         og = float(og.flat[0])
     t0 = time.perf_counter()
@@ -863,6 +871,8 @@ def cutoff_scan(config, cutoffs, seed=1, progress=False, include_map=False):
         Random seed, >= 0.
     progress : bool
         Progress bar on stderr.
+    include_map : bool
+        Also run the MAP reconstructor (the default) beside the truncated SVDs.
 
     Returns
     -------
@@ -1149,8 +1159,6 @@ def write_outputs(out, summary, data):
     summary, data : dict
         From :func:`simulate`.
     """
-    from .._atomic import atomic_path
-
     out = Path(out)
     with atomic_path(out / "results.json", force=True) as tmp:
         tmp.write_text(json.dumps(jsonable({k: summary[k] for k in JSON_KEYS}), indent=2) + "\n")

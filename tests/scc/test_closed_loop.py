@@ -184,7 +184,7 @@ def test_run_simulation_json_keys(tmp_path):
     # the gain map file is what `fastscc-ctrl gains` writes from the telemetry file
     ref = tmp_path / "cli_map.fits"
     assert main(["gains", str(tmp_path / "telemetry.fits"), "--model", "hybrid", "--objective", "frame",
-                 "--nperseg", "64", "--out", str(ref)]) == 0
+                 "--nperseg", "64", "--optical-gain", str(tmp_path / "optical_gain.npy"), "--out", str(ref)]) == 0
     from fastscc_ctrl import GainMap
 
     assert_allclose(GainMap.read(ref).gains, GainMap.read(tmp_path / "gain_map_hybrid.fits").gains)
