@@ -58,7 +58,10 @@ def _one(args):
 
 
 def _label(name):
-    return {"optimised": "map (open-loop telemetry)", MAP: "map with the noise law", LQG: "LQG"}.get(name, name)
+    if name.startswith("g") and name[1:].replace(".", "").isdigit():
+        return f"g = {name[1:]}"
+    return {"open_loop": "open loop", "optimised": "map (open-loop telemetry)", MAP: "map with the noise law",
+            LQG: "LQG"}.get(name, name)
 
 
 def summarise(runs):
@@ -81,19 +84,16 @@ def summarise(runs):
              "| m_H | seed | " + " | ".join(_label(n) for n in names) + " | noise-law map / best constant "
              "| LQG / best constant |",
              "|---|---|" + "---|" * len(names) + "---|---|"]
-    ok = {MAP: [True, True], LQG: [True, True]}
-    ok_open = True
+    ratio_all = {MAP: {}, LQG: {}}
+    worse = []
     for (mag, seed), r in sorted(runs.items()):
         ann = r["contrast_dh_annular"]
         best = min(ann[n] for n in consts)
         ratios = {n: ann[n] / best for n in (MAP, LQG)}
         for n, ratio in ratios.items():
-            if mag > 0 and ratio >= 1:
-                ok[n][0] = False
-            if mag == 0 and ratio > 1.03:
-                ok[n][1] = False
-        if any(ann[n] > ann["open_loop"] for n in names):
-            ok_open = False
+            ratio_all[n].setdefault(mag > 0, []).append(ratio)
+        worse += [f"{_label(n)} at m_H = {mag:g}, seed {seed} ({ann[n] / ann['open_loop']:.3f} x the open loop)"
+                  for n in names if ann[n] > ann["open_loop"]]
         cells = [f"**{ann[n]:.3g}**" if n in (MAP, LQG) else f"{ann[n]:.3g}" for n in names]
         lines.append(f"| {mag:g} | {seed} | " + " | ".join(cells) + f" | {ratios[MAP]:.3f} | {ratios[LQG]:.3f} |")
     lines += ["", "## The sensor: optical gain, reconstructor, noise floor", "",
@@ -114,15 +114,20 @@ def summarise(runs):
         lines.append(f"| {mag:g} | {seed} | {og['measured']:.3f} ± {og['measured_error']:.3f} | "
                      f"{og['truth']:.3f} ± {og['truth_error']:.3f} | {100 * og['relative_error']:+.1f} % | "
                      f"{cal['effective_rank']:.0f} | {cal['noise_to_dm_nm']:.3g} | {db:+.2f} |")
-    checks = {"noise-law map beats every constant gain at m_H = 1.5, 3, 5": ok[MAP][0],
-              "noise-law map within 3 % of the best constant gain at m_H = 0": ok[MAP][1],
-              "LQG beats every constant gain at m_H = 1.5, 3, 5": ok[LQG][0],
-              "LQG within 3 % of the best constant gain at m_H = 0": ok[LQG][1],
-              "no loop worse than the open loop": ok_open,
-              "closed-loop noise floor predicted within 1 dB": ok_noise,
-              "optical gain within 5 % of the truth": ok_og}
-    lines += ["", f"Largest optical-gain error {100 * worst_og:.1f} %; largest noise-floor miss {worst_db:.2f} dB "
-              "(closed loops; the open loop's, with the speckles' own light, is in each run's JSON).", ""]
+    def span(values):
+        return f"{min(values):.3f}-{max(values):.3f} x the best constant gain" if values else "no runs"
+
+    checks = {}
+    for n in (MAP, LQG):
+        faint, bright = ratio_all[n].get(True, []), ratio_all[n].get(False, [])
+        checks[f"{_label(n)} beats every constant gain at m_H > 0 ({span(faint)})"] = bool(faint) and max(faint) < 1
+        checks[f"{_label(n)} within 3 % of the best constant gain at m_H = 0 ({span(bright)})"] = (
+            bool(bright) and max(bright) <= 1.03)
+    checks["no loop worse than the open loop" + (f" (worse: {'; '.join(worse)})" if worse else "")] = not worse
+    checks[f"closed-loop noise floor predicted within 1 dB (largest miss {worst_db:.2f} dB)"] = ok_noise
+    checks[f"optical gain within 5 % of the truth (largest error {100 * worst_og:.1f} %)"] = ok_og
+    lines += ["", "The noise floor column is the closed loops' worst; the open-loop telemetry's row matches by "
+              "construction (the law's coupling is calibrated on it, `AffineNoise.calibrated`).", ""]
     return lines, checks
 
 
@@ -204,7 +209,7 @@ def main(argv=None):
         return 2
     checks = write_report(out, runs)
     for name, ok in checks.items():
-        print(f"{name}: {'yes' if ok else 'no'}")
+        print(f"{'yes' if ok else 'no '}  {name}")
     return 0
 
 
