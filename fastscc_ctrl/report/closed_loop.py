@@ -602,12 +602,18 @@ def closed_loop_markdown(summary, config, command=None, load=None):
     gmap = summary.get("gain_map", {}).get("optimised")
     if gmap and "mean_by_kx" in gmap:
         kx, mean = np.asarray(gmap["mean_by_kx"][0]), np.asarray(gmap["mean_by_kx"][1])
-        lines.append(f"- The map's shape: mean gain {mean[0]:.2f} at kx = {kx[0]:g} rising to {mean[-1]:.2f} at "
-                     f"kx = {kx[-1]:g} cycles/D (wind {c.wind_speed:g} m/s at {c.wind_direction_deg:g} deg): in "
-                     "frozen flow a pair's speckles oscillate at k . v / D, so the rejection bandwidth a pair "
-                     "needs grows with its frequency along the wind. The paper's map is high near the star and "
-                     "low far from it (the speckles' SNR); here the speckles' temporal frequency sets the "
-                     "ordering instead.")
+        if mean[-1] > mean[0]:
+            lines.append(f"- The map's shape: mean gain {mean[0]:.2f} at kx = {kx[0]:g} rising to {mean[-1]:.2f} at "
+                         f"kx = {kx[-1]:g} cycles/D (wind {c.wind_speed:g} m/s at {c.wind_direction_deg:g} deg): "
+                         "in frozen flow a pair's speckles oscillate at k . v / D, so the rejection bandwidth a "
+                         "pair needs grows with its frequency along the wind. The paper's map is high near the "
+                         "star and low far from it (the speckles' SNR); here the speckles' temporal frequency "
+                         "sets the ordering instead.")
+        else:
+            lines.append(f"- The map's shape: mean gain {mean[0]:.2f} at kx = {kx[0]:g} falling to {mean[-1]:.2f} at "
+                         f"kx = {kx[-1]:g} cycles/D: high near the star and low far from it, the paper's figure 6 "
+                         "ordering: the speckles' SNR (the SNR regime below) falls with separation, and where "
+                         "the noise dominates a pair's telemetry its gain goes to 0.")
     lg = summary.get("low_gain_region") or {}
     if lg.get("n_pairs"):
         lc = lg["contrast"]
@@ -626,8 +632,9 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         f"over the dark hole ({_e(cdh['optimised'])}), "
         f"{100 * (floor['contrast_dh_annular'] / ann['optimised']) ** 2:.0f} % with the annular definition; "
         f"{100 * (floor['contrast_dh'] / cdh[best_const]) ** 2:.0f} % of {_label(best_const)}'s "
-        f"({_e(cdh[best_const])}), so its full-dark-hole value is close to that floor, and the annular one "
-        "ranks the loops on the speckles themselves.",
+        f"({_e(cdh[best_const])}), so its full-dark-hole value is "
+        + ("close to that floor" if (floor["contrast_dh"] / cdh[best_const]) ** 2 >= 0.5 else "well above that floor")
+        + ", and the annular one ranks the loops on the speckles themselves.",
         "",
     ]
     lines += _sensor_markdown(summary, config)
