@@ -19,8 +19,9 @@ Per frame, everything precomputed (all exact evaluations of the float64 referenc
    positions), since ``Re((a - i b) e^{i theta}) = a cos theta + b sin theta``. That is
    two small complex products instead of the N^2 x N^2 matrix of the probes.
 
-With the tuned (small) SVD cutoff the matrix W is full rank, so no low-rank factorisation
-is kept: step 2 is one float32 matrix-vector product of n_active x 2 n_points.
+The matrix W (the MAP one, or the truncated SVD's with its small tuned cutoff) is dense and
+of full rank, so no low-rank factorisation is kept: step 2 is one float32 matrix-vector
+product of n_active x 2 n_points.
 """
 
 import numpy as np
