@@ -251,9 +251,9 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         below it), and taken out of the PSD; the record's residual is its mean square less that
         noise; the law's coupling is scaled to reproduce that noise
         (:meth:`~fastscc_ctrl.sensor_noise.AffineNoise.calibrated`: one factor, the floor kept,
-        ``diagnostics["noise_coupling_scale"]``); each mode's gain minimises the self-consistent frame residual with the noise its
-        own loop will have (:func:`noise_law_gains`), the other modes' contributions iterated
-        to their fixed point. Integrators and leaky integrators on the measured spectrum, frame
+        ``diagnostics["noise_coupling_scale"]``); each mode's gain minimises the self-consistent
+        frame residual with the noise its own loop will have (:func:`noise_law_gains`), the other
+        modes' contributions iterated to their fixed point. Integrators and leaky integrators on the measured spectrum, frame
         objective. None (default): the noise is the record's, as measured.
 
     Returns

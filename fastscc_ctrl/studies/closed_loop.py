@@ -570,17 +570,12 @@ def _optical_gain(eng, dither, truth_states, seed):
     weights = np.bincount(eng.lag, weights=eng.weight)
     u = modes.join_pairs(np.array(dither.cos_state.history), np.array(dither.sin_state.history))
     d, se = dither_response(dither.coeffs, u, weights)
-    act = modes.active
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = np.where(act, d / day, np.nan)
-        ratio_se = np.where(act, se / day, np.nan)
     t0 = time.perf_counter()
     truth, truth_se = response_diagonal(eng.system, eng.recon, np.array(truth_states),
                                         np.random.default_rng(np.random.SeedSequence([seed, 7])))
     eng.prof["optics"] += time.perf_counter() - t0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t_ratio = np.where(act, truth / day, np.nan)
-        t_se = np.where(act, truth_se / day, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):  # over the daytime response; NaN off the active modes
+        ratio, ratio_se, t_ratio, t_se = (np.where(modes.active, x / day, np.nan) for x in (d, se, truth, truth_se))
     g, g_se = pooled_gain(ratio, ratio_se)
     gt, gt_se = pooled_gain(t_ratio, t_se)
     return OpticalGain(g, g_se, gt, gt_se, ratio, t_ratio, ratio_se, t_se, np.hypot(modes.kx, modes.ky))
@@ -791,6 +786,8 @@ def _simulate(config, seed, workdir, progress, extra):
     outer = dh & (r_grid > split) & (r_grid <= c.dark_hole_size)
     rejection = _rejection(runs, modes, config, og)
     measured = _measured_noise((cos, sin), runs, modes, config, controllers, og)
+    # each loop's image less the floor's, fitted by least squares: (contrast, the floor's amplitude)
+    floor_fits = {k: contrast_floor_fitted(im, floor_img, peak, dh) for k, im in images.items()}
     summary = {
         "contrast_dh": {r.name: r.contrast_t[-1] for r in runs},
         "photon_noise_limit": {r.name: r.limit_t[-1] for r in runs},
@@ -798,7 +795,7 @@ def _simulate(config, seed, workdir, progress, extra):
                      "images_computed": (n_ol + n_cl * len(runs)) * eng.mid.size},
         "wall_s": None,
         "contrast_dh_annular": {r.name: r.annular_t[-1] for r in runs},
-        "contrast_dh_floor_fitted": {k: contrast_floor_fitted(im, floor_img, peak, dh)[0] for k, im in images.items()},
+        "contrast_dh_floor_fitted": {k: fit[0] for k, fit in floor_fits.items()},
         "algorithmic_photon_noise_limit": runs[0].limit_t[-1],
         "contrast_inner": {k: _c5(im, inner, peak) for k, im in images.items()},
         "contrast_outer": {k: _c5(im, outer, peak) for k, im in images.items()},
@@ -808,8 +805,7 @@ def _simulate(config, seed, workdir, progress, extra):
                           "contrast_dh_annular": contrast_annular(floor_img, u_det, peak, dh),
                           # the floor's least-squares amplitude in each loop's image (the floor's and
                           # any light of its shape)
-                          "amplitude_in_loop": {k: contrast_floor_fitted(im, floor_img, peak, dh)[1]
-                                                for k, im in images.items()}},
+                          "amplitude_in_loop": {k: fit[1] for k, fit in floor_fits.items()}},
         "rejection": rejection,
         "loop_gain_planned": {"median": float(np.median(og)), "min": float(np.min(og)), "max": float(np.max(og))},
         "optical_gain": None if optical is None else {
