@@ -15,7 +15,7 @@ from ._files import legend_below, save_figure
 __all__ = ["REPORT_FILES", "BEYOND_FILE", "report_files", "write_closed_loop_figures", "closed_loop_markdown"]
 
 REPORT_FILES = ("README.md", "contrast_vs_time.png", "contrast_curves.png", "images.png", "gains.png",
-                "rejection.png")
+                "rejection.png", "atmosphere.png")
 
 _LABELS = {"open_loop": "open loop (g = 0)", "optimised": "optimised map", "optimised_discrete":
            "optimised map (discrete model)", "optimised_hybrid": "optimised map (hybrid model)",
@@ -263,6 +263,141 @@ def _gains_figure(summary, data, config):
     return fig
 
 
+def _psd_pairs(config):
+    """Pairs whose telemetry PSDs the atmosphere figure shows: radii 6, 10, 14 lambda/D (those
+    inside the controlled band) along 0, 45 and 90 degrees."""
+    c = config.scc
+    radii = [r for r in (6.0, 10.0, 14.0) if c.effective_iwa < r < c.dark_hole_size] or [
+        0.5 * (c.effective_iwa + c.dark_hole_size)]
+    return radii, (0.0, 45.0, 90.0)
+
+
+def _atmosphere_figure(summary, data, config):
+    from ..studies.closed_loop import pair_psd
+
+    modes = data["system"].modes
+    f, psd = pair_psd(data["telemetry"], config.ts, config.nperseg or REJECTION_NPERSEG)
+    kxu, kyu = np.unique(modes.kx), np.unique(modes.ky)
+    active = modes.split_pairs(modes.active)[0]
+    radii, angles = _psd_pairs(config)
+    fig = Figure(figsize=(15, 8.4), layout="constrained")
+    top = fig.subplots(2, 3)
+    for ax, r in zip(top[0], radii + [None] * (3 - len(radii))):
+        if r is None:
+            ax.set_axis_off()
+            continue
+        for j, a in enumerate(angles):
+            kx, ky = r * np.cos(np.radians(a)), r * np.sin(np.radians(a))
+            iy, ix = int(np.argmin(np.abs(kyu - ky))), int(np.argmin(np.abs(kxu - kx)))
+            if not active[iy, ix]:
+                continue
+            ax.loglog(f[1:], psd[1:, iy, ix], color=f"C{j}",
+                      label=f"({kxu[ix]:g}, {kyu[iy]:g}) λ/D, {np.degrees(np.arctan2(kyu[iy], kxu[ix])):.0f}°")
+        ax.set_xlabel("temporal frequency (Hz)")
+        ax.set_ylabel("open-loop PSD, cos + sin (1/Hz)")
+        ax.set_title(f"(a) telemetry PSDs at |k| ≈ {r:g} λ/D")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8, title="pair (kx, ky), angle")
+    ax_r, ax_a, ax_v = top[1]
+    for name, style in (("optimised", "-"), ("optimised_noise_law", "--")):
+        prof = summary.get("gain_map", {}).get(name, {}).get("radial")
+        if not prof:
+            continue
+        rr = np.asarray(prof["radius"])
+        ax_r.plot(rr, prof["median"], style, color=_color(name, 0), marker="o", ms=3, label=f"{_label(name)}: median")
+        ax_r.fill_between(rr, prof["p16"], prof["p84"], color=_color(name, 0), alpha=0.2,
+                          label=f"{_label(name)}: 16-84 % of the pairs")
+        az = summary["gain_map"][name]["azimuthal"]
+        for i, (lo, hi) in enumerate(zip(az["rings"][:-1], az["rings"][1:])):
+            ax_a.plot(az["angle_deg"], az["median"][i], style, color=f"C{i}", marker="o", ms=3,
+                      label=f"{_label(name)}, {lo:.1f}-{hi:.1f} λ/D")
+    ax_r.set_xlabel("pair radius |k| (λ/D)")
+    ax_r.set_ylabel("gain")
+    ax_r.set_title("(b) the gain map's radial profile")
+    ax_r.grid(True, alpha=0.3)
+    ax_r.legend(fontsize=8)
+    ax_a.set_xlabel("pair angle atan2(ky, kx) mod 180 (degrees)")
+    ax_a.set_ylabel("median gain")
+    ax_a.set_title("(c) azimuthal profile, per third of the radii")
+    ax_a.set_xticks(np.arange(0, 181, 30))
+    ax_a.grid(True, alpha=0.3)
+    ax_a.legend(fontsize=7)
+    var = np.sum(psd, axis=0) * (f[1] - f[0])
+    kxx, kyy = np.meshgrid(kxu, kyu)
+    rad = np.hypot(kxx, kyy)[active]
+    ax_v.semilogy(rad, var[active], ".", ms=3, color="0.4", label="one pair")
+    edges = np.arange(np.floor(rad.min()), rad.max() + 1.0, 1.0)
+    mid = [0.5 * (lo + hi) for lo, hi in zip(edges[:-1], edges[1:]) if np.any((rad >= lo) & (rad < hi))]
+    med = [np.median(var[active][(rad >= lo) & (rad < hi)]) for lo, hi in zip(edges[:-1], edges[1:])
+           if np.any((rad >= lo) & (rad < hi))]
+    ax_v.semilogy(mid, med, "k-", label="median per 1 λ/D ring")
+    ax_v.set_xlabel("pair radius |k| (λ/D)")
+    ax_v.set_ylabel("open-loop variance, cos + sin (probe units²)")
+    ax_v.set_title("(d) the telemetry's variance per pair")
+    ax_v.grid(True, which="both", alpha=0.3)
+    ax_v.legend(fontsize=8)
+    fig.suptitle(f"atmosphere: {_atmosphere_words(summary.get('atmosphere') or {}, config)}", fontsize=11)
+    return fig
+
+
+def _atmosphere_words(atm, config):
+    """One line naming the run's atmosphere."""
+    c = config.scc
+    model = atm.get("model", "frozen")
+    if model == "frozen":
+        return (f"one frozen-flow k^-{c.atmosphere_exponent:g} screen, {1e9 * c.atmosphere_rms:.0f} nm rms, "
+                f"{c.wind_speed:g} m/s at {c.wind_direction_deg:g}°")
+    if model == "cube":
+        return f"phase cube {atm.get('cube', '')}, {atm.get('rms_nm', float('nan')):.0f} nm rms"
+    layers = ", ".join(f"{x['speed']:g} m/s at {x['direction_deg']:g}°" for x in atm.get("layers", []))
+    words = f"{len(atm.get('layers', []))} boiling layers ({layers}), {atm.get('rms_nm', float('nan')):.0f} nm rms"
+    if model == "xao":
+        ao = atm["ao"]
+        words = (f"XAO residual ({ao['n_actuators']} x {ao['n_actuators']} Shack-Hartmann at {ao['frame_rate']:g} Hz, "
+                 f"gain {ao['gain']:g}) of {words}")
+    return words
+
+
+def _atmosphere_markdown(summary, config):
+    """The report's section on the atmosphere: model, budget, PSD shape, gain profiles."""
+    atm = summary.get("atmosphere") or {}
+    if not atm:
+        return []
+    lines = ["## The atmosphere", "", f"{_atmosphere_words(atm, config)[0].upper()}{_atmosphere_words(atm, config)[1:]}"
+             + (f"; screens of {atm['screen_diameters']} pupil diameters" if atm.get("screen_diameters") else "")
+             + (f", repeating after {atm['wrap_time_s']:.2f} s" if atm.get("wrap_time_s") else
+                ", the cube never replayed" if atm["model"] == "cube" else
+                ", each boiling layer decorrelated (< 1 %) before it wraps around its screen") + "."]
+    if atm["model"] in ("layers", "xao"):
+        lay = atm["layers"]
+        lines += ["", "| layer | weight | speed (m/s) | direction (deg) | coherence time (s) |", "|---|---|---|---|---|"]
+        lines += [f"| {i + 1} | {x['weight']:g} | {x['speed']:g} | {x['direction_deg']:g} | {x['coherence_time']} |"
+                  for i, x in enumerate(lay)]
+    if atm.get("budget_nm"):
+        b = atm["budget_nm"]
+        lines += ["", "Residual budget over the pupil (nm rms, expected): "
+                  f"fitting (beyond the AO's control radius) {b['fitting']:.1f}, servo lag {b['servo']:.1f}, "
+                  f"aliasing {b['aliasing']:.1f}, WFS noise {b['noise']:.1f}; total {b['total']:.1f}."]
+    prof = summary.get("gain_map", {}).get("optimised", {}).get("radial")
+    if prof and prof.get("radius"):
+        rr, med = np.asarray(prof["radius"]), np.asarray(prof["median"])
+        i_max = int(np.argmax(med))
+        lines += ["", f"The optimised map's median gain per ring (figure below, panel b): {med[0]:.2f} at "
+                  f"{rr[0]:g} λ/D, highest {med[i_max]:.2f} at {rr[i_max]:g} λ/D, {med[-1]:.2f} at {rr[-1]:g} λ/D."]
+        az = summary["gain_map"]["optimised"]["azimuthal"]
+        spread = [np.nanmax(m) - np.nanmin(m) for m in az["median"] if np.any(np.isfinite(m))]
+        if spread:
+            lines[-1] += (" Its azimuthal profile (panel c) spans up to "
+                          f"{max(spread):.2f} in gain within a ring: "
+                          + ("the map depends on the pair's direction (the wind's)." if max(spread) > 0.25 * np.nanmax(med)
+                             else "nearly isotropic."))
+    lines += ["", "![atmosphere](atmosphere.png)", "",
+              "Panel a: the open-loop telemetry's PSD of pairs at three radii along three directions (Welch "
+              f"{config.nperseg or REJECTION_NPERSEG}-frame segments); d: each pair's open-loop variance against "
+              "its radius.", ""]
+    return lines
+
+
 def _rejection_figure(summary, config):
     fig = Figure(figsize=(7.5, 4.5), layout="constrained")
     ax = fig.subplots()
@@ -306,6 +441,7 @@ def write_closed_loop_figures(folder, summary, data, config):
     save_figure(_images_figure(data, config), folder / "images.png")
     save_figure(_gains_figure(summary, data, config), folder / "gains.png")
     save_figure(_rejection_figure(summary, config), folder / "rejection.png")
+    save_figure(_atmosphere_figure(summary, data, config), folder / "atmosphere.png")
     if _comparisons(config):
         save_figure(_beyond_figure(data, config), folder / BEYOND_FILE)
 
@@ -602,7 +738,10 @@ def closed_loop_markdown(summary, config, command=None, load=None):
     gmap = summary.get("gain_map", {}).get("optimised")
     if gmap and "mean_by_kx" in gmap:
         kx, mean = np.asarray(gmap["mean_by_kx"][0]), np.asarray(gmap["mean_by_kx"][1])
-        if mean[-1] > mean[0]:
+        if config.atmosphere.model != "frozen":
+            lines.append(f"- The map's shape: mean gain {mean[0]:.2f} at kx = {kx[0]:g} and {mean[-1]:.2f} at kx = "
+                         f"{kx[-1]:g} cycles/D; its radial and azimuthal profiles are in the atmosphere section.")
+        elif mean[-1] > mean[0]:
             lines.append(f"- The map's shape: mean gain {mean[0]:.2f} at kx = {kx[0]:g} rising to {mean[-1]:.2f} at "
                          f"kx = {kx[-1]:g} cycles/D (wind {c.wind_speed:g} m/s at {c.wind_direction_deg:g} deg): "
                          "in frozen flow a pair's speckles oscillate at k . v / D, so the rejection bandwidth a "
@@ -641,6 +780,7 @@ def closed_loop_markdown(summary, config, command=None, load=None):
     lines += _beyond_markdown(summary, config)
     lines += _snr_markdown(summary, config)
     lines += _noise_markdown(summary)
+    lines += _atmosphere_markdown(summary, config)
     lines += [
         "## Figures",
         "",
@@ -659,10 +799,14 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         "",
         "Rejection: PSD of the closed-loop coefficients over the PSD of the open-loop coefficients over the "
         "same frames, summed over the brightest quarter of the controlled pairs, against |H_rej|² of the "
-        "exact discrete loop model. Each pair's open-loop power is a frozen-flow line at kx v / D (1.25 Hz per "
-        "cycle/D here); between and below the lines the ratio measures the closed loop's noise floor and the "
-        "window's leakage rather than |H_rej|², and above ~30 Hz (photon noise) the closed loop's lower noise "
-        "(Answers). `tests/scc/test_closed_loop.py` checks the ratio against the model where the lines are.",
+        "exact discrete loop model. "
+        + (f"Each pair's open-loop power is a frozen-flow line at kx v / D ({c.wind_speed / c.diameter:g} Hz per "
+           "cycle/D here); between and below the lines the ratio measures the closed loop's noise floor and the "
+           "window's leakage rather than |H_rej|², and above ~30 Hz (photon noise) the closed loop's lower noise "
+           "(Answers). `tests/scc/test_closed_loop.py` checks the ratio against the model where the lines are."
+           if config.atmosphere.model == "frozen" else
+           "The open-loop power is broadband here (the atmosphere section); where the photon noise dominates "
+           "the ratio measures the closed loop's lower noise rather than |H_rej|²."),
         "",
         "## Where the time goes",
         "",

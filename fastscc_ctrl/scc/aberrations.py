@@ -226,7 +226,7 @@ def projection_variance(n, exponent, rms, pupil, patterns):
     return out * (rms**2 / mean_square if mean_square > 0 else 0.0)
 
 
-def modal_variance(config, probe_opd, pupil):
+def modal_variance(config, probe_opd, pupil, atmosphere=None):
     """Expected variance of each mode's coefficient under the static phase and the atmosphere.
 
     A coefficient is the least-squares projection of the pupil OPD on the mode's pupil OPD P_k
@@ -246,6 +246,9 @@ def modal_variance(config, probe_opd, pupil):
         Pupil OPD (m) of each mode at coefficient 1.
     pupil : ndarray, shape (n_pupil, n_pupil)
         Pupil support (:func:`~fastscc_ctrl.scc.optics.pupil_support`).
+    atmosphere : object with ``projection_variance(patterns)``, optional
+        The atmosphere of :mod:`fastscc_ctrl.scc.atmosphere`, whose own spectrum replaces the
+        configuration's power law (``atmosphere_rms``/``_exponent``).
 
     Returns
     -------
@@ -257,8 +260,12 @@ def modal_variance(config, probe_opd, pupil):
     q = q - pupil * (q.sum(axis=(-2, -1)) / pupil.sum())[:, None, None]
     norm = np.einsum("kij,kij->k", q, probe_opd)
     var = np.zeros(len(probe_opd))
-    for exponent, rms in ((config.static_phase_exponent, config.static_phase_rms),
-                          (config.atmosphere_exponent, config.atmosphere_rms)):
+    screens = [(config.static_phase_exponent, config.static_phase_rms)]
+    if atmosphere is None:
+        screens.append((config.atmosphere_exponent, config.atmosphere_rms))
+    else:
+        var += atmosphere.projection_variance(q)
+    for exponent, rms in screens:
         if rms > 0:
             var += projection_variance(config.n_pupil, exponent, rms, pupil, q)
     return var / norm**2

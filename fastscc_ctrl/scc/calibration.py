@@ -154,7 +154,7 @@ class Reconstructor:
         return RealTimeReconstructor(self.optics, self.modes, self.matrix, self.probe_amplitude)
 
 
-def calibrate(system, batch=32, progress=None, mean_image=None):
+def calibrate(system, batch=32, progress=None, mean_image=None, atmosphere=None):
     """Record the probe images and build the reconstructor (section 3.1 of the paper).
 
     Parameters
@@ -170,6 +170,9 @@ def calibrate(system, batch=32, progress=None, mean_image=None):
         The open loop's mean image (fractions of the entrance flux), whose photon noise the MAP
         reconstructor weighs (:func:`element_noise`); default the flat-DM image of ``system``
         (no atmosphere).
+    atmosphere : object with ``projection_variance(patterns)``, optional
+        The run's atmosphere (:mod:`fastscc_ctrl.scc.atmosphere`), whose own spatial spectrum
+        gives the MAP prior's atmospheric part; default the configuration's power law.
 
     Returns
     -------
@@ -195,7 +198,7 @@ def calibrate(system, batch=32, progress=None, mean_image=None):
     if system.config.reconstructor == "map":
         prior = np.zeros(modes.n_modes)
         prior[active] = modal_variance(system.config, system.dm.opd(amp * modes.patterns[active]),
-                                       pupil_support(system.config))
+                                       pupil_support(system.config), atmosphere)
         noise = element_noise(system.optics, flat if mean_image is None else mean_image, system.n_photons)
     return Reconstructor(system.optics, modes, refs, amp, system.config.svd_cutoff, time.perf_counter() - t0,
                          prior=prior, noise=noise)

@@ -1,7 +1,7 @@
 """The SCC closed-loop engine: the instrument, its calibration, the atmosphere and the frame loop.
 
 :class:`ClosedLoopEngine` holds what every loop of a run shares: the SCC (optics, static
-aberrations, DM), its calibration and real-time reconstructor, the frozen-flow atmosphere and
+aberrations, DM), its calibration and real-time reconstructor, the atmosphere and
 the photon noise; :meth:`ClosedLoopEngine.frame` advances any number of loops
 (:class:`ClosedLoopRun`, one controller per sine/cosine pair each) by one frame in lockstep,
 over the same atmosphere. The studies (:mod:`fastscc_ctrl.studies`) set up runs on it.
@@ -34,6 +34,7 @@ import time
 import numpy as np
 
 from .aberrations import FrozenFlowScreen, static_aberrations
+from .atmosphere import make_atmosphere_model
 from .calibration import calibrate
 from .contrast import contrast_annular, photon_noise_limit
 from .optics import pupil_support
@@ -112,13 +113,16 @@ class ClosedLoopRun:
 
 
 def make_atmosphere(config, rng, duration=None):
-    """The frozen-flow screen, long enough not to repeat during ``duration`` seconds of wind.
+    """The run's atmosphere, long enough not to repeat during ``duration`` seconds.
+
+    The paper's frozen-flow screen (``atmosphere.model = "frozen"``), or the layers, XAO
+    residual or phase cube of :mod:`fastscc_ctrl.scc.atmosphere`.
 
     Parameters
     ----------
     config : SimulationConfig
-        Its ``scc`` (wind speed, diameter, frame time), ``screen_size`` (0: the smallest power
-        of two of pupil diameters that the run does not cross) and loop lengths.
+        Its ``scc`` (wind speed, diameter, frame time), ``atmosphere``, ``screen_size`` (0: the
+        smallest power of two of pupil diameters that the run does not cross) and loop lengths.
     rng : numpy.random.Generator
         The atmosphere's random stream.
     duration : float, optional
@@ -126,16 +130,18 @@ def make_atmosphere(config, rng, duration=None):
 
     Returns
     -------
-    FrozenFlowScreen
+    FrozenFlowScreen, FourierAtmosphere or CubeAtmosphere
 
     Raises
     ------
     ValueError
-        The run needs more than the largest screen (64 pupil diameters).
+        The run needs more than the largest screen (64 pupil diameters) or the cube holds.
     """
     c = config.scc
     if duration is None:
         duration = (config.open_loop_frames + config.closed_loop_frames + 1) * c.frame_time
+    if config.atmosphere.model != "frozen":
+        return make_atmosphere_model(config, rng, duration, config.screen_size)
     size = config.screen_size
     if size == 0:
         crossing = c.wind_speed * duration / c.diameter
@@ -219,7 +225,8 @@ class ClosedLoopEngine:
             # noiseless images of 8 instants spread over the open-loop window
             times = np.arange(8) * (config.open_loop_frames * c.frame_time / 8)
             self.mean_image = np.mean([self.system.image(None, self.atm.opd(t)) for t in times], axis=0)
-        self.recon = calibrate(self.system, mean_image=self.mean_image)
+        self.recon = calibrate(self.system, mean_image=self.mean_image,
+                               atmosphere=None if config.atmosphere.model == "frozen" else self.atm)
         self.prof["calibration"] = time.perf_counter() - t0
         self.mid, self.weight, self.lag = frame_segments(config.plant, config.substeps)
         self.n_lag = int(self.lag.max())

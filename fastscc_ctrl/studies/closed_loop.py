@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import atomic_path
+from ..scc.atmosphere import AtmosphereConfig
 from ..scc.calibration import noise_to_dm
 from ..scc.config import SCCConfig
 from ..scc.contrast import contrast_annular, contrast_curve, contrast_floor_fitted, photon_noise_limit
@@ -39,7 +40,8 @@ from ..scc.system import SCCSystem
 from ..telemetry import write_telemetry
 
 __all__ = ["SimulationConfig", "simulate", "run_simulation", "write_outputs", "cutoff_scan",
-           "split_radius", "pair_psd", "jsonable", "JSON_KEYS", "REJECTION_NPERSEG"]
+           "split_radius", "pair_psd", "jsonable", "gain_profiles", "atmosphere_summary", "JSON_KEYS",
+           "REJECTION_NPERSEG"]
 
 _MODELS = ("hybrid", "discrete")
 #: Welch segment length of the measured rejection when ``nperseg`` is 0 (the multitaper maps).
@@ -48,7 +50,7 @@ REJECTION_NPERSEG = 256
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular", "contrast_dh_floor_fitted",
              "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "measured_residual", "low_gain_region", "pinhole_floor",
-             "rejection", "optical_gain", "loop_gain_planned", "gain_map", "synthesis", "noise_law", "snr_regime", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
+             "rejection", "optical_gain", "loop_gain_planned", "atmosphere", "gain_map", "synthesis", "noise_law", "snr_regime", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
 
 _OBJECTIVES = ("frame", "science")
 
@@ -165,6 +167,10 @@ class SimulationConfig:
         diameters cannot cover (a given size may repeat).
     time_samples : int
         Times at which the contrast of the growing exposure is evaluated, in [2, 1000].
+    atmosphere : AtmosphereConfig
+        The ``[atmosphere]`` table (:mod:`fastscc_ctrl.scc.atmosphere`): the paper's one
+        frozen-flow screen (default), layers with boiling, an extreme-AO residual or a phase
+        cube. ``screen_size`` applies to the layers too.
     """
 
     scc: SCCConfig = dataclasses.field(default_factory=lambda: SCCConfig(dark_hole="full"))
@@ -190,10 +196,12 @@ class SimulationConfig:
     static_aberrations: bool = True
     screen_size: int = 0
     time_samples: int = 40
+    atmosphere: AtmosphereConfig = dataclasses.field(default_factory=AtmosphereConfig)
 
     def __post_init__(self):
         if not isinstance(self.scc, SCCConfig):
             raise ValueError(f"scc must be an SCCConfig, got {type(self.scc).__name__}")
+        object.__setattr__(self, "atmosphere", AtmosphereConfig.from_dict(self.atmosphere))
         ts = self.scc.frame_time
         _check_number("delay", self.delay, 0.0, 10 * ts)
         _check_number("substeps", self.substeps, 1, 64, integer=True)
@@ -357,6 +365,7 @@ class SimulationConfig:
         """
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "scc"}
         d["gains"] = list(self.gains)
+        d["atmosphere"] = self.atmosphere.to_dict()
         return {**d, **self.scc.to_dict()}
 
     @classmethod
@@ -432,6 +441,9 @@ class SimulationConfig:
         gm = table.get("gain_map")
         if isinstance(gm, str) and gm and not Path(gm).is_absolute():
             table["gain_map"] = str(path.parent / gm)
+        cube = data.get("atmosphere", {}).get("cube") if isinstance(data.get("atmosphere"), dict) else None
+        if isinstance(cube, str) and cube and not Path(cube).is_absolute():
+            data["atmosphere"]["cube"] = str(path.parent / cube)
         try:
             return cls.from_dict(data)
         except ValueError as exc:
@@ -813,6 +825,7 @@ def _simulate(config, seed, workdir, progress, extra):
             "truth": optical.truth, "truth_error": optical.truth_error,
             "relative_error": optical.measured / optical.truth - 1, "dither": config.optical_gain,
             "frames": n_dither, "by_radius": optical.by_radius(np.arange(c.effective_iwa, c.dark_hole_size * 1.5, 2.0))},
+        "atmosphere": atmosphere_summary(eng.atm, config),
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "synthesis": {name: info for name, (_, info) in synth.items()},
         "noise_law": None if law is None else _noise_check(law, measured, modes, maps["optimised_noise_law"]),
@@ -1029,13 +1042,112 @@ def _low_gain_region(gm, modes, images, u, dh, peak, threshold=0.05):
 
 
 def _map_summary(gm, modes):
-    """Range, counts and the mean gain per kx column (controlled pairs) of a gain map."""
+    """Range, counts, the mean gain per kx column and the radial and azimuthal profiles
+    (:func:`gain_profiles`) of a gain map's controlled pairs."""
     on = ~gm.masked
     kx = np.unique(modes.kx)
     cols = [(float(k), float(np.mean(gm.gains[:, j][on[:, j]]))) for j, k in enumerate(kx) if on[:, j].any()]
     return {"min": float(np.min(gm.gains[on])), "max": float(np.max(gm.gains[on])), "mean": float(np.mean(gm.gains[on])),
             "n_controlled": int(on.sum()), "n_low_snr": int(gm.low_snr.sum()),
-            "mean_by_kx": [[k for k, _ in cols], [m for _, m in cols]]}
+            "mean_by_kx": [[k for k, _ in cols], [m for _, m in cols]], **gain_profiles(gm.gains, on, modes)}
+
+
+def gain_profiles(gains, controlled, modes, ring=1.0, sector_deg=30.0):
+    """Radial and azimuthal profiles of per-pair values (a gain map's gains).
+
+    A pair (kx, ky) sits at radius |k| (cycles/D = lambda/D) and angle atan2(ky, kx) modulo
+    180 degrees (the pair and its mirror -k are one mode).
+
+    Parameters
+    ----------
+    gains : ndarray, shape (n_ky, n_kx)
+        Per-pair values in the pair layout.
+    controlled : ndarray of bool, same shape
+        The pairs to use.
+    modes : FourierModes
+        The pair layout's frequencies.
+    ring : float
+        Radial bin width (lambda/D).
+    sector_deg : float
+        Azimuthal bin width (degrees).
+
+    Returns
+    -------
+    dict
+        ``radial``: ``{"radius", "median", "p16", "p84", "n"}`` per ring of pairs;
+        ``azimuthal``: ``{"angle_deg", "median", "n"}`` per sector, in each third of the
+        controlled radii (``"rings"``: their edges).
+    """
+    ky, kx = np.unique(modes.ky), np.unique(modes.kx)
+    kxx, kyy = np.meshgrid(kx, ky)
+    r = np.hypot(kxx, kyy)[controlled]
+    ang = np.degrees(np.arctan2(kyy, kxx))[controlled] % 180.0
+    g = np.asarray(gains, float)[controlled]
+    if g.size == 0:
+        return {"radial": {}, "azimuthal": {}}
+    edges = np.arange(np.floor(r.min()), r.max() + ring, ring)
+    radial = {"radius": [], "median": [], "p16": [], "p84": [], "n": []}
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (r >= lo) & (r < hi)
+        if sel.any():
+            radial["radius"].append(float(0.5 * (lo + hi)))
+            radial["median"].append(float(np.median(g[sel])))
+            radial["p16"].append(float(np.percentile(g[sel], 16)))
+            radial["p84"].append(float(np.percentile(g[sel], 84)))
+            radial["n"].append(int(sel.sum()))
+    rings = np.linspace(r.min(), r.max() + 1e-9, 4)
+    sectors = np.arange(0.0, 180.0 + 1e-9, sector_deg)
+    az = {"rings": [float(x) for x in rings], "angle_deg": [float(x) for x in 0.5 * (sectors[:-1] + sectors[1:])],
+          "median": [], "n": []}
+    for lo, hi in zip(rings[:-1], rings[1:]):
+        med, cnt = [], []
+        for a0, a1 in zip(sectors[:-1], sectors[1:]):
+            sel = (r >= lo) & (r < hi) & (ang >= a0) & (ang < a1)
+            med.append(float(np.median(g[sel])) if sel.any() else float("nan"))
+            cnt.append(int(sel.sum()))
+        az["median"].append(med)
+        az["n"].append(cnt)
+    return {"radial": radial, "azimuthal": az}
+
+
+def atmosphere_summary(atm, config):
+    """What the run's atmosphere was: model, rms, screen and layers (and the AO's budget).
+
+    Parameters
+    ----------
+    atm : FrozenFlowScreen, FourierAtmosphere or CubeAtmosphere
+        The engine's atmosphere.
+    config : SimulationConfig
+
+    Returns
+    -------
+    dict
+        ``model``, ``rms_nm`` (expected over the pupil, piston removed; the configured rms for
+        the frozen screen, the cube's mean over its frames), ``screen_diameters``,
+        ``wrap_time_s``, ``layers``; for ``"xao"`` ``budget_nm`` (fitting, servo, aliasing,
+        noise) and ``ao``.
+    """
+    a = config.atmosphere
+    c = config.scc
+    out = {"model": a.model, "wrap_time_s": None if math.isinf(atm.wrap_time) else float(atm.wrap_time)}
+    if a.model == "frozen":
+        out.update(rms_nm=1e9 * c.atmosphere_rms, screen_diameters=atm.n_screen // atm.n_pupil,
+                   layers=[{"weight": 1.0, "speed": c.wind_speed, "direction_deg": c.wind_direction_deg,
+                            "coherence_time": "inf"}])
+    elif a.model == "cube":
+        times = np.linspace(0, atm.wrap_time, 16)
+        pupil = atm._pupil
+        out.update(rms_nm=1e9 * float(np.sqrt(np.mean([np.mean(atm.opd(t)[pupil] ** 2) for t in times]))),
+                   cube=str(a.cube), pixel_scale_m=atm.pixel_scale, time_step_s=atm.time_step,
+                   frames=int(atm.data.shape[0]), remove_tiptilt=a.remove_tiptilt)
+    else:
+        budget = {k: 1e9 * v for k, v in atm.budget().items()}
+        out.update(rms_nm=budget["total"], screen_diameters=atm.size, layers=a.to_dict()["layers"] or [
+            {"weight": 1.0, "speed": c.wind_speed, "direction_deg": c.wind_direction_deg, "coherence_time": "inf"}],
+            r0=a.r0, outer_scale="inf" if math.isinf(a.outer_scale) else a.outer_scale)
+        if a.model == "xao":
+            out.update(budget_nm=budget, ao=a.to_dict()["ao"])
+    return out
 
 
 def _c5(image, mask, peak):

@@ -75,6 +75,10 @@ def test_bad_config_is_one_line_naming_the_key(data, words):
     ("[loop]\nsubstepz = 3\n", ["bad.toml", "substepz"]),
     ("delay = = 1\n", ["bad.toml", "not valid TOML"]),
     ("[loop]\ngain_map = 'missing.fits'\n", ["gain_map", "missing.fits"]),
+    ("[atmosphere]\nmodel = 'xao'\n[atmosphere.ao]\ngain = 3.0\n", ["bad.toml", "ao gain", "(0, 2)"]),
+    ("[atmosphere]\nmodel = 'cube'\ncube = 'missing.fits'\n", ["cube", "missing.fits"]),
+    ("[atmosphere]\nmodel = 'layers'\n[[atmosphere.layers]]\nspeed = 90.0\n", ["layer 1", "coherence_time"]),
+    ("[atmosphere]\nmodel = 'layers'\n[[atmosphere.layers]]\ngusts = 1\n", ["gusts", "speed"]),
 ])
 def test_cli_bad_config_exit_2_one_line_no_output(tmp_path, capsys, text, words):
     cfg = tmp_path / "bad.toml"
