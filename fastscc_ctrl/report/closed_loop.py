@@ -389,7 +389,7 @@ def _atmosphere_markdown(summary, config):
         if spread:
             lines[-1] += (" Its azimuthal profile (panel c) spans up to "
                           f"{max(spread):.2f} in gain within a ring: "
-                          + ("the map depends on the pair's direction (the wind's)." if max(spread) > 0.25 * np.nanmax(med)
+                          + ("the map depends on the pair's direction (the direction of the wind)." if max(spread) > 0.25 * np.nanmax(med)
                              else "nearly isotropic."))
     lines += ["", "![atmosphere](atmosphere.png)", "",
               "Panel a: the open-loop telemetry's PSD of pairs at three radii along three directions (Welch "
