@@ -307,10 +307,11 @@ def _atmosphere_figure(summary, data, config):
         ax_r.plot(rr, prof["median"], style, color=_color(name, 0), marker="o", ms=3, label=f"{_label(name)}: median")
         ax_r.fill_between(rr, prof["p16"], prof["p84"], color=_color(name, 0), alpha=0.2,
                           label=f"{_label(name)}: 16-84 % of the pairs")
-        az = summary["gain_map"][name]["azimuthal"]
-        for i, (lo, hi) in enumerate(zip(az["rings"][:-1], az["rings"][1:])):
-            ax_a.plot(az["angle_deg"], az["median"][i], style, color=f"C{i}", marker="o", ms=3,
-                      label=f"{_label(name)}, {lo:.1f}-{hi:.1f} λ/D")
+        if name == "optimised":
+            az = summary["gain_map"][name]["azimuthal"]
+            for i, (lo, hi) in enumerate(zip(az["rings"][:-1], az["rings"][1:])):
+                ax_a.plot(az["angle_deg"], az["median"][i], color=f"C{i}", marker="o", ms=3,
+                          label=f"{lo:.1f}-{hi:.1f} λ/D")
     ax_r.set_xlabel("pair radius |k| (λ/D)")
     ax_r.set_ylabel("gain")
     ax_r.set_title("(b) the gain map's radial profile")
@@ -318,10 +319,10 @@ def _atmosphere_figure(summary, data, config):
     ax_r.legend(fontsize=8)
     ax_a.set_xlabel("pair angle atan2(ky, kx) mod 180 (degrees)")
     ax_a.set_ylabel("median gain")
-    ax_a.set_title("(c) azimuthal profile, per third of the radii")
+    ax_a.set_title("(c) the optimised map's azimuthal profile")
     ax_a.set_xticks(np.arange(0, 181, 30))
     ax_a.grid(True, alpha=0.3)
-    ax_a.legend(fontsize=7)
+    ax_a.legend(fontsize=8, title="median per ring of radii")
     var = np.sum(psd, axis=0) * (f[1] - f[0])
     kxx, kyy = np.meshgrid(kxu, kyu)
     rad = np.hypot(kxx, kyy)[active]
@@ -364,7 +365,8 @@ def _atmosphere_markdown(summary, config):
     if not atm:
         return []
     lines = ["## The atmosphere", "", f"{_atmosphere_words(atm, config)[0].upper()}{_atmosphere_words(atm, config)[1:]}"
-             + (f"; screens of {atm['screen_diameters']} pupil diameters" if atm.get("screen_diameters") else "")
+             + (f"; periodic screen{'s' if len(atm.get('layers', [])) > 1 else ''} of {atm['screen_diameters']} pupil "
+                "diameters" if atm.get("screen_diameters") else "")
              + (f", repeating after {atm['wrap_time_s']:.2f} s" if atm.get("wrap_time_s") else
                 ", the cube never replayed" if atm["model"] == "cube" else
                 ", each boiling layer decorrelated (< 1 %) before it wraps around its screen") + "."]
@@ -757,8 +759,12 @@ def closed_loop_markdown(summary, config, command=None, load=None):
     if lg.get("n_pairs"):
         lc = lg["contrast"]
         lines.append(f"- Where the map gives little gain: {lg['n_pairs']} of {lg['n_active_pairs']} controlled pairs "
-                     f"get g < {lg['threshold']:g} (their open-loop PSDs, detrended, show no atmospheric power the "
-                     "loop could reject above the noise). Over their speckle spots the 2 s contrast is "
+                     f"get g < {lg['threshold']:g} "
+                     + ("(their open-loop PSDs, detrended, show no atmospheric power the loop could reject above "
+                        "the noise)" if config.atmosphere.model == "frozen" else
+                        "(their open-loop power lies where an integrator at this frame rate cannot reject it: "
+                        "too fast for its bandwidth, or below the noise it would add; the atmosphere section's PSDs)")
+                     + ". Over their speckle spots the 2 s contrast is "
                      + ", ".join(f"{_e(lc[n])} ({_label(n)})" for n in names) + ".")
     if "optimised_floor" in cdh:
         lines.append(f"- The optimised map with every controlled gain raised to at least {config.map_gain_floor:g}: "

@@ -47,6 +47,17 @@ A periodic screen of L pupil diameters repeats after L D / v. A frozen layer mus
 cross its screen during the run; a boiling layer may wrap once its correlation at the wrap,
 exp(-L D / (v tau_b)), is below exp(-5) = 0.7 % (the screen has decorrelated: a 60 s run of
 boiling layers never sees the same turbulence twice).
+
+Why periodic Fourier screens rather than extruded "infinite" ones: measured by
+``benchmarks/bench_atmosphere.py`` against HCIPy's ``InfiniteAtmosphericLayer`` (Assemat et al.
+2006 extrusion) on the 128-px, 8 m pupil, three layers cost 2.6 ms per instant here (boiling
+included) against 13.8 ms for HCIPy's (frozen; its sub-pixel spline interpolation is most of
+it, and it lowers D(1 px) by 4.6 % at half-pixel offsets, a flicker at the pixel-crossing
+rate, where the Fourier shift is exact); the structure function of the 2-diameter screen is
+within 2-3 % of von Karman's at 2-16 px (9.6 % low at 1 px: no power beyond the grid's Nyquist
+frequency; HCIPy's extruded screen 1-3 % at every lag). The boiling, which any post-AO residual
+has, is what lets a small screen serve a run of any length; a frozen layer's screen grows with
+the run (41 ms per instant for the 2048^2 screen of 10 s at 10 m/s), where HCIPy's does not.
 """
 
 import dataclasses
