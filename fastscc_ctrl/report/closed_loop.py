@@ -23,11 +23,11 @@ _LABELS = {"open_loop": "open loop (g = 0)", "optimised": "optimised map", "opti
            "optimised_closed_loop": "map from closed-loop telemetry", "synthesised": "synthesised controllers",
            "synthesised_closed_loop": "synthesised from closed-loop telemetry", "lqg": "LQG controllers",
            "lqg_closed_loop": "LQG from closed-loop telemetry",
-           "optimised_noise_law": "map with the photon-noise law"}
+           "optimised_noise_law": "map with the photon-noise law", "adaptive": "adaptive gains"}
 _COLORS = {"open_loop": "0.35", "optimised": "C2", "optimised_discrete": "C4", "optimised_hybrid": "C4",
            "gain_map": "C5", "optimised_floor": "C8", "optimised_closed_loop": "C9", "synthesised": "navy",
            "synthesised_closed_loop": "goldenrod", "lqg": "crimson", "lqg_closed_loop": "darkviolet",
-           "optimised_noise_law": "teal"}  # outside the constant gains' cycle (_color)
+           "optimised_noise_law": "teal", "adaptive": "darkorange"}  # outside the constant gains' cycle (_color)
 _SUFFIXES = ("_science", "_frame")
 
 #: The figure comparing controllers and objectives, written when the run has them.
@@ -755,6 +755,13 @@ def closed_loop_markdown(summary, config, command=None, load=None):
                          f"kx = {kx[-1]:g} cycles/D: high near the star and low far from it, the paper's figure 6 "
                          "ordering: the speckles' SNR (the SNR regime below) falls with separation, and where "
                          "the noise dominates a pair's telemetry its gain goes to 0.")
+    ad = summary.get("adaptive")
+    if ad:
+        lines.append(f"- Adaptive gains (`adaptive_blocks = {ad['blocks']}`): from g = {ad['initial_gain']:g} on every "
+                     f"controlled pair, {ad['n_updates']} updates, one per {ad['block_frames']} frames; median gain "
+                     + " -> ".join(f"{g:.2f}" for g in ad["median_gain"])
+                     + f"; annular contrast over the whole window {_e(ann['adaptive'])}, full dark hole "
+                     f"{_e(cdh['adaptive'])}.")
     lg = summary.get("low_gain_region") or {}
     if lg.get("n_pairs"):
         lc = lg["contrast"]

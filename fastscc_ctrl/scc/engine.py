@@ -107,6 +107,7 @@ class ClosedLoopRun:
         self.sum_noisy = np.zeros((n_det, n_det))
         self.sum_clean = np.zeros((n_det, n_det))
         self.coeffs = np.zeros((record, rt.n_modes), np.float32)
+        self.commands = None  # set to an array like coeffs to record the controller's outputs
         self.contrast_t = []
         self.annular_t = []
         self.limit_t = []
@@ -301,7 +302,7 @@ class ClosedLoopEngine:
         prof["real_time"] += t5 - t4
         return clean, noisy, out
 
-    def closed_loops(self, runs, first_frame, n, samples, progress, desc):
+    def closed_loops(self, runs, first_frame, n, samples, progress, desc, after=None):
         """Run ``runs`` in lockstep, accumulating each run's exposure.
 
         Parameters
@@ -318,6 +319,9 @@ class ClosedLoopEngine:
             A progress bar on stderr.
         desc : str
             Its label.
+        after : (int, callable), optional
+            ``(every, fn)``: ``fn(done)`` after every ``every`` frames (``done`` frames so far),
+            between two frames (e.g. new gains loaded into a run's filters).
 
         Returns
         -------
@@ -327,6 +331,8 @@ class ClosedLoopEngine:
             for i in range(n):
                 clean, noisy, ys = self.frame(runs, first_frame + i)
                 self.accumulate(runs, i, clean, noisy, ys, i + 1 in samples)
+                if after is not None and (i + 1) % after[0] == 0:
+                    after[1](i + 1)
                 if bar is not None:
                     bar.update(1)
 
@@ -356,6 +362,8 @@ class ClosedLoopEngine:
             r.sum_clean += clean[j]
             r.sum_noisy += noisy[j]
             r.coeffs[i] = ys[j]
+            if r.commands is not None and r.last_u is not None:
+                r.commands[i] = r.last_u
             if sample:
                 img = r.sum_noisy / (i + 1)
                 r.contrast_t.append(system.contrast(img))

@@ -50,7 +50,7 @@ REJECTION_NPERSEG = 256
 #: Keys of the ``simulate --json`` object, in order (the first four are the interface).
 JSON_KEYS = ("contrast_dh", "photon_noise_limit", "n_frames", "wall_s", "contrast_dh_annular", "contrast_dh_floor_fitted",
              "algorithmic_photon_noise_limit", "contrast_inner", "contrast_outer", "measured_residual", "low_gain_region", "pinhole_floor",
-             "rejection", "optical_gain", "loop_gain_planned", "atmosphere", "gain_map", "synthesis", "noise_law", "snr_regime", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
+             "rejection", "optical_gain", "loop_gain_planned", "atmosphere", "adaptive", "gain_map", "synthesis", "noise_law", "snr_regime", "contrast_curve", "mean_intensity_dh", "calibration", "profile_s", "seed", "config")
 
 _OBJECTIVES = ("frame", "science")
 
@@ -129,6 +129,14 @@ class SimulationConfig:
         With a value in (0, 4], one more loop, ``optimised_floor``: the optimised map with
         every controlled pair's gain raised to at least this (integral action on the static
         and quasi-static speckles that the detrended PSDs do not see); 0 (default) for none.
+    adaptive_blocks : int
+        With a value in [1, 64], one more loop, ``adaptive``: integrators starting from the
+        lowest of ``gains`` on every controlled pair, re-optimised after each of this many equal
+        blocks of the closed-loop window by :class:`fastscc_ctrl.adaptive.GainAdapter` (the
+        block's measurements and commands -> pseudo open loop -> the damped, margin-checked step
+        towards the block's optimum, the block's PSD a whole-block multitaper; in loop-gain units,
+        the commands scaled by the planned loop gain G, the gains loaded divided by it), each
+        block >= 64 frames. 0 (default) for none.
     noise_law : bool
         One more loop, ``optimised_noise_law``: the map optimised (``gain_model``, frame objective)
         from the open-loop telemetry with the SCC's photon-noise law
@@ -188,6 +196,7 @@ class SimulationConfig:
     min_modulus_margin: float = 0.5
     gain_map: str = ""
     map_gain_floor: float = 0.0
+    adaptive_blocks: int = 0
     noise_law: bool = False
     closed_loop_map: bool = False
     nperseg: int = 0
@@ -234,13 +243,17 @@ class SimulationConfig:
         _check_number("optical_gain", self.optical_gain, 0.0, 1.0)
         object.__setattr__(self, "optical_gain", float(self.optical_gain))
         _check_number("synthesis_order", self.synthesis_order, 0, 64, integer=True)
+        _check_number("adaptive_blocks", self.adaptive_blocks, 0, 64, integer=True)
+        if self.adaptive_blocks and self.closed_loop_frames // int(self.adaptive_blocks) < 64:
+            raise ValueError(f"adaptive_blocks must be in [0, closed_loop_frames / 64] = [0, "
+                             f"{self.closed_loop_frames // 64}] (blocks of >= 64 frames), got {self.adaptive_blocks}")
         mm = self.min_modulus_margin
         if isinstance(mm, bool) or not isinstance(mm, (int, float)) or not 0 < mm < 1:
             raise ValueError(f"min_modulus_margin must be a number in (0, 1), got {mm!r}")
         object.__setattr__(self, "min_modulus_margin", float(self.min_modulus_margin))
         object.__setattr__(self, "map_gain_floor", float(self.map_gain_floor))
         for name in ("substeps", "nperseg", "open_loop_frames", "closed_loop_frames", "screen_size", "time_samples",
-                     "synthesis_order"):
+                     "synthesis_order", "adaptive_blocks"):
             object.__setattr__(self, name, int(getattr(self, name)))
 
     @property
@@ -286,7 +299,8 @@ class SimulationConfig:
     def run_names(self):
         """Names of the runs, in order: ``open_loop``, ``g<gain>`` for each gain, ``optimised``
         (and ``optimised_<other model>``, ``optimised_<other objective>``, ``synthesised``,
-        ``lqg``, ``gain_map``, ``optimised_floor``), then the closed-loop-record runs
+        ``lqg``, ``optimised_noise_law``, ``gain_map``, ``optimised_floor``, ``adaptive``), then the
+        closed-loop-record runs
         (:attr:`closed_loop_run_names`)."""
         names = ["open_loop"] + [f"g{g:g}" for g in self.gains] + ["optimised"]
         if self.compare_models:
@@ -303,6 +317,8 @@ class SimulationConfig:
             names.append("gain_map")
         if self.map_gain_floor > 0:
             names.append("optimised_floor")
+        if self.adaptive_blocks:
+            names.append("adaptive")
         return tuple(names) + self.closed_loop_run_names
 
     @property
@@ -741,15 +757,23 @@ def _simulate(config, seed, workdir, progress, extra):
         controlled = modes.split_pairs(modes.active)[0]
         floored = np.where(controlled, np.maximum(np.asarray(gm.gains, float), config.map_gain_floor), 0.0)
         maps["optimised_floor"] = dataclasses.replace(gm, gains=floored, leaks=None)
+    adaptive = _Adaptive(config, modes, og) if config.adaptive_blocks else None
     controllers = _controllers(config, modes, maps, {**{n: c for n, (c, _) in synth.items()}, **file_runs,
-                                                     **extra})
+                                                     **({"adaptive": adaptive.initial} if adaptive else {}), **extra})
     prof["gain_maps"] += time.perf_counter() - t0
 
     # Closed loops, with the open loop beside them over the same atmosphere.
     first = [n for n in config.run_names if n not in config.closed_loop_run_names]
     runs = [eng.new_run(name, controllers[name], rt, n_cl) for name in first + list(extra)]
     samples = set(np.unique(np.geomspace(1, n_cl, config.time_samples).round().astype(int)).tolist())
-    eng.closed_loops(runs, n_ol, n_cl, samples, progress, f"closed loops ({len(runs)} runs)")
+    after = None
+    if adaptive is not None:
+        a_run = next(r for r in runs if r.name == "adaptive")
+        a_run.commands = np.zeros_like(a_run.coeffs)
+        after = (adaptive.block, lambda done: adaptive.update(a_run, done))
+    eng.closed_loops(runs, n_ol, n_cl, samples, progress, f"closed loops ({len(runs)} runs)", after)
+    if adaptive is not None:  # the analyses take the adaptive loop at its last gains
+        controllers["adaptive"] = adaptive.controller(adaptive.gains)
 
     if config.closed_loop_map:
         # The highest constant gain's closed-loop record -> telemetry file (GAIN = g) -> the gain
@@ -826,6 +850,11 @@ def _simulate(config, seed, workdir, progress, extra):
             "relative_error": optical.measured / optical.truth - 1, "dither": config.optical_gain,
             "frames": n_dither, "by_radius": optical.by_radius(np.arange(c.effective_iwa, c.dark_hole_size * 1.5, 2.0))},
         "atmosphere": atmosphere_summary(eng.atm, config),
+        "adaptive": None if adaptive is None else {
+            "blocks": config.adaptive_blocks, "block_frames": adaptive.block, "initial_gain": min(config.gains),
+            # the median gain over the controlled pairs at the start and after each update
+            "median_gain": adaptive.history, "n_updates": adaptive.state.n_updates,
+            "rejected_last_update": 0 if adaptive.state.rejected is None else int(np.sum(adaptive.state.rejected))},
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "synthesis": {name: info for name, (_, info) in synth.items()},
         "noise_law": None if law is None else _noise_check(law, measured, modes, maps["optimised_noise_law"]),
@@ -925,6 +954,51 @@ def cutoff_scan(config, cutoffs, seed=1, progress=False, include_map=False):
             r = next(it)
             m[f"g{g:g}"] = {"contrast_dh": r.contrast_t[-1], "contrast_dh_annular": r.annular_t[-1]}
     return meta
+
+
+class _Adaptive:
+    """The ``adaptive`` loop of :func:`simulate`: its adapter, gains and block updates.
+
+    The adapter works in loop-gain units (the loop's gain is G g, G the planned loop-gain factor
+    per pair, :func:`simulate`): its commands are scaled by G, its gains divided by G to load.
+    """
+
+    def __init__(self, config, modes, og):
+        from ..adaptive import AdaptiveConfig, GainAdapter
+
+        self.modes = modes
+        self.block = config.closed_loop_frames // config.adaptive_blocks
+        self.act = modes.split_pairs(modes.active)[0]
+        self.og = np.broadcast_to(np.asarray(og, float), modes.pair_shape)[self.act]
+        # the block's PSD: the whole-block multitaper (a block is too short for nperseg-frame segments)
+        self.adapter = GainAdapter(config.plant, AdaptiveConfig(self.block, None))
+        self.gains = np.where(self.act, min(config.gains), 0.0)
+        self.state = self.adapter.initial_state(self.gains[self.act] * self.og)
+        self.history = [float(np.median(self.gains[self.act]))]
+        self.initial = self.controller(self.gains)
+
+    @staticmethod
+    def controller(gains):
+        """Integrators of the pair layout (the FilterController the SCC loop steps)."""
+        from ..controllers import FilterController, Integrator
+
+        return FilterController(*Integrator(gains).coefficients())
+
+    def update(self, run, done):
+        """After ``done`` frames: the last block of ``run`` -> new gains, loaded into its filters."""
+        from ..controllers import Integrator
+
+        if done >= run.coeffs.shape[0]:  # the window's end: no frame left to load gains into
+            return
+        lo = done - self.block
+        y = tuple(x[lo:done, self.act].astype(float) for x in self.modes.split_pairs(run.coeffs))
+        u = tuple(x[lo:done, self.act].astype(float) * self.og for x in self.modes.split_pairs(run.commands))
+        self.state = self.adapter.update(self.state, y, u)
+        self.gains = np.zeros(self.act.shape)
+        self.gains[self.act] = self.state.gains / self.og
+        for st in (run.cos_state, run.sin_state):
+            st.retune(*Integrator(self.gains).coefficients())
+        self.history.append(float(np.median(self.gains[self.act])))
 
 
 def _measured_residual(runs, modes, config):

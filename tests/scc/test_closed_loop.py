@@ -207,3 +207,22 @@ def test_filter_controller_run_equals_the_integrator_run():
     assert out["contrast_dh"]["filter"] < out["contrast_dh"]["open_loop"]
     with pytest.raises(ValueError, match="taken"):
         run_simulation(cfg, seed=3, controllers={"g0.5": FilterController([0.5], [1.0, -1.0])})
+
+
+def test_adaptive_loop_in_simulate():
+    """``adaptive_blocks``: the adaptive loop starts at the lowest constant gain, every update at
+    most doubles a pair's gain (``max_rel_step`` = 1, in loop-gain units the same ratio), and on
+    the bright quick star (where g = 1.1 beats g = 0.2 by ~2.6x) its rising gains beat g = 0.2
+    over the window."""
+    with pytest.raises(ValueError, match="adaptive_blocks"):
+        SimulationConfig.from_dict({**SimulationConfig.from_toml(QUICK).to_dict(), "adaptive_blocks": 5})
+    cfg = dataclasses.replace(SimulationConfig.from_toml(QUICK), adaptive_blocks=4, compare_models=False)
+    assert "adaptive" in cfg.run_names
+    summary, _ = simulate(cfg, seed=2)
+    ad = summary["adaptive"]
+    hist = np.array(ad["median_gain"])
+    assert ad["n_updates"] == 3 and hist.size == 4 and hist[0] == pytest.approx(0.2)
+    assert np.all(hist[1:] <= 2 * hist[:-1] * (1 + 1e-9))
+    assert hist[-1] > 2 * hist[0]
+    ann = summary["contrast_dh_annular"]
+    assert ann["adaptive"] < ann["g0.2"]
