@@ -13,7 +13,7 @@ figures and README.md to ``--out``, redrawn from that table alone by ``--summary
 Usage::
 
     python sims/fig6_study.py [--quick] [--workers N | --scheduler ADDR] [--out reports/fig6]
-                              [--work build/fig6] [--force] [--summary-only]
+                              [--work build/fig6] [--force] [--summary-only] [--magnitudes M1,M2] [--seeds N]
 
 ``--quick``: the quick configuration (32-px pupil, 384 + 256 frames) at m_H = 0 and 3, one
 seed, into ``build/fig6_quick`` (a smoke run of the pipeline, a minute or two).
@@ -116,10 +116,15 @@ def main(argv=None):
     p.add_argument("--force", action="store_true", help="overwrite the report; rerun the runs done")
     p.add_argument("--summary-only", action="store_true", help="redraw the report from its fig6.parquet")
     p.add_argument("--magnitudes", default=None, help="comma-separated m_H (default 0,1.5,3,4.5,6; 0,3 with --quick)")
+    p.add_argument("--seeds", type=int, default=None, help="seeds 1..N per point (default 3; 1 with --quick)")
     args = p.parse_args(argv)
     if args.workers < 0:
         print(f"--workers must be an integer >= 0, got {args.workers}", file=sys.stderr)
         return 2
+    if args.seeds is not None and args.seeds < 1:
+        print(f"--seeds must be an integer >= 1, got {args.seeds}", file=sys.stderr)
+        return 2
+    seeds = args.seeds or (1 if args.quick else SEEDS)
     work = Path(args.work or ("build/fig6_quick" if args.quick else "build/fig6"))
     out = Path(args.out or ("build/fig6_quick/report" if args.quick else "reports/fig6"))
     try:
@@ -138,12 +143,12 @@ def main(argv=None):
                 return 2
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         configs = _quick_configs(work) if args.quick else CONFIGS
-        codes = run_sweeps(configs, mags, 1 if args.quick else SEEDS, work, args.workers, args.scheduler, args.force)
+        codes = run_sweeps(configs, mags, seeds, work, args.workers, args.scheduler, args.force)
         if any(c == 2 for c in codes.values()):
             return 2
         table = reduce_sweeps(work, configs)
         table["command"] = "python sims/fig6_study.py" + (" --quick" if args.quick else "") + (
-            f" --magnitudes {args.magnitudes}" if args.magnitudes else "")
+            f" --magnitudes {args.magnitudes}" if args.magnitudes else "") + (f" --seeds {args.seeds}" if args.seeds else "")
         with atomic_path(out / TABLE, force=True) as tmp:
             table.to_parquet(tmp, index=False)
     import pandas as pd
