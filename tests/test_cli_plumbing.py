@@ -132,6 +132,8 @@ def test_ctrl_c_is_exit_130_one_line(tmp_path):
     out = tmp_path / "demo"
     p = subprocess.Popen([sys.executable, "-c", _INTERRUPTIBLE, str(out)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # not a terminal: the demo's progress is a line when it starts (fastscc_ctrl._progress)
+    assert p.stderr.readline().startswith("fastscc-ctrl demo: ")
     assert p.stderr.readline() == "ready\n"
     p.send_signal(signal.SIGINT)
     stdout, stderr = p.communicate(timeout=60)

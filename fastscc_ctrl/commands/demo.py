@@ -43,16 +43,14 @@ def run(args):
     int
         Exit code, 0 on success.
     """
-    from tqdm import tqdm
-
+    from .._progress import progress_bar
     from ..demo import run_demo
     from ..report._files import check_report_dir
     from ..report.demo import DEMO_FILES, write_demo_report
 
     out = Path(args.out)
     check_report_dir(out, DEMO_FILES, args.force)  # refuse an existing report before any work
-    with tqdm(total=len(_STEPS), desc="fastscc-ctrl demo", unit="step", file=sys.stderr,
-              disable=None, leave=False) as bar:  # gone when done or interrupted
+    with progress_bar(len(_STEPS), "fastscc-ctrl demo", "step") as bar:  # a bar, or lines in a log
         def step(label):
             bar.set_postfix_str(label)
             bar.update(1)

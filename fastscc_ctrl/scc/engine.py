@@ -157,7 +157,8 @@ def make_atmosphere(config, rng, duration=None):
 
 
 def progress_bar(progress, total, desc):
-    """A tqdm progress bar on stderr counting frames, or a null context without ``progress``.
+    """Progress over frames on stderr (:func:`fastscc_ctrl._progress.progress_bar`: a tqdm bar on
+    a terminal, a line every 30 s in a log), or a null context without ``progress``.
 
     Parameters
     ----------
@@ -175,11 +176,9 @@ def progress_bar(progress, total, desc):
     """
     if not progress:
         return contextlib.nullcontext(None)
-    import sys
+    from .._progress import progress_bar as bar
 
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, leave=False, mininterval=0.5, disable=None)
+    return bar(total, desc, "frame")
 
 
 class ClosedLoopEngine:

@@ -660,11 +660,23 @@ def _load():
         return float("nan")
 
 
+def _say(progress, text):
+    """A stage's line on standard error when progress is shown (a log is never silent)."""
+    if progress:
+        import sys
+
+        sys.stderr.write(f"simulate: {text}\n")
+        sys.stderr.flush()
+
+
 def _simulate(config, seed, workdir, progress, extra):
     t_start = time.perf_counter()
     cpu_start = time.process_time()
     load_start = _load()
+    _say(progress, f"atmosphere ({config.atmosphere.model}) and calibration of the SCC (seed {seed})")
     eng = ClosedLoopEngine(config, seed)
+    _say(progress, f"calibrated in {eng.prof['calibration']:.1f} s: {eng.recon.kind.upper()} reconstructor, "
+                   f"{int(eng.modes.active.sum())} modes")
     prof, system, recon, modes = eng.prof, eng.system, eng.recon, eng.modes
     c = config.scc
     ts = c.frame_time
@@ -717,6 +729,7 @@ def _simulate(config, seed, workdir, progress, extra):
     if np.ptp(og) == 0:
         og = float(og.flat[0])
     t0 = time.perf_counter()
+    _say(progress, "gain maps and controllers from the open-loop telemetry")
     cos, sin = modes.split_pairs(ol.coeffs)
     tel_path = workdir / "telemetry.fits"
     write_telemetry(tel_path, (cos, sin), config.plant, force=True)
@@ -781,6 +794,7 @@ def _simulate(config, seed, workdir, progress, extra):
         # (pseudo open loop) -> those loops over the same 2 s.
         t0 = time.perf_counter()
         g = max(config.gains)
+        _say(progress, f"maps and controllers from the g = {g:g} closed-loop record")
         src = next(r for r in runs if r.name == f"g{g:g}")
         cl_path = workdir / "telemetry_closed_loop.fits"
         write_telemetry(cl_path, tuple(modes.split_pairs(src.coeffs)), config.plant, gain=g, force=True)

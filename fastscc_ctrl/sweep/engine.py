@@ -471,10 +471,7 @@ class _NoBar:
 def _progress_bar(total, show):
     if not show:
         return _NoBar()
-    import sys
+    from .._progress import progress_bar
 
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc="fastscc-ctrl sweep", unit="run", file=sys.stderr,
-                disable=None)
+    return progress_bar(total, "fastscc-ctrl sweep", "run")
 
