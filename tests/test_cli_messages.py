@@ -106,3 +106,43 @@ def test_unstable_loop_shows_no_phase_margin(capsys):
     assert all(r["stable"] == "False" and r["phase_margin_deg"] == "-" for r in rows)
     assert all(float(r["gain_margin"]) < 1 for r in rows)
     assert "null" not in "\n".join(out) and out[-1].startswith("unstable loops:")
+
+
+def test_synthesize_fills_dropouts_it_recommends(tmp_path, capsys):
+    """The NaN message recommends --dropouts fill, and synthesize accepts it."""
+    rng = np.random.default_rng(1)
+    y = rng.standard_normal((600, 3))
+    y[10, 1] = np.nan
+    path = tmp_path / "nan.npy"
+    np.save(path, y)
+    argv = ["synthesize", str(path), "--ts", str(TS), "--delay", str(TAU), "--out", str(tmp_path / "c.json")]
+    msg = _err(capsys, argv)
+    assert "--dropouts fill" in msg and "frame 10, mode 1" in msg
+    assert main(argv + ["--dropouts", "fill"]) == 0 and (tmp_path / "c.json").is_file()
+
+
+def test_rejection_mismatch_names_both_files(tmp_path, capsys):
+    rng = np.random.default_rng(2)
+    a, b = tmp_path / "a.npy", tmp_path / "b.npy"
+    np.save(a, rng.standard_normal((600, 4)))
+    np.save(b, rng.standard_normal((600, 5)))
+    msg = _err(capsys, ["rejection", "--open-loop", str(a), "--closed-loop", str(b), "--ts", str(TS),
+                        "--delay", str(TAU), "--gain", "0.5"])
+    assert str(a) in msg and str(b) in msg and "(4,)" in msg and "(5,)" in msg
+
+
+def test_gains_warns_on_a_short_record(tmp_path, capsys):
+    from fastscc_ctrl.commands.gains import SHORT_RECORD
+
+    path = tmp_path / "short.npy"
+    np.save(path, np.random.default_rng(3).standard_normal((100, 2)))
+    assert main(["gains", str(path), "--ts", str(TS), "--delay", str(TAU), "--out", str(tmp_path / "g.json")]) == 0
+    err = capsys.readouterr().err
+    # 100 frames of 4 ms: nothing below 1 / (100 x 4 ms) = 2.5 Hz
+    assert "warning: 100 frames" in err and "2.5 Hz" in err and str(SHORT_RECORD) in err
+
+
+def test_sweep_scheduler_typo_is_refused_before_connecting(tmp_path, capsys):
+    msg = _err(capsys, ["sweep", "demo", "--grid", "delay=0.001", "--scheduler", "notaurl", "--out", str(tmp_path / "s")])
+    assert "--scheduler notaurl" in msg and "HOST:PORT" in msg and "cannot connect" not in msg
+    assert not (tmp_path / "s").exists()

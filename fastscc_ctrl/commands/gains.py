@@ -22,7 +22,10 @@ from ._common import (CONTROLLER_FILES, add_common_options, command_line, float_
                       read_controller_option, unit_interval_leak)
 
 __all__ = ["add_parser", "run", "gain_or_file", "optical_gain_or_file", "delay_or_auto",
-           "closed_loop_controller"]
+           "closed_loop_controller", "SHORT_RECORD"]
+
+#: Records shorter than this (frames) get a warning on stderr naming the frequencies they resolve.
+SHORT_RECORD = 512
 
 
 def gain_or_file(text):
@@ -240,6 +243,12 @@ def run(args):
         raise ValueError("--ts: the frame period is required (> 0 s) and the file has no TS")
     if not ts > 0:
         raise ValueError(f"--ts: the file's TS is {ts}, must be > 0 (s); pass --ts")
+    if tel.n_frames < SHORT_RECORD:
+        # a multitaper of K sine tapers smooths over (K + 1) / (2 N T); Welch segments resolve 1 / (n T)
+        res = (DEFAULT_TAPERS + 1) / (2 * tel.n_frames * ts) if args.nperseg is None else 1 / (args.nperseg * ts)
+        sys.stderr.write(f"fastscc-ctrl gains: warning: {tel.n_frames} frames ({tel.n_frames * ts:.3g} s) resolve "
+                         f"no frequency below {1 / (tel.n_frames * ts):.3g} Hz and smooth the PSD over {res:.3g} Hz; "
+                         f"gains from so short a record are coarse (>= {SHORT_RECORD} frames advised)\n")
     delay = args.delay if args.delay is not None else tel.delay
     if delay is None:
         raise ValueError("--delay: the loop delay is required (>= 0 s, or 'auto')")

@@ -64,6 +64,9 @@ def run(args):
         Exit code, 0 on success.
     """
     ol, cl = load_telemetry(args.open_loop), load_telemetry(args.closed_loop)
+    if ol.mode_shape != cl.mode_shape or isinstance(ol.series, tuple) != isinstance(cl.series, tuple):
+        raise ValueError(f"--closed-loop {args.closed_loop} holds {_layout(cl)}, --open-loop {args.open_loop} "
+                         f"{_layout(ol)}: give two records of the same modes")
     ts = args.ts or ol.ts or cl.ts
     if ts is None:
         raise ValueError("--ts: the frame period is required (> 0 s) and the files have no TS")
@@ -109,3 +112,8 @@ def run(args):
                          f"{fit.residual_db_modes:.3f} dB (per mode), {fit.n_modes} of "
                          f"{ratio.shape[1]} modes fitted (gain > 0)\n")
     return 0
+
+
+def _layout(tel):
+    """A record's modes in words, for the mismatch message."""
+    return f"{'(cos, sin) pairs' if isinstance(tel.series, tuple) else 'modes'} {tel.mode_shape}"

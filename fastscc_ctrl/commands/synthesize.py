@@ -13,6 +13,7 @@ from ..science import spectra_from_telemetry
 from ..psd import DEFAULT_TAPERS
 from ..spectra import Estimator
 from ..synthesis import SynthesisSpec
+from ..dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES, fill_dropouts
 from ..telemetry import FITS_SUFFIXES, load_telemetry
 from ._common import (add_common_options, command_line, float_in, nonnegative_float,
                       positive_float, positive_int, print_json)
@@ -88,6 +89,11 @@ def add_parser(subparsers):
                    "controllers of a per-mode controller file (gain map, or synthesised "
                    "controllers) in its mode layout (default: the file's GAIN if > 0, else open "
                    "loop); rebuilt into pseudo open loop")
+    p.add_argument("--dropouts", choices=DROPOUT_MODES, default="error",
+                   help="NaN/inf samples: an error (default) or 'fill': gaps of at most --max-gap "
+                   "frames interpolated linearly (as gains does)")
+    p.add_argument("--max-gap", type=positive_int, default=DEFAULT_MAX_GAP,
+                   help=f"longest gap --dropouts fill repairs (frames, default {DEFAULT_MAX_GAP})")
     p.add_argument("--out", help="controllers: .fits (table) or .json")
     add_common_options(p, json_help="print a JSON object: n_modes, order, methods, limit_total, "
                        "model_cost_total, modes (b, a, method, predicted_cost, integrator_cost, "
@@ -120,6 +126,11 @@ def run(args):
 
         check_report_dir(args.report, REPORT_FILES, args.force)
     tel = load_telemetry(args.telemetry)
+    series = tel.series
+    if args.dropouts == "fill":
+        parts = series if isinstance(series, tuple) else (series,)
+        filled = tuple(fill_dropouts(x, args.max_gap, name)[0] for x, name in zip(parts, ("cos", "sin")))
+        series = filled if isinstance(series, tuple) else filled[0]
     ts = args.ts if args.ts is not None else tel.ts
     if ts is None or not ts > 0:
         raise ValueError("--ts: the frame period is required (> 0 s) and the file has none")
@@ -139,10 +150,10 @@ def run(args):
     else:
         recorded = LoopModel(plant, Integrator(g_cl)) if g_cl else plant
     estimator = Estimator(args.nperseg, args.tapers)
-    spectra = spectra_from_telemetry(tel.series, recorded, estimator=estimator)
+    spectra = spectra_from_telemetry(series, recorded, estimator=estimator)
     spec = SynthesisSpec(args.order, args.min_modulus_margin, args.max_noise_gain,
                          args.objective, integral_action=not args.no_integral_action)
-    result = design_controllers(tel.series, recorded, spectra, spec, args.method)
+    result = design_controllers(series, recorded, spectra, spec, args.method)
     # every loop checked before anything is written (synthesize falls back to the integrator
     # for a mode that fails, so a failure here is a bug, never a silent bad file)
     active = np.any(result.controller.b != 0, axis=1)

@@ -27,6 +27,7 @@ dask, distributed, pandas and pyarrow are imported here only when a sweep runs (
 
 import json
 import os
+import re
 import socket
 import time
 import traceback
@@ -212,6 +213,8 @@ def run_sweep(plan, out, scheduler=None, workers=None, force=False, progress=Fal
     t0 = time.perf_counter()
     if scheduler is not None and workers is not None:
         raise ValueError("--workers starts a local cluster; it cannot be combined with --scheduler")
+    if scheduler is not None:
+        _check_address(scheduler)
     if workers is not None and (isinstance(workers, bool) or int(workers) != workers
                                 or workers < 0):
         raise ValueError(f"--workers must be an integer >= 0, got {workers!r}")
@@ -340,11 +343,21 @@ def _run_on_dask(plan, todo, record, scheduler, workers):
             cluster.close()
 
 
+_ADDRESS = re.compile(r"^((tcp|tls|ws|wss|ucx)://)?(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):[0-9]{1,5}$|^inproc://\S+$")
+
+
+def _check_address(address):
+    """Refuse at once what cannot be a scheduler address (a typo would wait for a timeout)."""
+    if not isinstance(address, str) or not _ADDRESS.match(address.strip()):
+        raise ValueError(f"--scheduler {address}: not a scheduler address; give [tcp://]HOST:PORT, "
+                         "e.g. tcp://127.0.0.1:8786 (what `dask scheduler` prints)")
+
+
 def _connect(Client, address):
     """Connect to an existing scheduler; check it has workers running this package version."""
     try:
         client = Client(address, timeout="10s", set_as_default=False)
-    except (OSError, TimeoutError) as exc:
+    except (OSError, TimeoutError, RuntimeError) as exc:
         raise OSError(f"--scheduler {address}: cannot connect ({_one_line(exc)})") from None
     except ValueError as exc:
         raise ValueError(f"--scheduler {address}: {exc}") from None
