@@ -51,7 +51,7 @@ _HEADER = {"ts": "TS", "delay": "DELAY", "model": "MODEL", "controller": "CONTRO
            "n_frames": "NFRAMES", "command": "COMMAND", "date": "DATE", "version": "VERSION"}
 _COMMENTS = {**{card: comment for card, (_, comment) in CORE_KEYS.items()},
              "NPERSEG": "Welch segment length (frames)",
-             "WINDOW": "Welch window", "COMBINE": "cos/sin pair PSD combination",
+             "WINDOW": "PSD window (Welch) or tapers (multitaper)", "COMBINE": "cos/sin pair PSD combination",
              "GMAX": "upper loop-gain bound", "GMIN": "lower loop-gain bound",
              "MINGM": "required gain margin", "MINPM": "required phase margin (deg)",
              "MINIMPR": "least variance cut for a mode to be on",

@@ -189,7 +189,7 @@ def _text(result, info, command):
         f"(knee v s / D, f^-17/3 above), rms ~ 1/s, {cfg.wfe_nm:g} nm rms over the dark hole",
         f"- measurement noise: white, per-frame SNR = {cfg.snr_at_1:g} s^-{cfg.snr_index:g} "
         f"(from {result.snr[on].max():.1f} at the IWA to {result.snr[on].min():.2f} in the corners)",
-        f"- {cfg.n_open} open-loop frames -> PSDs (detrend, Welch/Hann 256) -> gain map "
+        f"- {cfg.n_open} open-loop frames -> PSDs ({_psd_words(gm.meta)}) -> gain map "
         f"(paper eq. 2, gain margin >= 2, phase margin >= 30 deg: g <= {gm.meta['gain_max']:.3f}), "
         "written as `gain_map.fits`",
         f"- closed loops of {cfg.n_closed} frames each with constant gains and the map, all on the "
@@ -249,3 +249,10 @@ def _text(result, info, command):
         "",
     ]
     return "\n".join(lines)
+
+
+def _psd_words(meta):
+    """The map's PSD estimator in words, from its own header keys (PSDMETH, NTAPERS, NPERSEG)."""
+    if meta.get("psd_method") == "multitaper":
+        return f"whole-record sine multitaper, {meta.get('n_tapers')} tapers, the package's default"
+    return f"detrend, Welch/Hann {meta.get('nperseg')}-frame segments"

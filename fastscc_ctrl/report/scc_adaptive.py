@@ -178,7 +178,10 @@ def scc_adaptive_markdown(result, command=None, setup=None):
         settle = settling_block(result, name)
         lines.append(f"- {_label(name)}: the measured residual settles (stays within 10 % of its level at the "
                      "end of the regime, block-to-block scatter included) " + "; ".join(
-                         f"regime {reg} ({_regime_text(rows, reg)}): " + ("not within the band" if k is None else f"after {k} updates")
+                         f"regime {reg} ({_regime_text(rows, reg)}): "
+                         + ("not within the band" if k is None else "within it from the regime's first block, "
+                            "before any update of the regime" if k == 0 else f"after {k} updates")
+                         + (_gain_path(result, rows, reg) if name == "adaptive" else "")
                          for reg, k in settle) + ".")
     for reg in sorted({r["regime"] for r in rows}):
         last = [r for r in rows if r["regime"] == reg][-2:]
@@ -262,3 +265,10 @@ def write_scc_adaptive_report(out_dir, result, command=None, force=False, setup=
         slim = {k: v for k, v in result.items() if k not in ("adaptive_gains", "target_gains", "loaded_gains")}
         (tmp / "results.json").write_text(json.dumps(jsonable(slim), indent=1) + "\n")
     return list(REPORT_FILES)
+
+
+def _gain_path(result, rows, reg):
+    """The adaptive gains' median over a regime: loaded in its first block -> after its last update."""
+    blocks = [i for i, r in enumerate(rows) if r["regime"] == reg]
+    before = result["gains"][blocks[0] - 1]["median_gain"] if blocks[0] > 0 else result["scenario"]["initial_gain"]
+    return f" (median gain {before:.2f} -> {result['gains'][blocks[-1]]['median_gain']:.2f})"
