@@ -13,7 +13,8 @@ figures and README.md to ``--out``, redrawn from that table alone by ``--summary
 Usage::
 
     python sims/fig6_study.py [--quick] [--workers N | --scheduler ADDR] [--out reports/fig6]
-                              [--work build/fig6] [--force] [--summary-only] [--magnitudes M1,M2] [--seeds N]
+                              [--work build/fig6] [--force] [--rerun] [--summary-only]
+                              [--magnitudes M1,M2] [--seeds N]
 
 ``--quick``: the quick configuration (32-px pupil, 384 + 256 frames) at m_H = 0 and 3, one
 seed, into ``build/fig6_quick`` (a smoke run of the pipeline, a minute or two).
@@ -63,8 +64,8 @@ def _quick_configs(work):
     return out
 
 
-def run_sweeps(configs, magnitudes, seeds, work, workers, scheduler, force):
-    """One ``fastscc-ctrl sweep simulate`` per atmosphere; returns the exit codes."""
+def run_sweeps(configs, magnitudes, seeds, work, workers, scheduler, rerun):
+    """One ``fastscc-ctrl sweep simulate`` per atmosphere (``rerun``: its ``--force``); the exit codes."""
     codes = {}
     for atm, cfg in configs.items():
         argv = ["sweep", "simulate", str(cfg), "--grid", "star_magnitude=" + ",".join(f"{m:g}" for m in magnitudes),
@@ -72,7 +73,7 @@ def run_sweeps(configs, magnitudes, seeds, work, workers, scheduler, force):
         argv += ["--scheduler", scheduler] if scheduler else ["--workers", str(workers)]
         print(f"fig6: sweep of {atm} ({len(magnitudes)} magnitudes x {seeds} seeds) -> {work / atm}", file=sys.stderr,
               flush=True)
-        codes[atm] = cli_main(argv + (["--force"] if force else []))
+        codes[atm] = cli_main(argv + (["--force"] if rerun else []))
     return codes
 
 
@@ -113,7 +114,9 @@ def main(argv=None):
     p.add_argument("--scheduler", default=None, help="address of a running dask scheduler (tcp://host:port)")
     p.add_argument("--out", default=None, help="report folder (default reports/fig6; build/fig6_quick/report with --quick)")
     p.add_argument("--work", default=None, help="the sweeps' folders (default build/fig6, build/fig6_quick)")
-    p.add_argument("--force", action="store_true", help="overwrite the report; rerun the runs done")
+    p.add_argument("--force", action="store_true", help="overwrite the report (the runs done are kept: a rerun "
+                   "adds the missing ones)")
+    p.add_argument("--rerun", action="store_true", help="rerun the runs already done in --work")
     p.add_argument("--summary-only", action="store_true", help="redraw the report from its fig6.parquet")
     p.add_argument("--magnitudes", default=None, help="comma-separated m_H (default 0,1.5,3,4.5,6; 0,3 with --quick)")
     p.add_argument("--seeds", type=int, default=None, help="seeds 1..N per point (default 3; 1 with --quick)")
@@ -143,7 +146,7 @@ def main(argv=None):
                 return 2
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         configs = _quick_configs(work) if args.quick else CONFIGS
-        codes = run_sweeps(configs, mags, seeds, work, args.workers, args.scheduler, args.force)
+        codes = run_sweeps(configs, mags, seeds, work, args.workers, args.scheduler, args.rerun)
         if any(c == 2 for c in codes.values()):
             return 2
         table = reduce_sweeps(work, configs)
