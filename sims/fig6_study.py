@@ -77,8 +77,9 @@ def run_sweeps(configs, magnitudes, seeds, work, workers, scheduler, rerun):
     return codes
 
 
-def reduce_sweeps(work, atmospheres):
-    """The sweeps' tables -> one long table: a row per atmosphere, magnitude, seed and loop."""
+def reduce_sweeps(work, atmospheres, magnitudes, seeds):
+    """The sweeps' tables -> one long table: a row per atmosphere, magnitude, seed and loop
+    (of the grid asked for: a sweep's folder also holds the runs of earlier grids)."""
     import pandas as pd
 
     rows = []
@@ -86,6 +87,8 @@ def reduce_sweeps(work, atmospheres):
         t = pd.read_parquet(work / atm / "results.parquet")
         for _, r in t.iterrows():
             if isinstance(r.get("error"), str) and r["error"]:
+                continue
+            if float(r["star_magnitude"]) not in magnitudes or not 1 <= int(r["seed"]) <= seeds:
                 continue
             # the sweep's table holds a run's lists as JSON text
             radius = json.loads(r["snr_regime.radius"]) if isinstance(r.get("snr_regime.radius"), str) else None
@@ -149,7 +152,7 @@ def main(argv=None):
         codes = run_sweeps(configs, mags, seeds, work, args.workers, args.scheduler, args.rerun)
         if any(c == 2 for c in codes.values()):
             return 2
-        table = reduce_sweeps(work, configs)
+        table = reduce_sweeps(work, configs, mags, seeds)
         table["command"] = "python sims/fig6_study.py" + (" --quick" if args.quick else "") + (
             f" --magnitudes {args.magnitudes}" if args.magnitudes else "") + (f" --seeds {args.seeds}" if args.seeds else "")
         with atomic_path(out / TABLE, force=True) as tmp:
@@ -409,7 +412,7 @@ def _ratio_figure(r, atms):
     shown = ("optimised", "optimised_noise_law", "lqg", "adaptive", "optimised_closed_loop", "lqg_closed_loop")
     colors = {"optimised": "C2", "optimised_noise_law": "teal", "lqg": "crimson", "adaptive": "darkorange",
               "optimised_closed_loop": "C9", "lqg_closed_loop": "darkviolet"}
-    fig = Figure(figsize=(7 * len(atms), 4.8), layout="constrained")
+    fig = Figure(figsize=(7 * len(atms), 5.6), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, len(atms), squeeze=False)[0])
     for ax, atm in zip(axes, atms):
         for k, x in enumerate(shown):
@@ -420,11 +423,17 @@ def _ratio_figure(r, atms):
             ax.plot(med.index + off, med.to_numpy(), "-", color=colors[x], label=f"{LABELS[x]} (median; dots: seeds)")
         ax.axhline(1.0, color="k", lw=1)
         ax.axhline(1.03, color="k", lw=0.8, ls=":", label="1.03 (the m_H = 0 tolerance)")
+        ax.set_yscale("log")  # the adaptive loop's 2x and the controllers' 0.7x on one axis
+        ticks = [0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.5, 2.0, 2.5, 3.0]
+        lo, hi = ax.get_ylim()
+        ax.set_yticks([x for x in ticks if lo <= x <= hi], [f"{x:g}" for x in ticks if lo <= x <= hi])
+        ax.minorticks_off()
         ax.set_xlabel("star magnitude m_H")
         ax.set_ylabel("annular contrast / best constant gain's")
         ax.set_title(f"{atm}: against the hindsight constant, per seed")
         ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
     return fig
 
 
