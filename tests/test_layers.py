@@ -17,7 +17,7 @@ PACKAGE = Path(fastscc_ctrl.__file__).parent
 #: Layer of each top-level module or subpackage of ``fastscc_ctrl`` (docs/architecture.rst,
 #: "Layers", bottom = 0). A new module must be placed here.
 LAYERS = {
-    "_version": 0, "_atomic": 0, "controllers": 0, "loop": 0,  # transfer functions
+    "_version": 0, "_atomic": 0, "_progress": 0, "controllers": 0, "loop": 0,  # transfer functions
     "crossings": 0, "stability": 0, "margins": 0,  # crossings, stability, margins
     "psd": 1, "pol": 1, "spectra": 1, "telemetry": 1, "gainmap": 1, "dropouts": 1,  # data in and out
     "controller_file": 1,  # per-mode controller files (gain maps, synthesised controllers)

@@ -243,12 +243,6 @@ def run(args):
         raise ValueError("--ts: the frame period is required (> 0 s) and the file has no TS")
     if not ts > 0:
         raise ValueError(f"--ts: the file's TS is {ts}, must be > 0 (s); pass --ts")
-    if tel.n_frames < SHORT_RECORD:
-        # a multitaper of K sine tapers smooths over (K + 1) / (2 N T); Welch segments resolve 1 / (n T)
-        res = (DEFAULT_TAPERS + 1) / (2 * tel.n_frames * ts) if args.nperseg is None else 1 / (args.nperseg * ts)
-        sys.stderr.write(f"fastscc-ctrl gains: warning: {tel.n_frames} frames ({tel.n_frames * ts:.3g} s) resolve "
-                         f"no frequency below {1 / (tel.n_frames * ts):.3g} Hz and smooth the PSD over {res:.3g} Hz; "
-                         f"gains from so short a record are coarse (>= {SHORT_RECORD} frames advised)\n")
     delay = args.delay if args.delay is not None else tel.delay
     if delay is None:
         raise ValueError("--delay: the loop delay is required (>= 0 s, or 'auto')")
@@ -298,6 +292,12 @@ def run(args):
         gm = dataclasses.replace(gm, meta={**gm.meta, "command": command_line(args)})
     for w in caught:
         sys.stderr.write(f"fastscc-ctrl gains: warning: {w.message}\n")
+    if tel.n_frames < SHORT_RECORD:
+        # a multitaper of K sine tapers smooths over (K + 1) / (2 N T); Welch segments resolve 1 / (n T)
+        res = (args.tapers + 1) / (2 * tel.n_frames * ts) if args.nperseg is None else 1 / (args.nperseg * ts)
+        sys.stderr.write(f"fastscc-ctrl gains: warning: {tel.n_frames} frames ({tel.n_frames * ts:.3g} s) resolve "
+                         f"no frequency below {1 / (tel.n_frames * ts):.3g} Hz and smooth the PSD over {res:.3g} Hz; "
+                         f"gains from so short a record are coarse (>= {SHORT_RECORD} frames advised)\n")
     if args.report:  # the report first: a failure there leaves no gain map behind
         from ..report.gains import write_gains_report
 

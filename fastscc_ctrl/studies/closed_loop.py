@@ -673,9 +673,9 @@ def _simulate(config, seed, workdir, progress, extra):
     t_start = time.perf_counter()
     cpu_start = time.process_time()
     load_start = _load()
-    _say(progress, f"atmosphere ({config.atmosphere.model}) and calibration of the SCC (seed {seed})")
-    eng = ClosedLoopEngine(config, seed)
-    _say(progress, f"calibrated in {eng.prof['calibration']:.1f} s: {eng.recon.kind.upper()} reconstructor, "
+    eng = ClosedLoopEngine(config, seed)  # a bad atmosphere is refused here, before any line
+    _say(progress, f"atmosphere ({config.atmosphere.model}) made and the SCC calibrated in "
+                   f"{eng.prof['calibration']:.1f} s: {eng.recon.kind.upper()} reconstructor, "
                    f"{int(eng.modes.active.sum())} modes")
     prof, system, recon, modes = eng.prof, eng.system, eng.recon, eng.modes
     c = config.scc
