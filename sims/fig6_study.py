@@ -447,13 +447,14 @@ def _snr_figure(t, atms):
         for k, (m, g) in enumerate(g0.groupby("star_magnitude")):
             if not g["snr"].notna().any():
                 continue
-            rows = np.array([np.asarray(x) for x in g["snr"]])
-            ax.semilogy(np.asarray(g["snr_radius"].iloc[0]), rows.mean(axis=0), marker="o", ms=3, color=f"C{k}",
-                        label=f"m_H = {m:g}")
+            mean = np.array([np.asarray(x) for x in g["snr"]]).mean(axis=0)
+            # an estimate <= 0 (the noise's estimate above the record's power) has no place on a log axis
+            ax.semilogy(np.asarray(g["snr_radius"].iloc[0]), np.where(mean > 0, mean, np.nan), marker="o", ms=3,
+                        color=f"C{k}", label=f"m_H = {m:g}")
         ax.axhline(1.0, color="k", lw=0.8, ls=":")
         ax.set_xlabel("pair radius (λ/D)")
         ax.set_ylabel("open-loop atmosphere / noise variance")
-        ax.set_title(f"{atm}: SNR regime of the open-loop telemetry")
+        ax.set_title(f"{atm}: SNR regime of the open-loop telemetry (mean over the seeds)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     return fig
