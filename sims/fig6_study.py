@@ -45,6 +45,9 @@ LABELS = {"open_loop": "open loop", "g0.2": "g = 0.2", "g0.5": "g = 0.5", "g1.1"
           "optimised_closed_loop": "map (g = 1.1 record)", "lqg_closed_loop": "LQG (g = 1.1 record)"}
 METRICS = {"annular": "contrast_dh_annular", "floor_fitted": "contrast_dh_floor_fitted", "full_dh": "contrast_dh",
            "inner": "contrast_inner", "outer": "contrast_outer", "measured_residual": "measured_residual"}
+#: Loops left out of the noise check: the open loop (the law is calibrated on it), the hindsight rows, and the
+#: adaptive loop (its gains changed during the record; the check takes one loop model per record).
+NO_NOISE_CHECK = ("open_loop", "hindsight", "adaptive")
 TABLE = "fig6.parquet"
 FILES = ("README.md", TABLE, "contrast_vs_magnitude.png", "ratio_to_best_constant.png", "snr_regime.png")
 
@@ -321,7 +324,7 @@ def _answers(r, t, atms, mags):
                     wins.append(f"{m:g} ({g['ratio'].median():.2f})")
                 else:
                     snr = _outer_snr(t, atm, m)
-                    tt = t[(t["atmosphere"] == atm) & (t["star_magnitude"] == m)]
+                    tt = t[(t["atmosphere"] == atm) & (t["star_magnitude"] == m) & ~t["loop"].isin(NO_NOISE_CHECK)]
                     miss = np.nanmax(np.abs(tt["noise_db"].to_numpy())) if tt["noise_db"].notna().any() else float("nan")
                     losses.append(f"{m:g}: {g['ratio'].max():.2f}; {snr:.2f}; {miss:.1f} dB")
             lines.append(f"| {LABELS[x]} | {atm} | {', '.join(wins) or 'none'} | {'; '.join(losses) or '-'} |")
@@ -344,12 +347,12 @@ def _noise_tables(t, atms, mags):
     lines = ["## Predicted against measured closed-loop noise", "",
              "The SCC's photon-noise law, calibrated on each run's open-loop telemetry, predicts each loop's noise "
              "from its record (`noise_law` of `simulate --json`); the worst |predicted / measured| over the closed "
-             "loops and seeds, in dB.", "", "| atmosphere | " + " | ".join(f"m_H = {m:g}" for m in mags) + " |",
+             "loops (the adaptive one apart: its gains changed during the record) and seeds, in dB.", "", "| atmosphere | " + " | ".join(f"m_H = {m:g}" for m in mags) + " |",
              "|---" * (len(mags) + 1) + "|"]
     for atm in atms:
         cells = []
         for m in mags:
-            g = t[(t["atmosphere"] == atm) & (t["star_magnitude"] == m) & ~t["loop"].isin(["open_loop", "hindsight"])]
+            g = t[(t["atmosphere"] == atm) & (t["star_magnitude"] == m) & ~t["loop"].isin(NO_NOISE_CHECK)]
             cells.append(f"{np.nanmax(np.abs(g['noise_db'])):.2f}" if g["noise_db"].notna().any() else "")
         lines.append(f"| {atm} | " + " | ".join(cells) + " |")
     lines.append("")
