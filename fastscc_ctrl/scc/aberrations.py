@@ -11,7 +11,8 @@ G18 (section 3) and this paper (section 3.1) use 25 nm rms, p = 1.5 static phase
 import numpy as np
 import scipy.fft
 
-__all__ = ["power_law_screen", "static_aberrations", "FrozenFlowScreen", "projection_variance", "modal_variance"]
+__all__ = ["power_law_screen", "static_aberrations", "wind_vector", "FrozenFlowScreen", "projection_variance",
+           "modal_variance"]
 
 
 def _power_law_spectrum(n, exponent, rng):
@@ -82,6 +83,30 @@ def static_aberrations(config, pupil, rng):
     return opd, 1.0 + amp
 
 
+def wind_vector(speed, direction_deg):
+    """Wind vector (m/s), (v_x, v_y), of a speed and a direction (degrees counter-clockwise from +x).
+
+    cos(pi/2) is 6e-17, not 0: components below 1e-12 of the speed are snapped to 0, so a wind
+    along an axis is exactly along it (the frozen screen then computes the time-independent
+    half of its 2-D inverse FFT once).
+
+    Parameters
+    ----------
+    speed : float
+        m/s, >= 0.
+    direction_deg : float
+        Degrees.
+
+    Returns
+    -------
+    ndarray, shape (2,)
+    """
+    theta = np.deg2rad(direction_deg)
+    v = speed * np.array([np.cos(theta), np.sin(theta)])
+    v[np.abs(v) < 1e-12 * max(speed, 1e-300)] = 0.0
+    return v
+
+
 class FrozenFlowScreen:
     """Residual AO phase screen translated by frozen flow, with exact sub-pixel shifts.
 
@@ -124,11 +149,7 @@ class FrozenFlowScreen:
         self.n_pupil = n
         self.n_screen = screen_size * n
         self.pixel = config.diameter / n
-        theta = np.deg2rad(config.wind_direction_deg)
-        self.velocity = config.wind_speed * np.array([np.cos(theta), np.sin(theta)])
-        # cos(pi/2) is 6e-17, not 0: snap the wind to an axis within 1e-12 of it, so that
-        # the time-independent half of the 2-D inverse FFT is computed once (_window).
-        self.velocity[np.abs(self.velocity) < 1e-12 * max(config.wind_speed, 1e-300)] = 0.0
+        self.velocity = wind_vector(config.wind_speed, config.wind_direction_deg)
         self._rows = self._cols = None
         spec = _power_law_spectrum(self.n_screen, config.atmosphere_exponent, rng)
         # Scale so that the rms over the pupil window at t = 0 equals atmosphere_rms.

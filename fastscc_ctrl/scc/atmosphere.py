@@ -69,6 +69,10 @@ import numpy as np
 import scipy.fft
 import scipy.signal
 
+from .aberrations import wind_vector
+from .config import _check_int, _check_range
+from .optics import pupil_support
+
 __all__ = ["Layer", "AOConfig", "AtmosphereConfig", "FourierAtmosphere", "CubeAtmosphere", "make_atmosphere_model",
            "write_phase_cube", "read_phase_cube", "screen_size_for", "ATMOSPHERE_MODELS", "DECORRELATED"]
 
@@ -83,14 +87,8 @@ _R0_WAVELENGTH = 500e-9
 
 
 def _range(name, value, low, high, low_open=False, high_open=False, allow_inf=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) \
-            or (math.isinf(value) and not allow_inf):
-        raise ValueError(f"{name} must be a number in {'(' if low_open else '['}{low}, {high}"
-                         f"{')' if high_open else ']'}, got {value!r}")
-    ok = (value > low if low_open else value >= low) and (value < high if high_open else value <= high)
-    if not ok:
-        raise ValueError(f"{name} must be in {'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}, "
-                         f"got {value}")
+    """The value as a float, checked by the configuration's range check (:mod:`~fastscc_ctrl.scc.config`)."""
+    _check_range(name, value, low, high, low_open, high_open, allow_inf)
     return float(value)
 
 
@@ -138,11 +136,8 @@ class Layer:
 
     @property
     def velocity(self):
-        """Wind vector (m/s), (v_x, v_y), components below 1e-12 of the speed snapped to 0."""
-        theta = np.deg2rad(self.direction_deg)
-        v = self.speed * np.array([np.cos(theta), np.sin(theta)])
-        v[np.abs(v) < 1e-12 * max(self.speed, 1e-300)] = 0.0
-        return v
+        """Wind vector (m/s), (v_x, v_y) (:func:`~fastscc_ctrl.scc.aberrations.wind_vector`)."""
+        return wind_vector(self.speed, self.direction_deg)
 
 
 @dataclass(frozen=True)
@@ -177,9 +172,7 @@ class AOConfig:
     aliasing: bool = True
 
     def __post_init__(self):
-        if isinstance(self.n_actuators, bool) or not isinstance(self.n_actuators, int) \
-                or not 4 <= self.n_actuators <= 256:
-            raise ValueError(f"ao n_actuators must be an integer in [4, 256], got {self.n_actuators!r}")
+        _check_int("ao n_actuators", self.n_actuators, 4, 256)
         object.__setattr__(self, "frame_rate", _range("ao frame_rate", self.frame_rate, 10, 1e5))
         object.__setattr__(self, "delay", _range("ao delay", self.delay, 0, 10 / self.frame_rate))
         object.__setattr__(self, "gain", _range("ao gain", self.gain, 0, 2, low_open=True, high_open=True))
@@ -374,17 +367,6 @@ def screen_size_for(layers, diameter, duration, requested=0):
     return size
 
 
-def _grid(n_screen, pixel):
-    """Spatial frequencies (cycles/m) of an n_screen grid: (k_x[None, :], k_y[:, None])."""
-    k = np.fft.fftfreq(n_screen, d=pixel)
-    return k[None, :], k[:, None]
-
-
-def _pupil(n):
-    x = (np.arange(n) - (n - 1) / 2) / n
-    return (x[None, :] ** 2 + x[:, None] ** 2) <= 0.25
-
-
 def _irfft_window(half, n, n_screen):
     """The n x n corner of the real field whose half-plane spectrum is ``half``.
 
@@ -528,7 +510,7 @@ class FourierAtmosphere:
         kx, ky = self._k[None, :], self._k[:, None]
         psd = self._input_psd(atm, c, kx**2 + ky**2) / (ns * self.pixel) ** 2  # variance per bin
         weights = np.array([x.weight for x in self.layers]) / sum(x.weight for x in self.layers)
-        self._pupil = _pupil(n)
+        self._pupil = pupil_support(c) > 0
         pad = np.zeros((ns, ns))
         pad[:n, :n] = self._pupil
         self._piston = np.abs(np.fft.ifft2(pad) * ns * ns / self._pupil.sum()) ** 2
@@ -536,20 +518,22 @@ class FourierAtmosphere:
         self._w[[0, -1]] = 1.0
         entropy = int(rng.integers(2**62))
         self.ao = atm.ao if atm.model == "xao" else None
-        self._cy = self._cx = None
+        self._cy = self._cx = self._cols = None
         if self.ao is not None:
             kc = self.ao.n_actuators / (2 * c.diameter)
             self._cy = np.flatnonzero(np.abs(self._k) < kc)  # the control region, rows (full k_y)
-            self._cx = np.flatnonzero(self._kh < kc)  # and columns (k_x >= 0)
+            self._cx = np.flatnonzero(self._kh < kc)  # and columns on the half plane (k_x >= 0)
+            # its columns on the full grid, the half plane's first (the "half" arrays are their head)
+            self._cols = np.concatenate([self._cx, np.setdiff1d(self._cy, self._cx)])
             self._sub = np.ix_(self._cy, self._cx)
+            loop = self.ao.loop("hybrid")
         self._layers = []
         for i, (layer, w) in enumerate(zip(self.layers, weights)):
             amp = np.sqrt(w * psd).astype(np.complex128)  # full grid
             aliases = []
             if self.ao is not None:
-                loop = self.ao.loop("hybrid")
                 fv = kx * layer.velocity[0] + ky * layer.velocity[1]
-                sub = np.ix_(self._cy, np.flatnonzero(np.abs(self._k) < kc))
+                sub = np.ix_(self._cy, self._cols)
                 amp[sub] *= _conj_odd(loop.h_rej(np.abs(fv[sub])), fv[sub])
                 if self.ao.aliasing:
                     aliases = self._aliases(layer, np.sqrt(w * psd), loop)
@@ -600,10 +584,7 @@ class FourierAtmosphere:
         """
         d = self.diameter / self.ao.n_actuators
         shift = self.ao.n_actuators * self.size  # 1 / d in grid bins
-        ns = self.n_screen
-        cy = self._cy
-        cx_full = np.concatenate([self._cx, np.flatnonzero((np.abs(self._k) < self.ao.n_actuators / (2 * self.diameter))
-                                                           & (self._k < 0))])
+        ns, cy, cx_full = self.n_screen, self._cy, self._cols
         kx, ky = self._k[cx_full][None, :], self._k[cy][:, None]
         k2 = kx**2 + ky**2
         nyq = self.n_pupil / (2 * self.diameter)
@@ -628,15 +609,11 @@ class FourierAtmosphere:
                 src = (np.where(neg, (-sy) % ns, sy), np.where(neg, (-sx) % ns, sx))
                 out.append({"amp": g, "src": src, "conj": neg, "f": float(mx / d * layer.velocity[0]
                                                                           + my / d * layer.velocity[1])})
-        self._alias_cols = cx_full
         return out
 
     def _noise_field(self, entropy):
         """The AO's WFS noise on its DM (module docstring): P_k on the control region's columns."""
-        ao = self.ao
-        kc = ao.n_actuators / (2 * self.diameter)
-        cx_full = np.flatnonzero(np.abs(self._k) < kc)
-        cx_full = np.concatenate([self._cx, np.setdiff1d(cx_full, self._cx)])
+        ao, cx_full = self.ao, self._cols
         kx, ky = self._k[cx_full][None, :], self._k[self._cy][:, None]
         k2 = kx**2 + ky**2
         with np.errstate(divide="ignore"):
@@ -652,16 +629,16 @@ class FourierAtmosphere:
         full[np.ix_(self._cy, cx_full)] = shape
         ms = float(np.sum(full * (1 - self._piston)))
         amp = np.sqrt(shape * (ao.noise_rms**2 / ms if ms > 0 else 0.0))
-        return {"amp": amp, "cols": cx_full, "proc": proc}
+        return {"amp": amp, "proc": proc}
 
     def _power(self, noise=True):
         out = np.zeros((self.n_screen, self.n_screen))
         for d in self._layers:
             out += np.abs(d["amp"]) ** 2
             for a in d["aliases"]:
-                out[np.ix_(self._cy, self._alias_cols)] += np.abs(a["amp"]) ** 2
+                out[np.ix_(self._cy, self._cols)] += np.abs(a["amp"]) ** 2
         if noise and self._noise is not None:
-            out[np.ix_(self._cy, self._noise["cols"])] += np.abs(self._noise["amp"]) ** 2
+            out[np.ix_(self._cy, self._cols)] += np.abs(self._noise["amp"]) ** 2
         return out
 
     # --- statistics -----------------------------------------------------------------------
@@ -693,12 +670,12 @@ class FourierAtmosphere:
         if self.ao is None:
             return out
         inside = np.zeros(keep.shape, bool)
-        inside[np.ix_(self._cy, np.flatnonzero(np.abs(self._k) < self.ao.n_actuators / (2 * self.diameter)))] = True
+        inside[np.ix_(self._cy, self._cols)] = True
         direct = sum(np.abs(d["amp"]) ** 2 for d in self._layers) * keep
         alias = np.zeros(keep.shape)
         for d in self._layers:
             for a in d["aliases"]:
-                alias[np.ix_(self._cy, self._alias_cols)] += np.abs(a["amp"]) ** 2
+                alias[np.ix_(self._cy, self._cols)] += np.abs(a["amp"]) ** 2
         out.update(fitting=math.sqrt(float(np.sum(direct[~inside]))), servo=math.sqrt(float(np.sum(direct[inside]))),
                    aliasing=math.sqrt(float(np.sum(alias * keep))),
                    noise=math.sqrt(max(self.mean_square() - self.mean_square(noise=False), 0.0)))
@@ -907,7 +884,7 @@ class CubeAtmosphere:
                              f"the {c.diameter:g} m pupil")
         self._identity = nx == n and ny == n and abs(self.pixel_scale - c.diameter / n) < 1e-9 * self.pixel_scale
         self._coords = np.meshgrid(np.clip(cy, 0, ny - 1), np.clip(cx, 0, nx - 1), indexing="ij")
-        self._pupil = _pupil(n)
+        self._pupil = pupil_support(c) > 0
         self._tt = _tiptilt_basis(self._pupil) if atm.remove_tiptilt else None
         self._cache = {}
 

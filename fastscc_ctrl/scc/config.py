@@ -21,9 +21,11 @@ _PROBE_NORMS = ("pupil", "actuators")
 _RECONSTRUCTORS = ("map", "tsvd")
 
 
-def _check_range(name, value, low, high, low_open=False, high_open=False):
-    """Raise ValueError naming ``name`` unless ``value`` lies in the interval."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+def _check_range(name, value, low, high, low_open=False, high_open=False, allow_inf=False):
+    """Raise ValueError naming ``name`` unless ``value`` lies in the interval (``allow_inf``: an
+    infinite value is checked against the interval like any other)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) \
+            or (math.isinf(value) and not allow_inf):
         raise ValueError(f"{name} must be a finite number, got {value!r}")
     lo_ok = value > low if low_open else value >= low
     hi_ok = value < high if high_open else value <= high
