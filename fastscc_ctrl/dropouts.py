@@ -19,7 +19,7 @@ be recognised.
 
 import numpy as np
 
-__all__ = ["fill_dropouts", "DEFAULT_MAX_GAP", "DROPOUT_MODES"]
+__all__ = ["fill_dropouts", "fill_series", "DEFAULT_MAX_GAP", "DROPOUT_MODES"]
 
 #: Longest run of missing frames that is interpolated.
 DEFAULT_MAX_GAP = 10
@@ -91,3 +91,27 @@ def fill_dropouts(x, max_gap=DEFAULT_MAX_GAP, name="telemetry"):
 def _mode(k, shape):
     idx = np.unravel_index(k, shape[1:])
     return int(idx[0]) if len(idx) == 1 else tuple(int(i) for i in idx)
+
+
+def fill_series(series, max_gap=DEFAULT_MAX_GAP):
+    """:func:`fill_dropouts` of a telemetry series: one array, or a (cos, sin) tuple of pairs.
+
+    Parameters
+    ----------
+    series : ndarray (n_frames, ...) or tuple of them
+        One series (called ``telemetry`` in messages), or Fourier pairs (``cos``, ``sin``).
+    max_gap : int
+        Longest run of consecutive missing frames of one mode that is filled (>= 1).
+
+    Returns
+    -------
+    filled : ndarray or tuple
+        The same structure without NaN/inf.
+    n_filled : int
+        Samples filled in all.
+    """
+    if not isinstance(series, tuple):
+        return fill_dropouts(series, max_gap)
+    names = ("cos", "sin") if len(series) == 2 else ("telemetry",) * len(series)
+    filled = [fill_dropouts(x, max_gap, name) for x, name in zip(series, names)]
+    return tuple(x for x, _ in filled), sum(k for _, k in filled)

@@ -47,7 +47,7 @@ import numpy as np
 
 from ._version import __version__
 from .controllers import LeakyIntegrator, LinearController
-from .dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES, fill_dropouts
+from .dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES, fill_dropouts, fill_series
 from .gainmap import (FLAG_LOW_SNR, FLAG_MARGIN_BOUND, FLAG_MASKED, FLAG_NO_SIGNAL, FLAG_SWITCHED_OFF,
                       GainMap, now_utc)
 from .crossings import golden_section_min
@@ -315,9 +315,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     og_modes = np.broadcast_to(og, mode_shape)
     n_filled = 0
     if dropouts == "fill":
-        names = ("cos", "sin") if len(parts) == 2 else ("telemetry",)
-        filled = [fill_dropouts(y, max_gap, nm) for y, nm in zip(parts, names)]
-        parts, n_filled = tuple(y for y, _ in filled), sum(k for _, k in filled)
+        parts, n_filled = fill_series(parts, max_gap)
         if commands is not None:
             commands = tuple(fill_dropouts(c, max_gap, "commands")[0] for c in _split(commands))
             commands = commands if len(commands) == 2 else commands[0]

@@ -13,7 +13,7 @@ from ..science import spectra_from_telemetry
 from ..psd import DEFAULT_TAPERS
 from ..spectra import Estimator
 from ..synthesis import SynthesisSpec
-from ..dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES, fill_dropouts
+from ..dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES, fill_series
 from ..telemetry import FITS_SUFFIXES, load_telemetry
 from ._common import (add_common_options, command_line, float_in, nonnegative_float,
                       positive_float, positive_int, print_json)
@@ -126,11 +126,7 @@ def run(args):
 
         check_report_dir(args.report, REPORT_FILES, args.force)
     tel = load_telemetry(args.telemetry)
-    series = tel.series
-    if args.dropouts == "fill":
-        parts = series if isinstance(series, tuple) else (series,)
-        filled = tuple(fill_dropouts(x, args.max_gap, name)[0] for x, name in zip(parts, ("cos", "sin")))
-        series = filled if isinstance(series, tuple) else filled[0]
+    series = fill_series(tel.series, args.max_gap)[0] if args.dropouts == "fill" else tel.series
     ts = args.ts if args.ts is not None else tel.ts
     if ts is None or not ts > 0:
         raise ValueError("--ts: the frame period is required (> 0 s) and the file has none")

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..controllers import FilterController, Integrator
 from ..scc.engine import ClosedLoopEngine, progress_bar
-from .closed_loop import SimulationConfig, _check_number
+from .closed_loop import SimulationConfig, _check_number, _controlled, _pair_integrators
 
 __all__ = ["AdaptiveScenario", "simulate_adaptive", "open_loop_map"]
 
@@ -204,15 +204,6 @@ def open_loop_map(adapter, cos, sin):
     return adapter.optimum((cos, sin), zero, (np.zeros_like(cos), np.zeros_like(sin)))
 
 
-def _integrators(gains_pairs):
-    """Integrators of the pair layout as the FilterController the SCC loop steps."""
-    return FilterController(*Integrator(gains_pairs).coefficients())
-
-
-def _controlled(modes, act, series, start=0):
-    """(cos, sin) of the controlled pairs of a (n_frames, n_modes) record, from frame ``start``."""
-    return tuple(x[start:, act].astype(float) for x in modes.split_pairs(series))
-
 
 def simulate_adaptive(config, scenario=AdaptiveScenario(), seed=1, progress=False):
     """Run the scenario of the module docstring.
@@ -301,8 +292,8 @@ def _simulate_adaptive(config, sc, seed, progress):
     g_ol[act] = open_loop_map(adapter, cos, sin)
 
     g0 = np.where(act, sc.initial_gain, 0.0)
-    ctrl = {"open_loop": None, "adaptive": _integrators(g0), "open_loop_map": _integrators(g_ol)}
-    ctrl.update({f"g{g:g}": _integrators(np.full(shape, g)) for g in sc.fixed_gains})
+    ctrl = {"open_loop": None, "adaptive": _pair_integrators(g0), "open_loop_map": _pair_integrators(g_ol)}
+    ctrl.update({f"g{g:g}": _pair_integrators(np.full(shape, g)) for g in sc.fixed_gains})
     names = ["open_loop", "adaptive"] + (["adaptive_controllers"] if sc.controllers else []) \
         + ["open_loop_map"] + [f"g{g:g}" for g in sc.fixed_gains]
     c_adapter = c_state = None

@@ -786,7 +786,7 @@ def _simulate(config, seed, workdir, progress, extra):
         after = (adaptive.block, lambda done: adaptive.update(a_run, done))
     eng.closed_loops(runs, n_ol, n_cl, samples, progress, f"closed loops ({len(runs)} runs)", after)
     if adaptive is not None:  # the analyses take the adaptive loop at its last gains
-        controllers["adaptive"] = adaptive.controller(adaptive.gains)
+        controllers["adaptive"] = _pair_integrators(adaptive.gains)
 
     if config.closed_loop_map:
         # The highest constant gain's closed-loop record -> telemetry file (GAIN = g) -> the gain
@@ -970,6 +970,18 @@ def cutoff_scan(config, cutoffs, seed=1, progress=False, include_map=False):
     return meta
 
 
+def _pair_integrators(gains):
+    """Integrators of the pair layout as the FilterController the SCC loop steps."""
+    from ..controllers import FilterController, Integrator
+
+    return FilterController(*Integrator(gains).coefficients())
+
+
+def _controlled(modes, act, series, start=0):
+    """(cos, sin) of the controlled pairs of a (n_frames, n_modes) record, from frame ``start``."""
+    return tuple(x[start:, act].astype(float) for x in modes.split_pairs(series))
+
+
 class _Adaptive:
     """The ``adaptive`` loop of :func:`simulate`: its adapter, gains and block updates.
 
@@ -989,14 +1001,7 @@ class _Adaptive:
         self.gains = np.where(self.act, min(config.gains), 0.0)
         self.state = self.adapter.initial_state(self.gains[self.act] * self.og)
         self.history = [float(np.median(self.gains[self.act]))]
-        self.initial = self.controller(self.gains)
-
-    @staticmethod
-    def controller(gains):
-        """Integrators of the pair layout (the FilterController the SCC loop steps)."""
-        from ..controllers import FilterController, Integrator
-
-        return FilterController(*Integrator(gains).coefficients())
+        self.initial = _pair_integrators(self.gains)
 
     def update(self, run, done):
         """After ``done`` frames: the last block of ``run`` -> new gains, loaded into its filters."""
@@ -1005,8 +1010,8 @@ class _Adaptive:
         if done >= run.coeffs.shape[0]:  # the window's end: no frame left to load gains into
             return
         lo = done - self.block
-        y = tuple(x[lo:done, self.act].astype(float) for x in self.modes.split_pairs(run.coeffs))
-        u = tuple(x[lo:done, self.act].astype(float) * self.og for x in self.modes.split_pairs(run.commands))
+        y = _controlled(self.modes, self.act, run.coeffs[lo:done])
+        u = tuple(x * self.og for x in _controlled(self.modes, self.act, run.commands[lo:done]))
         self.state = self.adapter.update(self.state, y, u)
         self.gains = np.zeros(self.act.shape)
         self.gains[self.act] = self.state.gains / self.og
