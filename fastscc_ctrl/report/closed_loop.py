@@ -364,7 +364,8 @@ def _atmosphere_markdown(summary, config):
     atm = summary.get("atmosphere") or {}
     if not atm:
         return []
-    lines = ["## The atmosphere", "", f"{_atmosphere_words(atm, config)[0].upper()}{_atmosphere_words(atm, config)[1:]}"
+    words = _atmosphere_words(atm, config)
+    lines = ["## The atmosphere", "", words[0].upper() + words[1:]
              + (f"; periodic screen{'s' if len(atm.get('layers', [])) > 1 else ''} of {atm['screen_diameters']} pupil "
                 "diameters" if atm.get("screen_diameters") else "")
              + (f", repeating after {atm['wrap_time_s']:.2f} s" if atm.get("wrap_time_s") else
