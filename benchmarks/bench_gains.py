@@ -3,10 +3,12 @@
 Run from the repository root:  python benchmarks/bench_gains.py [--n-baseline 24]
 
 Cases: 1,024 modes x 2,000 frames (the paper's) and 16,384 modes x 4,096 frames (a
-128 x 128 DM). Telemetry: AR(1) turbulence plus white noise whose level varies over the modes.
+128 x 128 DM), float32 telemetry. Telemetry: AR(1) turbulence plus white noise whose level varies over the modes.
 Ours: :func:`fastscc_ctrl.optimize_gains` with its defaults (whole-record sine-multitaper PSD
 in log-frequency bands, discrete model, bound from the margins, optimisation, switch-off
-test, the margin check of every mode), median of ``--repeats`` runs. Baseline, per mode:
+test, the margin check of every mode), median of ``--repeats`` runs, cold (the plant's
+margin-limited bound and phase crossovers computed anew) and warm (a second map for the same
+plant: they are cached), beside the time to read the data once from a ``.npy`` file. Baseline, per mode:
 scipy detrend, the same K sine tapers applied one by one (``scipy.fft.rfft`` of each tapered
 series on the same frequency grid) and the same bands, a python-control FRD of the unit-gain
 discrete loop, and ``scipy.optimize.minimize_scalar`` (bounded) on J(g) with H_rej from
@@ -18,6 +20,8 @@ vectorised, against the one-evaluation-per-grid-point loop it replaced.
 """
 
 import argparse
+import os
+import tempfile
 import time
 
 import control
@@ -26,7 +30,7 @@ import scipy.optimize
 import scipy.signal
 
 from fastscc_ctrl.gains import cost_curves, rejection_coefficients
-from fastscc_ctrl.margins import margin_limited_gain
+from fastscc_ctrl.margins import _margin_limited_gains, margin_limited_gain
 from fastscc_ctrl.crossings import _phase_crossings_cached
 from fastscc_ctrl.loop import LoopModel, Plant
 from fastscc_ctrl.controllers import Integrator
@@ -108,13 +112,21 @@ def run(n_frames, n_modes, n_baseline, repeats):
     print(f"{n_modes:6d} modes x {n_frames} frames: multitaper PSDs {t_psd * 1e3:.1f} ms against scipy "
           f"detrend + tapered rfft {t_scipy * 1e3:.1f} ms ({t_scipy / t_psd:.1f}x); "
           f"our Welch-256 {t_welch * 1e3:.1f} ms")
-    times = []
+    cold, warm = [], []
     for _ in range(repeats):
-        _phase_crossings_cached.cache_clear()  # each run starts cold
+        _phase_crossings_cached.cache_clear()  # cold: the plant's bounds computed anew
+        _margin_limited_gains.cache_clear()
         t0 = time.perf_counter()
         gm = optimize_gains(y, Plant(TS, TAU))
-        times.append(time.perf_counter() - t0)
-    ours = np.median(times)
+        cold.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()  # warm: a second map for the same plant (an update, a study)
+        optimize_gains(y, Plant(TS, TAU))
+        warm.append(time.perf_counter() - t0)
+    ours, ours_warm = np.median(cold), np.median(warm)
+    with tempfile.TemporaryDirectory() as tmp:  # the time to read the data once, from a file
+        path = os.path.join(tmp, "telemetry.npy")
+        np.save(path, y)
+        t_read = median_time(lambda: np.load(path), repeats)
     g_hi = min(margin_limited_gain(Plant(TS, TAU, m), 1.0) for m in ("discrete", "hybrid"))
     pick = np.linspace(0, n_modes - 1, n_baseline).astype(int)
     t0 = time.perf_counter()
@@ -130,9 +142,10 @@ def run(n_frames, n_modes, n_baseline, repeats):
     j_ours = np.array([cost_curves(f, psd[:, [i]], [gm.diagnostics["loop_gains"][pick][i]], coeffs, w)[0, 0]
                        for i in range(n_baseline)])
     ours_lower = (j_ours < j_ref * (1 - 1e-9)) | ~on
-    print(f"{n_modes:6d} modes x {n_frames} frames: gain map {ours * 1e3:8.1f} ms (median of {repeats}); "
-          f"per-mode loop {per_mode * 1e3:.1f} ms/mode -> {per_mode * n_modes:.1f} s; "
-          f"ratio {per_mode * n_modes / ours:6.0f}x")
+    print(f"{n_modes:6d} modes x {n_frames} frames: gain map {ours * 1e3:8.1f} ms cold, "
+          f"{ours_warm * 1e3:.1f} ms warm (median of {repeats}); per-mode loop {per_mode * 1e3:.1f} "
+          f"ms/mode -> {per_mode * n_modes:.1f} s; ratio {per_mode * n_modes / ours:6.0f}x; reading the "
+          f"{y.nbytes / 1e6:.0f} MB of data once {t_read * 1e3:.1f} ms ({ours / t_read:.1f}x of it)")
     print(f"      gains on {n_baseline} modes: max |dg| = {dg[~ours_lower].max():.1e}; "
           f"{int((ours_lower & on).sum())} modes where the baseline stopped short of a bound "
           f"with a higher J, {int((~on).sum())} switched off")
@@ -146,7 +159,8 @@ def run_rejection(n_modes=1000, n_eval=200):
     rng = np.random.default_rng(0)
     f = np.arange(1, 129) / (256 * TS)
     g = np.linspace(0.2, 1.0, n_modes)
-    data = model_rejection_db(f[2:], TS, TAU, g) + rng.normal(0, 1, (n_modes, f.size - 2))
+    plant = Plant(TS, TAU, "discrete")
+    data = model_rejection_db(plant, f[2:], g) + rng.normal(0, 1, (n_modes, f.size - 2))
     taus = np.linspace(0, 10 * TS, 241)
     scales = np.geomspace(0.25, 4, 41)
     t0 = time.perf_counter()
@@ -157,7 +171,7 @@ def run_rejection(n_modes=1000, n_eval=200):
     t0 = time.perf_counter()
     for i in pick:
         t, s = pairs[i]
-        np.sum((data - model_rejection_db(f[2:], TS, t, s * g)) ** 2)
+        np.sum((data - model_rejection_db(Plant(TS, t, "discrete"), f[2:], s * g)) ** 2)
     loop = (time.perf_counter() - t0) / n_eval * len(pairs)
     print(f"rejection start-up grid, {n_modes} modes with distinct gains, {len(pairs)} points: "
           f"{ours:.2f} s (64 seed modes) against {loop:.1f} s for the loop over all modes "

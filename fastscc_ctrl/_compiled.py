@@ -13,6 +13,8 @@ the innovations alone: U's further terms are below rounding.
 import numba
 import numpy as np
 
+from ._threads import compiled_threads
+
 __all__ = ["innovation_sums", "dare_doubling", "U_FLOOR"]
 
 #: |U_k| below this for the last n frames of a column: its U is dropped.
@@ -155,6 +157,7 @@ def innovation_sums(y, cols, coef, c, starts):
     width, n = coef.shape
     ee, b, gram = np.zeros(width), np.zeros((width, n)), np.zeros((width, n, n))
     kernel = {1: _sums1, 2: _sums2}.get(n, _sums)
+    compiled_threads()
     kernel(np.ascontiguousarray(np.asarray(y, dtype=np.float64).T), np.ascontiguousarray(cols, dtype=np.int64),
           np.ascontiguousarray(coef, dtype=np.float64), np.ascontiguousarray(c, dtype=np.float64),
           np.ascontiguousarray(starts, dtype=np.float64), ee, b, gram)
@@ -255,6 +258,7 @@ def dare_doubling(a, g, h, tol=1e-13, n_iter=64):
         The converged H of every mode.
     """
     out = np.empty(np.shape(h))
+    compiled_threads()
     _doubling(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(g, dtype=np.float64),
               np.ascontiguousarray(h, dtype=np.float64), float(tol), int(n_iter), out)
     return out

@@ -20,7 +20,9 @@ loops of a :class:`~fastscc_ctrl.loop.LoopModel` at once:
 A phase crossover is a sign change of Im H / |H| where Re H < 0; a gain crossover a sign
 change of ln |H|. Bisection keeps the sub-interval with the sign change and halves the
 bracket each step (Press et al., *Numerical Recipes*, 3rd ed., sec. 9.1), so 56 halvings
-bring any grid step below double precision; golden-section search shrinks a bracket of a
+bring any grid step below double precision; a gain crossover, a zero of the smooth, monotone
+ln |H_OL| (nearly linear in ln f), is found by Illinois false position in ln f instead (a
+few steps, :func:`false_position`); golden-section search shrinks a bracket of a
 unimodal function by (sqrt 5 - 1)/2 per step (ibid., sec. 10.2; Kiefer 1953).
 
 Integrator loops C = g / (1 - l z^-1) use the plant's closed-form terms
@@ -33,7 +35,7 @@ import functools
 
 import numpy as np
 
-__all__ = ["bisect", "log_bisect", "golden_section_min"]
+__all__ = ["bisect", "false_position", "golden_section_min"]
 
 _BISECT_ITERS = 56  # bracket width / 2^56: below double precision of any grid step
 _CHUNK = 256  # loops evaluated together on the grid (bounds memory to ~tens of MB)
@@ -87,42 +89,71 @@ def bisect(fun, lo, hi, n_iter=_BISECT_ITERS):
     return 0.5 * (lo + hi)
 
 
-def log_bisect(fun, lo, hi, n_iter=48):
-    """Vectorised bisection in log f of ``fun``, positive at ``lo`` and negative at ``hi``.
+def false_position(fun, lo, hi, flo, fhi, tol=1e-14, n_iter=60):
+    """Vectorised regula falsi with the Illinois modification on brackets with a sign change.
 
-    48 halvings of a log range of at most ln(1e12) ~ 28 leave 1e-13 relative in f.
+    Each step takes the secant's zero between the bracket's ends and keeps the half with the
+    sign change; an end kept twice in a row has its function value halved (Illinois), which
+    makes the convergence superlinear (order ~1.44) where plain false position would creep.
+    A bracket is done once its estimate moves by at most ``tol`` (or ``fun`` is zero there),
+    and only the brackets not yet done are evaluated.
 
     Parameters
     ----------
     fun : callable
-        ``fun(f)`` for an array ``f`` of the brackets' shape, evaluated elementwise.
-    lo, hi : ndarray
-        Positive ends of the brackets, ``fun(lo) > 0`` and ``fun(hi) <= 0``.
+        ``fun(x, rows)``: the function of brackets ``rows`` (int array) at ``x`` (same length).
+    lo, hi : ndarray (n,)
+        Ends of the brackets.
+    flo, fhi : ndarray (n,)
+        ``fun`` at those ends, of opposite signs (or zero).
+    tol : float
+        Absolute tolerance on the zero.
     n_iter : int
-        Halvings of ln(hi / lo).
+        Most steps.
 
     Returns
     -------
-    ndarray
-        The geometric midpoints of the final brackets, shape of ``lo``.
+    ndarray (n,)
+        The zeros.
 
     References
     ----------
-    Press, Teukolsky, Vetterling & Flannery, *Numerical Recipes*, 3rd ed., sec. 9.1.
+    Dowell & Jarratt, "A modified regula falsi method for computing the root of an
+    equation", *BIT* 11, 168 (1971); Press et al., *Numerical Recipes*, 3rd ed., sec. 9.2.
 
     Examples
     --------
-    >>> f = log_bisect(lambda f: 1.0 / f - 1.0, np.array([1e-6]), np.array([1e6]))
-    >>> bool(abs(f[0] - 1.0) < 1e-12)
+    >>> fun = lambda x, rows: np.log(x) - np.log([2.0, 5.0])[rows]
+    >>> lo, hi = np.array([1.0, 1.0]), np.array([3.0, 9.0])
+    >>> x = false_position(fun, lo, hi, fun(lo, np.arange(2)), fun(hi, np.arange(2)))
+    >>> bool(np.allclose(x, [2.0, 5.0], rtol=1e-14))
     True
     """
-    a, b = np.log(lo), np.log(hi)
+    lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
+    flo, fhi = np.array(flo, dtype=float), np.array(fhi, dtype=float)
+    x = np.where(flo == 0, lo, hi)
+    kept = np.zeros(lo.shape, np.int8)  # +1: lo kept by the last step, -1: hi kept
+    live = np.nonzero((flo != 0) & (fhi != 0))[0]
     for _ in range(n_iter):
-        mid = 0.5 * (a + b)
-        pos = fun(np.exp(mid)) > 0
-        a = np.where(pos, mid, a)
-        b = np.where(pos, b, mid)
-    return np.exp(0.5 * (a + b))
+        if live.size == 0:
+            break
+        a, b, fa, fb = lo[live], hi[live], flo[live], fhi[live]
+        span = fb - fa
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xn = np.where(span != 0, (a * fb - b * fa) / span, 0.5 * (a + b))
+        xn = np.clip(xn, np.minimum(a, b), np.maximum(a, b))
+        fx = fun(xn, live)
+        same = np.signbit(fx) == np.signbit(fa)  # the zero lies in [xn, b]
+        k = kept[live]
+        lo[live], flo[live] = np.where(same, xn, a), np.where(same, fx, fa)
+        hi[live] = np.where(same, b, xn)
+        fhi[live] = np.where(same, np.where(k == -1, 0.5 * fb, fb), fx)  # hi kept again: halved
+        flo[live] = np.where(~same & (k == 1), 0.5 * flo[live], flo[live])
+        kept[live] = np.where(same, -1, 1)
+        done = (np.abs(xn - x[live]) <= tol) | (fx == 0)
+        x[live] = xn
+        live = live[~done]
+    return x
 
 
 def golden_section_min(fun, lo, hi, n_iter=80):

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._cost_kernels import cost_derivatives
 from .psd import psd_weights
 
 __all__ = [
@@ -249,23 +250,18 @@ def minimize_cost(f, psd, coeffs, g_lo, g_hi, n_grid=64, n_newton=6, tol=1e-6, w
     with np.errstate(divide="ignore", invalid="ignore"):
         g = np.where(aa * den > 0, -bb / (2 * aa), grid[i])
     g = np.clip(np.where(np.isfinite(g), g, grid[i]), lo, hi)
-    a, b, c = (v[:, None] for v in coeffs)
-    pw = psd * w[:, None] * a
+    # each mode's w P a, mode-major, for the compiled derivatives (one pass per Newton step)
+    pwt = np.multiply(psd.T, w * coeffs[0], out=np.empty(psd.shape[::-1]))
 
     def derivatives(g):
-        # J' = -2 sum pw q / D^2 and J'' = sum pw (8 q^2 / D - 2 c) / D^2, with
-        # q = b + g c and D = a + 2 g b + g^2 c = a + g (b + q)
-        q = b + g * c
-        inv = 1.0 / (a + g * (b + q))
-        t = pw * inv * inv
-        return (-2.0 * np.einsum("km,km->m", t, q),
-                np.einsum("km,km->m", t, 8.0 * q * q * inv - 2.0 * c))
+        return cost_derivatives(pwt, coeffs, g)
 
     g = bracketed_newton(derivatives, g, lo, hi, n_newton, tol)
     # the bounds themselves when J is monotone over the bracket that touches them
     for bound, first in ((g_lo, i == 0), (g_hi, i == grid.size - 1)):
-        jb = cost_curves(f, psd[:, first], [bound], coeffs, w)[:, 0]
-        jg_now = cost_curves_diag(f, psd[:, first], g[first], coeffs, w)
+        psd_first = np.compress(first, psd, axis=1)  # (column fancy-indexing is far slower)
+        jb = cost_curves(f, psd_first, [bound], coeffs, w)[:, 0]
+        jg_now = cost_curves_diag(f, psd_first, g[first], coeffs, w)
         take = jb <= jg_now
         g[np.nonzero(first)[0][take]] = bound
     cost = cost_curves_diag(f, psd, g, coeffs, w)

@@ -47,7 +47,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 import scipy.ndimage
-import scipy.stats
 
 from ._compiled import dare_doubling, innovation_sums
 
@@ -1014,4 +1013,6 @@ def cumulative_periodogram_test(series, model):
     c = np.cumsum(x, axis=0) / np.sum(x, axis=0)
     k = x.shape[0]
     stat = np.sqrt(k) * np.max(np.abs(c - np.arange(1, k + 1)[:, None] / k), axis=0)
+    import scipy.stats  # here: importing scipy.stats takes ~1 s, a cost every command would pay
+
     return stat, scipy.stats.kstwobign.sf(stat)

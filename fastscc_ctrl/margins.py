@@ -31,6 +31,7 @@ discrete model, the Nyquist criterion in the hybrid model. The delay margin and 
 gain of an unstable loop are NaN.
 """
 
+import functools
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -46,8 +47,8 @@ from .crossings import (
     _reduce_min,
     _Rows,
     bisect,
+    false_position,
     golden_section_min,
-    log_bisect,
 )
 from .loop import LoopModel, Plant, as_loop, as_plant  # noqa: F401 (LoopModel, Plant: doctests)
 from .stability import _integrator_loop, _max_stable_scale, _stable_general
@@ -213,7 +214,7 @@ def crossover_margins(loop, n_grid=4096):
     thousands of modes). |H_OL| is strictly decreasing on (0, f_n] for these controllers
     (|P| is non-increasing: sinc^2(fT) in the hybrid model, |(1-a) + a z^-1| in the discrete
     one; 1/|1 - l z^-1| decreases), so there is at most one gain crossover, found by
-    bisection in log f without a grid. The phase of H_OL does not depend on the gain, so
+    false position in log f without a grid. The phase of H_OL does not depend on the gain, so
     the phase crossovers are found once per distinct leak on the grid.
 
     Parameters
@@ -251,10 +252,12 @@ def crossover_margins(loop, n_grid=4096):
 
     f_lo = f_n * 1e-12
     with np.errstate(divide="ignore"):
-        idx = np.nonzero((g > 0) & (logmag(np.full(g.size, f_lo), slice(None)) > 0)
-                         & (logmag(np.full(g.size, f_n), slice(None)) < 0))[0]
+        m_lo, m_hi = logmag(np.full(g.size, f_lo), slice(None)), logmag(np.full(g.size, f_n), slice(None))
+    idx = np.nonzero((g > 0) & (m_lo > 0) & (m_hi < 0))[0]
     fc = np.full(g.size, np.nan)
-    fc[idx] = log_bisect(lambda f: logmag(f, idx), np.full(idx.size, f_lo), np.full(idx.size, f_n))
+    # ln |H_OL| is nearly linear in ln f (an integrator's -1 slope): false position in ln f
+    fc[idx] = np.exp(false_position(lambda u, rows: logmag(np.exp(u), idx[rows]), np.full(idx.size, np.log(f_lo)),
+                                    np.full(idx.size, np.log(f_n)), m_lo[idx], m_hi[idx]))
     d, gp = plant.integrator_terms(fc[idx], g[idx], l[idx])
     pm = np.full(g.size, np.nan)
     pm[idx] = np.remainder(np.angle(gp / d, deg=True), 360.0) - 180.0
@@ -400,7 +403,16 @@ def margin_limited_gain(plant, leak=1.0, min_gain_margin=2.0,
     """
     plant = as_plant(plant)
     leak = np.asarray(leak, dtype=float)
-    lk = np.atleast_1d(leak).ravel()
+    out = np.array(_margin_limited_gains(plant, tuple(np.atleast_1d(leak).ravel().tolist()),
+                                         float(min_gain_margin), float(min_phase_margin), int(n_grid)))
+    return float(out[0]) if leak.ndim == 0 else out.reshape(leak.shape)
+
+
+@functools.lru_cache(maxsize=256)
+def _margin_limited_gains(plant, leaks, min_gain_margin, min_phase_margin, n_grid):
+    """:func:`margin_limited_gain` of a plant for a tuple of leaks (cached: a plant's bound is
+    asked for by every gain map, adaptive update and study made for it)."""
+    lk = np.asarray(leaks, dtype=float)
     gcrit = np.atleast_1d(max_stable_gain(plant, lk))
     f = plant.frequencies(n_grid)
     d, p = plant.integrator_terms(f, 1.0, lk[:, None])
@@ -427,8 +439,7 @@ def margin_limited_gain(plant, leak=1.0, min_gain_margin=2.0,
     dd, pp = plant.integrator_terms(0.5 * (lo + hi), 1.0, lk[rows])
     g_pm[rows] = np.abs(dd) / np.abs(pp)
     g_pm[has & (j == 0)] = 0.0
-    out = np.minimum(gcrit / min_gain_margin, g_pm)
-    return float(out[0]) if leak.ndim == 0 else out.reshape(leak.shape)
+    return tuple(np.minimum(gcrit / min_gain_margin, g_pm).tolist())
 
 
 # --------------------------------------------------------------------------------------

@@ -344,6 +344,8 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
                          "without signal (constant or zero series) of "
                          f"{n_modes} modes")
 
+    # the active modes' PSDs (np.compress: column fancy-indexing is ~50x slower in numpy 2)
+    psd_a = psd2 if active.all() else np.compress(active, psd2, axis=1)
     leak_grid = (1.0,) if controller == "integrator" else tuple(leaks)
     # the margins hold in the chosen model and in the exact sampled-data (discrete) one: the
     # hybrid model is not conservative everywhere (at tau = 0 it allows g < 4.93 where the
@@ -354,7 +356,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     leaks_a = np.ones(active.sum())
     low_a = np.zeros(active.sum(), bool)
     highs = []
-    spectra = (ScienceSpectra.from_measured(f, psd2[:, active], sampled, weights=w)
+    spectra = (ScienceSpectra.from_measured(f, psd_a, sampled, weights=w)
                if objective == "science" else None)
     fitted = None
     if spectrum == "model":  # in loop-gain units: the series carry the optical gain
@@ -376,7 +378,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         # the law's coupling calibrated on the record: the one scale with which it reproduces the
         # noise measured there (:meth:`AffineNoise.calibrated`)
         noise, noise_scale = noise.calibrated(mean_sq, noise_rec, active)
-        s_phi = psd2[:, active] - noise_rec[active] / w.sum()
+        s_phi = psd_a - noise_rec[active] / w.sum()
         own = np.diag(noise.coupling)[active]
         law = (s_phi, noise, j_rec, own)
         res_cl, noise_cl = np.zeros(active.sum()), np.zeros(active.sum())
@@ -394,7 +396,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         elif law is not None:
             g, j, low, j_law, var_law = _law_gains(f, w, plant, lk, search, g_hi, active, law)
         elif spectra is None:
-            g, j, low = minimize_cost(f, psd2[:, active], rejection_coefficients(plant, f, lk),
+            g, j, low = minimize_cost(f, psd_a, rejection_coefficients(plant, f, lk),
                                       search.gain_min, g_hi, search.n_grid, weights=w)
         else:
             g, j, low = minimize_science_cost(spectra, lk, search.gain_min, g_hi, search.n_grid)
@@ -407,12 +409,12 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     # switched off: the best loop does not lower the measured variance J(0) by the margin,
     # or not by min_significance standard errors of that estimated improvement (for either
     # objective: the measured, frame-averaged variance is what the telemetry can test)
-    j_open = w @ psd2[:, active]
+    j_open = w @ psd_a
     off_a = np.zeros(active.sum(), bool)
     for lk in np.unique(leaks_a):  # the few distinct leaks chosen
         sel = leaks_a == lk
         gain_saved, sd = improvement_standard_error(
-            f, psd2[:, active][:, sel], rejection_coefficients(plant, f, lk),
+            f, np.compress(sel, psd_a, axis=1), rejection_coefficients(plant, f, lk),
             gains_a[sel], spec.dof, w)
         off_a[sel] = ((gain_saved < search.min_improvement * j_open[sel])
                       | (gain_saved <= search.min_significance * sd))

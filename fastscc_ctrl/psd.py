@@ -29,13 +29,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
-import scipy.signal
+
+from ._psd_kernels import detrended_rows, taper_band_power
+from ._threads import n_threads
 
 __all__ = ["welch_psd", "multitaper_psd", "psd_frequencies", "check_series", "mode_psd", "Spectrum",
            "welch_dof", "DEFAULT_TAPERS", "DEFAULT_BAND_RATIO"]
-
-_WORKERS = os.cpu_count() or 1
-
 
 def psd_frequencies(ts, nperseg=256):
     """Frequencies (Hz) of :func:`welch_psd`: k / (nperseg ts), k = 1 .. nperseg // 2.
@@ -139,6 +138,8 @@ def welch_psd(x, ts, nperseg=256, detrend=True, dtype=np.float32, name="telemetr
     x2 = x.reshape(n, -1)
     step = nperseg // 2
     starts = np.arange(0, n - nperseg + 1, step)
+    import scipy.signal  # here: importing scipy.signal (and scipy.stats with it) takes ~1.5 s
+
     w = scipy.signal.get_window("hann", nperseg).astype(dtype)
     cdtype = np.result_type(dtype, np.complex64)
     tau = np.arange(nperseg, dtype=float) - 0.5 * (nperseg - 1)  # centred on the segment
@@ -174,7 +175,7 @@ def welch_psd(x, ts, nperseg=256, detrend=True, dtype=np.float32, name="telemetr
             np.multiply(buf, w[:, None], out=seg, casting="same_kind")
         else:
             np.multiply(x2[s:s + nperseg], w[:, None], out=seg, casting="same_kind")
-        spec = scipy.fft.rfft(seg, axis=0, workers=_WORKERS)
+        spec = scipy.fft.rfft(seg, axis=0, workers=n_threads())
         if detrend:
             if not exact_level:
                 spec[:n0] -= level.astype(dtype) * w0
@@ -195,7 +196,7 @@ def welch_psd(x, ts, nperseg=256, detrend=True, dtype=np.float32, name="telemetr
 DEFAULT_TAPERS = 3  #: sine tapers of :func:`multitaper_psd` (tests/test_psd_truth.py)
 DEFAULT_BAND_RATIO = 0.05  #: relative width of its log-frequency bands
 _MIN_FRAMES = 16
-_BLOCK = 256  # modes per FFT block: zero-padded spectra of ~16 MB at 4,096 frames, cache-friendly
+_BLOCK = 256  # modes per FFT block: zero-padded rows and spectra of ~8 MB each at 4,096 frames
 
 
 @dataclass(frozen=True)
@@ -278,47 +279,34 @@ def welch_dof(n_segments):
     return 2 * ns / (1 + 2 * (1 - 1 / ns) / 36.0)
 
 
-def _sine_taper_power(padded, n, n_tapers, ts, return_dft=False):
-    """(2 T / K) sum_k |X_k(f_m)|^2 for the K sine tapers, f_m = m / ((n + 1) T) <= f_n.
+def _sine_taper_dft(padded, n, n_tapers):
+    """The K sine tapers' DFTs X_k(f_m), f_m = m / ((n + 1) T) <= f_n, of each column.
 
-    ``padded`` is (2 (n + 1), n_modes): each series in its first n samples, zeros after.
+    ``padded`` is (2 (n + 1), n_cols): each series in its first n samples, zeros after.
     The tapers v_k(t) = sqrt(2/(n+1)) sin(pi k (t+1) / (n+1)), t = 0..n-1, are orthonormal;
     with Y(j) the DFT of the series on the grid j / (2 (n+1) T) (one zero-padded FFT),
     sum_t v_k(t) x_t e^{-2 pi i f_m t T} = sqrt(2/(n+1)) [e^{i th} Y(2m-k) - e^{-i th} Y(2m+k)] / 2i,
     th = pi k / (n+1) (Riedel & Sidorenko 1995), so up to a unit phase
     X_k = sqrt(1/(2(n+1))) (Y(2m-k) - e^{-2 i th} Y(2m+k)), with Y(-j) = conj Y(j) and
-    Y(n+1+j) = conj Y(n+1-j).
+    Y(n+1+j) = conj Y(n+1-j). (:func:`fastscc_ctrl._psd_kernels.taper_band_power` forms the
+    same sums for the modes, compiled, straight into bands.)
 
     Returns
     -------
-    ndarray (n_out, n_modes); with ``return_dft``, the complex X_k (K, n_out, n_modes).
+    ndarray (K, n_out, n_cols) of complex
     """
-    k_max = n_tapers
-    y = scipy.fft.rfft(padded, axis=0, workers=_WORKERS)  # indices 0 .. n+1
+    y = scipy.fft.rfft(padded, axis=0)  # indices 0 .. n+1
     n_out = (n + 1) // 2 + 1
     j_max = 2 * (n_out - 1)
-    beyond = j_max + k_max - (n + 1)
-    pieces = [np.conj(y[k_max:0:-1]), y]
+    beyond = j_max + n_tapers - (n + 1)
+    pieces = [np.conj(y[n_tapers:0:-1]), y]
     if beyond > 0:
         pieces.append(np.conj(y[n:n - beyond:-1]))
-    e = np.concatenate(pieces, axis=0)  # e[k_max + i] = Y(i)
-    del y
+    e = np.concatenate(pieces, axis=0)  # e[n_tapers + i] = Y(i)
     norm = np.sqrt(1.0 / (2 * (n + 1)))
-    if return_dft:
-        return np.stack([norm * (e[k_max - k:k_max - k + j_max + 1:2]
-                                 - np.exp(-2j * np.pi * k / (n + 1)) * e[k_max + k:k_max + k + j_max + 1:2])
-                         for k in range(1, k_max + 1)])
-    acc = np.zeros((n_out,) + padded.shape[1:] + (2,), dtype=padded.dtype)  # re^2, im^2
-    xk = np.empty(acc.shape[:-1], dtype=e.dtype)
-    pair = xk.view(padded.dtype).reshape(acc.shape)
-    sq = np.empty_like(acc)
-    for k in range(1, k_max + 1):  # a loop over the few tapers, vectorised over modes
-        np.multiply(e[k_max + k:k_max + k + j_max + 1:2],
-                    np.exp(-2j * np.pi * k / (n + 1)).astype(e.dtype), out=xk)
-        np.subtract(e[k_max - k:k_max - k + j_max + 1:2], xk, out=xk)
-        np.multiply(pair, pair, out=sq)
-        acc += sq
-    return (acc[..., 0] + acc[..., 1]) * padded.dtype.type(2 * ts * norm * norm / k_max)
+    return np.stack([norm * (e[n_tapers - k:n_tapers - k + j_max + 1:2]
+                             - np.exp(-2j * np.pi * k / (n + 1)) * e[n_tapers + k:n_tapers + k + j_max + 1:2])
+                     for k in range(1, n_tapers + 1)])
 
 
 def _fast_record(n):
@@ -350,7 +338,7 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
        of frames the longest with a fast FFT length 2 (N + 1), at most ~1 % fewer) (Riedel & Sidorenko 1995, IEEE Trans.
        Signal Process. 43, 188), averaged: resolution (K + 1) / (2 (N + 1) T), leakage
        sidelobes falling as f^-4 in power, 2K degrees of freedom per bin; all K spectra
-       from one zero-padded FFT per mode (:func:`_sine_taper_power`);
+       from one zero-padded FFT per mode (:func:`_sine_taper_dft`);
     3. the mean's removal lowers the expected power of bin m of white noise by the factor
        1 - (1/K) sum_k |X_k[u0]|^2 (u0 the unit constant); each bin is divided by it where
        it exceeds 0.5 (exact for a locally white spectrum);
@@ -423,7 +411,7 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
     # the ramp's removed power is put back whole in the lowest band (step 4)
     basis = np.zeros((2 * (n + 1), 1))
     basis[:n, 0] = 1 / np.sqrt(n)
-    xb = _sine_taper_power(basis, n, n_tapers, ts, return_dft=True)  # (K, n_out, 1)
+    xb = _sine_taper_dft(basis, n, n_tapers)  # (K, n_out, 1)
     factor = 1.0 - np.mean(np.abs(xb[..., 0]) ** 2, axis=0)
     scale = np.where(factor > 0.5, 1.0 / factor, 1.0)
     starts = _log_bands(n_out, band_ratio) if band_ratio > 0 else np.arange(n_out)
@@ -432,32 +420,34 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
     w[0] = 0.5 * df
     if n % 2:  # n odd: the last bin is Nyquist, a half bin
         w[-1] = 0.5 * df
-    bin_w = (scale * w).astype(dtype)[:, None]
-    t_w = t.astype(dtype)[:, None]
-    psd = np.empty((starts.size, x2.shape[1]), dtype=dtype)
-    buf = None
-    for b in range(0, x2.shape[1], _BLOCK):  # blocks of modes, each vectorised
-        sl = slice(b, b + _BLOCK)
-        m = x2[:, sl].shape[1]
-        if buf is None or buf.shape[1] != m:
-            buf = np.zeros((2 * (n + 1), m), dtype=dtype)
-        # the mean removed in the input's precision (a large offset must not swamp the
-        # working precision), then the ramp
-        np.subtract(x2[:, sl], c0[sl].astype(work), out=buf[:n], casting="unsafe")
-        buf[:n] -= t_w * c1[sl].astype(dtype)
-        power = _sine_taper_power(buf, n, n_tapers, ts)
-        power *= bin_w
-        psd[:, sl] = np.add.reduceat(power, starts, axis=0)
+    # each bin's factor: the tapers' mean 2 T |X_k|^2 / K with X_k's 1 / (2 (n + 1)), the
+    # mean's correction (step 3) and the quadrature weight, summed into its band (step 5)
+    bin_f = (2.0 * ts / (2 * (n + 1) * n_tapers)) * scale * w
+    band_of = np.repeat(np.arange(starts.size), np.diff(np.append(starts, n_out)))
+    if x2.dtype not in (np.float32, np.float64):
+        x2 = x2.astype(np.float64)
+    c0f, c1f = np.asarray(c0, dtype=float), np.asarray(c1, dtype=float)
+    acc = np.zeros((x2.shape[1], starts.size))
+    block = np.zeros((min(_BLOCK, x2.shape[1]), 2 * (n + 1)), dtype=dtype)  # zero padding kept
+    for b in range(0, x2.shape[1], _BLOCK):  # blocks of modes, each row a contiguous mode
+        m = min(_BLOCK, x2.shape[1] - b)
+        buf = block[:m]
+        # the mean and the ramp removed in float64 (a large offset must not swamp the working
+        # precision), then rounded to it
+        detrended_rows(x2, b, c0f, c1f, t, buf[:, :n])
+        y = scipy.fft.rfft(buf, axis=-1, workers=n_threads())  # Y(0 .. n + 1) of each mode
+        taper_band_power(y, n, n_tapers, band_of, bin_f, acc[b:b + m])
+    psd = acc.T  # (bands, modes), float64 until the end
     f = np.arange(n_out) * df
     f[0] = 0.25 * df
     wb = np.add.reduceat(w, starts)
     ramp = c1 ** 2 * (t @ t) / n
-    psd[0] = ramp.astype(dtype)  # band 0 is bin 0 alone, [0, df / 2]: the ramp's power
+    psd[0] = ramp  # band 0 is bin 0 alone, [0, df / 2]: the ramp's power
     # a mode that is a line to working precision has no signal: exactly zero
     size = np.abs(c0) + np.abs(c1) * n
     rest = psd.sum(axis=0, dtype=float) - ramp
-    psd[:, rest <= (64 * np.finfo(dtype).eps * size) ** 2] = 0.0  # rest: a variance
-    psd /= wb[:, None].astype(dtype)
+    psd *= (rest > (64 * np.finfo(dtype).eps * size) ** 2) / wb[:, None]  # rest: a variance
+    psd = psd.astype(dtype)
     fb = np.add.reduceat(f * w, starts) / wb
     nb = np.diff(np.append(starts, n_out))
     dof = 2.0 * n_tapers * np.maximum(1.0, nb / (n_tapers + 1.0))

@@ -26,7 +26,6 @@ of its search. Modes of zero gain (masked in the map) are open loop and left out
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
 
 from .psd import mode_psd
 from .loop import Plant
@@ -240,6 +239,8 @@ def fit_rejection(f, ratio, ts, gain, leak=1.0, model="discrete", fit_gain_scale
     x0 = [t0, s0] if fit_gain_scale else [t0]
     lb = [0.0, 0.05] if fit_gain_scale else [0.0]
     ub = [max_delay, 20.0] if fit_gain_scale else [max_delay]
+    import scipy.optimize  # here: importing it costs every command ~0.3 s
+
     sol = scipy.optimize.least_squares(resid, np.clip(x0, lb, ub), bounds=(lb, ub), x_scale=[ts, 1.0][:len(x0)])
     tau = float(sol.x[0])
     s = float(sol.x[1]) if fit_gain_scale else 1.0

@@ -50,6 +50,26 @@ def test_minimiser_matches_scalar_minimisation_of_discretised_cost():
     assert not low[0]
 
 
+def test_compiled_cost_derivatives_are_those_of_the_cost():
+    # J'(g) and J''(g) of the Newton polish against central differences of J(g) itself
+    # (cost_curves); step h: truncation ~h^2 |J'''| / 6, rounding ~eps J / h^2 for the second
+    # difference (h = 1e-4: ~1e-6 relative for J', ~1e-5 for J'' on these smooth J)
+    from fastscc_ctrl._cost_kernels import cost_derivatives
+
+    rng = np.random.default_rng(9)
+    _, y = _ar1_telemetry(rng, 2000, 0.97, 1.0, np.geomspace(0.05, 5, 12))
+    f, p = welch_psd(y, TS)
+    w = np.full(f.size, f[0])
+    coeffs = rejection_coefficients(Plant(TS, TAU), f)
+    g = np.linspace(0.05, 0.9, 12)
+    d1, d2 = cost_derivatives(np.ascontiguousarray((p * (w * coeffs[0])[:, None]).T, dtype=float), coeffs, g)
+    h = 1e-4
+    j = np.array([[cost_curves(f, p[:, [m]], [g[m] + s * h], coeffs, w)[0, 0] for s in (-1, 0, 1)]
+                  for m in range(g.size)])
+    assert_allclose(d1, (j[:, 2] - j[:, 0]) / (2 * h), rtol=1e-5)
+    assert_allclose(d2, (j[:, 2] - 2 * j[:, 1] + j[:, 0]) / h ** 2, rtol=1e-4)
+
+
 @pytest.mark.parametrize("model", ["hybrid", "discrete"])
 @pytest.mark.parametrize("leak", [1.0, 0.93])
 def test_margin_limited_gain_meets_both_margins(model, leak):

@@ -24,6 +24,8 @@ LAYERS = {
     "gains": 2, "optimize": 2, "rejection": 2, "science": 2, "quadratic_cost": 2, "limits": 2, "identify": 2,  # per-mode optimisation
     "synthesis": 2, "adaptive": 2, "lqg": 2, "design": 2,
     "_compiled": 2,  # the compiled likelihood recursion of identify
+    "_threads": 0,  # the thread count of the package's FFTs and compiled kernels
+    "_psd_kernels": 1, "_cost_kernels": 2,  # compiled kernels of psd and gains
     "sensor_noise": 1,  # the noise law of a sensor (used by the optimisers)
     "__init__": 2,  # the package's public API: what ``import fastscc_ctrl`` loads
     "modal": 3,  # the modal loop simulator

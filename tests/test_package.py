@@ -29,3 +29,20 @@ def test_import_has_no_side_effects_on_matplotlib():
     for name in MODULES:
         importlib.import_module(name)
     assert dict(matplotlib.rcParams) == before
+
+
+def test_thread_count_follows_the_environment(monkeypatch):
+    # a dask nanny sets OMP_NUM_THREADS=1 in its workers: the package's FFTs and compiled
+    # kernels must then run one thread each, not one per CPU
+    import os
+
+    from fastscc_ctrl._threads import n_threads
+
+    cpus = len(os.sched_getaffinity(0))
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.delenv("NUMBA_NUM_THREADS", raising=False)
+    assert n_threads() == cpus
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert n_threads() == 1
+    monkeypatch.setenv("OMP_NUM_THREADS", "not a number")  # ignored, as BLAS libraries do
+    assert n_threads() == cpus

@@ -168,3 +168,22 @@ def test_multitaper_line_has_no_signal():
     x = np.hstack([np.full((3000, 1), 7.5), 3.0 + 1e-3 * t, 3.0 + 1e-3 * t + 1e-2 * np.sin(0.3 * t)])
     spec = multitaper_psd(x, TS)
     assert np.all(spec.psd[:, :2] == 0) and np.all(spec.psd[1:, 2] > 0)
+
+
+def test_multitaper_bands_are_the_weighted_means_of_its_bins():
+    # step 5 as an identity: each band's density is the quadrature-weighted mean of the
+    # single-bin estimate over its bins (band 0, the ramp's, alone); across more than one
+    # block of modes (256 per block), a (ny, nx) mode layout, float32 FFTs against float64
+    from fastscc_ctrl.psd import _log_bands, multitaper_psd
+
+    rng = np.random.default_rng(8)
+    x = scipy.signal.lfilter([1.0], [1.0, -0.95], rng.standard_normal((1999, 300)), axis=0)
+    bins = multitaper_psd(x, TS, band_ratio=0.0, dtype=np.float64)
+    bands = multitaper_psd(x.reshape(1999, 20, 15), TS)  # dtype float32
+    starts = _log_bands(bins.f.size, 0.05)
+    wb = np.add.reduceat(bins.weights, starts)
+    expect = np.add.reduceat(bins.psd * bins.weights[:, None], starts, axis=0) / wb[:, None]
+    assert bands.psd.shape == (starts.size, 20, 15) and bands.psd.dtype == np.float32
+    assert_allclose(bands.weights, wb, rtol=1e-12)
+    # float32 FFTs: relative rounding ~1e-6 of each band's power
+    assert_allclose(bands.flat(), expect, rtol=2e-5)
