@@ -10,8 +10,11 @@ package already). Every cluster row is
 checked to equal its serial row before the timings are printed.
 
 Usage: ``python benchmarks/bench_sweep.py [--points 8] [--workers 2]``. Prints wall times (s),
-the speed-ups over the serial baseline, and the machine's CPUs and load average (other jobs
-on the CPUs take the workers' share: on a busy machine the speed-up falls below 1).
+the speed-ups over the serial baseline, the machine's CPUs and load average (other jobs
+on the CPUs take the workers' share: on a busy machine the speed-up falls below 1), and the
+machine's own capacity: the speed-up of ``--workers`` copies of a fixed single-threaded
+probe run at once over one alone, the ceiling of any sweep here (on a virtual machine whose
+CPUs share physical cores it is well below the CPU count).
 """
 
 import argparse
@@ -41,6 +44,32 @@ def _check(a, b):
             raise SystemExit(f"cluster rows differ from the serial rows in {name}")
 
 
+def _probe(_=None):
+    """A fixed single-threaded CPU load (pure Python): its wall time in seconds."""
+    t0 = time.perf_counter()
+    s = 0
+    for i in range(3_000_000):
+        s += i * i
+    return time.perf_counter() - t0
+
+
+def capacity(n, rounds=5):
+    """What n processes at once get from this machine: n x (one probe alone) / (n probes at once),
+    the best speed-up any n-worker sweep could show here (n on n free cores); the median of
+    ``rounds`` alternations (a virtual machine's speed drifts by tens of % within minutes)."""
+    import multiprocessing
+
+    ratios = []
+    with multiprocessing.get_context("spawn").Pool(n) as pool:
+        pool.map(_probe, range(n))  # start-up
+        for _ in range(rounds):
+            alone = pool.apply(_probe)
+            t0 = time.perf_counter()
+            pool.map(_probe, range(n), chunksize=1)
+            ratios.append(n * alone / (time.perf_counter() - t0))
+    return float(np.median(ratios))
+
+
 def main():
     """Run the benchmark (module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -50,6 +79,7 @@ def main():
     from distributed import Client, LocalCluster
 
     load_before = os.getloadavg()[0]
+    cap = capacity(args.workers)
     delays = ",".join(f"{d:.6g}" for d in np.linspace(0.001, 0.002, args.points))
     plan = plan_sweep("demo", grid=[f"delay={delays}"])
     with tempfile.TemporaryDirectory() as tmp:
@@ -77,6 +107,8 @@ def main():
     print(f"  median wall time of one run: serial {serial.table['wall_s'].median():.2f} s, "
           f"on a worker {warm.table['wall_s'].median():.2f} s")
     print("  rows equal to the serial ones: yes")
+    print(f"  the machine's own capacity for {args.workers} single-threaded processes at once (a pure-Python "
+          f"probe, {args.workers} x alone / together): {cap:.2f}x")
 
 
 if __name__ == "__main__":

@@ -1,9 +1,18 @@
-"""Shared fixtures: the console script run in process."""
+"""Shared fixtures: the console script run in process; one thread per pytest-xdist worker."""
 
+import os
 import warnings
 from typing import NamedTuple
 
 import pytest
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # the workers share the machine's CPUs: each runs its BLAS, FFTs and compiled kernels on
+    # one thread (fastscc_ctrl._threads reads OMP_NUM_THREADS; subprocesses inherit it)
+    from threadpoolctl import threadpool_limits
+
+    os.environ["OMP_NUM_THREADS"] = "1"
+    _LIMITS = threadpool_limits(limits=1)
 
 #: Categories the interpreter hides by default (outside ``__main__``); every other warning
 #: it prints to stderr, once per place.

@@ -10,7 +10,9 @@ from numpy.testing import assert_allclose
 
 from fastscc_ctrl.cli import main
 from fastscc_ctrl.studies.adaptive import AdaptiveScenario, _warp, simulate_adaptive
-from fastscc_ctrl.studies.closed_loop import SimulationConfig, run_simulation
+from fastscc_ctrl.report.closed_loop import closed_loop_markdown, write_closed_loop_figures
+from fastscc_ctrl.studies.closed_loop import (JSON_KEYS, SimulationConfig, jsonable, run_simulation, simulate,
+                                              write_outputs)
 from fastscc_ctrl.synthesis import read_controllers
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -35,11 +37,14 @@ def beyond(tmp_path_factory):
     base = SimulationConfig.from_toml(QUICK)
     cfg = _quick(scc=dataclasses.replace(base.scc, reconstructor="tsvd"), optical_gain=0.0, synthesis_order=4,
                  compare_objectives=True, closed_loop_map=True, lqg=True)
-    return cfg, run_simulation(cfg, seed=1, out=out), out
+    summary, data = simulate(cfg, 1, out)
+    write_outputs(out, summary, data)
+    res = json.loads(json.dumps(jsonable({k: summary[k] for k in JSON_KEYS})))  # as run_simulation
+    return cfg, res, out, summary, data
 
 
 def test_run_names_and_files(beyond):
-    cfg, res, out = beyond
+    cfg, res, out = beyond[:3]
     assert list(res["contrast_dh"]) == list(cfg.run_names)
     for name in ("synthesised", "synthesised_science", "optimised_science", "synthesised_closed_loop",
                  "synthesised_closed_loop_science", "optimised_closed_loop_science", "lqg", "lqg_closed_loop"):
@@ -68,7 +73,7 @@ def _independent_checks(b, a):
 
 
 def test_written_controllers_are_stable_with_the_modulus_margin(beyond):
-    cfg, res, out = beyond
+    cfg, res, out = beyond[:3]
     for name, info in res["synthesis"].items():
         ctrl, meta = read_controllers(out / info["file"])
         assert meta["order"] == 4 and meta["objective"] == info["objective"]
@@ -89,7 +94,7 @@ def test_synthesised_controllers_lower_the_measured_residual(beyond):
     # the same atmosphere. Each measured residual is a variance over 192 frames (256 less 64
     # settling) x 224 coefficients; with correlation times of a few frames that is > 10^4 independent
     # samples, a relative standard error < 1 %, so a 6 % gain cannot vanish by chance.
-    _, res, _ = beyond
+    _, res, _ = beyond[:3]
     syn = res["synthesis"]["synthesised_closed_loop"]
     assert syn["predicted_cost"] / syn["integrator_cost"] < 0.97
     mr = res["measured_residual"]
@@ -103,7 +108,7 @@ def test_lqg_controllers_have_integral_action_and_lower_the_measured_residual(be
     # Their loops and the integrator maps' run over the same atmosphere; the measured residuals
     # are variances over > 10^4 independent samples (test above: relative SE < 1 %), so a
     # margin of 10 % below the map cannot be reached by chance.
-    _, res, out = beyond
+    _, res, out = beyond[:3]
     for name in ("lqg", "lqg_closed_loop"):
         ctrl, _ = read_controllers(out / res["synthesis"][name]["file"])
         b, a = ctrl.coefficients()
@@ -116,17 +121,14 @@ def test_lqg_controllers_have_integral_action_and_lower_the_measured_residual(be
     assert mr["lqg_closed_loop"] < 0.9 * mr["optimised_closed_loop"]
 
 
-def test_report_has_the_comparison_section(tmp_path):
-    cfg = tmp_path / "q.toml"
-    cfg.write_text(QUICK.read_text().replace("nperseg = 128", "nperseg = 128\nsynthesis_order = 2\n"
-                                                               "compare_objectives = true"))
-    out = tmp_path / "rep"
-    assert main(["simulate", str(cfg), "--out", str(out)]) == 0
-    text = (out / "README.md").read_text()
+def test_report_has_the_comparison_section(beyond, tmp_path):
+    # the simulate command's report (figures, then README) from the synthesis run's outputs
+    cfg, _, _, summary, data = beyond
+    write_closed_loop_figures(tmp_path, summary, data, cfg)
+    text = closed_loop_markdown(summary, cfg, "fastscc-ctrl simulate quick.toml", data["load_average"])
     assert "## Beyond the integrator" in text and "beyond_integrator.png" in text
-    assert (out / "beyond_integrator.png").stat().st_size > 10000
-    res = json.loads((out / "results.json").read_text())
-    assert {"synthesised", "synthesised_science", "optimised_science"} <= set(res["contrast_dh"])
+    assert (tmp_path / "beyond_integrator.png").stat().st_size > 10000
+    assert {"synthesised", "synthesised_science", "optimised_science"} <= set(summary["contrast_dh"])
 
 
 @pytest.mark.parametrize("kw, words", [
@@ -199,7 +201,7 @@ def test_mean_intensity_and_contrast_curve_keys(beyond):
     # Atmospheric speckles add intensity: every closed loop's mean dark-hole intensity is below
     # the open loop's (the quick run's loops remove more than half the open-loop speckle
     # variance, test_closed_loop.py), and the annular curves cover the dark hole in 1 lambda/D steps.
-    cfg, res, _ = beyond
+    cfg, res, _ = beyond[:3]
     mean = res["mean_intensity_dh"]
     for name in cfg.run_names[1:]:
         assert 0 < mean[name] < mean["open_loop"]
