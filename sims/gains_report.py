@@ -95,6 +95,7 @@ if __name__ == "__main__":
     p.add_argument("--records", type=int, default=3, help="AR(1) records averaged (default 3)")
     p.add_argument("--force", action="store_true")
     a = p.parse_args()
+    from fastscc_ctrl.demo import DemoConfig, half_dark_hole
     from fastscc_ctrl.report.gains import REPORT_FILES, write_gains_report
     from fastscc_ctrl.report._files import check_report_dir
 
@@ -132,7 +133,7 @@ if __name__ == "__main__":
               "holds little of their power, and the switch-off rule keeps them near open loop.", ""]
     cmd = "python sims/gains_report.py" + (" --force" if a.force else "")
     write_gains_report(maps["discrete, eq. 2 (default)"], a.out, force=a.force, command=cmd,
-                       extra_lines=lines)
+                       extra_lines=lines, frequencies=half_dark_hole(DemoConfig().n_actuators))
     print(f"wrote {a.out}/gains.md")
     for m, fr, ms, off in rows:
         print(f"  {m:28s} map: frame-averaged {fr:.3f} nm^2, within frames {ms:.3f} nm^2, {off} switched off")

@@ -10,6 +10,7 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
 from ._files import check_report_dir, save_figure, staged_dir
+from .fpm import bump_panel
 
 __all__ = ["REPORT_FILES", "BUMP_FILE", "CUTOFF_FILE", "check_report_dir", "write_calibration_report", "PAPER"]
 
@@ -125,18 +126,7 @@ def _cutoff_figure(scan):
 
 def _bump_figure(bump):
     fig = Figure(figsize=(6.5, 4.5), layout="constrained")
-    ax = fig.subplots()
-    f = bump.fwhm
-    a = bump.amplitude * 1e6
-    df, da = f[1] - f[0], a[1] - a[0]
-    im = ax.imshow(bump.visibility, origin="lower", aspect="auto", cmap="viridis",
-                   extent=[f[0] - df / 2, f[-1] + df / 2, a[0] - da / 2, a[-1] + da / 2])
-    fig.colorbar(im, ax=ax, label="fringe visibility: Σ|MTF| side lobe / Σ|MTF| central peak")
-    ax.plot(bump.best_fwhm, bump.best_amplitude * 1e6, "r*", ms=14, label="optimum (this model)")
-    ax.plot(PAPER["bump_fwhm"], PAPER["bump_amplitude_um"], "wX", ms=10, mec="k", label="paper (its APLC)")
-    ax.set_xlabel("bump FWHM (λ₀/D)")
-    ax.set_ylabel("bump amplitude (µm OPD)")
-    ax.legend(loc="upper right", fontsize=8)
+    bump_panel(fig, fig.subplots(), bump, paper=(PAPER["bump_fwhm"], PAPER["bump_amplitude_um"]))
     return fig
 
 

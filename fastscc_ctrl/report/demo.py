@@ -79,19 +79,6 @@ def _residual_curves(result):
     return fig
 
 
-def _mode_labels(result, modes, kinds):
-    """Labels of flat mode indices by spatial frequency: "bright: k = (2.5, -4.5) λ/D (5.1 λ/D)"."""
-    from ..demo import half_dark_hole
-
-    kx, ky = half_dark_hole(result.config.n_actuators)
-    out = []
-    for kind, m in zip(kinds, modes):
-        iy, ix = np.unravel_index(m, kx.shape)
-        out.append(f"{kind}: k = ({kx[iy, ix]:.1f}, {ky[iy, ix]:.1f}) λ/D, |k| = "
-                   f"{result.separation[iy, ix]:.1f} λ/D")
-    return out
-
-
 def _label(name):
     return "optimised gain map" if name == "optimised" else f"g = {name[1:]}"
 
@@ -139,8 +126,9 @@ def write_demo_report(result, out_dir, force=False, command=None):
     gm, cfg, rej = result.gain_map, result.config, result.rejection
     with staged_dir(out_dir, DEMO_FILES, force) as tmp:
         gm.write(tmp / "gain_map.fits")
-        modes, _ = bright_faint(gm)  # its labels are array indices; these are spatial frequencies
-        labels = _mode_labels(result, modes, ("bright", "faint"))
+        from ..demo import half_dark_hole
+
+        modes, labels = bright_faint(gm, half_dark_hole(cfg.n_actuators))  # named by spatial frequency
         fig = figure_psd_rejection(gm, modes, labels)
         fig.axes[0].set_ylabel("open-loop PSD (nm²/Hz)")
         fig.axes[1].set_ylabel("|H_rej(g_opt)|² (power ratio)")

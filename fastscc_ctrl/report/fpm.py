@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 from ..studies.masks import PAPER
 from ._files import check_report_dir, save_figure, staged_dir
 
-__all__ = ["REPORT_FILES", "check_report_dir", "write_fpm_report"]
+__all__ = ["REPORT_FILES", "bump_panel", "check_report_dir", "write_fpm_report"]
 
 REPORT_FILES = ("README.md", "mask_profiles.png", "bump_maps.png", "visibility_vs_band.png", "piston_scan.png",
                 "surface_wfe.png", "pinhole_tradeoff.png")
@@ -36,33 +36,55 @@ def _profiles_figure(study):
     ax.axhline(0, color="0.5", lw=0.8)
     ax.set_xlabel("x on the mask (λ₀/D), y = 0")
     ax.set_ylabel("mask OPD (µm); reflective: height = OPD / 2")
-    ax.set_title(f"G18 mask designs: IWA {study.g18.fpm_iwa:g} λ₀/D, bump {study.g18.bump_fwhm:g} λ₀/D, "
-                 f"{study.g18.bump_amplitude * 1e6:g} µm")
+    ax.set_title(f"G18 mask designs: diameter {2 * study.g18.fpm_iwa:g} λ₀/D (IWA = radius "
+                 f"{study.g18.fpm_iwa:g} λ₀/D), bump FWHM {study.g18.bump_fwhm:g} λ₀/D, "
+                 f"{study.g18.bump_amplitude * 1e6:g} µm OPD", fontsize=10)
     ax.legend(fontsize=8)
     return fig
 
 
-def _bump_panel(fig, ax, bump, title):
+def bump_panel(fig, ax, bump, title=None, paper=None):
+    """A bump-visibility map on its grid, its refined optimum and the paper's point.
+
+    The colour scale reaches the optimum's visibility (refined off the grid, above every
+    grid value), so the colour bar holds the value the star marks.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    ax : matplotlib.axes.Axes
+    bump : BumpMap or BumpOptimum
+        ``fwhm`` (lambda_0/D), ``amplitude`` (m OPD), ``visibility`` (amplitude x FWHM) and the
+        ``best_*`` optimum.
+    title : str, optional
+    paper : tuple of float, optional
+        The paper's (FWHM in lambda_0/D, amplitude in um); default the map's ``paper_*``.
+    """
     f = bump.fwhm
     a = bump.amplitude * 1e6
     df, da = f[1] - f[0], a[1] - a[0]
-    im = ax.imshow(bump.visibility, origin="lower", aspect="auto", cmap="viridis",
+    vis = np.asarray(bump.visibility, dtype=float)
+    im = ax.imshow(vis, origin="lower", aspect="auto", cmap="viridis",
+                   vmin=float(np.nanmin(vis)), vmax=max(float(np.nanmax(vis)), float(bump.best_visibility)),
                    extent=[f[0] - df / 2, f[-1] + df / 2, a[0] - da / 2, a[-1] + da / 2])
-    fig.colorbar(im, ax=ax, label="fringe visibility Σ|MTF|m1 / Σ|MTF|m2")
-    ax.plot(bump.best_fwhm, bump.best_amplitude * 1e6, "r*", ms=14, label="optimum (this model)")
-    ax.plot(bump.paper_fwhm, bump.paper_amplitude * 1e6, "wX", ms=10, mec="k", label="paper")
+    fig.colorbar(im, ax=ax, label="fringe visibility Σ|MTF| side lobe / Σ|MTF| central peak")
+    ax.plot(bump.best_fwhm, bump.best_amplitude * 1e6, "r*", ms=14,
+            label=f"optimum (this model): {bump.best_visibility:.3f}")
+    pf, pa = paper if paper is not None else (bump.paper_fwhm, bump.paper_amplitude * 1e6)
+    ax.plot(pf, pa, "wX", ms=10, mec="k", label="paper")
     ax.set_xlabel("bump FWHM (λ₀/D)")
     ax.set_ylabel("bump amplitude (µm OPD)")
-    ax.set_title(title)
+    if title:
+        ax.set_title(title)
     ax.legend(loc="upper right", fontsize=8)
 
 
 def _bump_figure(study):
     fig = Figure(figsize=(12, 4.5), layout="constrained")
     a1, a2 = fig.subplots(1, 2)
-    _bump_panel(fig, a1, study.bump_g18, f"G18: unapodized, {2 * study.g18.fpm_iwa:g} λ₀/D mask, "
+    bump_panel(fig, a1, study.bump_g18, f"G18: unapodized, {2 * study.g18.fpm_iwa:g} λ₀/D mask, "
                 f"{study.g18.wavelength * 1e6:g} µm, 1 % band")
-    _bump_panel(fig, a2, study.bump_aplc, f"section 3: APLC, {study.aplc.fpm_iwa:g} λ₀/D IWA, "
+    bump_panel(fig, a2, study.bump_aplc, f"section 3: APLC, {study.aplc.fpm_iwa:g} λ₀/D IWA, "
                 f"{study.aplc.wavelength * 1e6:g} µm, monochromatic")
     return fig
 

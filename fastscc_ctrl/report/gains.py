@@ -56,28 +56,35 @@ def pick_bright_faint(gm):
     return int(np.nanargmax(g)), int(np.nanargmin(faint))
 
 
-def bright_faint(gm):
+def bright_faint(gm, frequencies=None):
     """The bright and faint modes of :func:`pick_bright_faint` and their labels.
 
     Parameters
     ----------
     gm : GainMap
         A map from :func:`~fastscc_ctrl.optimize.optimize_gains`, with its ``diagnostics``.
+    frequencies : tuple of ndarray, optional
+        (k_x, k_y) of each mode of the map's layout (lambda/D), e.g.
+        :func:`fastscc_ctrl.demo.half_dark_hole`: the labels name the modes by them.
 
     Returns
     -------
     modes : tuple of int
         Flat indices of the bright and the faint mode.
     labels : list of str
+        ``"bright: k = (kx, ky) λ/D"`` and ``"faint: ..."`` with ``frequencies``, else
         ``"bright mode (i, j)"`` and ``"faint mode (i, j)"`` (array indices).
     """
     modes = pick_bright_faint(gm)
-    return modes, [f"bright {_mode_label(gm, modes[0])}", f"faint {_mode_label(gm, modes[1])}"]
+    return modes, [_mode_label(gm, k, kind, frequencies) for k, kind in zip(modes, ("bright", "faint"))]
 
 
-def _mode_label(gm, k):
+def _mode_label(gm, k, kind, frequencies=None):
+    if frequencies is not None:  # the demo's words (report/demo.py): one name per mode everywhere
+        kx, ky = (np.ravel(f)[k] for f in frequencies)
+        return f"{kind}: k = ({kx:.1f}, {ky:.1f}) λ/D, |k| = {np.hypot(kx, ky):.1f} λ/D"
     idx = tuple(int(i) for i in np.unravel_index(k, np.shape(gm.gains)))
-    return f"mode {idx if len(idx) > 1 else idx[0]}"
+    return f"{kind} mode {idx if len(idx) > 1 else idx[0]}"
 
 
 def _leak(gm, k):
@@ -341,9 +348,10 @@ def figure_bias_variance(study, labels, default_label):
             y = np.array([r["gains"][i] for r in rows])
             e = np.array([r["sd"][i] for r in rows])
             e = np.where(np.isfinite(e), e, 0.0)
-            ax.errorbar(x, y, yerr=e, fmt=marker + "-", color=color, ms=5, capsize=3,
-                        label="Welch, 256-frame segments and longer" if method == "welch"
-                        else "multitaper, K = 1 .. 16 tapers")
+            label = ("Welch, segments of " + ", ".join(str(r["nperseg"]) for r in rows) + " frames"
+                     if method == "welch" else
+                     "multitaper, K = " + ", ".join(str(r["n_tapers"]) for r in rows) + " tapers")
+            ax.errorbar(x, y, yerr=e, fmt=marker + "-", color=color, ms=5, capsize=3, label=label)
         for r in study:
             if r["label"] == default_label:
                 ax.plot(r["resolution_hz"], r["gains"][i], "*", color="k", ms=14, mfc="none",
@@ -363,6 +371,12 @@ def figure_bias_variance(study, labels, default_label):
     return fig
 
 
+def _extent(kx, ky):
+    """imshow's (x0, x1, y0, y1) for pixels centred on uniform k_x (columns) and k_y (rows)."""
+    dx, dy = kx[0, 1] - kx[0, 0], ky[1, 0] - ky[0, 0]
+    return (kx[0, 0] - dx / 2, kx[0, -1] + dx / 2, ky[0, 0] - dy / 2, ky[-1, 0] + dy / 2)
+
+
 def _psd_text(meta):
     if meta.get("psd_method", "welch") == "welch":
         return f"linear detrend, Welch, Hann, nperseg = {meta.get('nperseg')}, 50 % overlap"
@@ -370,7 +384,7 @@ def _psd_text(meta):
             "log-frequency bands")
 
 
-def write_gains_report(gm, out_dir, force=False, command=None, extra_lines=None):
+def write_gains_report(gm, out_dir, force=False, command=None, extra_lines=None, frequencies=None):
     """Write ``out_dir/gains.md`` and figures for a :class:`GainMap` with diagnostics.
 
     Parameters
@@ -385,8 +399,11 @@ def write_gains_report(gm, out_dir, force=False, command=None, extra_lines=None)
         The command that made the report, quoted in it.
     extra_lines : list of str, optional
         Markdown appended at the end (a study's tables, e.g. ``sims/gains_report.py``).
+    frequencies : tuple of ndarray, optional
+        (k_x, k_y) of each mode (lambda/D, the map's layout, uniform steps): the gain map's axes
+        and the modes' names are then spatial frequencies, else array indices.
     """
-    modes, labels = bright_faint(gm)
+    modes, labels = bright_faint(gm, frequencies)
     study = estimator_study(gm, modes)
     meta = gm.meta
     default = (f"Welch {meta['nperseg']}" if meta.get("psd_method") == "welch"
@@ -395,7 +412,8 @@ def write_gains_report(gm, out_dir, force=False, command=None, extra_lines=None)
     with staged_dir(out_dir, names, force) as tmp:
         save_figure(figure_psd_rejection(gm, modes, labels), tmp / "psd_rejection.png")
         save_figure(figure_cost_curves(gm, modes, labels), tmp / "cost_curves.png")
-        save_figure(figure_gain_map(gm), tmp / "gain_map.png")
+        save_figure(figure_gain_map(gm, extent=None if frequencies is None else _extent(*frequencies)),
+                    tmp / "gain_map.png")
         save_figure(figure_margin_histograms(gm), tmp / "margins_hist.png")
         if study is not None:
             save_figure(figure_bias_variance(study, labels, default), tmp / "bias_variance.png")
