@@ -236,7 +236,7 @@ def markdown(cfg, n, rows, tails, timing, sets, separation):
         "| separation (lambda/D) | modes | synthesised / integrator |", "|---|---|---|"]
     lines += band_rows(separation, sci_s["sim_ms"] / base_s["sim_ms"])
     lines += [
-        "", "![per-mode gains of the synthesis](synthesis_gains.png)", "",
+        "", "![per-mode residual of the synthesised controllers over their integrators'](synthesis_gains.png)", "",
         "![science against frame objective](objectives.png)", "",
         "## Sensitivity of the telemetry-only prediction to the model above f_n", "",
         "Within-frame residual of the science integrator map predicted from the open-loop "

@@ -15,6 +15,7 @@ import re
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullLocator
 
 from ..sweep.grid import cell_value
 from ._files import save_figure, staged_dir
@@ -107,7 +108,7 @@ def figure_tradeoff(table, key, grid, plots):
     numeric = _numeric(xs)
     pos = np.asarray(xs, float) if numeric else np.arange(len(xs), dtype=float)
     fig = Figure(figsize=(max(4.6 * len(combos) + 1.0, 8.0), 4.0 * len(groups) + 0.8))
-    any_off = False
+    any_off = any_lost = False
     axes = np.atleast_2d(fig.subplots(len(groups), len(combos), squeeze=False))
     for (r, group), (c, combo) in itertools.product(enumerate(groups), enumerate(combos)):
         ax = axes[r, c]
@@ -119,6 +120,7 @@ def figure_tradeoff(table, key, grid, plots):
         curves = {col: [np.array([_stat(sel, key, x, col, f) for x in xs])
                         for f in ("mean", "std", "count")] for col in cols}
         top = _top(curves, group.reference)
+        ran = np.array([len(sel[sel[key] == x]) for x in xs])  # successful runs at each value
         for i, (col, (mean, std, n)) in enumerate(curves.items()):
             is_ref = col == group.reference
             name = group.reference_label if is_ref else _label(col[len(group.prefix) + 1:])
@@ -127,9 +129,14 @@ def figure_tradeoff(table, key, grid, plots):
                         color=color, ls=":" if is_ref else "-", marker="" if is_ref else "o",
                         label=name)
             off = mean > top
-            if np.any(off):  # e.g. an unstable loop: drawn at the top edge, not to scale
+            if np.any(off):  # drawn at the top edge, not to scale
                 any_off = True
                 ax.plot(pos[off], np.full(off.sum(), top), ls="", marker="^", ms=9, color=color,
+                        clip_on=False)
+            lost = ~np.isfinite(mean) & (ran > 0)  # runs that returned no finite value (a diverged loop)
+            if np.any(lost) and np.isfinite(top):
+                any_lost = True
+                ax.plot(pos[lost], np.full(lost.sum(), top), ls="", marker="X", ms=9, color=color,
                         clip_on=False)
         for x, px in zip(xs, pos):  # grid values where every run failed
             if len(sel_all[sel_all[key] == x]) and not len(sel[sel[key] == x]):
@@ -152,6 +159,10 @@ def figure_tradeoff(table, key, grid, plots):
             ax.set_xscale("log")
         else:
             ax.set_xlim(pos.min() - 0.05 * span, pos.max() + 0.05 * span)
+        if numeric and len(xs) <= 8:  # the grid's own values as ticks, short, never overlapping
+            ax.set_xticks(pos, [f"{x:g}" for x in xs], rotation=35 if len(xs) > 4 else 0,
+                          ha="right" if len(xs) > 4 else "center")
+            ax.xaxis.set_minor_locator(NullLocator())
         if c == 0:
             ax.set_ylabel(group.label)
         ax.grid(True, which="both", alpha=0.3)
@@ -161,8 +172,10 @@ def figure_tradeoff(table, key, grid, plots):
     n_seeds = ok["seed"].nunique() if len(ok) else 0
     fig.suptitle(f"Sweep over {key}: mean over {n_seeds} seed{'s' * (n_seeds != 1)}"
                  + (" (bars: standard deviation over the seeds)" if n_seeds > 1 else "")
-                 + (f"\n▲: above {_OFF_SCALE:g} x the reference, off scale "
-                    "(e.g. an unstable loop)" if any_off else ""),
+                 + (f"\n▲: a mean above {_OFF_SCALE:g} x the reference, drawn at the top edge "
+                    "(off scale)" if any_off else "")
+                 + ("\n✕ at the top edge: the runs returned no finite value (e.g. a diverging, unstable loop)"
+                    if any_lost else ""),
                  fontsize=11)
     legend = {}
     for ax in axes.flat:  # one entry per label, from whichever panel has it

@@ -257,8 +257,10 @@ def figure_synthesis_gains(separation, rows):
         ax.set_xlabel("separation (lambda/D)")
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower right", fontsize=8)
     axes[0].set_ylabel("residual (and speckle contrast) ratio")
+    handles, labels = axes[0].get_legend_handles_labels()  # below the panels: nothing hidden
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=9)
+    fig.subplots_adjust(bottom=0.22)
     return fig
 
 
