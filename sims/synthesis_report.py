@@ -38,7 +38,7 @@ from fastscc_ctrl.demo import DemoConfig, half_dark_hole
 from fastscc_ctrl.modal import FrozenFlowTurbulence, ModalLoop, make_mode_set
 from fastscc_ctrl.optimize import optimize_gains
 from fastscc_ctrl.report._files import check_report_dir, save_figure, staged_dir
-from fastscc_ctrl.report.synthesis import (figure_objectives, figure_synthesis_gains,
+from fastscc_ctrl.report.synthesis import (figure_loop_shapes, figure_objectives, figure_synthesis_gains,
                                            figure_tail_sensitivity)
 from fastscc_ctrl.science import ScienceSpectra, TailModel, spectra_from_telemetry
 from fastscc_ctrl.spectra import open_loop_spectrum
@@ -47,7 +47,7 @@ from fastscc_ctrl.loop import Plant
 from scc_synthesis import SEEDS, load_results, scc_section  # sims/ is on the path
 
 OUT = "reports/synthesis"
-FILES = ("README.md", "synthesis_gains.png", "objectives.png", "tail_sensitivity.png")
+FILES = ("README.md", "synthesis_gains.png", "objectives.png", "loop_shapes.png", "tail_sensitivity.png")
 N_OPEN, N_CLOSED, N_SUB, ORDER, SEED = 8192, 8192, 8, 8, 1
 BURN = 300  # frames dropped after closing the loop (slowest closed-loop pole ~ 0.99)
 TAILS = (TailModel(11 / 3), TailModel(17 / 3), TailModel(23 / 3), TailModel(17 / 3, 0.75))
@@ -167,6 +167,7 @@ def main():
     with staged_dir(OUT, FILES, force=True) as tmp:
         save_figure(figure_synthesis_gains(s, rows), tmp / "synthesis_gains.png")
         save_figure(figure_objectives(s, rows), tmp / "objectives.png")
+        save_figure(figure_loop_shapes(sets["_result science"], measured, s), tmp / "loop_shapes.png")
         save_figure(figure_tail_sensitivity(s, tails), tmp / "tail_sensitivity.png")
         (tmp / "README.md").write_text(markdown(cfg, n, rows, tails, timing, sets, s))
     print(f"wrote {OUT}/README.md")
@@ -238,6 +239,9 @@ def markdown(cfg, n, rows, tails, timing, sets, separation):
     lines += [
         "", "![per-mode residual of the synthesised controllers over their integrators'](synthesis_gains.png)", "",
         "![science against frame objective](objectives.png)", "",
+        "The synthesised controllers' loops (science objective) for a bright and a faint mode, against "
+        "the integrator under the same modulus margin: |H_rej|² and |H_n|² beside the mode's measured "
+        "PSD (normalised):", "", "![loop shapes of the synthesised controllers](loop_shapes.png)", "",
         "## Sensitivity of the telemetry-only prediction to the model above f_n", "",
         "Within-frame residual of the science integrator map predicted from the open-loop "
         "telemetry alone, over the exact value (dark-hole mean of the per-mode ratio, and its "

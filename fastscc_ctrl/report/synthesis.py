@@ -64,7 +64,7 @@ def _bright_faint(result):
     return int(on[np.argmax(g)]), int(on[np.argmin(g)])
 
 
-def figure_loop_shapes(result, spectra):
+def figure_loop_shapes(result, spectra, separation=None):
     """(b) |H_rej|^2, |H_n|^2 of a bright and a faint mode, synthesised against integrator.
 
     Parameters
@@ -72,6 +72,8 @@ def figure_loop_shapes(result, spectra):
     result : fastscc_ctrl.synthesis.SynthesisResult
     spectra : fastscc_ctrl.science.ScienceSpectra
         The spectra it was synthesised from (its PSD is drawn, normalised).
+    separation : ndarray, optional
+        Each mode's separation (lambda/D): the titles name the modes by it, else by index.
 
     Returns
     -------
@@ -91,7 +93,8 @@ def figure_loop_shapes(result, spectra):
         ax.axhline(1 / result.spec.min_modulus_margin ** 2, color="k", lw=0.8, ls=":",
                    label="1 / m_min^2")
         ax.set_xlabel("frequency (Hz)")
-        ax.set_title(f"{name} mode {k} (integrator gain {result.integrator_gain[k]:.3g})")
+        where = f"mode {k}" if separation is None else f"mode at |k| = {separation[k]:.1f} λ/D"
+        ax.set_title(f"{name} {where} (integrator gain {result.integrator_gain[k]:.3g})")
         ax.set_ylim(1e-4, 10)
         ax.grid(alpha=0.3, which="both")
     axes[0].set_ylabel("squared modulus")
