@@ -51,7 +51,7 @@ QUICK = ("demo", "gains", "margins", "synthesis", "fpm")
 
 _UNIT = r"(?:s|ms|µs|us|min|minutes?|seconds?|h|s/run|s per run)"
 _TIMED = re.compile(r"[-+]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?\s*" + _UNIT + r"(?![A-Za-z])")
-_TIME_WORDS = re.compile(r"wall|cpu time|load average|run time|per conic solve|took|elapsed|\bdate\b", re.I)
+_TIME_WORDS = re.compile(r"wall|cpu time|load average|run time|per conic solve|\bdate\b", re.I)
 _NUMBER = re.compile(r"[-+]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?", re.I)
 
 

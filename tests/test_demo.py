@@ -1,6 +1,8 @@
 """The demo (the README's main command): report files, JSON summary, the paper's result."""
 
+import importlib.util
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,6 +37,24 @@ def test_report_files_and_summary(demo):
     with fits.open(out / "gain_map.fits") as hdul:
         assert hdul[0].data.shape == (32, 16)
         assert hdul[0].header["TS"] == 0.004
+
+
+def test_committed_report_is_what_its_command_makes(demo):
+    # reports/demo/README.md, made by `fastscc-ctrl demo --out reports/demo --seed 1 --force`,
+    # against this run of the same job (seed 1, the default): every number of the report, with
+    # sims/check_reports.py's comparison (times and dates aside); only the quoted command differs
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("check_reports", root / "sims" / "check_reports.py")
+    check = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(check)
+
+    def without_command(text):
+        return "\n".join(line for line in text.splitlines() if not line.startswith("    fastscc-ctrl demo"))
+
+    committed = without_command((root / "reports" / "demo" / "README.md").read_text())
+    made = without_command((demo[0] / "README.md").read_text())
+    assert len(check.comparable(committed)) > 40  # the comparison sees the report's numbers
+    assert check.differences(committed, made) == []
 
 
 def test_gain_map_physics(demo):
