@@ -13,9 +13,11 @@ Usage::
 
     python sims/check_reports.py [--only demo,gains] [--list] [--keep]
 
-``--list`` prints the reports, their commands and their run times (on this 2-core machine,
-measured); without ``--only`` the quick ones run (a few minutes in all), with
-``--only all`` every report (the SCC studies take hours). Exit status 0 when every report
+``--list`` prints the reports, their commands and their run times (on this 2-core machine;
+the quick ones measured by this script, the others from their scripts' docstrings and their
+reports' own wall times, or "not timed");
+without ``--only`` the quick ones run (a few minutes in all), with
+``--only all`` every report (hours: the SCC studies). Exit status 0 when every report
 checked is reproduced, 1 when one is not (its differing lines are printed), 2 on bad input.
 ``tests/test_reports_reproduce.py`` runs the comparison on the README's main job (the demo).
 """
@@ -36,16 +38,19 @@ ROOT = Path(__file__).resolve().parents[1]
 REPORTS = {
     "demo": ("fastscc-ctrl demo --out reports/demo --seed 1 --force", "20 s"),
     "gains": ("python sims/gains_report.py --force", "35 s"),
-    "margins": ("python sims/margins_report.py --force", "10 s"),
+    "margins": ("python sims/margins_report.py --force", "15 s"),
     "synthesis": ("python sims/synthesis_report.py --force", "1-2 min"),
     "fpm": ("python sims/fpm_study.py --force", "2-4 min"),
-    "estimators": ("python sims/estimator_study.py --force", "minutes"),
-    "lqg": ("python sims/lqg_study.py --force", "minutes"),
-    "modal_verification": ("python sims/modal_verification.py --force", "minutes"),
+    "estimators": ("python sims/estimator_study.py --force", "not timed"),
+    "lqg": ("python sims/lqg_study.py --force", "not timed"),
+    "modal_verification": ("python sims/modal_verification.py --force", "not timed"),
     "adaptive": ("python sims/adaptive_report.py --force", "7 min"),
     "calibration": ("python sims/scc_calibration.py --force", "10 min"),
-    "closed_loop": ("python sims/scc_closed_loop.py --force --jobs 2", "20 min"),
-    "fig6": ("python sims/fig6_study.py --force", "2.5 h"),
+    "closed_loop": ("python sims/scc_closed_loop.py --force --jobs 2", "~10 min"),
+    "fig6": ("python sims/fig6_study.py --magnitudes 0,3,6 --force", "~75 min"),
+    "closed_loop/magnitudes": ("python sims/scc_magnitudes.py --force --jobs 2", "~30 min"),
+    "synthesis/scc": ("python sims/scc_synthesis.py --force", "not timed"),
+    "adaptive/scc": ("python sims/scc_adaptive.py --force", "not timed"),
 }
 QUICK = ("demo", "gains", "margins", "synthesis", "fpm")
 

@@ -134,34 +134,50 @@ def _time_figure(summary, data):
 
 
 def _curves_figure(summary, data, config):
-    fig = Figure(figsize=(7.5, 4.8), layout="constrained")
-    ax = fig.subplots()
-    for i, (name, (r, c)) in enumerate(data["curves"].items()):
-        col = _color(name, i)
-        ax.semilogy(r, c, color=col, lw=2 if name == "optimised" else 1.4, ls=_style(name), label=_label(name))
-        rl, cl = data["limit_curves"][name]
-        ax.semilogy(rl, cl, color="hotpink" if name == "open_loop" else col, ls="--", lw=1)
+    """Contrast curves of every loop; beyond 7 loops in two panels (the open loop and the constant
+    gains; the package's controllers), each with the open loop for reference. Photon-noise limits
+    are drawn for the open loop (pink) and the map (its colour), dashed, as the legend says."""
+    names = list(data["curves"])
+    constant = [n for n in names if n == "open_loop" or (n.startswith("g") and n[1:2].isdigit())]
+    groups = ([names] if len(names) <= 7 else
+              [constant, ["open_loop"] + [n for n in names if n not in constant]])
+    titles = ([None] if len(groups) == 1 else ["open loop and constant gains", "the package's controllers"])
+    fig = Figure(figsize=(7.5 * len(groups), 4.8), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(groups), sharey=True))
     rf, cf = data["floor_curve"]
-    ax.semilogy(rf, cf, color="k", ls=":", lw=1.5, label="pinhole PSF alone (no aberration)")
-    ax.plot([], [], color="k", ls="--", lw=1, label="photon-noise limits (open loop: pink)")
-    ax.axvline(config.scc.dark_hole_size, color="0.6", lw=0.8)
-    ax.set_xlabel("separation (λ/D)")
-    ax.set_ylabel("5σ contrast (1 λ/D annuli)")
-    ax.set_title(f"contrast curves after {config.closed_loop_frames * config.ts:g} s (paper fig. 6, upper right)")
-    ax.grid(True, which="both", alpha=0.3)
+    for ax, group, title in zip(axes, groups, titles):
+        for name in group:
+            r, c = data["curves"][name]
+            col = _color(name, names.index(name))
+            ax.semilogy(r, c, color=col, lw=2 if name == "optimised" else 1.4, ls=_style(name), label=_label(name))
+            if name in ("open_loop", "optimised"):
+                rl, cl = data["limit_curves"][name]
+                ax.semilogy(rl, cl, color="hotpink" if name == "open_loop" else col, ls="--", lw=1,
+                            label=f"photon-noise limit, {_label(name)}")
+        ax.semilogy(rf, cf, color="k", ls=":", lw=1.5, label="pinhole PSF alone (no aberration)")
+        ax.axvline(config.scc.dark_hole_size, color="0.6", lw=0.8)
+        ax.set_xlabel("separation (λ/D)")
+        ax.grid(True, which="both", alpha=0.3)
+        if title:
+            ax.set_title(title, fontsize=10)
+    axes[0].set_ylabel("5σ contrast (1 λ/D annuli)")
+    fig.suptitle(f"contrast curves after {config.closed_loop_frames * config.ts:g} s (paper fig. 6, upper right)")
     legend_below(fig)
     return fig
 
 
 def _images_figure(data, config):
+    """The 2 s image of every loop of the run (open loop first), rows of at most four."""
     sys_ = data["system"]
     u = sys_.optics.u_det
     c = config.scc
     ext = [u[0], u[-1], u[0], u[-1]]
-    names = [n for n in ("open_loop", f"g{max(config.gains):g}", "optimised", f"g{min(config.gains):g}")
-             if n in data["images"]]
-    fig = Figure(figsize=(3.4 * len(names) + 1, 3.6), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(1, len(names)))
+    names = ["open_loop"] + [n for n in data["images"] if n != "open_loop"]
+    names = [n for n in names if n in data["images"]]
+    cols = min(4, len(names))
+    rows = -(-len(names) // cols)
+    fig = Figure(figsize=(3.4 * cols + 1, 3.4 * rows + 0.3), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, cols)).ravel()
     norm = LogNorm(1e-7, 1e-3)
     for ax, name in zip(axes, names):
         im = ax.imshow(np.clip(data["images"][name] / sys_.psf_peak, 1e-12, None), origin="lower", extent=ext,
@@ -169,10 +185,12 @@ def _images_figure(data, config):
         s = c.dark_hole_size
         ax.add_patch(Rectangle((-s, -s), 2 * s, 2 * s, fill=False, ec="cyan", lw=0.8))
         ax.add_patch(Circle((0, 0), c.effective_iwa, fill=False, ec="cyan", lw=0.8, ls="--"))
-        ax.set_title(_label(name))
+        ax.set_title(_label(name), fontsize=9)
         ax.set_xlabel("x (λ/D)")
         ax.set_ylabel("y (λ/D)")
-    fig.colorbar(im, ax=axes, label="intensity / unocculted PSF peak")
+    for ax in axes[len(names):]:
+        ax.set_visible(False)
+    fig.colorbar(im, ax=axes[:len(names)].tolist(), label="intensity / unocculted PSF peak")
     return fig
 
 
