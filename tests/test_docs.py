@@ -194,3 +194,26 @@ def test_every_key_of_the_controller_files_is_documented(tmp_path):
         found |= set(json.loads((tmp_path / name).read_text()))
     assert {"MSHAPE", "CONTROLLERS", "LEAK", "OPTICAL_GAIN", "FALLBACK", "COMMAND"} <= found
     assert found - named == set()
+
+
+def test_readme_synopses_name_every_option():
+    # every long option of every sub-command (the parser's own list) appears in the README's
+    # synopsis lines of that command, so the README cannot fall behind a new option
+    import argparse
+
+    from fastscc_ctrl.cli import build_parser
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = readme.split("## Command line", 1)[1].split("\n\n", 2)[1]
+    synopses = {}
+    for line in re.sub(r"\\\n\s+", " ", block).splitlines():
+        words = line.split()
+        if words[:1] == ["fastscc-ctrl"]:
+            synopses[words[1]] = synopses.get(words[1], "") + " " + line
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(synopses) == set(sub.choices)
+    for name, parser in sub.choices.items():
+        for action in parser._actions:
+            for opt in action.option_strings:
+                if opt.startswith("--") and opt != "--help":
+                    assert re.search(re.escape(opt) + r"(?![\w-])", synopses[name]), (name, opt)
