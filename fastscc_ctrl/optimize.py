@@ -344,7 +344,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
                          "without signal (constant or zero series) of "
                          f"{n_modes} modes")
 
-    # the active modes' PSDs (np.compress: column fancy-indexing is ~50x slower in numpy 2)
+    # the active modes' PSDs (np.compress: numpy 2's column fancy-indexing is ~70x slower on (126, 16384))
     psd_a = psd2 if active.all() else np.compress(active, psd2, axis=1)
     leak_grid = (1.0,) if controller == "integrator" else tuple(leaks)
     # the margins hold in the chosen model and in the exact sampled-data (discrete) one: the

@@ -24,7 +24,6 @@ segments (0.98 Hz at 250 Hz) cannot see the power of slow modes, whose optimal g
 :class:`Spectrum` (frequencies, density, quadrature weights, degrees of freedom).
 """
 
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +34,7 @@ from ._threads import n_threads
 
 __all__ = ["welch_psd", "multitaper_psd", "psd_frequencies", "check_series", "mode_psd", "Spectrum",
            "welch_dof", "DEFAULT_TAPERS", "DEFAULT_BAND_RATIO"]
+
 
 def psd_frequencies(ts, nperseg=256):
     """Frequencies (Hz) of :func:`welch_psd`: k / (nperseg ts), k = 1 .. nperseg // 2.
@@ -167,6 +167,7 @@ def welch_psd(x, ts, nperseg=256, detrend=True, dtype=np.float32, name="telemetr
         n0 = int(np.max(np.nonzero(np.abs(w0[:, 0]) > 1e-9 * np.abs(w0[0, 0]))[0])) + 1
         w0 = w0[:n0].astype(cdtype)
         buf = np.empty((nperseg, x2.shape[1]), dtype=work) if exact_level else None
+    workers = n_threads()
     for s in starts:  # a loop over segments (n_frames / step of them), vectorised over modes
         if detrend:
             np.add(c0, c1 * (s + 0.5 * (nperseg - 1)), out=level, casting="same_kind")
@@ -175,7 +176,7 @@ def welch_psd(x, ts, nperseg=256, detrend=True, dtype=np.float32, name="telemetr
             np.multiply(buf, w[:, None], out=seg, casting="same_kind")
         else:
             np.multiply(x2[s:s + nperseg], w[:, None], out=seg, casting="same_kind")
-        spec = scipy.fft.rfft(seg, axis=0, workers=n_threads())
+        spec = scipy.fft.rfft(seg, axis=0, workers=workers)
         if detrend:
             if not exact_level:
                 spec[:n0] -= level.astype(dtype) * w0
@@ -399,7 +400,9 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
     if not (np.all(np.isfinite(x2[:n_all - n].sum(axis=0))) if n < n_all else True):
         _check_finite(x, name)  # a NaN in the frames left out is still an error
     x2 = x2[n_all - n:]
-    work = x2.dtype if x2.dtype in (np.float32, np.float64) else np.float64
+    if x2.dtype not in (np.float32, np.float64):  # the kernels take float32 or float64
+        x2 = x2.astype(np.float64)
+    work = x2.dtype
     t = np.arange(n, dtype=float) - 0.5 * (n - 1)
     with np.errstate(invalid="ignore", over="ignore"):  # NaN/inf are reported below
         c1 = (t.astype(work) @ x2) / (t @ t)
@@ -424,18 +427,17 @@ def multitaper_psd(x, ts, n_tapers=DEFAULT_TAPERS, band_ratio=DEFAULT_BAND_RATIO
     # mean's correction (step 3) and the quadrature weight, summed into its band (step 5)
     bin_f = (2.0 * ts / (2 * (n + 1) * n_tapers)) * scale * w
     band_of = np.repeat(np.arange(starts.size), np.diff(np.append(starts, n_out)))
-    if x2.dtype not in (np.float32, np.float64):
-        x2 = x2.astype(np.float64)
     c0f, c1f = np.asarray(c0, dtype=float), np.asarray(c1, dtype=float)
     acc = np.zeros((x2.shape[1], starts.size))
     block = np.zeros((min(_BLOCK, x2.shape[1]), 2 * (n + 1)), dtype=dtype)  # zero padding kept
+    workers = n_threads()
     for b in range(0, x2.shape[1], _BLOCK):  # blocks of modes, each row a contiguous mode
         m = min(_BLOCK, x2.shape[1] - b)
         buf = block[:m]
         # the mean and the ramp removed in float64 (a large offset must not swamp the working
         # precision), then rounded to it
         detrended_rows(x2, b, c0f, c1f, t, buf[:, :n])
-        y = scipy.fft.rfft(buf, axis=-1, workers=n_threads())  # Y(0 .. n + 1) of each mode
+        y = scipy.fft.rfft(buf, axis=-1, workers=workers)  # Y(0 .. n + 1) of each mode
         taper_band_power(y, n, n_tapers, band_of, bin_f, acc[b:b + m])
     psd = acc.T  # (bands, modes), float64 until the end
     f = np.arange(n_out) * df
