@@ -138,7 +138,7 @@ def _curves_figure(summary, data, config):
     gains; the package's controllers), each with the open loop for reference. Photon-noise limits
     are drawn for the open loop (pink) and the map (its colour), dashed, as the legend says."""
     names = list(data["curves"])
-    constant = [n for n in names if n == "open_loop" or (n.startswith("g") and n[1:2].isdigit())]
+    constant = [n for n in names if n in ["open_loop"] + [f"g{g:g}" for g in config.gains]]
     groups = ([names] if len(names) <= 7 else
               [constant, ["open_loop"] + [n for n in names if n not in constant]])
     titles = ([None] if len(groups) == 1 else ["open loop and constant gains", "the package's controllers"])
@@ -172,8 +172,7 @@ def _images_figure(data, config):
     u = sys_.optics.u_det
     c = config.scc
     ext = [u[0], u[-1], u[0], u[-1]]
-    names = ["open_loop"] + [n for n in data["images"] if n != "open_loop"]
-    names = [n for n in names if n in data["images"]]
+    names = sorted(data["images"], key=lambda n: n != "open_loop")  # the open loop first, then the run's order
     cols = min(4, len(names))
     rows = -(-len(names) // cols)
     fig = Figure(figsize=(3.4 * cols + 1, 3.4 * rows + 0.3), layout="constrained")

@@ -9,7 +9,7 @@ empirical rejection with its delay fit (paper eq. 3).
 import numpy as np
 from matplotlib.figure import Figure
 
-from .gains import bright_faint, figure_cost_curves, figure_gain_map, figure_psd_rejection
+from .gains import bright_faint, figure_cost_curves, figure_gain_map, figure_psd_rejection, map_extent
 from .margins import margins_table
 from .rejection import rejection_figure
 from ._files import legend_below, save_figure, staged_dir
@@ -83,7 +83,7 @@ def _label(name):
     return "optimised gain map" if name == "optimised" else f"g = {name[1:]}"
 
 
-def _residual_maps(result):
+def _residual_maps(result, extent):
     names = list(result.residual)
     fig = Figure(figsize=(4.2 * len(names), 5.2))
     axes = fig.subplots(1, len(names))
@@ -92,10 +92,9 @@ def _residual_maps(result):
     hi = np.nanmax([np.nanmax(v) for v in vals])
     from matplotlib.colors import LogNorm
 
-    half = result.config.n_actuators // 2
     for ax, n, v in zip(np.atleast_1d(axes), names, vals):
-        im = ax.imshow(v, origin="lower", norm=LogNorm(lo, hi), cmap="magma",
-                       extent=(0, half, -half, half), interpolation="nearest")
+        im = ax.imshow(v, origin="lower", norm=LogNorm(lo, hi), cmap="magma", extent=extent,
+                       interpolation="nearest")
         ax.set_title(f"{_label(n)}\nmean {result.dark_hole_mean(result.residual[n]):.3g} nm²")
         ax.set_xlabel("k_x (λ/D)")
         ax.set_ylabel("k_y (λ/D)")
@@ -128,7 +127,8 @@ def write_demo_report(result, out_dir, force=False, command=None):
         gm.write(tmp / "gain_map.fits")
         from ..demo import half_dark_hole
 
-        modes, labels = bright_faint(gm, half_dark_hole(cfg.n_actuators))  # named by spatial frequency
+        freqs = half_dark_hole(cfg.n_actuators)
+        modes, labels = bright_faint(gm, freqs)  # named by spatial frequency
         fig = figure_psd_rejection(gm, modes, labels)
         fig.axes[0].set_ylabel("open-loop PSD (nm²/Hz)")
         fig.axes[1].set_ylabel("|H_rej(g_opt)|² (power ratio)")
@@ -137,10 +137,9 @@ def write_demo_report(result, out_dir, force=False, command=None):
         fig = figure_cost_curves(gm, modes, labels)
         legend_below(fig)
         save_figure(fig, tmp / "cost_curves.png")
-        half = cfg.n_actuators // 2
-        save_figure(figure_gain_map(gm, extent=(0, half, -half, half)), tmp / "gain_map.png")
+        save_figure(figure_gain_map(gm, extent=map_extent(*freqs)), tmp / "gain_map.png")
         save_figure(_residual_curves(result), tmp / "residual_vs_separation.png")
-        save_figure(_residual_maps(result), tmp / "residual_maps.png")
+        save_figure(_residual_maps(result, map_extent(*freqs)), tmp / "residual_maps.png")
         if rej["f"] is not None:
             fig = rejection_figure(rej["f"], rej["ratio"], rej["fit"], cfg.ts, rej["gain"], 1.0,
                                    cfg.delay)

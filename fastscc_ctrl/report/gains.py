@@ -21,7 +21,7 @@ from ._files import legend_below, save_figure, staged_dir
 
 __all__ = ["write_gains_report", "REPORT_FILES", "pick_bright_faint", "bright_faint", "figure_psd_rejection",
            "figure_cost_curves", "figure_gain_map", "figure_margin_histograms", "figure_bias_variance",
-           "estimator_study"]
+           "estimator_study", "map_extent"]
 
 REPORT_FILES = ("gains.md", "psd_rejection.png", "cost_curves.png", "gain_map.png", "margins_hist.png",
                 "bias_variance.png")
@@ -371,10 +371,21 @@ def figure_bias_variance(study, labels, default_label):
     return fig
 
 
-def _extent(kx, ky):
-    """imshow's (x0, x1, y0, y1) for pixels centred on uniform k_x (columns) and k_y (rows)."""
+def map_extent(kx, ky):
+    """imshow's (x0, x1, y0, y1) for pixels centred on uniform k_x (columns) and k_y (rows).
+
+    Parameters
+    ----------
+    kx, ky : ndarray (ny, nx)
+        Spatial frequency of each mode of a map (lambda/D), e.g.
+        :func:`fastscc_ctrl.demo.half_dark_hole`.
+
+    Returns
+    -------
+    tuple of float
+    """
     dx, dy = kx[0, 1] - kx[0, 0], ky[1, 0] - ky[0, 0]
-    return (kx[0, 0] - dx / 2, kx[0, -1] + dx / 2, ky[0, 0] - dy / 2, ky[-1, 0] + dy / 2)
+    return tuple(float(v) for v in (kx[0, 0] - dx / 2, kx[0, -1] + dx / 2, ky[0, 0] - dy / 2, ky[-1, 0] + dy / 2))
 
 
 def _psd_text(meta):
@@ -412,7 +423,7 @@ def write_gains_report(gm, out_dir, force=False, command=None, extra_lines=None,
     with staged_dir(out_dir, names, force) as tmp:
         save_figure(figure_psd_rejection(gm, modes, labels), tmp / "psd_rejection.png")
         save_figure(figure_cost_curves(gm, modes, labels), tmp / "cost_curves.png")
-        save_figure(figure_gain_map(gm, extent=None if frequencies is None else _extent(*frequencies)),
+        save_figure(figure_gain_map(gm, extent=None if frequencies is None else map_extent(*frequencies)),
                     tmp / "gain_map.png")
         save_figure(figure_margin_histograms(gm), tmp / "margins_hist.png")
         if study is not None:
