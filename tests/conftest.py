@@ -1,7 +1,10 @@
-"""Shared fixtures: the console script run in process; one thread per pytest-xdist worker."""
+"""Shared fixtures: the console script run in process, the scripts of sims/ as modules; one
+thread per pytest-xdist worker."""
 
+import importlib.util
 import os
 import warnings
+from pathlib import Path
 from typing import NamedTuple
 
 import pytest
@@ -92,3 +95,23 @@ def write_controllers():
         return res.write(path, mode_shape=mode_shape)
 
     return write
+
+
+@pytest.fixture
+def sims_script():
+    """Load a script of ``sims/`` as a module (its ``main`` and helpers), without running it.
+
+    Returns
+    -------
+    callable
+        ``load(name) -> module`` for ``sims/NAME.py``.
+    """
+    sims = Path(__file__).resolve().parents[1] / "sims"
+
+    def load(name):
+        spec = importlib.util.spec_from_file_location(f"sims_{name}", sims / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    return load

@@ -1,18 +1,5 @@
 """``sims/check_reports.py``: what its comparison of a report with its rerun ignores, and what not."""
 
-import importlib.util
-from pathlib import Path
-
-SCRIPT = Path(__file__).resolve().parents[1] / "sims" / "check_reports.py"
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("check_reports", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 REPORT = """# Study
 
 | loop | contrast | residual |
@@ -30,8 +17,8 @@ The fit took 3.2 s; 12 modes at the bound, T_s = 4 ms.
 """
 
 
-def test_numbers_must_agree_times_need_not():
-    mod = _script()
+def test_numbers_must_agree_times_need_not(sims_script):
+    mod = sims_script("check_reports")
     assert mod.differences(REPORT, REPORT) == []
     retimed = (REPORT.replace("41.3 s", "52.0 s").replace("0.4)", "1.9)").replace("3.2 s", "4.0 s")
                .replace("127.5", "131.0"))
@@ -43,8 +30,8 @@ def test_numbers_must_agree_times_need_not():
     assert mod.differences(REPORT, more) != []  # a row more
 
 
-def test_bad_report_name_is_one_line_exit_2(capsys):
-    mod = _script()
+def test_bad_report_name_is_one_line_exit_2(capsys, sims_script):
+    mod = sims_script("check_reports")
     assert mod.main(["--only", "nonsense"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--only" in err and "demo" in err

@@ -1,6 +1,5 @@
 """The demo (the README's main command): report files, JSON summary, the paper's result."""
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -39,14 +38,12 @@ def test_report_files_and_summary(demo):
         assert hdul[0].header["TS"] == 0.004
 
 
-def test_committed_report_is_what_its_command_makes(demo):
+def test_committed_report_is_what_its_command_makes(demo, sims_script):
     # reports/demo/README.md, made by `fastscc-ctrl demo --out reports/demo --seed 1 --force`,
     # against this run of the same job (seed 1, the default): every number of the report, with
     # sims/check_reports.py's comparison (times and dates aside); only the quoted command differs
     root = Path(__file__).resolve().parents[1]
-    spec = importlib.util.spec_from_file_location("check_reports", root / "sims" / "check_reports.py")
-    check = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(check)
+    check = sims_script("check_reports")
 
     def without_command(text):
         return "\n".join(line for line in text.splitlines() if not line.startswith("    fastscc-ctrl demo"))

@@ -5,30 +5,18 @@ the lowest constant gain of each seed in each metric; ``--summary-only`` redraws
 README from the table; bad input exits 2 with one line.
 """
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-SIMS = Path(__file__).resolve().parents[1] / "sims" / "fig6_study.py"
 
 pytest.importorskip("pandas")
 pytest.importorskip("pyarrow")
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("fig6_study_script", SIMS)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.mark.slow
-def test_quick_pipeline(tmp_path, capsys):
+def test_quick_pipeline(tmp_path, capsys, sims_script):
     import pandas as pd
 
-    mod = _script()
+    mod = sims_script("fig6_study")
     work, out = tmp_path / "work", tmp_path / "report"
     argv = ["--quick", "--workers", "0", "--magnitudes", "3", "--work", str(work), "--out", str(out)]
     assert mod.main(argv) == 0
@@ -53,8 +41,8 @@ def test_quick_pipeline(tmp_path, capsys):
     assert "--force" in capsys.readouterr().err
 
 
-def test_bad_input_exits_2(tmp_path, capsys):
-    mod = _script()
+def test_bad_input_exits_2(tmp_path, capsys, sims_script):
+    mod = sims_script("fig6_study")
     assert mod.main(["--workers", "-1", "--out", str(tmp_path / "r")]) == 2
     assert mod.main(["--magnitudes", "bright", "--out", str(tmp_path / "r")]) == 2
     assert mod.main(["--summary-only", "--out", str(tmp_path / "none")]) == 2

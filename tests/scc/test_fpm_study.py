@@ -1,8 +1,6 @@
 """The section-2 mask study (`fastscc_ctrl.studies.masks`, `sims/fpm_study.py --quick`, its report)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,14 +10,10 @@ from fastscc_ctrl.report.fpm import REPORT_FILES, write_fpm_report
 from fastscc_ctrl.studies.masks import (PAPER, FPMSetup, PinholeTradeoff, design_pistons, g18_config, half_crossing,
                                         oscillation_periods, run_fpm_study)
 
-SIMS = Path(__file__).resolve().parents[2] / "sims" / "fpm_study.py"
 
-
-def _sims_main(study):
+def _sims_main(sims_script, study):
     """The script's ``main`` with its study replaced by the already computed ``--quick`` one."""
-    spec = importlib.util.spec_from_file_location("fpm_study_script", SIMS)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = sims_script("fpm_study")
 
     def run(quick=False):
         assert quick
@@ -98,8 +92,8 @@ def test_quick_study_physics(quick):
         assert np.all(np.diff(t.ratio) > 0)
 
 
-def test_sims_script_json_and_report(quick, tmp_path, capsys):
-    main = _sims_main(quick)
+def test_sims_script_json_and_report(quick, tmp_path, capsys, sims_script):
+    main = _sims_main(sims_script, quick)
     out = tmp_path / "rep"
     assert main(["--quick", "--json", "--out", str(out)]) == 0
     s = json.loads(capsys.readouterr().out)
