@@ -126,3 +126,21 @@ def test_config_validation():
         DemoConfig(n_open=100)
     with pytest.raises(ValueError, match="ts"):
         DemoConfig(ts=0)
+
+
+def test_sweep_points_share_their_random_numbers():
+    # What docs/sweeps.rst promises: with one seed the open loop is the same at every delay and
+    # for every list of gains, and a constant-gain loop the same beside other gains (bit for bit).
+    import dataclasses
+
+    from fastscc_ctrl.demo import run_demo
+
+    base = DemoConfig(n_open=256, n_closed=256)
+    a = run_demo(base, seed=5)
+    slower = run_demo(dataclasses.replace(base, delay=2 * base.delay), seed=5)
+    more = run_demo(dataclasses.replace(base, constant_gains=(0.3, *base.constant_gains)), seed=5)
+    np.testing.assert_array_equal(slower.open_loop_variance, a.open_loop_variance)
+    np.testing.assert_array_equal(more.open_loop_variance, a.open_loop_variance)
+    for name in a.residual:
+        np.testing.assert_array_equal(more.residual[name], a.residual[name])
+    assert not np.array_equal(slower.residual["g1.1"], a.residual["g1.1"])  # the delay changes the loops

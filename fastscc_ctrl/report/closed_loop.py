@@ -527,6 +527,14 @@ def _beyond_markdown(summary, config):
     return lines
 
 
+def _open_segments_text(n_frames):
+    """How the open loop's frames are cut, where unlike the loops' (no DM update to split at)."""
+    n = n_frames.get("segments_per_frame_open_loop", n_frames["segments_per_frame"])
+    if n == n_frames["segments_per_frame"]:
+        return ""
+    return f" ({n} for the open loop, whose DM never changes)"
+
+
 def _reconstructor_text(cal, c):
     """The set-up line's words on the reconstructor."""
     if cal.get("reconstructor", "tsvd") == "map":
@@ -550,8 +558,8 @@ def _sensor_markdown(summary, config):
     if og:
         lines += [
             f"- Optical gain (the coefficients' response under the atmosphere over the daytime calibration's): "
-            f"measured **{og['measured']:.3f} ± {og['measured_error']:.3f}** by a dither of {og['dither']:g} probe "
-            f"units on every mode over the last {og['frames']} open-loop frames, against the simulator's truth "
+            f"measured **{og['measured']:.3f} ± {og['measured_error']:.3f}** by a dither of {og['dither']:.3g} probe "
+            f"units (sized for a predicted standard error of 1 %, at least {config.optical_gain:g}) on every mode over the last {og['frames']} open-loop frames, against the simulator's truth "
             f"{og['truth']:.3f} ± {og['truth_error']:.3f} at the same states (random ± probes on noiseless images; "
             f"`fastscc_ctrl.scc.optical_gain`): {100 * og['relative_error']:+.1f} %. Every map and controller is "
             f"made for it (the map's gains are its loop gains over G), and the measured rejection's model is "
@@ -667,7 +675,8 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         f"effective IWA {c.effective_iwa:g} λ/D, m_H = {c.star_magnitude:g} "
         f"({summary['calibration'].get('photons_per_frame', float('nan')):.3g} photo-electrons per frame), "
         f"T_s = {config.ts * 1e3:g} ms, τ = {config.delay * 1e3:g} ms, {summary['n_frames']['segments_per_frame']} "
-        f"segments per frame, {_reconstructor_text(summary['calibration'], c)}, probes normalised in the "
+        f"segments per frame{_open_segments_text(summary['n_frames'])}, "
+        f"{_reconstructor_text(summary['calibration'], c)}, probes normalised in the "
         f"{c.probe_normalisation}. Open loop {config.open_loop_frames} frames "
         f"({config.open_loop_frames * config.ts:g} s) -> `telemetry.fits` -> gain maps -> closed loops of "
         f"{config.closed_loop_frames} frames ({t_cl:g} s) beside the open loop over the same atmosphere. "

@@ -13,7 +13,16 @@ reaches the DM at ``(k+1) T + tau`` and stays until the next one. Each frame is 
 one DM shape (:func:`frame_segments`); the atmosphere is taken at each segment's midpoint and
 the image is the duration-weighted sum of the segments' images. At T = 4 ms, tau = 1 ms and 4
 sub-steps a frame sees u_{k-2} for 1 ms and u_{k-1} for 3 ms: the exact discrete model
-``z^-(1+m) ((1 - a) + a z^-1)`` with m = 0, a = 1/4.
+``z^-(1+m) ((1 - a) + a z^-1)`` with m = 0, a = 1/4. An open loop (no controller: the DM stays
+flat) has no update instant to split at: its frames take the ``substeps`` equal segments only
+(:func:`frame_segments` with ``split=False``), so its images do not depend on the delay.
+
+Random streams (:class:`ClosedLoopEngine`): each is derived from the seed and its purpose alone,
+never from what else the run does. The static aberrations and the atmosphere are two children of
+``SeedSequence(seed)``; the photon noise of each loop is its own stream, keyed by the seed, the
+loop's name and how many loops of that name the engine made before it
+(:meth:`ClosedLoopEngine.noise_stream`). So a loop's noise is the same whichever other loops run
+beside it, and the open loop of a run is the same for every delay and every list of gains.
 
 Per frame and per run the float32 real-time path runs (:class:`RealTimeReconstructor`):
 image -> least-squares coefficients -> one controller per sine/cosine pair (the same
@@ -27,9 +36,11 @@ The engine reads its set-up from a configuration object with the fields of
 ``open_loop_frames`` and ``closed_loop_frames``.
 """
 
+import collections
 import contextlib
 import math
 import time
+import zlib
 
 import numpy as np
 
@@ -43,7 +54,7 @@ from .system import SCCSystem
 __all__ = ["ClosedLoopEngine", "ClosedLoopRun", "frame_segments", "make_atmosphere", "progress_bar"]
 
 
-def frame_segments(plant, substeps):
+def frame_segments(plant, substeps, split=True):
     """Segments of one frame with one DM shape each (module docstring).
 
     Parameters
@@ -52,6 +63,9 @@ def frame_segments(plant, substeps):
         Frame period T and loop delay tau.
     substeps : int
         Equal sub-steps per frame.
+    split : bool
+        Split the frame at the DM update instant too (a loop); False: the equal sub-steps only
+        (an open loop, whose DM never changes).
 
     Returns
     -------
@@ -66,7 +80,7 @@ def frame_segments(plant, substeps):
     ts, delay = plant.ts, plant.delay
     edges = np.linspace(0.0, ts, substeps + 1)
     cut = math.fmod(delay, ts)
-    if cut > 1e-12 * ts and np.min(np.abs(edges - cut)) > 1e-12 * ts:
+    if split and cut > 1e-12 * ts and np.min(np.abs(edges - cut)) > 1e-12 * ts:
         edges = np.sort(np.r_[edges, cut])
     mid = 0.5 * (edges[1:] + edges[:-1])
     lag = 1 - np.floor((mid - delay) / ts).astype(int)
@@ -92,10 +106,13 @@ class ClosedLoopRun:
         Detector side (pixels) of the exposure accumulators.
     record : int
         Frames of coefficients to keep (``coeffs``, float32).
+    rng : numpy.random.Generator
+        The loop's own photon-noise stream (:meth:`ClosedLoopEngine.noise_stream`).
     """
 
-    def __init__(self, name, controller, system, rt, n_lag, n_det, record):
+    def __init__(self, name, controller, system, rt, n_lag, n_det, record, rng):
         self.name = name
+        self.rng = rng
         self.rt = rt
         self.cos_state = None if controller is None else controller.make_state()
         self.sin_state = None if controller is None else controller.make_state()
@@ -189,8 +206,8 @@ class ClosedLoopEngine:
     config : SimulationConfig
         The set-up (module docstring: the fields the engine reads).
     seed : int
-        Seed (>= 0) of three independent streams: the static aberrations, the atmosphere and
-        the photon noise.
+        Seed (>= 0) of the independent streams of the module docstring: the static
+        aberrations, the atmosphere and each loop's photon noise.
     duration : float, optional
         Seconds of atmosphere the runs will need (default: the open and closed loops of
         ``config``).
@@ -202,8 +219,13 @@ class ClosedLoopEngine:
         c = config.scc
         self.config = config
         self.ts = c.frame_time
+        self.seed = seed
         ss = np.random.SeedSequence(seed)
-        rng_static, rng_atm, self.rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
+        # the first two children of the seed; the third is the root of the loops' noise streams
+        rng_static, rng_atm = (np.random.default_rng(s) for s in ss.spawn(2))
+        self._noise_root = ss.spawn(1)[0]
+        self._made = collections.Counter()  # loops made so far, by name
+        self.images_computed = 0
         # the atmosphere first (independent random stream): a run too long for the screen
         # is refused before the calibration's work
         t0 = time.perf_counter()
@@ -229,6 +251,7 @@ class ClosedLoopEngine:
                                atmosphere=None if config.atmosphere.model == "frozen" else self.atm)
         self.prof["calibration"] = time.perf_counter() - t0
         self.mid, self.weight, self.lag = frame_segments(config.plant, config.substeps)
+        self.mid_open, self.weight_open, _ = frame_segments(config.plant, config.substeps, split=False)
         self.n_lag = int(self.lag.max())
         sys_ = self.system
         self.static = sys_.static_opd if sys_.static_opd is not None else np.zeros((c.n_pupil,) * 2)
@@ -246,8 +269,33 @@ class ClosedLoopEngine:
         Returns
         -------
         ClosedLoopRun
+            With its own photon-noise stream (:meth:`noise_stream`).
         """
-        return ClosedLoopRun(name, controller, self.system, rt, self.n_lag, self.n_det, record)
+        return ClosedLoopRun(name, controller, self.system, rt, self.n_lag, self.n_det, record,
+                             self.noise_stream(name))
+
+    def noise_stream(self, name):
+        """The photon-noise stream of the next loop called ``name``.
+
+        Keyed by (seed, name, occurrence): the third child of ``SeedSequence(seed)`` spawns it
+        with the spawn key ``(crc32(name), i)``, ``i`` the loops of that name made before
+        (0 for the first; the open loop of the telemetry and the one beside the closed loops
+        are two occurrences). Independent of every other loop and parameter of the run.
+
+        Parameters
+        ----------
+        name : str
+            The loop's name.
+
+        Returns
+        -------
+        numpy.random.Generator
+        """
+        i = self._made[name]
+        self._made[name] += 1
+        root = self._noise_root
+        key = (*root.spawn_key, zlib.crc32(name.encode()), i)
+        return np.random.default_rng(np.random.SeedSequence(root.entropy, spawn_key=key))
 
     def frame(self, runs, k):
         """Advance every run by frame k: image, noise, real-time path, controller, DM.
@@ -267,20 +315,33 @@ class ClosedLoopEngine:
             Each run's measured coefficients of the frame.
         """
         system, modes, prof = self.system, self.modes, self.prof
-        n_seg, lag = self.mid.size, self.lag
         t1 = time.perf_counter()
-        t = [k * self.ts + m for m in self.mid]
+        # the segments of a loop (split at the DM update) and of an open loop (module docstring);
+        # the atmosphere at every segment midpoint of the frame, in time order
+        segs = [(self.mid_open, self.weight_open) if r.controller is None else (self.mid, self.weight) for r in runs]
+        mids = sorted({float(m) for mid, _ in segs for m in mid})
+        t = [k * self.ts + m for m in mids]
         if self.atm_time is not None:
             t = [self.atm_time(x) for x in t]
-        screens = np.stack([self.atm.opd(x) for x in t]) + self.static
+        screen = {m: self.atm.opd(x) + self.static for m, x in zip(mids, t)}
         t2 = time.perf_counter()
-        opd = np.stack([screens[j] + r.dm_opd[lag[j] - 1] for r in runs for j in range(n_seg)])
-        imgs = system.optics.image(opd, system.static_amplitude).reshape(len(runs), n_seg, self.n_det, self.n_det)
-        clean = np.tensordot(self.weight, imgs, axes=([0], [1]))
+        opd = []
+        for r, (mid, _) in zip(runs, segs):
+            if r.controller is None:
+                opd += [screen[float(m)] for m in mid]
+            else:
+                opd += [screen[float(m)] + r.dm_opd[self.lag[j] - 1] for j, m in enumerate(mid)]
+        imgs = system.optics.image(np.stack(opd), system.static_amplitude)
+        self.images_computed += len(opd)
+        clean = np.empty((len(runs), self.n_det, self.n_det))
+        start = 0
+        for i, (mid, weight) in enumerate(segs):
+            clean[i] = np.tensordot(weight, imgs[start:start + mid.size], axes=([0], [0]))
+            start += mid.size
         t3 = time.perf_counter()
         if self.config.photon_noise:
             n_ph = system.n_photons * self.photon_scale
-            noisy = self.rng_noise.poisson(np.clip(clean, 0, None) * n_ph) / n_ph
+            noisy = np.stack([r.rng.poisson(np.clip(clean[i], 0, None) * n_ph) for i, r in enumerate(runs)]) / n_ph
         else:
             noisy = clean
         t4 = time.perf_counter()

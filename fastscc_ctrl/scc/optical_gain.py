@@ -36,8 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["daytime_response", "response_diagonal", "DitherController", "dither_response", "OpticalGain",
-           "pooled_gain"]
+__all__ = ["daytime_response", "response_diagonal", "DitherController", "dither_response", "dither_amplitude",
+           "OpticalGain", "pooled_gain"]
 
 
 def daytime_response(reconstructor):
@@ -174,6 +174,49 @@ def dither_response(coeffs, commands, lag_weights):
     d[sxx == 0] = np.nan
     se[sxx == 0] = np.nan
     return d, se
+
+
+def dither_amplitude(coeffs, day, lag_weights, n_frames, target_error=0.01, least=0.2, most=1.0):
+    """The dither whose pooled optical gain has a given predicted standard error.
+
+    From :func:`dither_response`'s least squares: with the dither x_t = delta sum_l w_l eps_(t-l)
+    (Rademacher signs, independent over frames and modes) the response of mode k has variance
+    v_k / (n delta^2 sum_l w_l^2) over n frames, v_k the variance of what else the coefficient
+    carries (turbulence and photon noise: the open loop's own record); over the daytime
+    response d_k (G ~ 1) and pooled by inverse variance (:func:`pooled_gain`),
+
+        SE(G)^2 = 1 / (n delta^2 sum_l w_l^2 sum_k d_k^2 / v_k),
+
+    solved for delta. A fainter star raises v_k and so the dither, up to ``most``: the
+    measurement keeps its precision where a fixed dither would lose it (10^(0.2 dm) for dm
+    magnitudes where photon noise dominates).
+
+    Parameters
+    ----------
+    coeffs : ndarray, shape (T, n_modes)
+        Open-loop coefficients recorded before the dither starts.
+    day : ndarray, shape (n_modes,)
+        Daytime response diagonal (:func:`daytime_response`; 0 on inactive modes).
+    lag_weights : ndarray
+        As for :func:`dither_response`.
+    n_frames : int
+        Frames the dither will run.
+    target_error : float
+        Predicted standard error of the pooled G.
+    least, most : float
+        The range of the returned dither (coefficient units).
+
+    Returns
+    -------
+    float
+    """
+    v = np.var(np.asarray(coeffs, float), axis=0)
+    w2 = float(np.sum(np.asarray(lag_weights, float) ** 2))
+    ok = (np.asarray(day) != 0) & (v > 0)
+    info = n_frames * w2 * float(np.sum(np.asarray(day)[ok] ** 2 / v[ok]))
+    if info <= 0:
+        return float(most)
+    return float(np.clip(1.0 / (target_error * np.sqrt(info)), least, most))
 
 
 def pooled_gain(ratio, se):

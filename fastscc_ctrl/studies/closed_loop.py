@@ -156,9 +156,11 @@ class SimulationConfig:
         segments of this many frames, in [16, 4096] (256: the paper's). The measured rejection
         (paper eq. 3) is a ratio of Welch PSDs, of min(nperseg or 256, frames / 2) frames.
     optical_gain : float
-        Dither (coefficient units, in [0, 1]) of the optical-gain measurement: over the last
-        quarter of the open-loop window (at most 500 frames) one more run beside the open loop
-        commands random signs of this amplitude on every mode, and the regression of its
+        Least dither (coefficient units, in [0, 1]) of the optical-gain measurement: over the
+        last quarter of the open-loop window (at most 500 frames) one more run beside the open
+        loop commands random signs on every mode, of this amplitude or more (up to 1: the
+        amplitude whose pooled measurement has a predicted standard error of 1 % on the record
+        so far, :func:`~fastscc_ctrl.scc.optical_gain.dither_amplitude`), and the regression of its
         coefficients on them measures the SCC's optical gain under the atmosphere
         (:mod:`fastscc_ctrl.scc.optical_gain`), reported beside the simulator's truth; every
         map and synthesised controller is then made for it (``optimize_gains(...,
@@ -695,23 +697,26 @@ def _simulate(config, seed, workdir, progress, extra):
     ol = eng.new_run("open_loop", None, rt, n_ol)
     ol_sum = np.zeros_like(floor_img)
     n_dither = min(500, n_ol // 4) if config.optical_gain > 0 else 0
-    dither = None
-    if n_dither:
-        from ..scc.optical_gain import DitherController
-
-        dither = eng.new_run("dither", DitherController(modes.pair_shape, config.optical_gain, seed), rt, n_dither)
-        truth_frames = set(np.linspace(n_ol - n_dither, n_ol - 1, 8).round().astype(int).tolist())
-        truth_states = []
+    dither, dither_amp = None, None
+    truth_frames = set(np.linspace(n_ol - n_dither, n_ol - 1, 8).round().astype(int).tolist()) if n_dither else set()
+    truth_states = []
     with progress_bar(progress, n_ol, "open loop (telemetry)") as bar:
         for k in range(n_ol):
-            with_dither = dither is not None and k >= n_ol - n_dither
-            if with_dither and k in truth_frames:  # the dither run's pupil over the frame's last segment
+            if n_dither and k == n_ol - n_dither:
+                # the dither run from here, its amplitude sized on the record so far
+                from ..scc.optical_gain import DitherController, daytime_response, dither_amplitude
+
+                dither_amp = dither_amplitude(ol.coeffs[:k], daytime_response(recon),
+                                              np.bincount(eng.lag, weights=eng.weight), n_dither,
+                                              least=config.optical_gain)
+                dither = eng.new_run("dither", DitherController(modes.pair_shape, dither_amp, seed), rt, n_dither)
+            if dither is not None and k in truth_frames:  # the dither run's pupil over the frame's last segment
                 truth_states.append(eng.static + eng.atm.opd(k * ts + eng.mid[-1])
                                     + dither.dm_opd[eng.lag[-1] - 1])
-            clean, _, ys = frame([ol, dither] if with_dither else [ol], k)
+            clean, _, ys = frame([ol] if dither is None else [ol, dither], k)
             ol.coeffs[k] = ys[0]
             ol_sum += clean[0]
-            if with_dither:
+            if dither is not None:
                 dither.coeffs[k - (n_ol - n_dither)] = ys[1]
             if bar is not None:
                 bar.update(1)
@@ -842,7 +847,7 @@ def _simulate(config, seed, workdir, progress, extra):
         "contrast_dh": {r.name: r.contrast_t[-1] for r in runs},
         "photon_noise_limit": {r.name: r.limit_t[-1] for r in runs},
         "n_frames": {"open_loop_telemetry": n_ol, "closed_loop": n_cl, "segments_per_frame": eng.mid.size,
-                     "images_computed": (n_ol + n_cl * len(runs)) * eng.mid.size},
+                     "segments_per_frame_open_loop": eng.mid_open.size, "images_computed": eng.images_computed},
         "wall_s": None,
         "contrast_dh_annular": {r.name: r.annular_t[-1] for r in runs},
         "contrast_dh_floor_fitted": {k: fit[0] for k, fit in floor_fits.items()},
@@ -861,7 +866,7 @@ def _simulate(config, seed, workdir, progress, extra):
         "optical_gain": None if optical is None else {
             "measured": optical.measured, "measured_error": optical.measured_error,
             "truth": optical.truth, "truth_error": optical.truth_error,
-            "relative_error": optical.measured / optical.truth - 1, "dither": config.optical_gain,
+            "relative_error": optical.measured / optical.truth - 1, "dither": dither_amp,
             "frames": n_dither, "by_radius": optical.by_radius(np.arange(c.effective_iwa, c.dark_hole_size * 1.5, 2.0))},
         "atmosphere": atmosphere_summary(eng.atm, config),
         "adaptive": None if adaptive is None else {

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from fastscc_ctrl.scc.aberrations import FrozenFlowScreen
-from fastscc_ctrl.scc.optical_gain import (DitherController, daytime_response, dither_response, pooled_gain,
-                                           response_diagonal)
+from fastscc_ctrl.scc.optical_gain import (DitherController, daytime_response, dither_amplitude, dither_response,
+                                           pooled_gain, response_diagonal)
 
 
 def test_random_probes_recover_the_daytime_response(small):
@@ -58,6 +58,35 @@ def test_dither_regression_recovers_a_known_response():
     z = (d - d_true) / se
     assert np.all(np.abs(z) < 4.5)
     assert np.std(z) == pytest.approx(1.0, abs=0.15)  # 400 z-scores: std within ~3 sigma (0.035 each)
+
+
+def test_dither_amplitude_gives_the_predicted_standard_error():
+    # Modes with noise of variance v_k (the "open-loop record" the amplitude is sized on) and a
+    # dither of the returned amplitude: the pooled G's standard error, from dither_response's own
+    # residuals, is the target (the formula is exact in expectation; over 300 modes and 400
+    # frames the residual variances scatter by ~0.4 %); a 10x noisier record raises the dither
+    # by sqrt(10) until the cap.
+    rng = np.random.default_rng(4)
+    n_modes, t = 300, 400
+    day = rng.uniform(0.3, 0.6, n_modes)
+    sd = rng.uniform(0.5, 2.0, n_modes)
+    w = np.array([0.0, 0.75, 0.25])
+    record = rng.standard_normal((2000, n_modes)) * sd
+    amp = dither_amplitude(record, day, w, t, target_error=0.02, least=0.0)
+    state = DitherController((n_modes,), amp, seed=5).make_state()
+    u = np.array([state.step(None) for _ in range(t)])
+    x = np.zeros_like(u)
+    x[1:] += w[1] * u[:-1]
+    x[2:] += w[2] * u[:-2]
+    y = -day * x + rng.standard_normal((t, n_modes)) * sd
+    d, se = dither_response(y, u, w)
+    g, g_se = pooled_gain(d / day, se / day)
+    assert g_se == pytest.approx(0.02, rel=0.05)
+    assert abs(g - 1) < 4 * g_se
+    louder = dither_amplitude(np.sqrt(10) * record, day, w, t, target_error=0.02, least=0.0, most=10.0)
+    assert louder == pytest.approx(np.sqrt(10) * amp, rel=1e-9)
+    assert dither_amplitude(record, day, w, t, target_error=0.02, least=0.0, most=0.5 * amp) == 0.5 * amp
+    assert dither_amplitude(record, day, w, t, target_error=0.02, least=2 * amp) == 2 * amp
 
 
 def test_dither_states_are_independent():
