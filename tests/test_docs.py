@@ -28,7 +28,7 @@ def _blocks(text):
 def test_tutorial_runs_as_written(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     blocks = _blocks((DOCS / "tutorial.rst").read_text())
-    assert [lang for lang, _ in blocks].count("python") >= 4
+    assert [lang for lang, _ in blocks].count("python") >= 7
     namespace = {}
     for lang, code in blocks:
         if lang == "python":
@@ -42,6 +42,7 @@ def test_tutorial_runs_as_written(tmp_path, monkeypatch):
                     assert main(argv[1:]) == 0, line
     assert (tmp_path / "gains_report" / "gains.md").exists()
     assert (tmp_path / "rejection_report" / "rejection.md").exists()
+    assert (tmp_path / "scc_run" / "README.md").exists() and (tmp_path / "scc_sweep" / "results.parquet").exists()
 
 
 def documented_json_keys(command):
