@@ -56,7 +56,12 @@ def main(argv=None):
         sys.stderr.write(f"--seed must be an integer >= 0, got {args.seed}\n")
         return 2
     if args.summary_only:
-        result = json.loads((Path(args.out) / "results.json").read_text())
+        source = Path(args.out) / "results.json"
+        if not source.is_file():
+            sys.stderr.write(f"sims/scc_adaptive.py: --summary-only needs {source} (a report folder this script "
+                             "wrote), not found\n")
+            return 2
+        result = json.loads(source.read_text())
         write_scc_adaptive_report(args.out, result, _command(args, result["seed"]), force=True,
                                   setup=_setup(args))
         sys.stdout.write(f"rewrote {Path(args.out) / 'README.md'}\n")

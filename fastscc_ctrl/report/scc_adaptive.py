@@ -205,18 +205,47 @@ def scc_adaptive_markdown(result, command=None, setup=None):
     above = all(e > x["median_gain"] for e, x in zip(ends, tg))
     lines += [
         "- Gains against the open-loop targets (median target gain per regime: "
-        + ", ".join(f"{x['median_gain']:.3f}" for x in tg) + "; the adaptive map's median at the end of each "
+        + ", ".join(f"{x['median_gain']:.3g}" for x in tg) + "; the adaptive map's median at the end of each "
         "regime: " + ", ".join(f"{e:.3f}" for e in ends) + ")."
         + (" The adaptive loop settles above the open-loop optimum in every regime: the open-loop telemetry "
            "carries the photon noise of the uncorrected speckles, which a closed loop no longer has "
            "(`reports/closed_loop`), so the open-loop rule sees more noise and picks lower gains. In the modal "
            "simulator, where the noise does not depend on the loop, the same adapter converges to its open-loop "
-           "target (`reports/adaptive/README.md`)." if above else ""),
+           "target (`reports/adaptive/README.md`)." if above else "")
+        + _floor_target_text(result, rows, tg),
         f"- Updates that kept a pair's gain after the margin check: {sum(result['rejected'])} in all"
         + (f"; a pair's controller: {sum(result['controller_rejected'])}" if result.get("controller_rejected")
            else "") + ".",
         "", "![adaptive SCC closed loop](adaptive_scc.png)", ""]
     return "\n".join(lines)
+
+
+def _floor_target_text(result, rows, targets):
+    """Where a regime's open-loop target sits at the search's lowest gain: what that means, with the
+    closed loops' residuals beside the open loop's over the same regime."""
+    from ..gains import GainSearch
+
+    g_min = GainSearch().gain_min
+    out = ""
+    for x in targets:
+        if x["median_gain"] > g_min * (1 + 1e-6):
+            continue
+        reg = x["regime"]
+        sel = [r for r in rows if r["regime"] == reg]
+        ol = np.mean([r["measured_residual"]["open_loop"] for r in sel])
+        closed = {n: np.mean([r["measured_residual"][n] for r in sel]) for n in sel[0]["measured_residual"]
+                  if n != "open_loop"}
+        beat = [n for n, v in closed.items() if v < ol]
+        out += (f" In regime {reg} ({_regime_text(rows, reg)}) the median target is the search's lowest gain "
+                f"({g_min:g}): on that regime's open-loop record eq. 2 finds, for at least half of the pairs, no "
+                "gain that lowers the variance: its photon noise, raised by the uncorrected speckles "
+                "(`reports/closed_loop`), hides the atmosphere; yet " + ("every closed loop" if len(beat) == len(closed) else
+                                            f"{len(beat)} of the {len(closed)} closed loops")
+                + f" leaves less than the open loop over the regime (mean residual {_e(ol)} open loop, "
+                + ", ".join(f"{_e(v)} {_label(n)}" for n, v in closed.items())
+                + "): a closed loop's own noise is lower, which the open-loop rule cannot see (the SCC's "
+                "loop-dependent noise, `fastscc_ctrl.sensor_noise`).")
+    return out
 
 
 def _changes_text(result):
