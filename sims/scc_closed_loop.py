@@ -47,6 +47,11 @@ def main(argv=None):
         print(f"--jobs must be an integer >= 1, got {args.jobs}", file=sys.stderr)
         return 2
     out = Path(args.out)
+    if args.summary_only and not args.only_paper:
+        missing = [p for p in (out / "results.json", out / "no_static" / "results.json") if not p.is_file()]
+        if missing:
+            print(f"--summary-only needs {missing[0]} (a report folder this script wrote), not found", file=sys.stderr)
+            return 2
     runs = [(PAPER, out)]
     if not args.only_paper:
         runs += [(FAINT, out / "m3"), (NO_STATIC, out / "no_static"), (XAO, out / "xao")]

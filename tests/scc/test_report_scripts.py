@@ -1,4 +1,4 @@
-"""The SCC adaptive report's sentences hold on its numbers; its script's bad input exits 2."""
+"""SCC report scripts: the adaptive report's sentences hold on its numbers; bad input exits 2."""
 
 import pytest
 
@@ -26,8 +26,9 @@ def test_a_target_at_the_lowest_gain_is_explained_with_the_residuals():
     assert "1 of the 2 closed loops" in _floor_target_text({}, worse, [{"regime": 1, "median_gain": g_min}])
 
 
-def test_summary_only_without_a_report_exits_2(tmp_path, capsys, sims_script):
-    mod = sims_script("scc_adaptive")
+@pytest.mark.parametrize("script", ["scc_adaptive", "scc_closed_loop"])
+def test_summary_only_without_a_report_exits_2(tmp_path, capsys, sims_script, script):
+    mod = sims_script(script)
     out = tmp_path / "none"
     assert mod.main(["--summary-only", "--out", str(out)]) == 2
     err = capsys.readouterr().err
