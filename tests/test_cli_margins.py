@@ -66,6 +66,22 @@ def test_report_with_a_zero_gain(tmp_path, capsys):
     assert (out / "bode.png").exists()
 
 
+def test_legend_below_lists_a_repeated_label_once():
+    # a reference curve drawn in both panels of a figure appears once in the shared legend
+    from matplotlib.figure import Figure
+
+    from fastscc_ctrl.report._files import legend_below
+
+    fig = Figure()
+    left, right = fig.subplots(1, 2)
+    for ax, name in ((left, "g = 0.2"), (right, "LQG")):
+        ax.plot([0, 1], label="open loop")
+        ax.plot([1, 0], label=name)
+    legend = legend_below(fig)
+    assert [t.get_text() for t in legend.get_texts()] == ["open loop", "g = 0.2", "LQG"]
+    assert legend_below(fig) is not legend and len(fig.legends) == 1  # replaced, not added
+
+
 def test_failed_report_leaves_no_folder(tmp_path):
     from fastscc_ctrl.report._files import staged_dir
 

@@ -90,7 +90,8 @@ def check_report_dir(out_dir, names, force=False):
 def legend_below(fig):
     """Gather the legends of a figure's axes into one legend under the axes.
 
-    Inside the axes a legend hides curves wherever it is put; below them it hides none.
+    Inside the axes a legend hides curves wherever it is put; below them it hides none. A label
+    drawn in several panels (a reference curve repeated beside each group) is listed once.
     Idempotent: legends already drawn (on the axes or the figure) are replaced.
 
     Parameters
@@ -103,8 +104,10 @@ def legend_below(fig):
     """
     handles, labels = [], []
     for ax in fig.axes:
-        h, lab = ax.get_legend_handles_labels()
-        handles, labels = handles + h, labels + lab
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
         if ax.get_legend() is not None:
             ax.get_legend().remove()
     for old in list(fig.legends):

@@ -26,7 +26,7 @@ _LABELS = {"open_loop": "open loop (g = 0)", "optimised": "optimised map", "opti
            "optimised_noise_law": "map with the photon-noise law", "adaptive": "adaptive gains"}
 _COLORS = {"open_loop": "0.35", "optimised": "C2", "optimised_discrete": "C4", "optimised_hybrid": "C4",
            "gain_map": "C5", "optimised_floor": "C8", "optimised_closed_loop": "C9", "synthesised": "navy",
-           "synthesised_closed_loop": "goldenrod", "lqg": "crimson", "lqg_closed_loop": "darkviolet",
+           "synthesised_closed_loop": "goldenrod", "lqg": "saddlebrown", "lqg_closed_loop": "darkviolet",
            "optimised_noise_law": "teal", "adaptive": "darkorange"}  # outside the constant gains' cycle (_color)
 _SUFFIXES = ("_science", "_frame")
 
