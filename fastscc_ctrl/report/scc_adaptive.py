@@ -212,7 +212,7 @@ def scc_adaptive_markdown(result, command=None, setup=None):
            "(`reports/closed_loop`), so the open-loop rule sees more noise and picks lower gains. In the modal "
            "simulator, where the noise does not depend on the loop, the same adapter converges to its open-loop "
            "target (`reports/adaptive/README.md`)." if above else "")
-        + _floor_target_text(result, rows, tg),
+        + _floor_target_text(rows, tg),
         f"- Updates that kept a pair's gain after the margin check: {sum(result['rejected'])} in all"
         + (f"; a pair's controller: {sum(result['controller_rejected'])}" if result.get("controller_rejected")
            else "") + ".",
@@ -220,7 +220,7 @@ def scc_adaptive_markdown(result, command=None, setup=None):
     return "\n".join(lines)
 
 
-def _floor_target_text(result, rows, targets):
+def _floor_target_text(rows, targets):
     """Where a regime's open-loop target sits at the search's lowest gain: what that means, with the
     closed loops' residuals beside the open loop's over the same regime."""
     from ..gains import GainSearch

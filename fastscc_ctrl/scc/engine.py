@@ -219,7 +219,6 @@ class ClosedLoopEngine:
         c = config.scc
         self.config = config
         self.ts = c.frame_time
-        self.seed = seed
         ss = np.random.SeedSequence(seed)
         # the first two children of the seed; the third is the root of the loops' noise streams
         rng_static, rng_atm = (np.random.default_rng(s) for s in ss.spawn(2))
@@ -252,6 +251,8 @@ class ClosedLoopEngine:
         self.prof["calibration"] = time.perf_counter() - t0
         self.mid, self.weight, self.lag = frame_segments(config.plant, config.substeps)
         self.mid_open, self.weight_open, _ = frame_segments(config.plant, config.substeps, split=False)
+        # fraction of a loop's frame exposed to the command of lag l (index l; index 0 unused = 0)
+        self.lag_weights = np.bincount(self.lag, weights=self.weight)
         self.n_lag = int(self.lag.max())
         sys_ = self.system
         self.static = sys_.static_opd if sys_.static_opd is not None else np.zeros((c.n_pupil,) * 2)

@@ -597,9 +597,8 @@ def _optical_gain(eng, dither, truth_states, seed):
 
     modes = eng.modes
     day = daytime_response(eng.recon)
-    weights = np.bincount(eng.lag, weights=eng.weight)
     u = modes.join_pairs(np.array(dither.cos_state.history), np.array(dither.sin_state.history))
-    d, se = dither_response(dither.coeffs, u, weights)
+    d, se = dither_response(dither.coeffs, u, eng.lag_weights)
     t0 = time.perf_counter()
     truth, truth_se = response_diagonal(eng.system, eng.recon, np.array(truth_states),
                                         np.random.default_rng(np.random.SeedSequence([seed, 7])))
@@ -706,8 +705,7 @@ def _simulate(config, seed, workdir, progress, extra):
                 # the dither run from here, its amplitude sized on the record so far
                 from ..scc.optical_gain import DitherController, daytime_response, dither_amplitude
 
-                dither_amp = dither_amplitude(ol.coeffs[:k], daytime_response(recon),
-                                              np.bincount(eng.lag, weights=eng.weight), n_dither,
+                dither_amp = dither_amplitude(ol.coeffs[:k], daytime_response(recon), eng.lag_weights, n_dither,
                                               least=config.optical_gain)
                 dither = eng.new_run("dither", DitherController(modes.pair_shape, dither_amp, seed), rt, n_dither)
             if dither is not None and k in truth_frames:  # the dither run's pupil over the frame's last segment

@@ -17,13 +17,13 @@ def test_a_target_at_the_lowest_gain_is_explained_with_the_residuals():
     rows = _rows([(0, {"open_loop": 0.2, "adaptive": 0.1}), (1, {"open_loop": 0.4, "adaptive": 0.3}),
                   (1, {"open_loop": 0.6, "adaptive": 0.5})])
     targets = [{"regime": 0, "median_gain": 0.6}, {"regime": 1, "median_gain": g_min}]
-    text = _floor_target_text({}, rows, targets)
+    text = _floor_target_text(rows, targets)
     # only regime 1, with its own mean residuals (0.5 open loop, 0.4 adaptive), and every closed loop below
     assert "regime 1 (star +1.5 mag)" in text and "regime 0" not in text
     assert "mean residual 0.5 open loop, 0.4 adaptive" in text and "every closed loop" in text
-    assert _floor_target_text({}, rows, [{"regime": 1, "median_gain": 2 * g_min}]) == ""
+    assert _floor_target_text(rows, [{"regime": 1, "median_gain": 2 * g_min}]) == ""
     worse = _rows([(1, {"open_loop": 0.4, "adaptive": 0.3, "g1.1": 0.5})])
-    assert "1 of the 2 closed loops" in _floor_target_text({}, worse, [{"regime": 1, "median_gain": g_min}])
+    assert "1 of the 2 closed loops" in _floor_target_text(worse, [{"regime": 1, "median_gain": g_min}])
 
 
 @pytest.mark.parametrize("script", ["scc_adaptive", "scc_closed_loop"])
