@@ -164,7 +164,15 @@ def innovation_sums(y, cols, coef, c, starts):
     return ee, b, gram
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
+def _copy(x, out):  # pragma: no cover - compiled
+    """out[:, :] = x as loops: numba compiles a slice assignment's array expression ~10x slower."""
+    for i in range(x.shape[0]):
+        for j in range(x.shape[1]):
+            out[i, j] = x[i, j]
+
+
+@numba.njit(cache=True)
 def _matmul(x, y, out):  # pragma: no cover - compiled
     n = x.shape[0]
     for i in range(n):
@@ -175,12 +183,12 @@ def _matmul(x, y, out):  # pragma: no cover - compiled
             out[i, j] = acc
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _solve(w, rhs, lu, out):  # pragma: no cover - compiled
     """out = w^-1 rhs by Gaussian elimination with partial pivoting (w, rhs kept)."""
     n = w.shape[0]
-    lu[:, :] = w
-    out[:, :] = rhs
+    _copy(w, lu)
+    _copy(rhs, out)
     for col in range(n):
         piv = col
         for i in range(col + 1, n):
@@ -188,8 +196,12 @@ def _solve(w, rhs, lu, out):  # pragma: no cover - compiled
                 piv = i
         if piv != col:
             for k in range(n):
-                lu[col, k], lu[piv, k] = lu[piv, k], lu[col, k]
-                out[col, k], out[piv, k] = out[piv, k], out[col, k]
+                tmp = lu[col, k]
+                lu[col, k] = lu[piv, k]
+                lu[piv, k] = tmp
+                tmp = out[col, k]
+                out[col, k] = out[piv, k]
+                out[piv, k] = tmp
         for i in range(col + 1, n):
             fac = lu[i, col] / lu[col, col]
             for k in range(col, n):
@@ -204,38 +216,48 @@ def _solve(w, rhs, lu, out):  # pragma: no cover - compiled
             out[col, k] = acc / lu[col, col]
 
 
+@numba.njit(cache=True)
+def _doubling_one(a0, g0, h0, tol, n_iter, out):  # pragma: no cover - compiled
+    """One mode's doubling (:func:`dare_doubling`), into ``out``."""
+    n = a0.shape[-1]
+    a, g, h = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    _copy(a0, a)
+    _copy(g0, g)
+    _copy(h0, h)
+    w, wa, wg, lu = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    t1, t2, h_new = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    for _ in range(n_iter):
+        _matmul(g, h, w)
+        for i in range(n):
+            w[i, i] += 1.0
+        _solve(w, a, lu, wa)
+        _solve(w, g, lu, wg)
+        _matmul(a.T, h, t1)  # H + A' H W^-1 A
+        _matmul(t1, wa, h_new)
+        _matmul(a, wg, t1)  # G + A W^-1 G A'
+        _matmul(t1, a.T, t2)
+        big, change = 0.0, 0.0
+        for i in range(n):
+            for k in range(n):
+                h_new[i, k] += h[i, k]
+                g[i, k] += t2[i, k]
+                big = max(big, abs(h_new[i, k]))
+                change = max(change, abs(h_new[i, k] - h[i, k]))
+        _matmul(a, wa, t1)
+        _copy(t1, a)
+        for i in range(n):
+            for k in range(n):
+                h[i, k] = 0.5 * (h_new[i, k] + h_new[k, i])
+        if change <= tol * big:
+            break
+    _copy(h, out)
+
+
 @numba.njit(parallel=True, cache=True)
 def _doubling(a0, g0, h0, tol, n_iter, out):  # pragma: no cover - compiled
-    n = a0.shape[-1]
+    # the body a call: numba's parallel lowering of a large loop body takes ~10x its compile time
     for j in numba.prange(a0.shape[0]):
-        a, g, h = a0[j].copy(), g0[j].copy(), h0[j].copy()
-        w, wa, wg, lu = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
-        t1, t2, h_new = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
-        for _ in range(n_iter):
-            _matmul(g, h, w)
-            for i in range(n):
-                w[i, i] += 1.0
-            _solve(w, a, lu, wa)
-            _solve(w, g, lu, wg)
-            _matmul(a.T, h, t1)  # H + A' H W^-1 A
-            _matmul(t1, wa, h_new)
-            _matmul(a, wg, t1)  # G + A W^-1 G A'
-            _matmul(t1, a.T, t2)
-            big, change = 0.0, 0.0
-            for i in range(n):
-                for k in range(n):
-                    h_new[i, k] += h[i, k]
-                    g[i, k] += t2[i, k]
-                    big = max(big, abs(h_new[i, k]))
-                    change = max(change, abs(h_new[i, k] - h[i, k]))
-            _matmul(a, wa, t1)
-            a[:, :] = t1
-            for i in range(n):
-                for k in range(n):
-                    h[i, k] = 0.5 * (h_new[i, k] + h_new[k, i])
-            if change <= tol * big:
-                break
-        out[j] = h
+        _doubling_one(a0[j], g0[j], h0[j], tol, n_iter, out[j])
 
 
 def dare_doubling(a, g, h, tol=1e-13, n_iter=64):

@@ -114,10 +114,16 @@ def test_sims_script_json_and_report(quick, tmp_path, capsys, sims_script):
 
 
 def test_report_refuses_to_overwrite(quick, tmp_path):
-    write_fpm_report(tmp_path, quick)
+    # one file of the report's is enough to be refused (checked before any figure is drawn), and
+    # the refusal leaves it as it was; --force replaces it with the whole report
+    (tmp_path / "README.md").write_text("the user's notes")
     with pytest.raises(FileExistsError):
         write_fpm_report(tmp_path, quick)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["README.md"]
+    assert (tmp_path / "README.md").read_text() == "the user's notes"
     write_fpm_report(tmp_path, quick, force=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(REPORT_FILES)
+    assert (tmp_path / "README.md").read_text() != "the user's notes"
 
 
 def test_bump_refinement_finds_the_peak_of_a_smooth_map():
