@@ -16,13 +16,15 @@ Usage::
                               [--work build/fig6] [--force] [--rerun] [--summary-only]
                               [--magnitudes M1,M2] [--seeds N]
 
-``--quick``: the quick configuration (32-px pupil, 384 + 256 frames) at m_H = 0 and 3, one
-seed, into ``build/fig6_quick`` (a smoke run of the pipeline, a minute or two).
+``--quick``: the quick configuration (32-px pupil, 384 + 256 frames, one sub-step per frame as in
+fig6.toml) at m_H = 0 and 3, one seed, into ``build/fig6_quick`` (a smoke run of the pipeline, a
+minute or two).
 """
 
 import argparse
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -53,8 +55,10 @@ FILES = ("README.md", TABLE, "contrast_vs_magnitude.png", "ratio_to_best_constan
 
 
 def _quick_configs(work):
-    """The quick configuration with fig6's loops, frozen and XAO (written into ``work``)."""
+    """The quick configuration with fig6's loops and its one sub-step per frame, frozen and XAO
+    (written into ``work``)."""
     quick = (HERE / "configs" / "quick.toml").read_text()
+    quick = re.sub(r"^substeps = \d+$", "substeps = 1", quick, count=1, flags=re.M)
     quick = quick.replace("[loop]\n", "[loop]\nclosed_loop_map = true\nlqg = true\nnoise_law = true\n"
                                       "adaptive_blocks = 2\ncompare_models = false\n", 1)
     quick = quick.replace("gains = [0.2, 1.1]", "gains = [0.2, 0.5, 1.1]")
