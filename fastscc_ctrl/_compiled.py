@@ -255,7 +255,7 @@ def _doubling_one(a0, g0, h0, tol, n_iter, out):  # pragma: no cover - compiled
 
 @numba.njit(parallel=True, cache=True)
 def _doubling(a0, g0, h0, tol, n_iter, out):  # pragma: no cover - compiled
-    # the body a call: numba's parallel lowering of a large loop body takes ~10x its compile time
+    # the body is one call: lowered inline, the whole body made this kernel compile in twice the time
     for j in numba.prange(a0.shape[0]):
         _doubling_one(a0[j], g0[j], h0[j], tol, n_iter, out[j])
 
