@@ -1,5 +1,5 @@
 """Shared fixtures: the console script run in process, the scripts of sims/ as modules; one
-thread per pytest-xdist worker."""
+thread per pytest-xdist worker; the files holding slow tests collected first."""
 
 import importlib.util
 import os
@@ -16,6 +16,18 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 
     os.environ["OMP_NUM_THREADS"] = "1"
     _LIMITS = threadpool_limits(limits=1)
+
+def pytest_collection_modifyitems(items):
+    """Put the files that hold a ``slow`` test first, the order otherwise kept.
+
+    With ``--dist loadfile --no-loadscope-reorder`` (the README's test command) the workers
+    take the files in this order, so they end on short files. pytest-xdist's own order (most
+    tests first) left the 2-test file of the 20 s figure-6 smoke run for last while the other
+    worker idled: the workers' test times were 134 s and 113 s.
+    """
+    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow_files)
+
 
 #: Categories the interpreter hides by default (outside ``__main__``); every other warning
 #: it prints to stderr, once per place.

@@ -52,6 +52,7 @@ def cluster_sweep(tmp_path_factory):
     return out, code, json.loads(stdout), err
 
 
+@pytest.mark.slow  # a cluster of worker processes
 def test_json_summary_and_exit_code(cluster_sweep):
     out, code, info, err = cluster_sweep
     assert set(info) >= {"n_runs", "n_failed", "results", "wall_s"}
@@ -61,6 +62,7 @@ def test_json_summary_and_exit_code(cluster_sweep):
     assert code == 1 and "4 of 8 runs failed" in err  # failures are reported, not fatal
 
 
+@pytest.mark.slow  # a cluster of worker processes
 def test_worker_rows_equal_serial_runs(cluster_sweep):
     out, *_ = cluster_sweep
     table = load_table(out)
@@ -80,6 +82,7 @@ def test_worker_rows_equal_serial_runs(cluster_sweep):
     assert a["residual_variance.optimised"] != b["residual_variance.optimised"]
 
 
+@pytest.mark.slow  # a cluster of worker processes
 def test_failed_runs_are_rows_with_their_error(cluster_sweep):
     out, *_ = cluster_sweep
     table = load_table(out)
@@ -90,6 +93,7 @@ def test_failed_runs_are_rows_with_their_error(cluster_sweep):
     assert table.loc[table["iwa_lod"] == 1, "error"].isna().all()
 
 
+@pytest.mark.slow  # a cluster of worker processes
 def test_report_has_tradeoff_figures_and_failures(cluster_sweep):
     out, *_ = cluster_sweep
     text = (out / "README.md").read_text()
@@ -104,6 +108,7 @@ def test_report_has_tradeoff_figures_and_failures(cluster_sweep):
     assert f"| 0.002 | 1 | 2/2 | " in text and f"{pt.mean():.4g} ± {pt.std(ddof=1):.2g}" in text
 
 
+@pytest.mark.slow  # a cluster of worker processes
 def test_tradeoff_figure_has_a_line_per_controller(cluster_sweep):
     from fastscc_ctrl.report.sweep import figure_tradeoff
     from fastscc_ctrl.sweep.targets import get_target
@@ -119,6 +124,7 @@ def test_tradeoff_figure_has_a_line_per_controller(cluster_sweep):
     assert len(axes[0].texts) == 0  # iwa_lod = 1: every run succeeded
 
 
+@pytest.mark.slow  # a cluster of worker processes
 def test_resume_skips_done_runs_and_retries_failed(cluster_sweep):
     out, *_ = cluster_sweep
     table = load_table(out)
@@ -266,6 +272,7 @@ def test_tuple_valued_key_in_table_and_report(tmp_path):
     assert "| 0.5/1.5 | 1/1 |" in (tmp_path / "README.md").read_text()
 
 
+@pytest.mark.slow  # a cluster of worker processes
 def test_existing_scheduler(tmp_path, cluster):
     code, stdout, _ = _run(["sweep", "demo", "--grid", "delay=0.0015", "--grid", "iwa_lod=1",
                             *SMALL, "--scheduler", cluster, "--out", str(tmp_path), "--json"])
@@ -288,6 +295,7 @@ QUICK = str(Path(__file__).resolve().parents[1] / "sims" / "configs" / "quick.to
 
 @pytest.mark.skipif(not os.path.exists(QUICK) or "simulate" not in available_targets(),
                     reason="the SCC closed loop and its quick configuration are not in this tree")
+@pytest.mark.slow  # a cluster of worker processes
 def test_simulate_target_rows_equal_serial_runs(tmp_path, cluster):
     code, stdout, _ = _run(["sweep", "simulate", QUICK, *SIM_SMALL,
                             "--grid", "delay=0.001,0.003", "--scheduler", cluster,
@@ -320,6 +328,7 @@ def _make_demo_kill_its_worker():
     return os.getpid()
 
 
+@pytest.mark.slow  # a cluster of worker processes
 def test_a_lost_worker_does_not_lose_the_run(tmp_path, cluster):
     # Both workers die at their first demo task; their nannies restart them as fresh processes
     # (without the patch), the scheduler re-submits the task, and the run completes.
