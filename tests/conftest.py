@@ -17,6 +17,7 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ["OMP_NUM_THREADS"] = "1"
     _LIMITS = threadpool_limits(limits=1)
 
+
 def pytest_collection_modifyitems(items):
     """Put the files that hold a ``slow`` test first, the order otherwise kept.
 
