@@ -8,7 +8,7 @@ VERSION and DATE.
 FITS layout: the primary HDU holds the gain map in the telemetry's mode layout, with the
 loop and estimation parameters in its header (TS, DELAY, MODEL, CONTROL, MSHAPE, NPERSEG,
 WINDOW, COMBINE, GMAX, GMIN, MINGM, MINPM, MINIMPR, PSDMETH, NTAPERS, OPTGAIN, NFILLED,
-OBJECTIV, POLPATH, NFRAMES, COMMAND, DATE, VERSION); image extensions LEAK (leaky
+OBJECTIV, POLPATH, NFRAMES, CONSTANT, COMMAND, DATE, VERSION); image extensions LEAK (leaky
 controller only), OPTICAL_GAIN (a per-mode optical gain only; OPTGAIN is then its median),
 PHASE_MARGIN (deg) and GAIN_MARGIN (linear) of the loop (optical gain x controller gain),
 and FLAGS, a bit field per mode:
@@ -48,7 +48,7 @@ _HEADER = {"ts": "TS", "delay": "DELAY", "model": "MODEL", "controller": "CONTRO
            "gain_min": "GMIN", "min_gain_margin": "MINGM", "min_phase_margin": "MINPM",
            "min_improvement": "MINIMPR", "psd_method": "PSDMETH", "n_tapers": "NTAPERS",
            "optical_gain": "OPTGAIN", "n_filled": "NFILLED", "objective": "OBJECTIV", "spectrum": "SPECTRUM", "path": "POLPATH",
-           "n_frames": "NFRAMES", "command": "COMMAND", "date": "DATE", "version": "VERSION"}
+           "n_frames": "NFRAMES", "constant": "CONSTANT", "command": "COMMAND", "date": "DATE", "version": "VERSION"}
 _COMMENTS = {**{card: comment for card, (_, comment) in CORE_KEYS.items()},
              "NPERSEG": "Welch segment length (frames)",
              "WINDOW": "PSD window (Welch) or tapers (multitaper)", "COMBINE": "cos/sin pair PSD combination",
@@ -60,7 +60,7 @@ _COMMENTS = {**{card: comment for card, (_, comment) in CORE_KEYS.items()},
              "NFILLED": "telemetry samples filled (dropouts)", "OBJECTIV": "what the gains minimise",
              "SPECTRUM": "eq. 2 on the measured PSD or the fitted model",
              "POLPATH": "telemetry path used",
-             "NFRAMES": "telemetry frames", "COMMAND": "command that wrote the file"}
+             "NFRAMES": "telemetry frames", "CONSTANT": "constant gain, modes filtered (no search)", "COMMAND": "command that wrote the file"}
 
 
 @dataclass(frozen=True, eq=False)

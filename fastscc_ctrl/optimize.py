@@ -51,7 +51,8 @@ from .dropouts import DEFAULT_MAX_GAP, DROPOUT_MODES, fill_dropouts, fill_series
 from .gainmap import (FLAG_LOW_SNR, FLAG_MARGIN_BOUND, FLAG_MASKED, FLAG_NO_SIGNAL, FLAG_SWITCHED_OFF,
                       GainMap, now_utc)
 from .crossings import golden_section_min
-from .gains import GainSearch, gain_grid, improvement_standard_error, minimize_cost, rejection_coefficients
+from .gains import (GainSearch, cost_curves_diag, gain_grid, improvement_standard_error, minimize_cost,
+                    rejection_coefficients)
 from .sensor_noise import AffineNoise
 from .identify import fit_ar_noise
 from .limits import model_residual
@@ -127,7 +128,24 @@ def _refine(cost, grid, values):
     return np.where(better, grid[k], g), np.where(better, at, j)
 
 
-def noise_law_gains(f, weights, s_phi, coeffs, floor, own, other, gain_min, gain_max, n_grid=64):
+def _law_parts(f, w, coeffs, g):
+    """a(g) weights and b(g) of :func:`noise_law_gains` for per-mode gains g (M,) or a grid
+    (G,) broadcast against the modes: ``(w A / D (K, ·), b (·))``."""
+    a_c, b_c, c_c = coeffs
+    level = 1.0 / w.sum()  # white PSD level of unit variance
+    den = a_c[:, None] + 2 * g[None, :] * b_c[:, None] + g[None, :] ** 2 * c_c[:, None]
+    hn = level * (w[:, None] * g[None, :] ** 2 * c_c[:, None] / den).sum(axis=0)
+    return w[:, None] * a_c[:, None] / den, hn
+
+
+def _law_residual(a, b, floor, other, own):
+    """J = (a + b (floor + other)) / (1 - b own), infinite where b own >= 1."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        j = (a + b * (floor + other)) / (1 - b * own)
+    return np.where(b * own < 1, j, np.inf)
+
+
+def noise_law_gains(f, weights, s_phi, coeffs, floor, own, other, gain_min, gain_max, n_grid=64, fixed=None):
     """Per-mode gain minimising the self-consistent frame residual under a noise law.
 
     With the law's own-mode term sigma^2 = floor + other + own J (:mod:`fastscc_ctrl.sensor_noise`),
@@ -149,35 +167,28 @@ def noise_law_gains(f, weights, s_phi, coeffs, floor, own, other, gain_min, gain
         alpha, B_ii and sum_{j != i} B_ij J_j of the law.
     gain_min, gain_max : float
     n_grid : int
+    fixed : ndarray (M,), optional
+        Each mode's gain, given: no search, J and the noise at these gains.
 
     Returns
     -------
     gains, residual, noise : ndarray (M,)
-        The optimum, J there and the noise variance there.
+        The optimum (or ``fixed``), J there and the noise variance there.
     """
-    a_c, b_c, c_c = coeffs
     w = np.asarray(weights, dtype=float)
-    level = 1.0 / w.sum()  # white PSD level of unit variance
-
-    def parts(g):  # a, b for per-mode gains g (M,) or a grid (G,) broadcast against the modes
-        den = a_c[:, None] + 2 * g[None, :] * b_c[:, None] + g[None, :] ** 2 * c_c[:, None]
-        hn = level * (w[:, None] * g[None, :] ** 2 * c_c[:, None] / den).sum(axis=0)
-        return w[:, None] * a_c[:, None] / den, hn
-
-    def residual(a, b):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            j = (a + b * (floor + other)) / (1 - b * own)
-        return np.where(b * own < 1, j, np.inf)
-
-    grid = gain_grid(gain_min, gain_max, n_grid)
-    rej, hn = parts(grid)  # (K, G), (G,)
-    values = residual((s_phi.T @ rej).T, hn[:, None])  # (G, M)
 
     def cost(g):
-        rej_m, hn_m = parts(g)
-        return residual(np.einsum("km,km->m", s_phi, rej_m), hn_m)
+        rej_m, hn_m = _law_parts(f, w, coeffs, g)
+        return _law_residual(np.einsum("km,km->m", s_phi, rej_m), hn_m, floor, other, own)
 
-    g, j = _refine(cost, grid, values)
+    if fixed is not None:
+        g = np.asarray(fixed, dtype=float)
+        j = cost(g)
+    else:
+        grid = gain_grid(gain_min, gain_max, n_grid)
+        rej, hn = _law_parts(f, w, coeffs, grid)  # (K, G), (G,)
+        values = _law_residual((s_phi.T @ rej).T, hn[:, None], floor, other, own)  # (G, M)
+        g, j = _refine(cost, grid, values)
     return g, j, floor + other + own * j
 
 
@@ -185,7 +196,8 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
                    combine="sum", search=None, leaks=DEFAULT_LEAKS, closed_loop_gain=None,
                    closed_loop_leak=1.0, commands=None, pol_method="time", mask=None,
                    objective="frame", n_tapers=DEFAULT_TAPERS, optical_gain=1.0,
-                   dropouts="error", max_gap=DEFAULT_MAX_GAP, spectrum="measured", noise=None):
+                   dropouts="error", max_gap=DEFAULT_MAX_GAP, spectrum="measured", noise=None,
+                   constant=None):
     """Optimise a gain (and leak) per mode from telemetry.
 
     Parameters
@@ -255,6 +267,17 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         frame residual with the noise its own loop will have (:func:`noise_law_gains`), the other
         modes' contributions iterated to their fixed point. Integrators and leaky integrators on the measured spectrum, frame
         objective. None (default): the noise is the record's, as measured.
+    constant : float, optional
+        No search: every mode gets this integrator gain g (> 0; the loop gain G g) but for the
+        modes where g is not predicted to lower the residual (by ``search.min_improvement``
+        of J(0) at least), which get 0: the modal filter of a constant-gain loop. The
+        prediction is eq. 2 at g on the measured PSD plus the record's static power (which the
+        integrator removes and the PSD of the detrended record does not hold), or with
+        ``noise`` the law's self-consistent residual against the record's. On a mode the sensor cannot see
+        an integrator rejects nothing and injects noise, so an unfiltered constant gain can
+        leave more than the open loop (``reports/closed_loop/magnitudes``). The margins are
+        reported, not required (the gain is the user's), but the loop must be stable in both
+        models. Integrator, frame objective, measured spectrum.
 
     Returns
     -------
@@ -295,6 +318,12 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         raise ValueError(f"noise must be an AffineNoise or None, got {type(noise).__name__}")
     if noise is not None and (objective != "frame" or spectrum != "measured"):
         raise ValueError("noise (a noise law) needs objective='frame' and spectrum='measured'")
+    if constant is not None:
+        if isinstance(constant, bool) or not (np.isscalar(constant) and np.isfinite(constant) and constant > 0):
+            raise ValueError(f"constant must be a finite gain > 0, got {constant!r}")
+        if controller != "integrator" or objective != "frame" or spectrum != "measured":
+            raise ValueError("constant (a filtered constant gain) needs controller='integrator', "
+                             "objective='frame' and spectrum='measured'")
     if combine == "amplitude" and isinstance(coeffs, tuple):
         warnings.warn("combine='amplitude' (the paper's sqrt(cos^2 + sin^2)) shows the optimiser "
                       "an SNR 0.43x or less of the pair's and lowers the gains of faint modes (see "
@@ -313,6 +342,13 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     if not (np.all(np.isfinite(og)) and np.all(og > 0)):
         raise ValueError(f"optical gain must be finite and > 0, got values in [{og.min():.3g}, {og.max():.3g}]")
     og_modes = np.broadcast_to(og, mode_shape)
+    if constant is not None:  # eq. 2 holds for a stable loop only
+        for mdl in ("discrete", "hybrid"):
+            stable = np.asarray(is_stable(LoopModel(plant.with_model(mdl), LeakyIntegrator(constant * og_modes))))
+            if not stable.all():
+                k = np.unravel_index(int(np.argmin(stable)), mode_shape) if mode_shape else ()
+                raise ValueError(f"constant gain {constant:g} makes the loop unstable in the {mdl} model "
+                                 f"(mode {k}: loop gain {constant * og_modes[k]:.4g})")
     n_filled = 0
     if dropouts == "fill":
         parts, n_filled = fill_series(parts, max_gap)
@@ -390,7 +426,14 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
             raise ValueError(f"gain bound {g_hi:.4g} (from the margins at leak {lk}) is not above "
                              f"gain_min = {search.gain_min}")
         highs.append(g_hi)
-        if fitted is not None:
+        if constant is not None:  # the loop gains G g, evaluated, not searched
+            g = constant * np.compress(active, og_modes.ravel())
+            if law is not None:
+                g, j, _, j_law, var_law = _law_gains(f, w, plant, lk, search, g_hi, active, law, fixed=g)
+            else:
+                j = cost_curves_diag(f, psd_a, g, rejection_coefficients(plant, f, lk), w)
+            low = np.zeros(g.shape, bool)
+        elif fitted is not None:
             g, j = model_gains(fitted, sampled, lk, search.gain_min, g_hi, search.n_grid)
             low = g <= search.gain_min * (1 + 1e-9)
         elif law is not None:
@@ -404,7 +447,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         best_j[better], gains_a[better], leaks_a[better], low_a[better] = j[better], g[better], lk, low[better]
         if law is not None:
             res_cl[better], noise_cl[better] = j_law[better], var_law[better]
-        up_a[better] = g[better] >= g_hi * (1 - 1e-12)
+        up_a[better] = (g[better] >= g_hi * (1 - 1e-12)) & (constant is None)
 
     # switched off: the best loop does not lower the measured variance J(0) by the margin,
     # or not by min_significance standard errors of that estimated improvement (for either
@@ -416,6 +459,15 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         gain_saved, sd = improvement_standard_error(
             f, np.compress(sel, psd_a, axis=1), rejection_coefficients(plant, f, lk),
             gains_a[sel], spec.dof, w)
+        if constant is not None:
+            # the modes it is predicted to help, the record's static part included (which the
+            # integrator removes and the PSD of the detrended record does not hold): with a law,
+            # its residual against the record's (whose mean square holds the static part)
+            if law is not None:
+                gain_saved = j_rec[active][sel] - res_cl[sel]
+            else:
+                gain_saved = gain_saved + _static_power(parts, psd_a[:3].mean(axis=0), active, ts)[sel]
+            sd = np.zeros_like(sd)
         off_a[sel] = ((gain_saved < search.min_improvement * j_open[sel])
                       | (gain_saved <= search.min_significance * sd))
     gains_a[off_a] = 0.0
@@ -432,8 +484,9 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     cm = crossover_margins(loop)
     for mdl in check_models:
         lm = loop.with_model(mdl)
-        _check_margins(gains, cm if mdl == model else crossover_margins(lm),
-                       np.asarray(is_stable(lm)), search, mdl)
+        if constant is None:  # a constant gain is the user's: its margins reported, its stability checked first
+            _check_margins(gains, cm if mdl == model else crossover_margins(lm), np.asarray(is_stable(lm)),
+                           search, mdl)
     uniform_og = bool(np.all(og_modes == og_modes.flat[0]))
     meta = {"ts": float(ts), "delay": float(delay), "model": model, "controller": controller,
             "nperseg": None if nperseg is None else int(nperseg),
@@ -447,7 +500,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
             "optical_gain": float(og_modes.flat[0] if uniform_og else np.median(og_modes)),
             "n_filled": int(n_filled), "path": path,
             "objective": objective, "spectrum": spectrum, "n_frames": int(n_frames), "date": now_utc(),
-            "version": __version__}
+            "constant": None if constant is None else float(constant), "version": __version__}
     meta = {k: v for k, v in meta.items() if v is not None}  # a FITS card cannot hold None
     og_flat = og_modes.ravel()
     diag = {"f": f, "psd": psd2 / og_flat ** 2, "weights": w, "dof": spec.dof, "spectrum": spec,
@@ -463,17 +516,20 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
             "noise_closed_loop": None if law is None else noise_cl,
             # the (pseudo) open-loop series the PSD came from, for a report's estimator study
             "series": series}
-    return GainMap((gains / og_flat).reshape(mode_shape),
+    # the controller gains g = k / G (a constant gain: exactly itself where kept)
+    mapped = gains / og_flat if constant is None else np.where(gains > 0, float(constant), 0.0)
+    return GainMap(mapped.reshape(mode_shape),
                    lks.reshape(mode_shape) if controller == "leaky" else None,
                    cm["phase_margin_deg"].reshape(mode_shape), cm["gain_margin"].reshape(mode_shape),
                    flags.reshape(mode_shape), meta, diag,
                    optical_gain=None if uniform_og else np.array(og_modes, dtype=float))
 
 
-def _law_gains(f, w, plant, leak, search, g_hi, active, law, n_outer=8):
+def _law_gains(f, w, plant, leak, search, g_hi, active, law, n_outer=8, fixed=None):
     """:func:`noise_law_gains` on the active modes, the other modes' noise contributions
     iterated to their fixed point (the inactive modes keep their recorded residual); the cost
-    returned is the predicted measured variance J + sigma^2."""
+    returned is the predicted measured variance J + sigma^2. ``fixed``: the active modes'
+    gains, given (no search)."""
     s_phi, noise, j_rec, own = law
     b_other = noise.coupling - np.diag(np.diag(noise.coupling))
     j_all = j_rec.copy()
@@ -481,12 +537,26 @@ def _law_gains(f, w, plant, leak, search, g_hi, active, law, n_outer=8):
     for _ in range(n_outer):
         other = (b_other @ j_all)[active]
         g, j, var = noise_law_gains(f, w, s_phi, coeffs, noise.floor[active], own, other,
-                                    search.gain_min, g_hi, search.n_grid)
+                                    search.gain_min, g_hi, search.n_grid, fixed=fixed)
         change = np.max(np.abs(j - j_all[active]) / np.maximum(j, 1e-300), initial=0.0)
         j_all[active] = j
         if change < 1e-6:
             break
     return g, j + var, g <= search.gain_min * (1 + 1e-9), j, var
+
+
+def _static_power(parts, psd_low, active, ts):
+    """The active modes' static power, which an integrator removes and the PSD of the
+    detrended record does not hold.
+
+    Each series' sample mean m estimates its static part mu with variance v = S(0) / (2 N T)
+    (one-sided PSD S near f = 0, here ``psd_low``, a pair's the sum of its two series', so each
+    gets half), E[m^2] = mu^2 + v: the power is sum(m^2) - v (unbiased).
+    """
+    n_frames = np.shape(parts[0])[0]
+    v = psd_low / (2 * n_frames * ts)
+    means = (np.compress(active, np.mean(np.asarray(p, dtype=float).reshape(n_frames, -1), axis=0)) for p in parts)
+    return sum(m * m for m in means) - v
 
 
 def _check_margins(gains, cm, stable, search, model):

@@ -1,7 +1,8 @@
 """The SCC closed loop across stars: the map against constant gains at m_H = 0, 1.5, 3 and 5.
 
 Runs ``sims/configs/paper_magnitudes.toml`` (the paper's set-up, default MAP reconstructor, the
-optical gain measured by a dither; constant gains 0.2, 0.5 and 1.1, the map from the open-loop
+optical gain measured by a dither; constant gains 0.2, 0.5 and 1.1, each on the pairs the open-loop
+telemetry predicts it helps (``modal_filter = true``), the map from the open-loop
 telemetry, the map made with the SCC's photon-noise law and LQG controllers) with only ``star_magnitude``
 changed, for seeds 1, 2 and 3, and writes ``reports/closed_loop/magnitudes/``: one
 ``runs/m<M>_s<seed>.json`` per run (the ``simulate --json`` object), ``README.md`` (the tables
@@ -57,9 +58,9 @@ def _one(args):
     return run_simulation(cfg, seed=seed)
 
 
-def _label(name):
+def _label(name, filtered=False):
     if name.startswith("g") and name[1:].replace(".", "").isdigit():
-        return f"g = {name[1:]}"
+        return f"g = {name[1:]}" + (" (filtered)" if filtered else "")
     return {"open_loop": "open loop", "optimised": "map (open-loop telemetry)", MAP: "map with the noise law",
             LQG: "LQG"}.get(name, name)
 
@@ -80,8 +81,9 @@ def summarise(runs):
     first = next(iter(runs.values()))
     names = list(first["contrast_dh_annular"])
     consts = [n for n in names if n.startswith("g")]
+    filtered = summarise_filtered(runs)
     lines = ["## Annular (G18) 5σ contrast after 2 s", "",
-             "| m_H | seed | " + " | ".join(_label(n) for n in names) + " | noise-law map / best constant "
+             "| m_H | seed | " + " | ".join(_label(n, filtered) for n in names) + " | noise-law map / best constant "
              "| LQG / best constant |",
              "|---|---|" + "---|" * len(names) + "---|---|"]
     ratio_all = {MAP: {}, LQG: {}}
@@ -92,10 +94,19 @@ def summarise(runs):
         ratios = {n: ann[n] / best for n in (MAP, LQG)}
         for n, ratio in ratios.items():
             ratio_all[n].setdefault(mag > 0, []).append(ratio)
-        worse += [f"{_label(n)} at m_H = {mag:g}, seed {seed} ({ann[n] / ann['open_loop']:.3f} x the open loop)"
+        worse += [f"{_label(n, filtered)} at m_H = {mag:g}, seed {seed} ({ann[n] / ann['open_loop']:.3f} x the open loop)"
                   for n in names if ann[n] > ann["open_loop"]]
         cells = [f"**{ann[n]:.3g}**" if n in (MAP, LQG) else f"{ann[n]:.3g}" for n in names]
         lines.append(f"| {mag:g} | {seed} | " + " | ".join(cells) + f" | {ratios[MAP]:.3f} | {ratios[LQG]:.3f} |")
+    if filtered:  # the pairs each constant gain drove (the others its modal filter left open)
+        lines += ["", "## Pairs each constant gain drives (its modal filter: the others left open)", "",
+                  "| m_H | seed | controlled pairs | " + " | ".join(_label(n) for n in consts) + " |",
+                  "|---|---|---|" + "---|" * len(consts)]
+        for (mag, seed), r in sorted(runs.items()):
+            gmap = r["gain_map"]
+            total = gmap[consts[0]]["n_controlled"]
+            lines.append(f"| {mag:g} | {seed} | {total} | "
+                         + " | ".join(str(gmap[n]["n_controlled"] - gmap[n]["n_switched_off"]) for n in consts) + " |")
     lines += ["", "## The sensor: optical gain, reconstructor, noise floor", "",
               "| m_H | seed | optical gain measured | truth | error | effective rank | noise to DM (nm) "
               "| worst predicted/measured noise floor (dB) |", "|---|---|---|---|---|---|---|---|"]
@@ -120,7 +131,8 @@ def summarise(runs):
     checks = {}
     for n in (MAP, LQG):
         faint, bright = ratio_all[n].get(True, []), ratio_all[n].get(False, [])
-        checks[f"{_label(n)} beats every constant gain at m_H > 0 ({span(faint)})"] = bool(faint) and max(faint) < 1
+        checks[f"{_label(n)} beats every {'filtered ' if filtered else ''}constant gain at m_H > 0 ({span(faint)})"] = (
+            bool(faint) and max(faint) < 1)
         checks[f"{_label(n)} within 3 % of the best constant gain at m_H = 0 ({span(bright)})"] = (
             bool(bright) and max(bright) <= 1.03)
     checks["no loop worse than the open loop" + (f" (worse: {'; '.join(worse)})" if worse else "")] = not worse
@@ -129,6 +141,11 @@ def summarise(runs):
     lines += ["", "The noise floor column is the closed loops' worst; the open-loop telemetry's row matches by "
               "construction (the law's coupling is calibrated on it, `AffineNoise.calibrated`).", ""]
     return lines, checks
+
+
+def summarise_filtered(runs):
+    """Whether the runs' constant gains ran with their modal filter."""
+    return bool(next(iter(runs.values()))["config"].get("modal_filter"))
 
 
 def figure(runs, path):
@@ -146,7 +163,7 @@ def figure(runs, path):
         ax.errorbar(np.array(mags) + 0.04 * (i - len(names) / 2), mean,
                     yerr=[mean - vals.min(axis=1), vals.max(axis=1) - mean], marker="o", capsize=3,
                     lw=2.5 if n in (MAP, LQG) else 1.2,
-                    color={MAP: "k", LQG: "0.45"}.get(n, f"C{i}"), label=_label(n))
+                    color={MAP: "k", LQG: "0.45"}.get(n, f"C{i}"), label=_label(n, summarise_filtered(runs)))
     ax.set_yscale("log")
     ax.set_xlabel("star magnitude m_H")
     ax.set_ylabel("annular 5σ contrast after 2 s")
@@ -165,7 +182,14 @@ def write_report(out, runs):
             "default MAP reconstructor, optical gain measured by a dither) with only `star_magnitude` changed, seeds "
             + ", ".join(str(s) for s in SEEDS) + "; each run's `simulate --json` object is in `runs/`. The maps "
             "are made from the open-loop telemetry only (the plain one, and the one made for the photon noise its "
-            "own loop will have, `noise_law = true`).", "", "## Checks", ""]
+            "own loop will have, `noise_law = true`)."]
+    if summarise_filtered(runs):
+        head[-1] += (" Each constant gain runs with its modal filter (`modal_filter = true`: on the pairs where "
+                     "`fastscc-ctrl gains --constant G` predicts from the open-loop telemetry, with the noise law, "
+                     "that it lowers the residual, static part included; 0 on the others), so that no loop is left "
+                     "to amplify noise on pairs the SCC cannot see: there an integrator rejects nothing and injects "
+                     "about g sigma^2 / 2 of noise whatever the reconstructor's shrinkage.")
+    head += ["", "## Checks", ""]
     head += [f"- {name}: **{'yes' if ok else 'no'}**" for name, ok in checks.items()]
     head += ["", "![contrast vs magnitude](contrast_vs_magnitude.png)", ""]
     figure(runs, out / "contrast_vs_magnitude.png")

@@ -435,3 +435,32 @@ def test_model_spectrum_needs_the_frame_objective(tmp_path, run_cli):
     lines = r.err.strip().splitlines()
     assert len(lines) == 1 and "--spectrum model" in lines[0] and "--objective frame" in lines[0]
     assert not out.exists()
+
+
+def test_constant_gain_map_is_the_library_filter(files, tmp_path):
+    # ``--constant G``: the library's filtered constant gain, written with CONSTANT in the header
+    from fastscc_ctrl.optimize import optimize_gains
+
+    out = tmp_path / "c.fits"
+    assert main(["gains", str(files / "ol.npz"), "--constant", "1.1", "--out", str(out)]) == 0
+    gm = GainMap.read(out)
+    ref = optimize_gains(np.load(files / "ol.npy"), Plant(TS, TAU), constant=1.1)
+    np.testing.assert_array_equal(gm.gains, ref.gains)
+    assert fits.getheader(out)["CONSTANT"] == 1.1
+    # the telemetry's noise grows along the modes: the faintest are filtered, the brightest kept
+    assert set(np.unique(gm.gains)) == {0.0, 1.1}
+    assert gm.gains.flat[0] == 1.1 and gm.gains.flat[-1] == 0.0
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--constant", "0"], "--constant"),
+    (["--constant", "1", "--controller", "leaky"], "--constant needs --controller integrator"),
+    (["--constant", "5"], "unstable"),
+])
+def test_constant_gain_bad_input(args, words, files, tmp_path, run_cli):
+    out = tmp_path / "c.fits"
+    r = run_cli("gains", files / "ol.npz", *args, "--out", out)
+    assert r.code == 2, r.err
+    lines = r.err.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in r.err
+    assert not out.exists()

@@ -204,6 +204,9 @@ def add_parser(subparsers):
     p.add_argument("--fit-closed-loop", metavar="CL", help="closed-loop record for --delay auto")
     p.add_argument("--fit-gain", type=positive_float, help="gain of the --fit-closed-loop record, > 0")
     p.add_argument("--max-delay", type=positive_float, help="--delay auto search bound (s), > 0 (default 10 ts)")
+    p.add_argument("--constant", type=positive_float, metavar="G",
+                   help="no search: gain G (> 0) on every mode it helps, 0 where the switch-off test "
+                        "says it would not lower the variance (a constant-gain loop's modal filter)")
     p.add_argument("--out", required=True, help="gain map: .fits, .npy or .json")
     add_common_options(p, json_help="print a JSON summary", report_help="write DIR/gains.md with figures",
                        force_help="overwrite existing output files")
@@ -276,6 +279,9 @@ def run(args):
                              f"{n_modes} (its mode layout {tuple(tel.mode_shape)} flattened)")
         if args.objective != "frame" or args.spectrum != "measured":
             raise ValueError("--noise-law needs --objective frame and --spectrum measured")
+    if args.constant is not None and (args.controller != "integrator" or args.objective != "frame"
+                                      or args.spectrum != "measured"):
+        raise ValueError("--constant needs --controller integrator, --objective frame and --spectrum measured")
     optical = args.optical_gain
     if isinstance(optical, str):
         optical = np.asarray(load_mode_array(optical, "optical gain"), dtype=float)
@@ -287,7 +293,7 @@ def run(args):
                             args.combine, search, DEFAULT_LEAKS, g_cl, l_cl, commands,
                             args.pol_method, mask, objective=args.objective, n_tapers=args.tapers,
                             optical_gain=optical, dropouts=args.dropouts, max_gap=args.max_gap,
-                            spectrum=args.spectrum, noise=noise)
+                            spectrum=args.spectrum, noise=noise, constant=args.constant)
     if command_line(args):  # provenance: the COMMAND of the file
         gm = dataclasses.replace(gm, meta={**gm.meta, "command": command_line(args)})
     for w in caught:

@@ -92,6 +92,16 @@ class SimulationConfig:
         Default 500 (2 s).
     gains : tuple of float
         Constant integrator gains, each in (0, 4], at most 8. Default (0.2, 1.1).
+    modal_filter : bool
+        Each constant-gain loop ``g<gain>`` drives only the pairs where its gain lowers the
+        residual, predicted from the open-loop telemetry (the map ``fastscc-ctrl gains
+        --constant G`` writes, with the photon-noise law when ``noise_law``, at the planned
+        loop gain; ``gain_map_g<gain>.fits``), 0 on the others: the modal filter of a
+        constant-gain loop. On a pair the SCC cannot see (per-frame SNR << 1) an integrator
+        rejects nothing and injects noise, about g sigma^2 / 2 of it whatever the
+        reconstructor's shrinkage, so an unfiltered g = 1.1 on a faint star leaves more than
+        the open loop (``reports/closed_loop/magnitudes``). Default False (the paper's
+        constant gains, every controlled pair).
     gain_model : str
         Loop model of the optimised map: ``"hybrid"`` (the paper's) or ``"discrete"``.
     gain_objective : str
@@ -189,6 +199,7 @@ class SimulationConfig:
     open_loop_frames: int = 2000
     closed_loop_frames: int = 500
     gains: tuple = (0.2, 1.1)
+    modal_filter: bool = False
     gain_model: str = "hybrid"
     gain_objective: str = "frame"
     compare_models: bool = True
@@ -232,9 +243,12 @@ class SimulationConfig:
         if self.gain_model not in _MODELS:
             raise ValueError(f"gain_model must be one of {_MODELS}, got {self.gain_model!r}")
         for name in ("compare_models", "compare_objectives", "photon_noise", "static_aberrations",
-                     "closed_loop_map", "lqg", "noise_law"):
+                     "closed_loop_map", "lqg", "noise_law", "modal_filter"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.modal_filter and self.closed_loop_map:
+            raise ValueError("modal_filter and closed_loop_map cannot both be true: the closed-loop record's "
+                             "pseudo open loop needs the one gain every pair ran with")
         if not isinstance(self.gain_map, str):
             raise ValueError(f"gain_map must be a file name (string), got {self.gain_map!r}")
         if self.gain_map and not Path(self.gain_map).is_file():
@@ -345,7 +359,8 @@ class SimulationConfig:
             map (``gain_map_<model>[_<objective>].fits``, ``gain_map_closed_loop[...]``), the
             controllers of each synthesis (``controllers[_closed_loop][_<objective>].fits``), the
             LQG controllers (``controllers_lqg[_closed_loop].fits``),
-            ``telemetry_closed_loop.fits`` with ``closed_loop_map``, and ``optical_gain.npy`` (the
+            ``telemetry_closed_loop.fits`` with ``closed_loop_map``, the filtered constant gains
+            (``gain_map_g<gain>.fits``) with ``modal_filter``, and ``optical_gain.npy`` (the
             loop-gain factor per pair the maps were made for) with ``optical_gain`` > 0.
         """
         files = ["results.json", "telemetry.fits", "images.npz"]
@@ -361,6 +376,8 @@ class SimulationConfig:
                     files.append(f"controllers_closed_loop{sfx}.fits")
         if self.noise_law:
             files += ["gain_map_noise_law.fits", "noise_law.npz"]
+        if self.modal_filter:
+            files += [f"gain_map_g{g:g}.fits" for g in self.gains]
         if self.lqg:
             files += ["controllers_lqg.fits"] + (["controllers_lqg_closed_loop.fits"] if self.closed_loop_map else [])
         if self.closed_loop_map:
@@ -508,10 +525,10 @@ def _check_extra(config, controllers):
     return controllers
 
 
-def _gain_map(telemetry_path, config, model, path, objective=None, noise=None, optical_gain=1.0):
+def _gain_map(telemetry_path, config, model, path, objective=None, noise=None, optical_gain=1.0, constant=None):
     """What ``fastscc-ctrl gains TELEMETRY --model MODEL --objective OBJ --nperseg N --optical-gain G
-    --out PATH`` does (``objective`` defaults to ``config.gain_objective``; ``noise``: a noise law,
-    :func:`fastscc_ctrl.optimize_gains`)."""
+    [--constant C] --out PATH`` does (``objective`` defaults to ``config.gain_objective``; ``noise``: a
+    noise law, :func:`fastscc_ctrl.optimize_gains`)."""
     from .. import GainMap, optimize_gains
     from ..gains import GainSearch
     from ..optimize import DEFAULT_LEAKS
@@ -521,7 +538,8 @@ def _gain_map(telemetry_path, config, model, path, objective=None, noise=None, o
     # a record with GAIN > 0 is closed-loop: the command turns it into pseudo open-loop data
     gm = optimize_gains(tel.series, tel.plant(model), "integrator", config.estimator.nperseg, "sum",
                         GainSearch(), DEFAULT_LEAKS, closed_loop_gain=tel.gain or None,
-                        objective=objective or config.gain_objective, optical_gain=optical_gain, noise=noise)
+                        objective=objective or config.gain_objective, optical_gain=optical_gain, noise=noise,
+                        constant=constant)
     gm.write(path, force=True)
     out = GainMap.read(path)
     if noise is not None:  # the map's own prediction of its closed-loop noise and its law's calibration
@@ -754,6 +772,12 @@ def _simulate(config, seed, workdir, progress, extra):
         law.write(workdir / "noise_law.npz", force=True)  # what `gains --noise-law` reads
         maps["optimised_noise_law"] = _gain_map(tel_path, config, config.gain_model,
                                                 workdir / "gain_map_noise_law.fits", "frame", law, og)
+    filtered = {}
+    if config.modal_filter:  # the constant gains on the pairs they help (`gains --constant G`)
+        for g in config.gains:
+            filtered[f"g{g:g}"] = _gain_map(tel_path, config, config.gain_model, workdir / f"gain_map_g{g:g}.fits",
+                                            "frame", law, og, constant=g)
+        maps.update(filtered)
     synth = {}
     if config.synthesis_order:
         for obj in config.objectives:
@@ -837,7 +861,7 @@ def _simulate(config, seed, workdir, progress, extra):
     split = split_radius(c)
     inner = dh & (r_grid <= split)
     outer = dh & (r_grid > split) & (r_grid <= c.dark_hole_size)
-    rejection = _rejection(runs, modes, config, og)
+    rejection = _rejection(runs, modes, config, og, filtered)
     measured = _measured_noise((cos, sin), runs, modes, config, controllers, og)
     # each loop's image less the floor's, fitted by least squares: (contrast, the floor's amplitude)
     floor_fits = {k: contrast_floor_fitted(im, floor_img, peak, dh) for k, im in images.items()}
@@ -913,7 +937,8 @@ def cutoff_scan(config, cutoffs, seed=1, progress=False, include_map=False):
 
     One instrument and calibration (the references do not depend on the cutoff); for each
     cutoff the reconstructor ``pinv(C, cutoff) R`` and, for each gain of ``config.gains``,
-    a closed loop of ``config.closed_loop_frames`` frames from a flat DM, all in lockstep
+    a closed loop of ``config.closed_loop_frames`` frames from a flat DM (on every pair: no
+    open-loop telemetry here for ``modal_filter``), all in lockstep
     over the same atmosphere and with the same frame timing as :func:`simulate`; with
     ``include_map`` the MAP reconstructor's loops beside them (the last row).
 
@@ -1144,7 +1169,7 @@ def _map_summary(gm, modes):
     kx = np.unique(modes.kx)
     cols = [(float(k), float(np.mean(gm.gains[:, j][on[:, j]]))) for j, k in enumerate(kx) if on[:, j].any()]
     return {"min": float(np.min(gm.gains[on])), "max": float(np.max(gm.gains[on])), "mean": float(np.mean(gm.gains[on])),
-            "n_controlled": int(on.sum()), "n_low_snr": int(gm.low_snr.sum()),
+            "n_controlled": int(on.sum()), "n_low_snr": int(gm.low_snr.sum()), "n_switched_off": int(gm.switched_off.sum()),
             "mean_by_kx": [[k for k, _ in cols], [m for _, m in cols]], **gain_profiles(gm.gains, on, modes)}
 
 
@@ -1280,7 +1305,7 @@ def _limit_curve(mean_image, u, peak, c, n_photons):
     return (edges[:-1] + edges[1:]) / 2, out
 
 
-def _rejection(runs, modes, config, optical_gain=1.0):
+def _rejection(runs, modes, config, optical_gain=1.0, filtered=None):
     """Measured |H_rej|^2 of each constant-gain loop against the discrete loop model at G g.
 
     G: ``optical_gain`` (scalar or pair layout), the factor of the loop's gain over g (the
@@ -1307,20 +1332,26 @@ def _rejection(runs, modes, config, optical_gain=1.0):
     power = (np.var(ol[0], axis=0) + np.var(ol[1], axis=0)).ravel()
     order = np.argsort(np.where(active, power, -np.inf))[::-1]
     bright = order[: max(1, int(active.sum()) // 4)]
-    # the loop gain's factor over g on those pairs (optical gain x the reconstructor's own)
-    optical_gain = float(np.mean(np.broadcast_to(optical_gain, modes.pair_shape).ravel()[bright]))
-    f, p_ol = pair_psd(ol, ts, nperseg)
-    p_ol = p_ol.reshape(f.size, -1)[:, bright].astype(float).sum(axis=1)
+    og_pairs = np.broadcast_to(optical_gain, modes.pair_shape).ravel()
+    f, p_ol_pairs = pair_psd(ol, ts, nperseg)
+    p_ol_pairs = p_ol_pairs.reshape(f.size, -1).astype(float)
     out = {}
     for g in config.gains:
         name = f"g{g:g}"
+        # a filtered constant gain (``modal_filter``): the bright pairs it drives
+        use = bright if name not in (filtered or {}) else bright[np.asarray(filtered[name].gains).ravel()[bright] > 0]
+        if use.size == 0:
+            continue
+        # the loop gain's factor over g on those pairs (optical gain x the reconstructor's own)
+        og = float(np.mean(og_pairs[use]))
+        p_ol = p_ol_pairs[:, use].sum(axis=1)
         _, p_cl = pair_psd(modes.split_pairs(by_name[name].coeffs[settle:]), ts, nperseg)
-        p_cl = p_cl.reshape(f.size, -1)[:, bright].astype(float).sum(axis=1)
-        model = 20 * np.log10(np.abs(LoopModel(config.plant, Integrator(optical_gain * g)).h_rej(f)))
+        p_cl = p_cl.reshape(f.size, -1)[:, use].astype(float).sum(axis=1)
+        model = 20 * np.log10(np.abs(LoopModel(config.plant, Integrator(og * g)).h_rej(f)))
         nominal = 20 * np.log10(np.abs(LoopModel(config.plant, Integrator(g)).h_rej(f)))
         out[name] = {"f_hz": f.tolist(), "measured_db": (10 * np.log10(p_cl / p_ol)).tolist(),
                      "model_db": model.tolist(), "model_db_nominal": nominal.tolist(),
-                     "optical_gain": optical_gain, "n_pairs": int(bright.size), "nperseg": nperseg,
+                     "optical_gain": og, "n_pairs": int(use.size), "nperseg": nperseg,
                      "settle_frames": settle}
     return out
 

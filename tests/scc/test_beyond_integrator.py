@@ -328,3 +328,36 @@ def test_snr_regime_per_radius(with_law):
     from fastscc_ctrl.report.closed_loop import closed_loop_markdown
 
     assert "## The SNR regime per radius" in closed_loop_markdown(res, cfg)
+
+
+def test_modal_filter_runs_the_constant_gains_the_cli_writes(tmp_path, capsys):
+    # modal_filter: each constant gain's loop runs the map `gains --constant G` writes from the
+    # run's own telemetry, noise law and planned loop gain (the same library call, to the bit);
+    # its gains are G or 0, and the loop's noise stream is the unfiltered loop's (keyed by name)
+    from fastscc_ctrl import GainMap
+
+    cfg = _quick(noise_law=True, modal_filter=True)
+    out = tmp_path / "run"
+    res = run_simulation(cfg, seed=1, out=out)
+    assert sorted(p.name for p in out.iterdir()) == sorted(cfg.data_files)
+    for g in cfg.gains:
+        gm = GainMap.read(out / f"gain_map_g{g:g}.fits")
+        assert set(np.unique(gm.gains)) <= {0.0, g} and gm.meta["constant"] == g
+        target = tmp_path / f"g{g:g}.fits"
+        assert main(["gains", str(out / "telemetry.fits"), "--model", cfg.gain_model, "--nperseg", str(cfg.nperseg),
+                     "--noise-law", str(out / "noise_law.npz"), "--optical-gain", str(out / "optical_gain.npy"),
+                     "--constant", f"{g:g}", "--out", str(target)]) == 0
+        np.testing.assert_array_equal(GainMap.read(target).gains, gm.gains)
+        summary = res["gain_map"][f"g{g:g}"]
+        assert summary["n_switched_off"] == int(np.sum(gm.switched_off))
+        assert summary["n_controlled"] - summary["n_switched_off"] == int(np.sum(gm.gains > 0))
+    # the rejection check uses the bright pairs each loop drives
+    for g in cfg.gains:
+        assert 0 < res["rejection"][f"g{g:g}"]["n_pairs"]
+    capsys.readouterr()
+
+
+def test_modal_filter_with_closed_loop_map_is_refused():
+    with pytest.raises(ValueError, match="modal_filter and closed_loop_map") as exc:
+        _quick(modal_filter=True, closed_loop_map=True)
+    assert "\n" not in str(exc.value)
