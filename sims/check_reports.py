@@ -48,7 +48,7 @@ REPORTS = {
     "calibration": ("python sims/scc_calibration.py --force", "10 min"),
     "closed_loop": ("python sims/scc_closed_loop.py --force --jobs 2", "~10 min"),
     "fig6": ("python sims/fig6_study.py --force", "~70 min"),
-    "closed_loop/magnitudes": ("python sims/scc_magnitudes.py --force --jobs 2", "~30 min"),
+    "closed_loop/magnitudes": ("python sims/scc_magnitudes.py --force --jobs 2", "~12 min"),
     "synthesis/scc": ("python sims/scc_synthesis.py --force", "not timed"),
     "adaptive/scc": ("python sims/scc_adaptive.py --force", "not timed"),
 }
