@@ -441,10 +441,17 @@ def test_constant_gain_map_is_the_library_filter(files, tmp_path):
     # ``--constant G``: the library's filtered constant gain, written with CONSTANT in the header
     from fastscc_ctrl.optimize import optimize_gains
 
-    out = tmp_path / "c.fits"
-    assert main(["gains", str(files / "ol.npz"), "--constant", "1.1", "--out", str(out)]) == 0
+    from fastscc_ctrl.report.gains import pick_bright_faint
+
+    out, rep = tmp_path / "c.fits", tmp_path / "rep"
+    assert main(["gains", str(files / "ol.npz"), "--constant", "1.1", "--out", str(out), "--report", str(rep)]) == 0
     gm = GainMap.read(out)
     ref = optimize_gains(np.load(files / "ol.npy"), Plant(TS, TAU), constant=1.1)
+    # the report says what the map is, and its examples are a kept mode and a filtered one
+    text = (rep / "gains.md").read_text()
+    assert "constant gain 1.1, no search" in text and "not predicted to lower the residual" in text
+    bright, faint = pick_bright_faint(ref)
+    assert ref.gains.flat[bright] == 1.1 and ref.gains.flat[faint] == 0.0
     np.testing.assert_array_equal(gm.gains, ref.gains)
     assert fits.getheader(out)["CONSTANT"] == 1.1
     # the telemetry's noise grows along the modes: the faintest are filtered, the brightest kept

@@ -35,6 +35,10 @@ def pick_bright_faint(gm):
     largest and smallest optimal gain are taken (the total PSD is no guide: in faint modes
     it is dominated by noise). The faint one is taken among the modes whose optimum is not
     on the lower bound, when there are such modes, so that its J(g) has a minimum to show.
+    A constant gain's map (``meta["constant"]``, one gain everywhere) has no such ordering: its
+    bright mode is the controlled one of largest predicted improvement J(0) - J(g), its faint
+    one the switched-off mode the gain would have hurt most (or, none switched off, the
+    controlled one of least improvement).
 
     Parameters
     ----------
@@ -47,6 +51,13 @@ def pick_bright_faint(gm):
         Flat indices of the two modes.
     """
     active = gm.diagnostics["active"] & (np.ravel(gm.gains) > 0)  # switched-off modes: gain 0
+    if gm.meta.get("constant") is not None and active.any():
+        d = gm.diagnostics
+        saved = np.full(d["active"].size, np.nan)
+        saved[d["active"]] = d["cost_open"] - d["cost"]
+        off = d["active"] & ~active
+        faint = np.where(off, saved, np.nan) if off.any() else np.where(active, -saved, np.nan)
+        return int(np.nanargmax(np.where(active, saved, np.nan))), int(np.nanargmin(faint))
     if not active.any():
         active = gm.diagnostics["active"]
     g = np.where(active, np.ravel(gm.gains), np.nan)
@@ -96,6 +107,12 @@ def _loop_gain(gm, k):
     return float(gm.diagnostics.get("loop_gains", np.ravel(gm.gains))[k])
 
 
+def _loop_gain_factor(gm, k):
+    """Optical gain of flat mode k (loop gain over map gain)."""
+    og = gm.diagnostics.get("optical_gain")
+    return float(np.ravel(og)[k]) if og is not None else float(gm.meta.get("optical_gain", 1.0))
+
+
 def _weights(gm):
     return gm.diagnostics.get("weights")
 
@@ -130,9 +147,11 @@ def figure_psd_rejection(gm, modes, labels):
                    label=f"|H_rej|², {lab}, loop gain {g:.3g}")
     ax.set_xlabel("temporal frequency (Hz)")
     ax.set_ylabel("open-loop PSD (units²/Hz; lowest band: power below 1/(N T))")
-    ax2.set_ylabel("|H_rej(g_opt)|² (power ratio)")
+    constant = gm.meta.get("constant") is not None
+    ax2.set_ylabel("|H_rej|² at the map's gain (power ratio)" if constant else "|H_rej(g_opt)|² (power ratio)")
     legend_below(fig)
-    ax.set_title("(a) PSDs (solid) and optimal rejection (dashed), cf. paper fig. 5a")
+    ax.set_title("(a) PSDs (solid) and rejection at the map's gain (dashed)" if constant
+                 else "(a) PSDs (solid) and optimal rejection (dashed), cf. paper fig. 5a")
     ax.grid(True, which="both", alpha=0.3)
     return fig
 
@@ -177,9 +196,14 @@ def figure_cost_curves(gm, modes, labels):
         ax.loglog(grid, j[:-1] / j[-1], color=f"C{c}", label=f"{lab}: loop gain {g:.3g}")
         ax.plot(max(g, grid[0]), 1.0, "v", color=f"C{c}", ms=9)
     ax.set_xlabel("loop gain (optical gain x integrator gain), log scale")
-    ax.set_ylabel("J(g) / J(g_opt) ("
+    constant = gm.meta.get("constant")
+    if constant is not None:  # the gain every mode was offered
+        for c, k in enumerate(modes):
+            ax.axvline(constant * _loop_gain_factor(gm, k), color=f"C{c}", ls=":", lw=1)
+    ax.set_ylabel(("J(g) / J(the map's gain) (" if constant is not None else "J(g) / J(g_opt) (")
                   + ("paper eq. 2" if spectra is None else "within-frame residual") + ")")
-    ax.set_title("(b) gain optimisation curves, optimum marked")
+    ax.set_title(f"(b) J(g), the map's gain marked, the constant {constant:g} dotted" if constant is not None
+                 else "(b) gain optimisation curves, optimum marked")
     ax.legend(fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     return fig
@@ -206,10 +230,12 @@ def figure_gain_map(gm, extent=None):
     ax = fig.subplots()
     if gains.ndim == 2:
         im = ax.imshow(shown, origin="lower", cmap="viridis", interpolation="nearest", extent=extent)
-        fig.colorbar(im, ax=ax, label="optimal gain", shrink=0.8)
+        constant = gm.meta.get("constant")
+        fig.colorbar(im, ax=ax, label="gain" if constant is not None else "optimal gain", shrink=0.8)
         ax.set_xlabel("k_x (λ/D)" if extent else "mode x index")
         ax.set_ylabel("k_y (λ/D)" if extent else "mode y index")
-        ax.set_title("(c) optimal gain map (masked modes blank, switched-off 0)")
+        ax.set_title(f"(c) constant gain {constant:g} where it helps (masked blank, switched-off 0)"
+                     if constant is not None else "(c) optimal gain map (masked modes blank, switched-off 0)")
     else:
         ax.plot(np.arange(gains.size), shown.ravel(), ".", ms=3, label="optimal gain")
         low = np.ravel(gm.low_snr) & (gains.ravel() > 0)
@@ -443,11 +469,16 @@ def write_gains_report(gm, out_dir, force=False, command=None, extra_lines=None,
             f"(layout {tuple(np.shape(gm.gains))}), path: {meta['path']}"
             + (f"; {meta['n_filled']} dropout samples filled by interpolation" if meta.get("n_filled") else ""),
             f"- PSD: {_psd_text(meta)}; pairs combined: {meta['combine']}",
-            f"- loop-gain bounds: {meta.get('gain_min', 0):g} .. {meta['gain_max']:.4f} (gain margin >= "
-            f"{meta['min_gain_margin']}, phase margin >= {meta['min_phase_margin']} deg, in both models)",
-            f"- modes: {int(on.sum())} controlled, {int(np.sum(gm.switched_off))} switched off (control "
-            f"would not lower the measured variance by at least {meta.get('min_improvement', 0):g} of it "
-            f"and one standard error of that estimate), {int(np.sum(gm.masked))} masked or without signal; "
+            (f"- constant gain {meta['constant']:g}, no search (its modal filter: each mode on or off); margins "
+             f"reported, not required" if meta.get("constant") is not None else
+             f"- loop-gain bounds: {meta.get('gain_min', 0):g} .. {meta['gain_max']:.4f} (gain margin >= "
+             f"{meta['min_gain_margin']}, phase margin >= {meta['min_phase_margin']} deg, in both models)"),
+            f"- modes: {int(on.sum())} controlled, {int(np.sum(gm.switched_off))} switched off ("
+            + (f"the gain is not predicted to lower the residual, the record's static part included, by at least "
+               f"{meta.get('min_improvement', 0):g} of the measured variance" if meta.get("constant") is not None else
+               f"control would not lower the measured variance by at least {meta.get('min_improvement', 0):g} of it "
+               f"and one standard error of that estimate")
+            + f"), {int(np.sum(gm.masked))} masked or without signal; "
             f"{int(np.sum(gm.low_snr))} on the lower bound (low SNR), "
             f"{int(np.sum(gm.margin_bounded))} held by the margins' bound",
             f"- gains of the controlled modes: min {g.min():.4g}, median {np.median(g):.4g}, max {g.max():.4g}",
