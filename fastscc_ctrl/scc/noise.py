@@ -25,7 +25,12 @@ pair's two coefficients: alpha_P = alpha_cos + alpha_sin, B_PQ = sum_{i in P, j 
 (each of Q's two coefficients carries half its residual J_Q).
 
 What it leaves out: intensity that no probe makes (amplitude aberrations, frequencies beyond
-the DM's control radius) and the reference's dimming under the atmosphere (the optical gain).
+the DM's control radius) and, unless ``dimming`` says it, the floor's dimming under the
+atmosphere: the reference's and the leak's light is the star's coherent light, which the residual
+wavefront dims by the same factor a^2 as the fringes the SCC reads, and that factor is the
+optical gain G the loop measures (:mod:`fastscc_ctrl.scc.optical_gain`; the fringe of probe j is
+the product of the reference's and the probe spot's amplitudes, each dimmed by a), so the floor in
+the loop is G I_0: ``photon_noise_law(..., dimming=G)`` gives alpha G.
 """
 
 import numpy as np
@@ -37,7 +42,7 @@ from .system import SCCSystem
 __all__ = ["photon_noise_law", "pair_law"]
 
 
-def photon_noise_law(system, reconstructor, batch=32):
+def photon_noise_law(system, reconstructor, batch=32, dimming=1.0):
     """The coefficients' photon-noise law of an SCC loop (module docstring), per coefficient.
 
     Parameters
@@ -49,6 +54,9 @@ def photon_noise_law(system, reconstructor, batch=32):
         The calibrated least-squares reconstructor (:func:`~fastscc_ctrl.scc.calibration.calibrate`).
     batch : int
         Probe images and pixel weights computed per batch.
+    dimming : float
+        The floor's light in the loop over the unaberrated floor's, in (0, 1] (module docstring:
+        the measured optical gain G); 1 (default) for the unaberrated floor.
 
     Returns
     -------
@@ -56,6 +64,8 @@ def photon_noise_law(system, reconstructor, batch=32):
         Over the coefficients in mode order, in probe units (coefficient 1 = one probe
         amplitude); inactive coefficients have floor and coupling 0.
     """
+    if isinstance(dimming, bool) or not isinstance(dimming, (int, float)) or not 0 < dimming <= 1:
+        raise ValueError(f"dimming must be a number in (0, 1], got {dimming!r}")
     clean = SCCSystem(system.config, apodizer=system.optics.apodizer)
     modes = clean.modes
     amp = system.config.probe_amplitude
@@ -77,7 +87,7 @@ def photon_noise_law(system, reconstructor, batch=32):
         alpha[idx] = w2 @ floor_image.ravel()
         coupling[np.ix_(idx, active)] = w2.astype(np.float32) @ spots
     n = system.n_photons
-    return AffineNoise(alpha / n, np.maximum(coupling, 0.0) / n)
+    return AffineNoise(alpha * float(dimming) / n, np.maximum(coupling, 0.0) / n)
 
 
 def pair_law(law, modes):

@@ -155,6 +155,12 @@ class SimulationConfig:
         ``gain_map_noise_law.fits`` (the law: ``noise_law.npz``, for ``gains --noise-law``);
         and the results' ``noise_law``: every loop's noise predicted by the law from its record
         against the noise measured in it. Default False.
+    noise_law_dimmed : bool
+        The law's floor (the pinhole reference's and the coronagraph leak's photon noise) dimmed
+        by the measured optical gain G, as the star's coherent light is under the atmosphere
+        (:func:`fastscc_ctrl.scc.noise.photon_noise_law` ``dimming=G``); needs ``noise_law`` and
+        ``optical_gain`` > 0. Default False (the unaberrated floor, which over-predicts a
+        bright star's closed-loop noise by up to ~1 dB: ``reports/closed_loop/magnitudes``).
     closed_loop_map : bool
         One more loop after the others, ``optimised_closed_loop``: the map optimised (in
         ``gain_model``) from the closed-loop record of the highest constant gain (a telemetry
@@ -211,6 +217,7 @@ class SimulationConfig:
     map_gain_floor: float = 0.0
     adaptive_blocks: int = 0
     noise_law: bool = False
+    noise_law_dimmed: bool = False
     closed_loop_map: bool = False
     nperseg: int = 0
     optical_gain: float = 0.2
@@ -243,7 +250,7 @@ class SimulationConfig:
         if self.gain_model not in _MODELS:
             raise ValueError(f"gain_model must be one of {_MODELS}, got {self.gain_model!r}")
         for name in ("compare_models", "compare_objectives", "photon_noise", "static_aberrations",
-                     "closed_loop_map", "lqg", "noise_law", "modal_filter"):
+                     "closed_loop_map", "lqg", "noise_law", "modal_filter", "noise_law_dimmed"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.modal_filter and self.closed_loop_map:
@@ -258,6 +265,9 @@ class SimulationConfig:
         _check_number("map_gain_floor", self.map_gain_floor, 0.0, 4.0)
         _check_number("optical_gain", self.optical_gain, 0.0, 1.0)
         object.__setattr__(self, "optical_gain", float(self.optical_gain))
+        if self.noise_law_dimmed and not (self.noise_law and self.optical_gain > 0):
+            raise ValueError("noise_law_dimmed needs noise_law = true and optical_gain > 0 (the measured optical "
+                             "gain dims the law's floor)")
         _check_number("synthesis_order", self.synthesis_order, 0, 64, integer=True)
         _check_number("adaptive_blocks", self.adaptive_blocks, 0, 64, integer=True)
         if self.adaptive_blocks and self.closed_loop_frames // int(self.adaptive_blocks) < 64:
@@ -764,11 +774,12 @@ def _simulate(config, seed, workdir, progress, extra):
         maps[f"optimised_{obj}"] = _gain_map(tel_path, config, config.gain_model,
                                              workdir / f"gain_map_{config.gain_model}_{obj}.fits", obj,
                                              optical_gain=og)
-    law = None
+    law, dimming = None, 1.0
     if config.noise_law:
         from ..scc.noise import pair_law, photon_noise_law
 
-        law = pair_law(photon_noise_law(system, recon), modes)
+        dimming = min(1.0, optical.measured) if config.noise_law_dimmed else 1.0
+        law = pair_law(photon_noise_law(system, recon, dimming=dimming), modes)
         law.write(workdir / "noise_law.npz", force=True)  # what `gains --noise-law` reads
         maps["optimised_noise_law"] = _gain_map(tel_path, config, config.gain_model,
                                                 workdir / "gain_map_noise_law.fits", "frame", law, og)
@@ -898,7 +909,8 @@ def _simulate(config, seed, workdir, progress, extra):
             "rejected_last_update": 0 if adaptive.state.rejected is None else int(np.sum(adaptive.state.rejected))},
         "gain_map": {name: _map_summary(gm, modes) for name, gm in maps.items() if gm.flags is not None},
         "synthesis": {name: info for name, (_, info) in synth.items()},
-        "noise_law": None if law is None else _noise_check(law, measured, modes, maps["optimised_noise_law"]),
+        "noise_law": None if law is None else {**_noise_check(law, measured, modes, maps["optimised_noise_law"]),
+                                               "floor_dimming": dimming},
         "snr_regime": _snr_regime(measured, modes),
         # the science image's mean over the dark hole: the within-frame residual (plus the
         # pinhole PSF's floor), the quantity the science objective minimises

@@ -286,6 +286,22 @@ def test_noise_law_floor_matches_poisson_draws():
     assert on.sum() == system.modes.active.sum()
     ratio = np.var(draws[:, on], axis=0).sum() / law.floor[on].sum()
     assert abs(ratio - 1) < 0.03
+    # the floor dimmed by G (the star's coherent light under the atmosphere): alpha x G exactly,
+    # the speckles' coupling unchanged; a dimming outside (0, 1] is refused in one line
+    dimmed = photon_noise_law(system, recon, dimming=0.85)
+    assert np.allclose(dimmed.floor, 0.85 * law.floor, rtol=1e-15, atol=0)
+    assert np.array_equal(dimmed.coupling, law.coupling)
+    for bad in (0.0, 1.2, True):
+        with pytest.raises(ValueError, match=r"dimming must be a number in \(0, 1\]"):
+            photon_noise_law(system, recon, dimming=bad)
+
+
+def test_dimmed_noise_law_needs_the_law_and_a_measured_optical_gain():
+    for kw in ({"noise_law_dimmed": True}, {"noise_law_dimmed": True, "noise_law": True, "optical_gain": 0.0}):
+        with pytest.raises(ValueError, match="noise_law_dimmed needs noise_law = true and optical_gain > 0") as exc:
+            _quick(**kw)
+        assert "\n" not in str(exc.value)
+    assert _quick(noise_law_dimmed=True, noise_law=True).noise_law_dimmed
 
 
 def test_gains_with_the_noise_law_file_is_the_simulated_map(with_law, tmp_path, capsys):
@@ -332,14 +348,16 @@ def test_snr_regime_per_radius(with_law):
 
 def test_modal_filter_runs_the_constant_gains_the_cli_writes(tmp_path, capsys):
     # modal_filter: each constant gain's loop runs the map `gains --constant G` writes from the
-    # run's own telemetry, noise law and planned loop gain (the same library call, to the bit);
+    # run's own telemetry, noise law (its floor dimmed) and planned loop gain (the same library call, to the bit);
     # its gains are G or 0, and the loop's noise stream is the unfiltered loop's (keyed by name)
     from fastscc_ctrl import GainMap
 
-    cfg = _quick(noise_law=True, modal_filter=True)
+    cfg = _quick(noise_law=True, modal_filter=True, noise_law_dimmed=True)
     out = tmp_path / "run"
     res = run_simulation(cfg, seed=1, out=out)
     assert sorted(p.name for p in out.iterdir()) == sorted(cfg.data_files)
+    # the law written (and read by the CLI below) has its floor dimmed by the measured optical gain
+    assert res["noise_law"]["floor_dimming"] == min(1.0, res["optical_gain"]["measured"]) < 1
     for g in cfg.gains:
         gm = GainMap.read(out / f"gain_map_g{g:g}.fits")
         assert set(np.unique(gm.gains)) <= {0.0, g} and gm.meta["constant"] == g
