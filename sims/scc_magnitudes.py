@@ -183,6 +183,9 @@ def write_report(out, runs):
             + ", ".join(str(s) for s in SEEDS) + "; each run's `simulate --json` object is in `runs/`. The maps "
             "are made from the open-loop telemetry only (the plain one, and the one made for the photon noise its "
             "own loop will have, `noise_law = true`)."]
+    if next(iter(runs.values()))["config"].get("noise_law_dimmed"):
+        head[-1] += (" The law's floor (the reference's and the leak's photon noise) is dimmed by the measured optical "
+                     "gain, as the star's coherent light is under the atmosphere (`noise_law_dimmed = true`).")
     if summarise_filtered(runs):
         head[-1] += (" Each constant gain runs with its modal filter (`modal_filter = true`: on the pairs where "
                      "`fastscc-ctrl gains --constant G` predicts from the open-loop telemetry, with the noise law, "

@@ -262,7 +262,8 @@ def markdown(cfg, n, rows, tails, timing, sets, separation):
         lines += scc_section(scc)
     else:
         lines += ["The SCC closed loop with these controllers: `python sims/scc_synthesis.py --force`."]
-    return "\n".join(lines) + "\n"
+    # one newline at the end, as sims/scc_synthesis.py writes the same section
+    return "\n".join(lines).rstrip() + "\n"
 
 
 if __name__ == "__main__":
