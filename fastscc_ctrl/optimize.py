@@ -41,6 +41,8 @@ pair's map at SNR <= 1). :func:`optimize_gains` warns when
 ``combine="amplitude"``; ``"sum"`` (the default) is the pair's exact PSD.
 """
 
+import math
+import numbers
 import warnings
 
 import numpy as np
@@ -270,14 +272,19 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     constant : float, optional
         No search: every mode gets this integrator gain g (> 0; the loop gain G g) but for the
         modes where g is not predicted to lower the residual (by ``search.min_improvement``
-        of J(0) at least), which get 0: the modal filter of a constant-gain loop. The
-        prediction is eq. 2 at g on the measured PSD plus the record's static power (which the
-        integrator removes and the PSD of the detrended record does not hold), or with
-        ``noise`` the law's self-consistent residual against the record's. On a mode the sensor cannot see
-        an integrator rejects nothing and injects noise, so an unfiltered constant gain can
-        leave more than the open loop (``reports/closed_loop/magnitudes``). The margins are
-        reported, not required (the gain is the user's), but the loop must be stable in both
-        models. Integrator, frame objective, measured spectrum.
+        of J(0) at least), which get 0 (switched off): the modal filter of a constant-gain
+        loop. The prediction is made in the exact sampled (discrete) model whatever
+        ``plant.model`` (:func:`_constant_saved`): J(0) - J(g) of eq. 2 on the (pseudo)
+        open-loop PSD plus the static power of the (pseudo) open-loop series, which the
+        integrator removes and the PSD of the detrended record does not hold, or with ``noise``
+        the open loop's residual less the law's self-consistent one at g (a mode whose noise
+        would run away is switched off). A closed-loop record without ``commands`` holds no
+        static part (its DM held it), and with ``pol_method="psd"`` no series at all: the
+        static power is then not counted. On a mode the sensor cannot see an integrator rejects
+        nothing and injects noise, so an unfiltered constant gain can leave more than the open
+        loop (``reports/closed_loop/magnitudes``). The margins are reported in ``plant.model``,
+        not required (the gain is the user's), but the loop of every unmasked mode must be
+        stable in both models. Integrator, frame objective, measured spectrum.
 
     Returns
     -------
@@ -319,7 +326,8 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     if noise is not None and (objective != "frame" or spectrum != "measured"):
         raise ValueError("noise (a noise law) needs objective='frame' and spectrum='measured'")
     if constant is not None:
-        if isinstance(constant, bool) or not (np.isscalar(constant) and np.isfinite(constant) and constant > 0):
+        if (isinstance(constant, bool) or not isinstance(constant, numbers.Real)
+                or not (math.isfinite(constant) and constant > 0)):
             raise ValueError(f"constant must be a finite gain > 0, got {constant!r}")
         if controller != "integrator" or objective != "frame" or spectrum != "measured":
             raise ValueError("constant (a filtered constant gain) needs controller='integrator', "
@@ -342,11 +350,12 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     if not (np.all(np.isfinite(og)) and np.all(og > 0)):
         raise ValueError(f"optical gain must be finite and > 0, got values in [{og.min():.3g}, {og.max():.3g}]")
     og_modes = np.broadcast_to(og, mode_shape)
-    if constant is not None:  # eq. 2 holds for a stable loop only
+    if constant is not None:  # eq. 2 holds for a stable loop only (a masked mode stays open)
         for mdl in ("discrete", "hybrid"):
             stable = np.asarray(is_stable(LoopModel(plant.with_model(mdl), LeakyIntegrator(constant * og_modes))))
-            if not stable.all():
-                k = np.unravel_index(int(np.argmin(stable)), mode_shape) if mode_shape else ()
+            bad = ~stable & ~mask
+            if bad.any():
+                k = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), mode_shape)) if mode_shape else ()
                 raise ValueError(f"constant gain {constant:g} makes the loop unstable in the {mdl} model "
                                  f"(mode {k}: loop gain {constant * og_modes[k]:.4g})")
     n_filled = 0
@@ -426,12 +435,12 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
             raise ValueError(f"gain bound {g_hi:.4g} (from the margins at leak {lk}) is not above "
                              f"gain_min = {search.gain_min}")
         highs.append(g_hi)
-        if constant is not None:  # the loop gains G g, evaluated, not searched
+        if constant is not None:  # the loop gains G g, evaluated in the exact sampled model, not searched
             g = constant * np.compress(active, og_modes.ravel())
             if law is not None:
-                g, j, _, j_law, var_law = _law_gains(f, w, plant, lk, search, g_hi, active, law, fixed=g)
+                g, j, _, j_law, var_law = _law_gains(f, w, sampled, lk, search, g_hi, active, law, fixed=g)
             else:
-                j = cost_curves_diag(f, psd_a, g, rejection_coefficients(plant, f, lk), w)
+                j = cost_curves_diag(f, psd_a, g, rejection_coefficients(sampled, f, lk), w)
             low = np.zeros(g.shape, bool)
         elif fitted is not None:
             g, j = model_gains(fitted, sampled, lk, search.gain_min, g_hi, search.n_grid)
@@ -443,7 +452,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
                                       search.gain_min, g_hi, search.n_grid, weights=w)
         else:
             g, j, low = minimize_science_cost(spectra, lk, search.gain_min, g_hi, search.n_grid)
-        better = j < best_j
+        better = (j < best_j) | (constant is not None)  # a constant gain is kept, whatever its cost
         best_j[better], gains_a[better], leaks_a[better], low_a[better] = j[better], g[better], lk, low[better]
         if law is not None:
             res_cl[better], noise_cl[better] = j_law[better], var_law[better]
@@ -454,20 +463,15 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     # objective: the measured, frame-averaged variance is what the telemetry can test)
     j_open = w @ psd_a
     off_a = np.zeros(active.sum(), bool)
-    for lk in np.unique(leaks_a):  # the few distinct leaks chosen
+    if constant is not None:  # off where the gain is not predicted to lower the residual
+        saved = _constant_saved(j_open, best_j, series, psd_a, active, ts,
+                                None if law is None else (noise_rec, res_cl))
+        off_a = (saved < search.min_improvement * j_open) | ~(saved > 0)
+    for lk in np.unique(leaks_a) if constant is None else ():  # the few distinct leaks chosen
         sel = leaks_a == lk
         gain_saved, sd = improvement_standard_error(
             f, np.compress(sel, psd_a, axis=1), rejection_coefficients(plant, f, lk),
             gains_a[sel], spec.dof, w)
-        if constant is not None:
-            # the modes it is predicted to help, the record's static part included (which the
-            # integrator removes and the PSD of the detrended record does not hold): with a law,
-            # its residual against the record's (whose mean square holds the static part)
-            if law is not None:
-                gain_saved = j_rec[active][sel] - res_cl[sel]
-            else:
-                gain_saved = gain_saved + _static_power(parts, psd_a[:3].mean(axis=0), active, ts)[sel]
-            sd = np.zeros_like(sd)
         off_a[sel] = ((gain_saved < search.min_improvement * j_open[sel])
                       | (gain_saved <= search.min_significance * sd))
     gains_a[off_a] = 0.0
@@ -535,10 +539,12 @@ def _law_gains(f, w, plant, leak, search, g_hi, active, law, n_outer=8, fixed=No
     j_all = j_rec.copy()
     coeffs = rejection_coefficients(plant, f, leak)
     for _ in range(n_outer):
-        other = (b_other @ j_all)[active]
+        # a mode whose noise runs away (J infinite) feeds the others its recorded residual
+        other = (b_other @ np.where(np.isfinite(j_all), j_all, j_rec))[active]
         g, j, var = noise_law_gains(f, w, s_phi, coeffs, noise.floor[active], own, other,
                                     search.gain_min, g_hi, search.n_grid, fixed=fixed)
-        change = np.max(np.abs(j - j_all[active]) / np.maximum(j, 1e-300), initial=0.0)
+        with np.errstate(invalid="ignore"):  # inf - inf where a fixed gain's noise runs away
+            change = np.max(np.abs(j - j_all[active]) / np.maximum(j, 1e-300), initial=0.0)
         j_all[active] = j
         if change < 1e-6:
             break
@@ -557,6 +563,30 @@ def _static_power(parts, psd_low, active, ts):
     v = psd_low / (2 * n_frames * ts)
     means = (np.compress(active, np.mean(np.asarray(p, dtype=float).reshape(n_frames, -1), axis=0)) for p in parts)
     return sum(m * m for m in means) - v
+
+
+def _constant_saved(j_open, cost, series, psd_a, active, ts, law=None):
+    """The residual a constant gain is predicted to save on each active mode (``constant``).
+
+    Without a law: J(0) - J(g) in the sampled model, the exact residual saved (Gendron & Léna
+    1994), plus the (pseudo) open loop's static power (:func:`_static_power`; none when only
+    its PSD is known). With a law ``(noise_rec, res_cl)``: the open loop's residual, the
+    (pseudo) open-loop series' mean square less the recorded noise (its static part included),
+    less the law's self-consistent residual at g (infinite where the noise would run away).
+    """
+    parts = None if series is None else _split(series)
+    if law is None:
+        static = 0.0 if parts is None else _static_power(parts, psd_a[:3].mean(axis=0), active, ts)
+        return j_open - cost + static
+    noise_rec, res_cl = law
+    if parts is None:
+        zero = j_open - noise_rec[active]
+    else:
+        n_frames = np.shape(parts[0])[0]
+        mean_sq = sum(np.mean(np.asarray(p, dtype=float).reshape(n_frames, -1) ** 2, axis=0) for p in parts)
+        zero = np.compress(active, mean_sq - noise_rec)
+    with np.errstate(invalid="ignore"):
+        return zero - res_cl
 
 
 def _check_margins(gains, cm, stable, search, model):

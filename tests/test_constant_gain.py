@@ -6,13 +6,17 @@ SNR 0.01-100, 4,000 frames at T = 4 ms, tau = 1 ms), their true residual R(g) pa
 discrete model, exact for the sampled loop. The paper's g = 1.1 on every mode leaves more than
 the open loop on the faint ones: there R(g) - R(0) -> sigma_n^2 integral |H_n|^2 df / f_n
 (nothing to reject, noise injected). The filter keeps g where the telemetry predicts that it
-lowers the variance (estimated improvement > 0; the static part included) and sets 0 elsewhere.
+lowers the residual by at least ``min_improvement`` (1e-4) of J(0) and sets 0 elsewhere; the
+prediction is J(0) - J(g) on the estimated PSD plus the record's static power m^2 - v.
 
-Tolerance of "never worse than the open loop": a kept mode's estimated improvement is positive;
-the estimate is ~ N(true improvement, s^2), s its standard error
-(:func:`fastscc_ctrl.gains.improvement_standard_error`), so its true improvement is below -5 s
-with probability below P(Z > 5) = 2.9e-7 per mode: R_filtered <= R(0) + 5 s (s evaluated with the
-true PSD at g) fails by chance for fewer than 1 in 10^4 runs of 200 modes.
+Tolerance of "never worse than the open loop": a kept mode's estimated improvement is positive.
+The estimate is the true improvement plus two errors: the PSD's, of standard error s
+(:func:`fastscc_ctrl.gains.improvement_standard_error`, evaluated with the true PSD at the
+estimate's bands), and the static term's, m^2 - v for a zero-mean series whose mean m has
+variance v = S(0) / (2 N T), of variance 2 v^2 (S the true PSD at f -> 0). So the true improvement
+is below -5 sqrt(s^2 + 2 v^2) with probability below P(Z > 5) = 2.9e-7 per mode (treating the sum
+as Gaussian): R_filtered <= R(0) + 5 sqrt(s^2 + 2 v^2) fails by chance for fewer than 1 in 10^4
+runs of 200 modes.
 """
 
 import numpy as np
@@ -49,7 +53,8 @@ def test_filtered_constant_gain_never_worse_than_the_open_loop(case):
     p_true = (psd_phi(spec.f) + s_n[:, None]).T
     coeffs = rejection_coefficients(Plant(TS, TAU, "discrete"), spec.f)
     _, s_imp = improvement_standard_error(spec.f, p_true, coeffs, np.full(pole.size, G), spec.dof, spec.weights)
-    assert np.all(r_filt <= r_open + 5 * s_imp)
+    v = (psd_phi(np.zeros(1))[:, 0] + s_n) / (2 * y.shape[0] * TS)  # the mean's variance
+    assert np.all(r_filt <= r_open + 5 * np.sqrt(s_imp ** 2 + 2 * v ** 2))
     # what the filter is for: unfiltered, the faintest modes (SNR 0.01) end worse than open loop
     # (each by about sigma_n^2 integral |H_n|^2 df / f_n = 0.90 sigma_n^2 at g = 1.1, here
     # 90 x the open loop's unit variance)
@@ -80,12 +85,16 @@ def test_optical_gain_scales_the_loop_not_the_map(case):
 
 def test_noise_law_with_no_coupling_keeps_the_modes_the_truth_says_it_helps(case):
     # a law whose noise does not depend on the residual (coupling 0, floor the true noise
-    # variance): the law's path (its residual against the record's) keeps exactly the modes
-    # that g truly helps, wherever the true improvement R(0) - R(g) is beyond 5 standard
-    # errors of its estimate either way (module docstring)
+    # variance): the law's path predicts the improvement as the record's mean square less its
+    # noise, less the law's residual at g, so its error is the mean square's sampling error,
+    # var(m2) = (2 / N) sum_k gamma(k)^2 for a Gaussian series (gamma its autocovariance:
+    # (1 + sigma_n^2)^2 + 2 p^2 / (1 - p^2) here), and the PSD's in a(g) (s above). It keeps
+    # exactly the modes that g truly helps wherever the true improvement R(0) - R(g) is beyond
+    # 5 standard errors of that estimate either way.
     y, pole, psd_phi, s_n, s_phi = case
-    m = y.shape[1]
-    law = AffineNoise(s_n / (2 * TS), np.zeros((m, m)))
+    m, n = y.shape[1], y.shape[0]
+    s2n = s_n / (2 * TS)
+    law = AffineNoise(s2n, np.zeros((m, m)))
     gm = optimize_gains(y, Plant(TS, TAU), constant=G, noise=law)
     r_open = _residual(np.zeros((m, 1)), s_phi, s_n)[:, 0]
     r_plain = _residual(np.full((m, 1), G), s_phi, s_n)[:, 0]
@@ -93,15 +102,51 @@ def test_noise_law_with_no_coupling_keeps_the_modes_the_truth_says_it_helps(case
     coeffs = rejection_coefficients(Plant(TS, TAU, "discrete"), spec.f)
     _, s_imp = improvement_standard_error(spec.f, (psd_phi(spec.f) + s_n[:, None]).T, coeffs, np.full(m, G),
                                           spec.dof, spec.weights)
-    clear = np.abs(r_open - r_plain) > 5 * s_imp
-    assert clear.sum() > 120  # most modes are clear cases (142 of 200 here)
+    var_m2 = 2 / n * ((1 + s2n) ** 2 + 2 * pole ** 2 / (1 - pole ** 2))
+    clear = np.abs(r_open - r_plain) > 5 * np.sqrt(s_imp ** 2 + var_m2)
+    assert clear.sum() > 80, clear.sum()  # most modes are clear cases (106 of 200 here)
     assert np.array_equal((gm.gains > 0)[clear], (r_plain < r_open)[clear])
+
+
+def test_runaway_noise_law_switches_the_mode_off():
+    # a faint mode (residual ~0.002) whose law's own coupling, calibrated on the record to give
+    # its measured noise, makes the noise feed itself at g (b(g) B_ii >= 1): its predicted
+    # residual is infinite and it is switched off, flagged; the uncoupled bright modes keep g
+    rng = np.random.default_rng(2)
+    n = 4000
+    phi = np.cumsum(0.05 * rng.standard_normal((n, 4)), axis=0)
+    phi[:, 3] = np.cumsum(0.05 * rng.standard_normal(n)) / 30
+    y = phi + 0.1 * rng.standard_normal((n, 4))
+    coupling = np.zeros((4, 4))
+    coupling[3, 3] = 1.0
+    gm = optimize_gains(y, Plant(TS, TAU), constant=G, noise=AffineNoise(np.full(4, 0.001), coupling))
+    assert np.isinf(gm.diagnostics["residual_closed_loop"][3])
+    assert gm.gains[3] == 0 and gm.switched_off[3]
+    assert np.all(gm.gains[:3] == G)
+
+
+def test_closed_loop_record_with_commands_keeps_the_static_part():
+    # offsets mu under white noise, recorded in closed loop at g = 0.3 with the DM commands:
+    # the pseudo open loop holds mu again, so the filter at g = 0.2 keeps the modes it keeps
+    # from the open loop (mu = 0.5, 2: R(0.2) = 0.108 < mu^2, test below)
+    from fastscc_ctrl.modal import ModalLoop, TimeSeriesTurbulence
+
+    rng = np.random.default_rng(5)
+    mu = np.array([0.0, 0.0, 0.2, 0.5, 0.5, 2.0])
+    n = 4000
+    loop = ModalLoop(Plant(TS, TAU), np.full(mu.size, 0.3))
+    run = loop.simulate(TimeSeriesTurbulence(np.broadcast_to(mu, (4 * n, mu.size)).copy()), 1.0, n, rng=rng)
+    gm = optimize_gains(run.measurements, Plant(TS, TAU), constant=0.2, closed_loop_gain=0.3,
+                        commands=run.commands)
+    assert np.array_equal(gm.gains > 0, mu > 0.4)
 
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"constant": 0.0}, "constant must be a finite gain > 0"),
     ({"constant": np.inf}, "constant must be a finite gain > 0"),
     ({"constant": True}, "constant must be a finite gain > 0"),
+    ({"constant": "1"}, "constant must be a finite gain > 0"),
+    ({"constant": 1j}, "constant must be a finite gain > 0"),
     ({"constant": 1.0, "controller": "leaky"}, "needs controller='integrator'"),
     ({"constant": 1.0, "objective": "science"}, "needs controller='integrator'"),
     ({"constant": 3.0}, "unstable"),

@@ -432,7 +432,8 @@ def _rejection_figure(summary, config):
             ax.semilogx(f, r["model_db_nominal"], color=f"C{i}", ls=":", lw=1, label=f"{_label(name)}: model at g")
     ax.set_xlabel("temporal frequency (Hz)")
     ax.set_ylabel("|H_rej|² (dB)")
-    n = next(iter(summary["rejection"].values()))["n_pairs"] if summary["rejection"] else 0
+    counts = sorted({r["n_pairs"] for r in summary["rejection"].values()})
+    n = "-".join(str(c) for c in (counts[:1] + counts[-1:] if len(counts) > 1 else counts)) or "0"
     ax.set_title(f"rejection of the SCC coefficients ({n} brightest pairs)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)

@@ -56,7 +56,7 @@ def pick_bright_faint(gm):
         saved = np.full(d["active"].size, np.nan)
         saved[d["active"]] = d["cost_open"] - d["cost"]
         off = d["active"] & ~active
-        faint = np.where(off, saved, np.nan) if off.any() else np.where(active, -saved, np.nan)
+        faint = np.where(off if off.any() else active, saved, np.nan)  # most hurt, or least helped
         return int(np.nanargmax(np.where(active, saved, np.nan))), int(np.nanargmin(faint))
     if not active.any():
         active = gm.diagnostics["active"]
