@@ -779,6 +779,9 @@ def _simulate(config, seed, workdir, progress, extra):
         from ..scc.noise import pair_law, photon_noise_law
 
         dimming = min(1.0, optical.measured) if config.noise_law_dimmed else 1.0
+        if not dimming > 0:
+            raise ValueError(f"noise_law_dimmed: the measured optical gain is {optical.measured:.3g}, not > 0; "
+                             "set noise_law_dimmed = false or a larger optical_gain dither")
         law = pair_law(photon_noise_law(system, recon, dimming=dimming), modes)
         law.write(workdir / "noise_law.npz", force=True)  # what `gains --noise-law` reads
         maps["optimised_noise_law"] = _gain_map(tel_path, config, config.gain_model,
