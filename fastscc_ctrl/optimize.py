@@ -416,7 +416,7 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
         # the recorded noise, measured: the PSD's white floor over the upper half of the band;
         # the residual the record left is its mean square (the raw, recorded coefficients, pairs
         # summed as their PSDs are) less that noise
-        mean_sq = sum(np.mean(np.asarray(p, dtype=float).reshape(n_frames, -1) ** 2, axis=0) for p in parts)
+        mean_sq = _mean_square(parts)
         upper = f > 0.5 * f[-1]  # the floor's level, a weighted mean (multitaper bands widen with f)
         noise_rec = (w[upper] @ psd2[upper]) / w[upper].sum() * w.sum()
         j_rec = np.maximum(mean_sq - noise_rec, 0.0)
@@ -462,18 +462,19 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     # or not by min_significance standard errors of that estimated improvement (for either
     # objective: the measured, frame-averaged variance is what the telemetry can test)
     j_open = w @ psd_a
-    off_a = np.zeros(active.sum(), bool)
     if constant is not None:  # off where the gain is not predicted to lower the residual
         saved = _constant_saved(j_open, best_j, series, psd_a, active, ts,
                                 None if law is None else (noise_rec, res_cl))
         off_a = (saved < search.min_improvement * j_open) | ~(saved > 0)
-    for lk in np.unique(leaks_a) if constant is None else ():  # the few distinct leaks chosen
-        sel = leaks_a == lk
-        gain_saved, sd = improvement_standard_error(
-            f, np.compress(sel, psd_a, axis=1), rejection_coefficients(plant, f, lk),
-            gains_a[sel], spec.dof, w)
-        off_a[sel] = ((gain_saved < search.min_improvement * j_open[sel])
-                      | (gain_saved <= search.min_significance * sd))
+    else:
+        off_a = np.zeros(active.sum(), bool)
+        for lk in np.unique(leaks_a):  # the few distinct leaks chosen
+            sel = leaks_a == lk
+            gain_saved, sd = improvement_standard_error(
+                f, np.compress(sel, psd_a, axis=1), rejection_coefficients(plant, f, lk),
+                gains_a[sel], spec.dof, w)
+            off_a[sel] = ((gain_saved < search.min_improvement * j_open[sel])
+                          | (gain_saved <= search.min_significance * sd))
     gains_a[off_a] = 0.0
 
     gains = np.zeros(n_modes)  # loop gains k = G g
@@ -486,9 +487,9 @@ def optimize_gains(coeffs, plant, controller="integrator", nperseg=None,
     flags[on[up_a & ~off_a]] |= FLAG_MARGIN_BOUND
     loop = LoopModel(plant, LeakyIntegrator(gains, lks))
     cm = crossover_margins(loop)
-    for mdl in check_models:
-        lm = loop.with_model(mdl)
-        if constant is None:  # a constant gain is the user's: its margins reported, its stability checked first
+    if constant is None:  # a constant gain is the user's: its margins reported (its stability checked first)
+        for mdl in check_models:
+            lm = loop.with_model(mdl)
             _check_margins(gains, cm if mdl == model else crossover_margins(lm), np.asarray(is_stable(lm)),
                            search, mdl)
     uniform_og = bool(np.all(og_modes == og_modes.flat[0]))
@@ -543,12 +544,19 @@ def _law_gains(f, w, plant, leak, search, g_hi, active, law, n_outer=8, fixed=No
         other = (b_other @ np.where(np.isfinite(j_all), j_all, j_rec))[active]
         g, j, var = noise_law_gains(f, w, s_phi, coeffs, noise.floor[active], own, other,
                                     search.gain_min, g_hi, search.n_grid, fixed=fixed)
-        with np.errstate(invalid="ignore"):  # inf - inf where a fixed gain's noise runs away
+        # inf - inf where a fixed gain's noise runs away; a change over a residual near 0 overflows to inf
+        with np.errstate(invalid="ignore", over="ignore"):
             change = np.max(np.abs(j - j_all[active]) / np.maximum(j, 1e-300), initial=0.0)
         j_all[active] = j
         if change < 1e-6:
             break
     return g, j + var, g <= search.gain_min * (1 + 1e-9), j, var
+
+
+def _mean_square(parts):
+    """Each mode's mean square over the frames (its mean included), a pair's two series summed."""
+    n_frames = np.shape(parts[0])[0]
+    return sum(np.mean(np.asarray(p, dtype=float).reshape(n_frames, -1) ** 2, axis=0) for p in parts)
 
 
 def _static_power(parts, psd_low, active, ts):
@@ -582,9 +590,7 @@ def _constant_saved(j_open, cost, series, psd_a, active, ts, law=None):
     if parts is None:
         zero = j_open - noise_rec[active]
     else:
-        n_frames = np.shape(parts[0])[0]
-        mean_sq = sum(np.mean(np.asarray(p, dtype=float).reshape(n_frames, -1) ** 2, axis=0) for p in parts)
-        zero = np.compress(active, mean_sq - noise_rec)
+        zero = np.compress(active, _mean_square(parts) - noise_rec)
     with np.errstate(invalid="ignore"):
         return zero - res_cl
 

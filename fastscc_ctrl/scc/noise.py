@@ -33,6 +33,8 @@ the product of the reference's and the probe spot's amplitudes, each dimmed by a
 the loop is G I_0: ``photon_noise_law(..., dimming=G)`` gives alpha G.
 """
 
+import numbers
+
 import numpy as np
 
 from ..sensor_noise import AffineNoise
@@ -64,7 +66,7 @@ def photon_noise_law(system, reconstructor, batch=32, dimming=1.0):
         Over the coefficients in mode order, in probe units (coefficient 1 = one probe
         amplitude); inactive coefficients have floor and coupling 0.
     """
-    if isinstance(dimming, bool) or not isinstance(dimming, (int, float)) or not 0 < dimming <= 1:
+    if isinstance(dimming, bool) or not isinstance(dimming, numbers.Real) or not 0 < dimming <= 1:
         raise ValueError(f"dimming must be a number in (0, 1], got {dimming!r}")
     clean = SCCSystem(system.config, apodizer=system.optics.apodizer)
     modes = clean.modes
