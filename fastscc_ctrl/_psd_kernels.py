@@ -38,30 +38,47 @@ def _detrend(x, first, c0, c1, t, out):  # pragma: no cover - compiled
                 out[j, i] = (x[i, col] - level) - t[i] * slope
 
 
+@numba.njit(cache=True)
+def _taper_power(row, n, mm, k, cr, ci):  # pragma: no cover - compiled
+    # |Y(2m - k) - e^{-2 i pi k/(n+1)} Y(2m + k)|^2 with a real row's symmetries
+    i1 = 2 * mm - k
+    a = np.conj(row[-i1]) if i1 < 0 else row[i1]
+    i2 = 2 * mm + k
+    b = row[i2] if i2 <= n + 1 else np.conj(row[2 * (n + 1) - i2])
+    xr = a.real - (cr * b.real - ci * b.imag)
+    xi = a.imag - (cr * b.imag + ci * b.real)
+    return xr * xr + xi * xi
+
+
 @numba.njit(parallel=True, cache=True)
 def _bands(y, n, phase, band_of, bin_w, out):  # pragma: no cover - compiled
     rows = y.shape[0]
     n_out = bin_w.shape[0]
     n_tapers = phase.shape[0]
-    size = 2 * (n + 1)
     for j in numba.prange(rows):
         row = y[j]
+        s = np.zeros(n_out)  # each bin's power, summed over the tapers in order k = 1 .. K
+        for k in range(1, n_tapers + 1):
+            cr, ci = phase[k - 1].real, phase[k - 1].imag
+            lo = min((k + 1) // 2, n_out)  # from here 2m - k >= 0 ...
+            hi = max(lo, min(n_out, (n + 1 - k) // 2 + 1))  # ... and up to here 2m + k <= n + 1
+            for mm in range(lo):
+                s[mm] += _taper_power(row, n, mm, k, cr, ci)
+            for mm in range(lo, hi):  # no reflection: a plain strided loop
+                a = row[2 * mm - k]
+                b = row[2 * mm + k]
+                xr = a.real - (cr * b.real - ci * b.imag)
+                xi = a.imag - (cr * b.imag + ci * b.real)
+                s[mm] += xr * xr + xi * xi
+            for mm in range(hi, n_out):
+                s[mm] += _taper_power(row, n, mm, k, cr, ci)
         band = band_of[0]
         acc = 0.0  # the current band's sum (bands are runs of consecutive bins)
         for mm in range(n_out):
-            s = 0.0
-            for k in range(1, n_tapers + 1):
-                i1 = 2 * mm - k
-                a = np.conj(row[-i1]) if i1 < 0 else row[i1]
-                i2 = 2 * mm + k
-                b = row[i2] if i2 <= n + 1 else np.conj(row[size - i2])
-                xr = a.real - (phase[k - 1].real * b.real - phase[k - 1].imag * b.imag)
-                xi = a.imag - (phase[k - 1].real * b.imag + phase[k - 1].imag * b.real)
-                s += xr * xr + xi * xi
             if band_of[mm] != band:
                 out[j, band] += acc
                 band, acc = band_of[mm], 0.0
-            acc += s * bin_w[mm]
+            acc += s[mm] * bin_w[mm]
         out[j, band] += acc
 
 

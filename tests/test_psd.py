@@ -124,6 +124,28 @@ def test_multitaper_matches_direct_tapered_sums_after_detrend():
     assert_allclose(spec.weights.sum(), 0.5 / TS, rtol=1e-12)
 
 
+@pytest.mark.parametrize("n, k_tap", [(17, 4), (18, 7), (63, 1), (64, 5), (999, 3)])
+def test_taper_kernel_matches_the_definition_at_every_bin(n, k_tap):
+    # the compiled band kernel (its reflected edge bins and its plain interior, each bin its own
+    # band) against the tapers' DFTs formed from their definition, sum_t v_k(t) x_t e^{-2 pi i f_m t}
+    from fastscc_ctrl._psd_kernels import taper_band_power
+
+    rng = np.random.default_rng(n)
+    x = rng.standard_normal((3, n))
+    padded = np.zeros((3, 2 * (n + 1)))
+    padded[:, :n] = x
+    n_out = (n + 1) // 2 + 1
+    out = np.zeros((3, n_out))
+    bin_w = rng.uniform(0.5, 2.0, n_out)
+    taper_band_power(np.fft.rfft(padded, axis=-1), n, k_tap, np.arange(n_out), bin_w, out)
+    t = np.arange(n)
+    dft = np.exp(-2j * np.pi * np.outer(np.arange(n_out), t) / (n + 1))
+    power = sum(np.abs((np.sqrt(2 / (n + 1)) * np.sin(np.pi * k * (t + 1) / (n + 1)) * x) @ dft.T) ** 2
+                for k in range(1, k_tap + 1))
+    # the kernel's sums carry the 2 (n + 1) of X_k's normalisation (fastscc_ctrl.psd._sine_taper_dft)
+    assert_allclose(out, 2 * (n + 1) * power * bin_w, rtol=1e-9, atol=1e-12 * np.max(power))
+
+
 def test_multitaper_is_unbiased_for_white_noise_and_ar1():
     # white noise of variance s^2: E[PSD] = 2 s^2 T in every band from the third on (the
     # mean's loss is undone; the ramp's removed power sits in band 0, whose density is then
