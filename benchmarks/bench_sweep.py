@@ -2,7 +2,11 @@
 
 The sweep: ``--points`` values of the delay (1 to 2 ms), the demo's default configuration
 otherwise (32 x 32 DM, 2,000 + 3 x 2,000 frames), one seed. Baseline, run in the same process:
-the same runs one after the other in this process (``workers=0``, no dask). Then the same
+the same runs one after the other in this process (``workers=0``, no dask), with every thread
+pool of the machine, and once more with one thread (BLAS, FFT and compiled kernels, as a worker
+runs): the first is what a sweep must beat, the second separates what the workers lose to each
+other (a run on a worker against the same single-threaded run alone) from what the serial loop
+gains from its threads (its kernels already use every CPU). Then the same
 sweep on an embedded ``LocalCluster`` with ``--workers`` single-threaded processes, timed twice:
 the whole call (cluster start-up included, what ``fastscc-ctrl sweep`` costs) and the tasks
 alone (a second sweep through ``--scheduler`` on a cluster whose workers have imported the
@@ -18,16 +22,17 @@ CPUs share physical cores it is well below the CPU count).
 """
 
 import argparse
+import contextlib
 import importlib
-import logging
 import os
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
-from fastscc_ctrl.sweep import plan_sweep, run_sweep
+from fastscc_ctrl.sweep import local_cluster, plan_sweep, run_sweep
 
 FIGURES = ("residual_variance.optimised", "residual_variance.g1.1", "delay_fit_s")
 
@@ -36,6 +41,22 @@ def _timed(plan, out, **kw):
     t0 = time.perf_counter()
     res = run_sweep(plan, out, **kw)
     return time.perf_counter() - t0, res
+
+
+@contextlib.contextmanager
+def _one_thread():
+    """BLAS, FFT workers and compiled kernels on one thread, as in a worker (its nanny's
+    ``OMP_NUM_THREADS=1``, which the package's thread counts read at each call)."""
+    old = os.environ.get("OMP_NUM_THREADS")
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        with threadpool_limits(1):
+            yield
+    finally:
+        if old is None:
+            del os.environ["OMP_NUM_THREADS"]
+        else:
+            os.environ["OMP_NUM_THREADS"] = old
 
 
 def _check(a, b):
@@ -76,7 +97,7 @@ def main():
     ap.add_argument("--points", type=int, default=8, help="grid points (default 8)")
     ap.add_argument("--workers", type=int, default=2, help="cluster workers (default 2)")
     args = ap.parse_args()
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     load_before = os.getloadavg()[0]
     cap = capacity(args.workers)
@@ -85,11 +106,11 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         t_serial, serial = _timed(plan, tmp / "serial", workers=0)
+        with _one_thread():
+            t_single, single = _timed(plan, tmp / "single", workers=0)
         t_cluster, cluster = _timed(plan, tmp / "cluster", workers=args.workers)
         _check(serial, cluster)
-        with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                          host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                          silence_logs=logging.ERROR) as lc:
+        with local_cluster(args.workers) as lc:
             with Client(lc, set_as_default=False) as client:  # workers import the package now
                 client.run(importlib.import_module, "fastscc_ctrl.sweep.targets")
                 client.run(importlib.import_module, "fastscc_ctrl.demo")
@@ -100,12 +121,15 @@ def main():
           f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after")
     print(f"  serial in this process (baseline):       {t_serial:7.2f} s "
           f"({t_serial / args.points:.2f} s/run)")
+    print(f"  serial, one thread a run:                {t_single:7.2f} s "
+          f"({t_single / args.points:.2f} s/run; the threads give the serial loop {t_single / t_serial:.2f}x)")
     print(f"  LocalCluster, start-up included:         {t_cluster:7.2f} s  "
           f"speed-up {t_serial / t_cluster:.2f}x")
     print(f"  warm cluster (--scheduler), tasks only:  {t_warm:7.2f} s  "
-          f"speed-up {t_serial / t_warm:.2f}x")
+          f"speed-up {t_serial / t_warm:.2f}x ({t_single / t_warm:.2f}x the one-thread loop)")
     print(f"  median wall time of one run: serial {serial.table['wall_s'].median():.2f} s, "
-          f"on a worker {warm.table['wall_s'].median():.2f} s")
+          f"one thread alone {single.table['wall_s'].median():.2f} s, "
+          f"on a worker beside the others {warm.table['wall_s'].median():.2f} s")
     print("  rows equal to the serial ones: yes")
     print(f"  the machine's own capacity for {args.workers} single-threaded processes at once (a pure-Python "
           f"probe, {args.workers} x alone / together): {cap:.2f}x")

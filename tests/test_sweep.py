@@ -282,6 +282,22 @@ def test_existing_scheduler(tmp_path, cluster):
     assert np.array_equal([row[f] for f in FIGURES], [serial["figures"][f] for f in FIGURES])
 
 
+@pytest.mark.slow  # a cluster of worker processes
+def test_embedded_cluster_workers_keep_the_default_allocator(monkeypatch):
+    # distributed's nanny fixes glibc's trim threshold (MALLOC_TRIM_THRESHOLD_=65536), which
+    # turns off its adaptive mmap threshold and doubled a demo run's time; the embedded
+    # cluster's workers start without it, one thread each as before
+    from distributed import Client
+
+    from fastscc_ctrl.sweep import local_cluster
+
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    with local_cluster(1) as lc, Client(lc, set_as_default=False) as client:
+        env = list(client.run(lambda: dict(os.environ)).values())[0]
+    assert "MALLOC_TRIM_THRESHOLD_" not in env
+    assert env["OMP_NUM_THREADS"] == "1" and env["OPENBLAS_NUM_THREADS"] == "1"
+
+
 #: A tiny SCC closed loop: the quick configuration with 64 open-loop and 16 closed-loop frames.
 SIM_SMALL = ["--grid", "open_loop_frames=64", "--grid", "nperseg=32", "--grid",
              "closed_loop_frames=16", "--grid", "compare_models=false", "--grid", "time_samples=2"]

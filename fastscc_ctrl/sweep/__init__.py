@@ -6,8 +6,8 @@ cluster or serially, into a folder with one record per run and a Parquet table
 (:mod:`~fastscc_ctrl.sweep.engine`). Importing this package imports neither dask nor pandas.
 """
 
-from .engine import SweepPlan, SweepResult, load_table, plan_sweep, run_point, run_sweep
+from .engine import SweepPlan, SweepResult, load_table, local_cluster, plan_sweep, run_point, run_sweep
 from .targets import available_targets, get_target
 
 __all__ = ["SweepPlan", "SweepResult", "plan_sweep", "run_sweep", "run_point", "load_table",
-           "available_targets", "get_target"]
+           "local_cluster", "available_targets", "get_target"]

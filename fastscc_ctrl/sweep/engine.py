@@ -21,6 +21,13 @@ random numbers from its own seed only, so a point gives the same figures seriall
 worker, and different grid points with the same seed share their random numbers (paired
 comparisons).
 
+The embedded cluster (:func:`local_cluster`) starts its workers without the fixed glibc trim
+threshold that distributed's nanny sets by default (``MALLOC_TRIM_THRESHOLD_=65536``, meant to
+hand freed memory back to the system): fixing it turns off glibc's adaptive mmap threshold, so
+every large numpy temporary is mapped and unmapped again, its pages faulted in anew. A demo run
+took 1.1 s in a process with the default allocator and 2.2 s with that variable, on a worker and
+off (``python benchmarks/bench_sweep.py`` prints both sides).
+
 dask, distributed, pandas and pyarrow are imported here only when a sweep runs (the
 ``sweep`` extra of the package).
 """
@@ -40,7 +47,7 @@ from .grid import cell_value, expand_grid, flatten, parse_grid
 from .targets import get_target
 
 __all__ = ["SweepPlan", "SweepResult", "plan_sweep", "run_sweep", "run_point", "load_table",
-           "RESULTS_FILE", "RUNS_DIR"]
+           "local_cluster", "RESULTS_FILE", "RUNS_DIR"]
 
 RESULTS_FILE = "results.parquet"
 RUNS_DIR = "runs"
@@ -177,6 +184,36 @@ def run_point(target_name, config, seed, run_id="", params=None, version=None):
     return record
 
 
+def local_cluster(n_workers):
+    """The embedded cluster of :func:`run_sweep`: ``n_workers`` single-threaded processes on this
+    machine, on the loopback interface, without the nanny's fixed trim threshold (module docstring).
+
+    Start one to keep its workers warm across sweeps (pass its ``scheduler_address`` as
+    ``scheduler``); close it (it is a context manager) when done.
+
+    Parameters
+    ----------
+    n_workers : int
+        Worker processes (>= 1).
+
+    Returns
+    -------
+    distributed.LocalCluster
+    """
+    _require("distributed")
+    import logging
+
+    import dask
+    from distributed import LocalCluster
+
+    environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}))
+    environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+    # the scheduler's HTTP server on a free port, not the shared 8787
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+
+
 def run_sweep(plan, out, scheduler=None, workers=None, force=False, progress=False):
     """Run a planned sweep into the folder ``out`` (module docstring).
 
@@ -304,19 +341,14 @@ def _write_table(records, path):
 def _run_on_dask(plan, todo, record, scheduler, workers):
     """Submit ``todo`` to a dask cluster and ``record`` each result as it comes back."""
     _require("distributed")
-    import logging
-
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, as_completed
 
     cluster = None
     try:
         if scheduler is None:
             n = workers or min(len(todo), len(os.sched_getaffinity(0)))
-            # loopback only; the scheduler's HTTP server on a free port, not the shared 8787
             try:
-                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                       silence_logs=logging.ERROR)
+                cluster = local_cluster(n)
             except Exception as exc:  # e.g. worker processes that cannot start
                 raise OSError(f"--workers {n}: the local cluster did not start "
                               f"({_one_line(exc)}); --workers 0 runs serially") from None
