@@ -10,7 +10,9 @@ gains from its threads (its kernels already use every CPU). Then the same
 sweep on an embedded ``LocalCluster`` with ``--workers`` single-threaded processes, timed twice:
 the whole call (cluster start-up included, what ``fastscc-ctrl sweep`` costs) and the tasks
 alone (a second sweep through ``--scheduler`` on a cluster whose workers have imported the
-package already). Every cluster row is
+package already), and the warm sweep once more on a cluster with distributed's own worker
+environment, whose fixed glibc trim threshold :func:`fastscc_ctrl.sweep.local_cluster` leaves out
+(:mod:`fastscc_ctrl.sweep.engine`). Every cluster row is
 checked to equal its serial row before the timings are printed.
 
 Usage: ``python benchmarks/bench_sweep.py [--points 8] [--workers 2]``. Prints wall times (s),
@@ -24,6 +26,7 @@ CPUs share physical cores it is well below the CPU count).
 import argparse
 import contextlib
 import importlib
+import logging
 import os
 import tempfile
 import time
@@ -97,7 +100,7 @@ def main():
     ap.add_argument("--points", type=int, default=8, help="grid points (default 8)")
     ap.add_argument("--workers", type=int, default=2, help="cluster workers (default 2)")
     args = ap.parse_args()
-    from distributed import Client
+    from distributed import Client, LocalCluster
 
     load_before = os.getloadavg()[0]
     cap = capacity(args.workers)
@@ -116,6 +119,15 @@ def main():
                 client.run(importlib.import_module, "fastscc_ctrl.demo")
             t_warm, warm = _timed(plan, tmp / "warm", scheduler=lc.scheduler_address)
         _check(serial, warm)
+        # the same warm cluster with distributed's own worker environment (its nanny's fixed
+        # MALLOC_TRIM_THRESHOLD_), which local_cluster leaves out
+        with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                          dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR) as lc:
+            with Client(lc, set_as_default=False) as client:
+                client.run(importlib.import_module, "fastscc_ctrl.sweep.targets")
+                client.run(importlib.import_module, "fastscc_ctrl.demo")
+            t_nanny, nanny = _timed(plan, tmp / "nanny", scheduler=lc.scheduler_address)
+        _check(serial, nanny)
     print(f"demo sweep, {args.points} points (default demo configuration), "
           f"{args.workers} workers; {len(os.sched_getaffinity(0))} CPUs, 1-min load average "
           f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after")
@@ -130,6 +142,9 @@ def main():
     print(f"  median wall time of one run: serial {serial.table['wall_s'].median():.2f} s, "
           f"one thread alone {single.table['wall_s'].median():.2f} s, "
           f"on a worker beside the others {warm.table['wall_s'].median():.2f} s")
+    print(f"  warm cluster, distributed's default worker environment (MALLOC_TRIM_THRESHOLD_=65536): "
+          f"{t_nanny:.2f} s, speed-up {t_serial / t_nanny:.2f}x, a run on a worker "
+          f"{nanny.table['wall_s'].median():.2f} s")
     print("  rows equal to the serial ones: yes")
     print(f"  the machine's own capacity for {args.workers} single-threaded processes at once (a pure-Python "
           f"probe, {args.workers} x alone / together): {cap:.2f}x")
