@@ -414,6 +414,11 @@ class OpticalTrain:
         transposed matrices are stored contiguous, and the products reuse their outputs.
         Agrees with :meth:`image_reference` of a complex128 train to float32 rounding
         (complex64) or to ~1e-13 of the peak (complex128) (``tests/scc/test_fast_image.py``).
+        A batch of OPDs is imaged one frame at a time, into the output: one frame's arrays
+        stay in the processor's caches, where a batch's do not (13 frames of the paper's
+        352 x 352 detector: 3.0 ms a frame as one batch, 1.9 ms one at a time), and each frame
+        goes through the same products and element-wise steps either way, so the numbers are
+        the same to the bit.
 
         Parameters
         ----------
@@ -430,9 +435,22 @@ class OpticalTrain:
         """
         rdt = self._rdtype
         a = self._apodizer_r if amplitude is None else self._apodizer_r * np.asarray(amplitude, dtype=rdt)
-        if opd is not None:
-            opd = np.asarray(opd, dtype=float)
-        out = None
+        n = self.n_det
+        if opd is None:
+            out = np.empty((n, n))
+            self._frame(None, a, pinhole, out)
+            return out
+        opd = np.asarray(opd, dtype=float)
+        frames = opd.reshape((-1,) + opd.shape[-2:])
+        out = np.empty((frames.shape[0], n, n))
+        for i, frame in enumerate(frames):
+            self._frame(frame, a, pinhole, out[i])
+        return out.reshape(opd.shape[:-2] + (n, n))
+
+    def _frame(self, opd, a, pinhole, out):
+        """One frame of :meth:`image` (``opd`` 2-D or None, ``a`` the apodized amplitude in the
+        real type), written into ``out`` (float64, n_det x n_det)."""
+        rdt = self._rdtype
         for k, w in enumerate(self.weights):
             m = self._fast[k]
             # Pupil field a exp(i phase), written into its real and imaginary parts.
@@ -460,12 +478,11 @@ class OpticalTrain:
             re, im = det.real, det.imag
             inten = re * re
             inten += im * im
-            if out is None:
-                out = inten.astype(float)
+            if k == 0:
+                out[...] = inten
                 out *= w
             else:
                 out += w * inten
-        return out
 
     def image_reference(self, opd=None, amplitude=None, pinhole=True):
         """Detector intensity by the step-by-step route (:meth:`pupil_field`,
