@@ -38,6 +38,14 @@ def _detrend(x, first, c0, c1, t, out):  # pragma: no cover - compiled
                 out[j, i] = (x[i, col] - level) - t[i] * slope
 
 
+@numba.njit(cache=True, inline="always")
+def _power(a, b, cr, ci):  # pragma: no cover - compiled
+    # |a - (cr + i ci) b|^2
+    xr = a.real - (cr * b.real - ci * b.imag)
+    xi = a.imag - (cr * b.imag + ci * b.real)
+    return xr * xr + xi * xi
+
+
 @numba.njit(cache=True)
 def _taper_power(row, n, mm, k, cr, ci):  # pragma: no cover - compiled
     # |Y(2m - k) - e^{-2 i pi k/(n+1)} Y(2m + k)|^2 with a real row's symmetries
@@ -45,9 +53,7 @@ def _taper_power(row, n, mm, k, cr, ci):  # pragma: no cover - compiled
     a = np.conj(row[-i1]) if i1 < 0 else row[i1]
     i2 = 2 * mm + k
     b = row[i2] if i2 <= n + 1 else np.conj(row[2 * (n + 1) - i2])
-    xr = a.real - (cr * b.real - ci * b.imag)
-    xi = a.imag - (cr * b.imag + ci * b.real)
-    return xr * xr + xi * xi
+    return _power(a, b, cr, ci)
 
 
 @numba.njit(parallel=True, cache=True)
@@ -65,11 +71,7 @@ def _bands(y, n, phase, band_of, bin_w, out):  # pragma: no cover - compiled
             for mm in range(lo):
                 s[mm] += _taper_power(row, n, mm, k, cr, ci)
             for mm in range(lo, hi):  # no reflection: a plain strided loop
-                a = row[2 * mm - k]
-                b = row[2 * mm + k]
-                xr = a.real - (cr * b.real - ci * b.imag)
-                xi = a.imag - (cr * b.imag + ci * b.real)
-                s[mm] += xr * xr + xi * xi
+                s[mm] += _power(row[2 * mm - k], row[2 * mm + k], cr, ci)
             for mm in range(hi, n_out):
                 s[mm] += _taper_power(row, n, mm, k, cr, ci)
         band = band_of[0]

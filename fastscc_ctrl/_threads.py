@@ -5,16 +5,22 @@ The CPUs this process may run on, or fewer where the environment says so:
 nanny sets to 1 in each worker process, so that workers sharing a machine do not each start
 a thread per CPU) or ``NUMBA_NUM_THREADS``.
 
-The compiled kernels' OpenMP workers sleep as soon as a kernel ends (``OMP_WAIT_POLICY=PASSIVE``,
-set by :func:`compiled_threads` before numba starts its pool, unless the environment already says
-otherwise): GNU OpenMP's default keeps them spinning for a while after each parallel loop, and
-where there are no more cores than threads the spinning workers take the cores from the FFT and
-BLAS threads that run next. Measured on two cores, the multitaper PSD of 1,024 modes x 2,000
-frames (kernel, FFT, kernel per block of modes) took 36-40 ms spinning and 25 ms passive
-(``python benchmarks/bench_gains.py``); a kernel's results do not depend on it.
+The compiled kernels' OpenMP workers sleep as soon as a kernel ends: GNU OpenMP's default keeps
+them spinning for a while after each parallel loop, and where there are no more cores than
+threads the spinning workers take the cores from the FFT and BLAS threads that run next. The
+first :func:`compiled_threads` starts numba's pool with ``OMP_WAIT_POLICY=PASSIVE`` in the
+environment (which the OpenMP runtime reads once, as it loads) and takes the variable out again,
+so nothing else in the process or its children sees it. It does not apply where the environment
+sets ``OMP_WAIT_POLICY`` or ``GOMP_SPINCOUNT`` (the user's choice is kept: ``active`` restores the
+spinning), or where another library loaded the OpenMP runtime first. On two cores the multitaper
+PSD of 1,024 modes x 2,000 frames (kernel, FFT, kernel per block of modes) took 27-28 ms passive
+against 40 ms with ``OMP_WAIT_POLICY=active`` (``python benchmarks/bench_gains.py``); a very short
+kernel pays the workers' wake-up instead (tens of us a call); a kernel's results do not depend on
+it.
 """
 
 import os
+import threading
 
 import numba
 
@@ -40,12 +46,29 @@ def n_threads():
 def compiled_threads():
     """Set the compiled kernels' thread count (numba's, at most its pool) and return it.
 
+    The first call starts numba's pool with its OpenMP workers passive (module docstring).
+
     Returns
     -------
     int
     """
-    # read once, when the OpenMP runtime loads (numba's first parallel launch): module docstring
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     n = min(n_threads(), numba.config.NUMBA_NUM_THREADS)
-    numba.set_num_threads(n)
+    global _POOL_STARTED
+    if _POOL_STARTED:
+        numba.set_num_threads(n)
+        return n
+    with _POOL_LOCK:
+        keep = any(var in os.environ for var in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT"))
+        if not keep:
+            os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+        try:
+            numba.set_num_threads(n)  # starts the pool: the OpenMP runtime reads its environment
+        finally:
+            if not keep:
+                os.environ.pop("OMP_WAIT_POLICY", None)
+        _POOL_STARTED = True
     return n
+
+
+_POOL_LOCK = threading.Lock()
+_POOL_STARTED = False

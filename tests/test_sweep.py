@@ -286,16 +286,29 @@ def test_existing_scheduler(tmp_path, cluster):
 def test_embedded_cluster_workers_keep_the_default_allocator(monkeypatch):
     # distributed's nanny fixes glibc's trim threshold (MALLOC_TRIM_THRESHOLD_=65536), which
     # turns off its adaptive mmap threshold and doubled a demo run's time; the embedded
-    # cluster's workers start without it, one thread each as before
+    # cluster's workers start without it (even where this process has it), with the rest of the
+    # nanny's environment (one thread each, the user's own keys), and this process's environment
+    # is left as it was (the nanny writes its workers' variables into its parent)
+    import dask
     from distributed import Client
 
     from fastscc_ctrl.sweep import local_cluster
 
-    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
-    with local_cluster(1) as lc, Client(lc, set_as_default=False) as client:
-        env = list(client.run(lambda: dict(os.environ)).values())[0]
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
+    spawn = {**dask.config.get("distributed.nanny.pre-spawn-environ"), "FASTSCC_TEST_KEY": "kept"}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": spawn}):
+        with local_cluster(1) as lc, Client(lc, set_as_default=False) as client:
+            env = list(client.run(lambda: dict(os.environ)).values())[0]
+            parent = dict(os.environ)
     assert "MALLOC_TRIM_THRESHOLD_" not in env
     assert env["OMP_NUM_THREADS"] == "1" and env["OPENBLAS_NUM_THREADS"] == "1"
+    assert env["FASTSCC_TEST_KEY"] == "kept"
+    assert "OMP_NUM_THREADS" not in parent and "FASTSCC_TEST_KEY" not in parent
+    assert parent["MALLOC_TRIM_THRESHOLD_"] == "65536"
+    with pytest.raises(ValueError, match="n_workers must be an integer >= 1"):
+        local_cluster(0)
 
 
 #: A tiny SCC closed loop: the quick configuration with 64 open-loop and 16 closed-loop frames.

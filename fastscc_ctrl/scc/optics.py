@@ -415,17 +415,16 @@ class OpticalTrain:
         Agrees with :meth:`image_reference` of a complex128 train to float32 rounding
         (complex64) or to ~1e-13 of the peak (complex128) (``tests/scc/test_fast_image.py``).
         A batch of OPDs is imaged one frame at a time, into the output: one frame's arrays
-        stay in the processor's caches, where a batch's do not (13 frames of the paper's
-        352 x 352 detector: 3.0 ms a frame as one batch, 1.9 ms one at a time), and each frame
-        goes through the same products and element-wise steps either way, so the numbers are
-        the same to the bit.
+        stay in the processor's caches, where a batch's of the paper's 352 x 352 detector do
+        not, and a frame goes through the same products and element-wise steps as it would
+        alone, so its image is the same to the bit.
 
         Parameters
         ----------
         opd : ndarray, shape (..., n_pupil, n_pupil), optional
             Optical path difference (m) in the pupil.
-        amplitude : ndarray, optional
-            Amplitude aberration.
+        amplitude : ndarray, shape (n_pupil, n_pupil), optional
+            Amplitude aberration, the same for every frame.
         pinhole : bool
             False blocks the reference pinhole.
 

@@ -25,13 +25,15 @@ The embedded cluster (:func:`local_cluster`) starts its workers without the fixe
 threshold that distributed's nanny sets by default (``MALLOC_TRIM_THRESHOLD_=65536``, meant to
 hand freed memory back to the system): fixing it turns off glibc's adaptive mmap threshold, so
 every large numpy temporary is mapped and unmapped again, its pages faulted in anew. A demo run
-took 1.1 s in a process with the default allocator and 2.2 s with that variable, on a worker and
-off (``python benchmarks/bench_sweep.py`` prints both sides).
+took 1.1-1.2 s with the default allocator and 2.1-2.6 s with that variable, in a process of its
+own or on a worker (``python benchmarks/bench_sweep.py`` prints a run on a worker with and
+without it).
 
 dask, distributed, pandas and pyarrow are imported here only when a sweep runs (the
 ``sweep`` extra of the package).
 """
 
+import contextlib
 import json
 import os
 import re
@@ -185,11 +187,16 @@ def run_point(target_name, config, seed, run_id="", params=None, version=None):
 
 
 def local_cluster(n_workers):
-    """The embedded cluster of :func:`run_sweep`: ``n_workers`` single-threaded processes on this
-    machine, on the loopback interface, without the nanny's fixed trim threshold (module docstring).
+    """The embedded cluster of :func:`run_sweep`, which callers may also start and keep warm.
 
-    Start one to keep its workers warm across sweeps (pass its ``scheduler_address`` as
-    ``scheduler``); close it (it is a context manager) when done.
+    ``n_workers`` single-threaded processes on this machine, on the loopback interface, without
+    the nanny's fixed trim threshold (module docstring: the workers get neither distributed's
+    ``MALLOC_TRIM_THRESHOLD_`` nor one this process's environment holds), and with this process's
+    environment left as it was: the nanny writes its workers' variables
+    (``OMP_NUM_THREADS=1`` and the like) into its parent's environment before it spawns them,
+    which would otherwise leave the caller's own FFTs and kernels on one thread. Pass its
+    ``scheduler_address`` as ``scheduler`` to sweep on it; close it (it is a context manager) when
+    done. A worker the nanny restarts later writes those variables into this process again.
 
     Parameters
     ----------
@@ -199,7 +206,14 @@ def local_cluster(n_workers):
     Returns
     -------
     distributed.LocalCluster
+
+    Raises
+    ------
+    ValueError
+        ``n_workers`` is not an integer >= 1.
     """
+    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+        raise ValueError(f"n_workers must be an integer >= 1, got {n_workers!r}")
     _require("distributed")
     import logging
 
@@ -208,10 +222,11 @@ def local_cluster(n_workers):
 
     environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}))
     environ.pop("MALLOC_TRIM_THRESHOLD_", None)
-    # the scheduler's HTTP server on a free port, not the shared 8787
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+    with _environ_kept(), dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)  # not inherited by the workers either
         return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+                            dashboard_address="127.0.0.1:0",  # a free port, not the shared 8787
+                            silence_logs=logging.ERROR)
 
 
 def run_sweep(plan, out, scheduler=None, workers=None, force=False, progress=False):
@@ -344,35 +359,36 @@ def _run_on_dask(plan, todo, record, scheduler, workers):
     from distributed import Client, as_completed
 
     cluster = None
-    try:
-        if scheduler is None:
-            n = workers or min(len(todo), len(os.sched_getaffinity(0)))
-            try:
-                cluster = local_cluster(n)
-            except Exception as exc:  # e.g. worker processes that cannot start
-                raise OSError(f"--workers {n}: the local cluster did not start "
-                              f"({_one_line(exc)}); --workers 0 runs serially") from None
-            client = Client(cluster, set_as_default=False)
-        else:
-            client = _connect(Client, scheduler)
-        with client:
-            futures = {client.submit(run_point, plan.target.name, p.config, p.seed, p.run_id,
-                                     p.params, __version__, key=f"fastscc-sweep-{p.run_id}",
-                                     pure=False): p for p in todo}
-            try:
-                for fut in as_completed(list(futures), loop=client.loop):
-                    p = futures[fut]
-                    if fut.status == "finished":
-                        rec = fut.result()
-                    else:  # the task never returned: worker lost, cancelled, unpicklable
-                        rec = _lost(plan.target.name, p, fut.exception())
-                    fut.release()
-                    record(rec, p)
-            finally:
-                client.cancel(list(futures))
-    finally:
-        if cluster is not None:
-            cluster.close()
+    with _environ_kept():  # a worker the nanny restarts writes its variables here again
+        try:
+            if scheduler is None:
+                n = workers or min(len(todo), len(os.sched_getaffinity(0)))
+                try:
+                    cluster = local_cluster(n)
+                except Exception as exc:  # e.g. worker processes that cannot start
+                    raise OSError(f"--workers {n}: the local cluster did not start "
+                                  f"({_one_line(exc)}); --workers 0 runs serially") from None
+                client = Client(cluster, set_as_default=False)
+            else:
+                client = _connect(Client, scheduler)
+            with client:
+                futures = {client.submit(run_point, plan.target.name, p.config, p.seed, p.run_id,
+                                         p.params, __version__, key=f"fastscc-sweep-{p.run_id}",
+                                         pure=False): p for p in todo}
+                try:
+                    for fut in as_completed(list(futures), loop=client.loop):
+                        p = futures[fut]
+                        if fut.status == "finished":
+                            rec = fut.result()
+                        else:  # the task never returned: worker lost, cancelled, unpicklable
+                            rec = _lost(plan.target.name, p, fut.exception())
+                        fut.release()
+                        record(rec, p)
+                finally:
+                    client.cancel(list(futures))
+        finally:
+            if cluster is not None:
+                cluster.close()
 
 
 _ADDRESS = re.compile(r"^((tcp|tls|ws|wss|ucx)://)?(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):[0-9]{1,5}$|^inproc://\S+$")
@@ -490,6 +506,24 @@ def _table(records):
             row["config"] = json.dumps(rec["config"], sort_keys=True)
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+@contextlib.contextmanager
+def _environ_kept():
+    """Restore this process's environment on exit: the variables a dask nanny writes into its
+    parent before it spawns a worker (its ``pre-spawn-environ``, ``MALLOC_TRIM_THRESHOLD_``)."""
+    import dask
+
+    names = set(dask.config.get("distributed.nanny.pre-spawn-environ", {})) | {"MALLOC_TRIM_THRESHOLD_"}
+    saved = {name: os.environ.get(name) for name in names}
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def _require(*modules):

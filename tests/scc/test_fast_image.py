@@ -55,6 +55,21 @@ def test_fast_image_polychromatic_and_no_aberrations():
         assert np.abs(ot.image(opd, amp) - ref).max() < 1e-12 * ref.max()
 
 
+def test_fast_image_any_batch_shape(systems):
+    # a batch is imaged frame by frame into its output: leading axes of any shape, an empty
+    # batch, each frame equal to the reference's and to the frame imaged alone (to the bit)
+    double, _, command = systems
+    ot = double.optics
+    opd = double.pupil_opd(3e-9 * np.random.default_rng(9).standard_normal((2, 2) + command.shape[1:]))
+    fast = ot.image(opd, double.static_amplitude)
+    ref = ot.image_reference(opd, double.static_amplitude)
+    assert fast.shape == ref.shape == (2, 2, ot.n_det, ot.n_det)
+    assert np.abs(fast - ref).max() < 1e-12 * ref.max()
+    assert np.array_equal(fast[1, 0], ot.image(opd[1, 0], double.static_amplitude))
+    empty = ot.image(opd[:0, 0], double.static_amplitude)
+    assert empty.shape == (0, ot.n_det, ot.n_det) and empty.dtype == np.float64
+
+
 def test_dm_flushed_influence_matches_the_dense_formula():
     # The influence matrix drops entries below 1e-100 of its peak (subnormal products are slow):
     # the OPD equals the untruncated formula to double rounding.
