@@ -28,7 +28,8 @@ Per frame and per run the float32 real-time path runs (:class:`RealTimeReconstru
 image -> least-squares coefficients -> one controller per sine/cosine pair (the same
 controller for the cosine and the sine, a ``make_state().step()`` per frame:
 :class:`~fastscc_ctrl.controllers.FilterState`) -> DM command. Photon noise: Poisson counts
-for the star's photo-electrons per frame (:func:`photons_per_frame`).
+for the star's photo-electrons per frame (:func:`photons_per_frame`), drawn by
+:func:`~fastscc_ctrl.scc.photometry.add_photon_noise` from the loop's own stream.
 
 The engine reads its set-up from a configuration object with the fields of
 :class:`fastscc_ctrl.studies.closed_loop.SimulationConfig` that it needs: ``scc``,
@@ -49,6 +50,7 @@ from .atmosphere import make_atmosphere_model
 from .calibration import calibrate
 from .contrast import contrast_annular, photon_noise_limit
 from .optics import pupil_support
+from .photometry import add_photon_noise
 from .system import SCCSystem
 
 __all__ = ["ClosedLoopEngine", "ClosedLoopRun", "frame_segments", "make_atmosphere", "progress_bar"]
@@ -342,7 +344,7 @@ class ClosedLoopEngine:
         t3 = time.perf_counter()
         if self.config.photon_noise:
             n_ph = system.n_photons * self.photon_scale
-            noisy = np.stack([r.rng.poisson(np.clip(clean[i], 0, None) * n_ph) for i, r in enumerate(runs)]) / n_ph
+            noisy = np.stack([add_photon_noise(clean[i], n_ph, r.rng) for i, r in enumerate(runs)])
         else:
             noisy = clean
         t4 = time.perf_counter()
