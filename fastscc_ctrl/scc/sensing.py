@@ -251,6 +251,7 @@ class SideLobeSensor:
         self._ay_ri = np.ascontiguousarray(np.vstack([ay_pos.real, ay_pos.imag]), dtype=dtype)  # (2r, n)
         self._cdtype = cdt
         self._axt = np.ascontiguousarray((np.exp(-2j * np.pi * np.outer(f[cols], ud)) * w).T, dtype=cdt)
+        self._ax_ri = np.ascontiguousarray(np.hstack([self._axt.real, self._axt.imag]), dtype=dtype)  # (n, 2c)
         self._m1 = m1[np.ix_(rows, cols)].astype(dtype)
         sep = optics.pinhole_separation
         self._by = (np.exp(2j * np.pi * np.outer(self.v, f[rows])) / n).astype(cdt)
@@ -266,6 +267,13 @@ class SideLobeSensor:
     def lobe(self, image):
         """Masked side lobe ``m1 MTF`` on its bounding box.
 
+        The image is real, so its DFT's rows at -f_y are the conjugates of those at +f_y:
+        ``P = A_y+ X`` is formed for f_y >= 0 only (real and imaginary parts, one real product),
+        and one more real product ``[P_re; P_im] [A_re, A_im]`` (A = A_x^T on the lobe's columns)
+        gives the four real parts of both halves: ``P A`` for the rows at +f_y and
+        ``conj(P) A = (P_re A_re + P_im A_im) + i (P_re A_im - P_im A_re)`` for those at -f_y,
+        half the work of the complex product over all 2 r - 1 rows.
+
         Parameters
         ----------
         image : ndarray, shape (..., n_det, n_det)
@@ -276,12 +284,16 @@ class SideLobeSensor:
         """
         r = self._r
         p = self._ay_ri @ np.asarray(image, dtype=self.dtype)  # (..., 2r, n): Re, Im of A_y+ @ image
-        t = np.empty(p.shape[:-2] + (2 * r - 1, p.shape[-1]), dtype=self._cdtype)
-        t.real[..., r - 1:, :] = p[..., :r, :]
-        t.imag[..., r - 1:, :] = p[..., r:, :]
-        t.real[..., : r - 1, :] = p[..., r - 1:0:-1, :]
-        np.negative(p[..., 2 * r - 1:r:-1, :], out=t.imag[..., : r - 1, :])
-        return (t @ self._axt) * self._m1
+        q = p @ self._ax_ri  # (..., 2r, 2c): [P_re A_re, P_re A_im; P_im A_re, P_im A_im]
+        c = q.shape[-1] // 2
+        rr, ri, ir, ii = q[..., :r, :c], q[..., :r, c:], q[..., r:, :c], q[..., r:, c:]
+        t = np.empty(q.shape[:-2] + (2 * r - 1, c), dtype=self._cdtype)
+        np.subtract(rr, ii, out=t.real[..., r - 1:, :])  # rows at f_y >= 0: P A
+        np.add(ri, ir, out=t.imag[..., r - 1:, :])
+        np.add(rr[..., r - 1:0:-1, :], ii[..., r - 1:0:-1, :], out=t.real[..., :r - 1, :])  # f_y < 0: conj(P) A
+        np.subtract(ri[..., r - 1:0:-1, :], ir[..., r - 1:0:-1, :], out=t.imag[..., :r - 1, :])
+        t *= self._m1
+        return t
 
     def __call__(self, image):
         """I_- at the dark-hole grid (all grid points; use :attr:`inside` to select).
