@@ -170,24 +170,45 @@ class FrozenFlowScreen:
         speed = float(np.hypot(*self.velocity))
         return np.inf if speed == 0 else self.n_screen * self.pixel / speed
 
+    @staticmethod
+    def _hermitian_half(full, axis):
+        """The half spectrum whose real inverse FFT is ``Re(ifft(full))`` along ``axis``:
+        ``(X(k) + conj X(-k)) / 2`` for 0 <= k < N/2 (the real part of a series' DFT is the
+        series' Hermitian part's), and the Nyquist bin X(N/2) as it is (N even): it is its own
+        pair, and a real inverse transform keeps its real part after the shift's ramp."""
+        x = np.moveaxis(full, axis, -1)
+        n = x.shape[-1]
+        k = np.arange(n // 2 + 1)
+        half = 0.5 * (x[..., k] + np.conj(x[..., (n - k) % n]))
+        if n % 2 == 0:
+            half[..., -1] = x[..., n // 2]
+        return np.moveaxis(half, -1, axis)
+
     def _window(self, t):
         shift = -self.velocity * t / self.pixel  # s(x - v t): shift in pixels, (x, y)
-        ramp_y = np.exp(2j * np.pi * self._k * shift[1])
-        ramp_x = np.exp(2j * np.pi * self._k * shift[0])
         n = self.n_pupil
         cdt = self._cdtype
-        if self.velocity[1] == 0:
-            # Wind along x: the inverse FFT along y (pupil rows kept) does not depend on t.
+        half = self.n_screen // 2 + 1
+        if self.velocity[1] == 0 or self.velocity[0] == 0:
+            # Wind along x (or y): the inverse FFT across the wind (pupil rows kept) does not
+            # depend on t; along the wind the screen is real, so only the Hermitian half of its
+            # spectrum is shifted (the ramp e^{2 pi i k s} of k and -k are conjugates; the
+            # Nyquist bin's real part is what a real transform keeps) and transformed back by
+            # one real inverse FFT of n_screen points per pupil row.
+            along = 1 if self.velocity[1] == 0 else 0
             if self._rows is None:
-                self._rows = np.fft.ifft(self._spec, axis=0)[:n].astype(cdt)
-            x = self._rows * ramp_x.astype(cdt)[None, :]
-            return scipy.fft.ifft(x, axis=1, overwrite_x=True, workers=1)[:, :n].real.astype(float)
-        if self.velocity[0] == 0:
-            if self._cols is None:
-                self._cols = np.fft.ifft(self._spec, axis=1)[:, :n].astype(cdt)
-            x = self._cols * ramp_y.astype(cdt)[:, None]
-            return scipy.fft.ifft(x, axis=0, overwrite_x=True, workers=1)[:n].real.astype(float)
+                across = np.fft.ifft(self._spec, axis=1 - along)
+                across = across[:n] if along == 1 else across[:, :n]
+                self._rows = self._hermitian_half(across, along).astype(cdt)
+            ramp = np.exp(2j * np.pi * self._k[:half] * shift[1 - along]).astype(cdt)
+            if self.n_screen % 2 == 0:
+                ramp[-1] = np.exp(-1j * np.pi * shift[1 - along])  # fftfreq's Nyquist is -1/2
+            x = self._rows * (ramp[None, :] if along == 1 else ramp[:, None])
+            out = scipy.fft.irfft(x, n=self.n_screen, axis=along, overwrite_x=True, workers=1)
+            return (out[:, :n] if along == 1 else out[:n]).astype(float)
         # Inverse FFT along y, keep the pupil rows, then along x for those rows only.
+        ramp_y = np.exp(2j * np.pi * self._k * shift[1])
+        ramp_x = np.exp(2j * np.pi * self._k * shift[0])
         rows = np.fft.ifft(self._spec * ramp_y[:, None], axis=0)[:n]
         return np.fft.ifft(rows * ramp_x[None, :], axis=1)[:, :n].real
 

@@ -13,7 +13,7 @@ Defaults: throughput 0.1 (telescope + AO + instrument optics), QE 0.8.
 
 import numpy as np
 
-from ._photon_kernels import cumulative_counts, place_photons
+from ._photon_kernels import invert_counts
 
 __all__ = ["H_BAND_ZERO_POINT", "photons_per_frame", "add_photon_noise"]
 
@@ -47,17 +47,12 @@ def add_photon_noise(image, n_photons, rng):
     """Poisson photo-electron counts for a noiseless image.
 
     Every pixel's count is Poisson with mean ``max(image, 0) * n_photons``, independently of
-    the others. Drawn as the photons themselves: their number is Poisson with the whole mean
-    count Lambda, and each lands on pixel p with probability lambda_p / Lambda; the counts of
-    the pixels are then independent Poisson variables of means lambda_p (the splitting of a
-    Poisson process: Kingman 1993, *Poisson Processes*, section 5.1). The photons' positions on
-    [0, Lambda) are drawn already sorted, as the normalised partial sums of N + 1 standard
-    exponentials (the order statistics of N uniforms: Devroye 1986, *Non-Uniform Random
-    Variate Generation*, section V.2.2), and counted against the running sum of the means in
-    one pass (:mod:`fastscc_ctrl.scc._photon_kernels`). The work grows with the pixels and the
-    photons, not with a per-pixel Poisson draw: behind a coronagraph almost every pixel has a
+    the others, drawn by inversion from one uniform variate per pixel
+    (:mod:`fastscc_ctrl.scc._photon_kernels`): behind a coronagraph almost every pixel has a
     mean far below one photon (6,539 photons on 352 x 352 pixels at m_H = 0 in the paper's
-    set-up), 0.3 ms a frame against ``Generator.poisson``'s 3.1 ms.
+    set-up) and is decided by one comparison. The pixels of mean above
+    :data:`~fastscc_ctrl.scc._photon_kernels.INVERSION_LIMIT` are drawn by ``rng.poisson``
+    after them. A count does not decrease when its mean grows, for the same stream.
 
     Parameters
     ----------
@@ -76,10 +71,9 @@ def add_photon_noise(image, n_photons, rng):
     if not isinstance(rng, np.random.Generator):
         raise ValueError("rng must be a numpy.random.Generator when photon_noise is on")
     image = np.asarray(image, dtype=np.float64)
-    cum, total = cumulative_counts(image, n_photons)
-    if not np.isfinite(total):
+    counts, bright = invert_counts(image, n_photons, rng.random(image.size))
+    if bright is None or (bright.size and not np.all(np.isfinite(image.flat[bright]))):
         raise ValueError("image must be finite for photon noise")
-    n = int(rng.poisson(total))
-    spacings = np.cumsum(rng.standard_exponential(n + 1))
-    counts = place_photons(cum, spacings[:n] * (total / spacings[n]))
+    if bright.size:
+        counts[bright] = rng.poisson(image.flat[bright] * n_photons)
     return np.divide(counts.reshape(image.shape), n_photons, dtype=np.float64)
