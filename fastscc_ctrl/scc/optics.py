@@ -327,6 +327,8 @@ class OpticalTrain:
                     "d_t": np.ascontiguousarray(m["d"].T),
                     "d_ph_y": m["d_ph_y"],
                     "d_ph_x_t": np.ascontiguousarray(m["d_ph_x"].T),
+                    # the pupil's and the pinhole's right-hand MFTs stacked: one product for both
+                    "d_cat_t": np.ascontiguousarray(np.concatenate([m["d"].T, m["d_ph_x"].T], axis=0)),
                 }
             )
 
@@ -469,14 +471,20 @@ class OpticalTrain:
             lyot = m["b"] @ g @ m["b_t"]
             lyot += e
             lyot *= self._stop_r
-            det = m["d"] @ lyot @ m["d_t"]
             if pinhole:
+                # D L D^T + D_ph P D_ph_x^T = [D L, D_ph P] [D^T; D_ph_x^T]: one product
                 ph = m["b_ph_y"] @ g @ m["b_ph_x_t"]
                 ph *= self._pinhole_r
-                det += m["d_ph_y"] @ ph @ m["d_ph_x_t"]
-            re, im = det.real, det.imag
-            inten = re * re
-            inten += im * im
+                n_l = lyot.shape[-1]
+                left = np.empty((m["d"].shape[0], n_l + ph.shape[-1]), dtype=self.dtype)
+                np.matmul(m["d"], lyot, out=left[:, :n_l])
+                np.matmul(m["d_ph_y"], ph, out=left[:, n_l:])
+                det = left @ m["d_cat_t"]
+            else:
+                det = m["d"] @ lyot @ m["d_t"]
+            parts = det.view(rdt)  # real and imaginary parts interleaved along the last axis
+            inten = np.square(parts[:, 0::2])
+            inten += np.square(parts[:, 1::2])
             if k == 0:
                 out[...] = inten
                 out *= w

@@ -258,6 +258,7 @@ class SideLobeSensor:
         self._bxt = (np.exp(2j * np.pi * np.outer(self.u, f[cols] - sep)) / n).T.astype(cdt)
         self.dtype = np.dtype(dtype)
         self._ay = (np.exp(-2j * np.pi * np.outer(f[rows], ud)) * w).astype(cdt)  # (2r - 1, n): all lobe rows
+        self._ay_t_ri = np.ascontiguousarray(np.hstack([self._ay.T.real, -self._ay.T.imag]), dtype=dtype)
         # Positions of (Re, Im) of each inside point in the complex grid read as real pairs.
         inside = np.flatnonzero(self.inside.ravel())
         self._gather = np.empty(2 * inside.size, dtype=np.intp)
@@ -335,7 +336,9 @@ class SideLobeSensor:
         points (0 elsewhere), ``weights @ vector(X) = Re sum(C o z)``, and moving the products to
         C gives ``g = Re(A_y^T ((B_y^T C B_x) o m1) A_x)``. Row k of a reconstructor matrix
         gives the pixels' weights in coefficient k (the photon-noise propagation of
-        :mod:`fastscc_ctrl.scc.noise`).
+        :mod:`fastscc_ctrl.scc.noise`). Only the real part is formed: with H = D A_x,
+        ``Re(A_y^T H) = [Re A_y^T, -Im A_y^T] [Re H; Im H]``, one real product of half the work
+        of the complex one.
 
         Parameters
         ----------
@@ -351,7 +354,8 @@ class SideLobeSensor:
         c = np.zeros(w.shape[:-1] + self.inside.shape, dtype=self._cdtype)
         c[..., self.inside] = w[..., :k] - 1j * w[..., k:]
         d = (self._by.T @ c @ self._bxt.T) * self._m1
-        return (self._ay.T @ d @ self._axt.T).real
+        h = d @ self._axt.T  # (..., 2r - 1, n)
+        return self._ay_t_ri @ np.concatenate([h.real, h.imag], axis=-2).astype(self.dtype, copy=False)
 
     def interleaved_vector(self, image):
         """The I_- vector as ``[Re_0, Im_0, Re_1, Im_1, ...]`` (the order an RTC reads).
