@@ -218,7 +218,8 @@ class SideLobeSensor:
     frequencies ``-f_y .. f_y`` about 0 and the image is real, so ``A_y @ image`` is computed
     for f_y >= 0 only, as one real matrix product with ``[Re A_y; Im A_y]``, and its rows at
     -f_y are the complex conjugates of those at +f_y: half the work of the first, largest
-    product (n_det^2 x rows).
+    product (n_det^2 x rows); the second is one more real product that gives both halves
+    (:meth:`lobe`).
 
     Parameters
     ----------
