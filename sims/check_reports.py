@@ -45,12 +45,12 @@ REPORTS = {
     "lqg": ("python sims/lqg_study.py --force", "not timed"),
     "modal_verification": ("python sims/modal_verification.py --force", "not timed"),
     "adaptive": ("python sims/adaptive_report.py --force", "7 min"),
-    "calibration": ("python sims/scc_calibration.py --force", "10 min"),
-    "closed_loop": ("python sims/scc_closed_loop.py --force --jobs 2", "~10 min"),
+    "calibration": ("python sims/scc_calibration.py --force", "3 min"),
+    "closed_loop": ("python sims/scc_closed_loop.py --force --jobs 2", "~3-4 min"),
     "fig6": ("python sims/fig6_study.py --force", "~70 min"),
-    "closed_loop/magnitudes": ("python sims/scc_magnitudes.py --force --jobs 2", "~12 min"),
-    "synthesis/scc": ("python sims/scc_synthesis.py --force", "not timed"),
-    "adaptive/scc": ("python sims/scc_adaptive.py --force", "not timed"),
+    "closed_loop/magnitudes": ("python sims/scc_magnitudes.py --force --jobs 2", "~11 min"),
+    "synthesis/scc": ("python sims/scc_synthesis.py --force", "~9 min"),
+    "adaptive/scc": ("python sims/scc_adaptive.py --force", "~10 min"),
 }
 QUICK = ("demo", "gains", "margins", "synthesis", "fpm")
 

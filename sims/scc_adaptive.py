@@ -14,7 +14,7 @@ Usage::
 
     python sims/scc_adaptive.py [--out reports/adaptive/scc] [--seed 1] [--quick] [--force]
 
-About eight minutes on 2 cores (``--quick``: the 16 x 16-actuator configuration, 9 blocks of
+About ten minutes on 2 cores (``--quick``: the 16 x 16-actuator configuration, 9 blocks of
 256 frames, under a minute).
 """
 

@@ -11,7 +11,7 @@ Usage::
 
     python sims/scc_calibration.py [--out reports/calibration] [--force] [--closed-loop-frames 500]
 
-Takes about 10 minutes on 2 cores (the closed-loop scan: 16 loops of 500 frames).
+Takes about 3 minutes on 2 cores (the closed-loop scan: 16 loops of 500 frames).
 """
 
 import argparse

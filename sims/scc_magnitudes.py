@@ -23,7 +23,7 @@ Usage::
 
     python sims/scc_magnitudes.py [--jobs 2] [--force] [--summary-only]
 
-About 2 minutes per run (12 runs: 12 minutes with ``--jobs 2`` here).
+About 1-2 minutes per run (12 runs: 11 minutes with ``--jobs 2`` here).
 """
 
 import argparse
