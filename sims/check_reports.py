@@ -47,7 +47,7 @@ REPORTS = {
     "adaptive": ("python sims/adaptive_report.py --force", "7 min"),
     "calibration": ("python sims/scc_calibration.py --force", "3 min"),
     "closed_loop": ("python sims/scc_closed_loop.py --force --jobs 2", "~3-4 min"),
-    "fig6": ("python sims/fig6_study.py --force", "~70 min"),
+    "fig6": ("python sims/fig6_study.py --force", "~40 min"),
     "closed_loop/magnitudes": ("python sims/scc_magnitudes.py --force --jobs 2", "~11 min"),
     "synthesis/scc": ("python sims/scc_synthesis.py --force", "~9 min"),
     "adaptive/scc": ("python sims/scc_adaptive.py --force", "~10 min"),
