@@ -46,6 +46,16 @@ def _timed(plan, out, **kw):
     return time.perf_counter() - t0, res
 
 
+def _warm_sweep(cluster, plan, out):
+    """The sweep timed on ``cluster`` once its workers have imported the package."""
+    from distributed import Client
+
+    with Client(cluster, set_as_default=False) as client:
+        client.run(importlib.import_module, "fastscc_ctrl.sweep.targets")
+        client.run(importlib.import_module, "fastscc_ctrl.demo")
+    return _timed(plan, out, scheduler=cluster.scheduler_address)
+
+
 @contextlib.contextmanager
 def _one_thread():
     """BLAS, FFT workers and compiled kernels on one thread, as in a worker (its nanny's
@@ -100,7 +110,7 @@ def main():
     ap.add_argument("--points", type=int, default=8, help="grid points (default 8)")
     ap.add_argument("--workers", type=int, default=2, help="cluster workers (default 2)")
     args = ap.parse_args()
-    from distributed import Client, LocalCluster
+    from distributed import LocalCluster
 
     load_before = os.getloadavg()[0]
     cap = capacity(args.workers)
@@ -114,19 +124,13 @@ def main():
         t_cluster, cluster = _timed(plan, tmp / "cluster", workers=args.workers)
         _check(serial, cluster)
         with local_cluster(args.workers) as lc:
-            with Client(lc, set_as_default=False) as client:  # workers import the package now
-                client.run(importlib.import_module, "fastscc_ctrl.sweep.targets")
-                client.run(importlib.import_module, "fastscc_ctrl.demo")
-            t_warm, warm = _timed(plan, tmp / "warm", scheduler=lc.scheduler_address)
+            t_warm, warm = _warm_sweep(lc, plan, tmp / "warm")
         _check(serial, warm)
         # the same warm cluster with distributed's own worker environment (its nanny's fixed
         # MALLOC_TRIM_THRESHOLD_), which local_cluster leaves out
         with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                           dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR) as lc:
-            with Client(lc, set_as_default=False) as client:
-                client.run(importlib.import_module, "fastscc_ctrl.sweep.targets")
-                client.run(importlib.import_module, "fastscc_ctrl.demo")
-            t_nanny, nanny = _timed(plan, tmp / "nanny", scheduler=lc.scheduler_address)
+            t_nanny, nanny = _warm_sweep(lc, plan, tmp / "nanny")
         _check(serial, nanny)
     print(f"demo sweep, {args.points} points (default demo configuration), "
           f"{args.workers} workers; {len(os.sched_getaffinity(0))} CPUs, 1-min load average "

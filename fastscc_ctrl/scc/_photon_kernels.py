@@ -35,8 +35,11 @@ def _invert(image, scale, u, limit, counts, bright):  # pragma: no cover - compi
             if not v <= 0.0:  # NaN
                 finite = False
             continue
+        if v == np.inf:
+            finite = False
+            continue
         lam = v * scale
-        if not lam <= limit:  # a bright pixel (or an infinite mean): the caller's
+        if not lam <= limit:  # a bright pixel: the caller's
             bright[n_bright] = p
             n_bright += 1
             continue
@@ -74,7 +77,8 @@ def invert_counts(image, scale, uniforms, limit=INVERSION_LIMIT):
     counts : ndarray (image.size,) of int64
         0 at the pixels returned in ``bright``.
     bright : ndarray of intp or None
-        The flat indices of the pixels of mean above ``limit``; None where the image holds NaN.
+        The flat indices of the pixels of mean above ``limit``; None where the image holds NaN
+        or infinity.
     """
     flat = np.ascontiguousarray(image, dtype=np.float64).reshape(-1)
     counts = np.empty(flat.size, dtype=np.int64)

@@ -150,7 +150,7 @@ class FrozenFlowScreen:
         self.n_screen = screen_size * n
         self.pixel = config.diameter / n
         self.velocity = wind_vector(config.wind_speed, config.wind_direction_deg)
-        self._rows = self._cols = None
+        self._across = None  # the wind-independent transform across the wind, made once
         spec = _power_law_spectrum(self.n_screen, config.atmosphere_exponent, rng)
         # Scale so that the rms over the pupil window at t = 0 equals atmosphere_rms.
         x = (np.arange(n) - (n - 1) / 2) / n
@@ -162,7 +162,7 @@ class FrozenFlowScreen:
         first = first - first[sel].mean()
         std = np.sqrt(np.mean(first[sel] ** 2))
         self._spec = spec * (config.atmosphere_rms / std if std > 0 else 0.0)
-        self._rows = self._cols = None
+        self._across = None  # the wind-independent transform across the wind, made once
 
     @property
     def wrap_time(self):
@@ -196,14 +196,14 @@ class FrozenFlowScreen:
             # Nyquist bin's real part is what a real transform keeps) and transformed back by
             # one real inverse FFT of n_screen points per pupil row.
             along = 1 if self.velocity[1] == 0 else 0
-            if self._rows is None:
+            if self._across is None:
                 across = np.fft.ifft(self._spec, axis=1 - along)
                 across = across[:n] if along == 1 else across[:, :n]
-                self._rows = self._hermitian_half(across, along).astype(cdt)
+                self._across = self._hermitian_half(across, along).astype(cdt)
             ramp = np.exp(2j * np.pi * self._k[:half] * shift[1 - along]).astype(cdt)
             if self.n_screen % 2 == 0:
                 ramp[-1] = np.exp(-1j * np.pi * shift[1 - along])  # fftfreq's Nyquist is -1/2
-            x = self._rows * (ramp[None, :] if along == 1 else ramp[:, None])
+            x = self._across * (ramp[None, :] if along == 1 else ramp[:, None])
             out = scipy.fft.irfft(x, n=self.n_screen, axis=along, overwrite_x=True, workers=1)
             return (out[:, :n] if along == 1 else out[:n]).astype(float)
         # Inverse FFT along y, keep the pupil rows, then along x for those rows only.

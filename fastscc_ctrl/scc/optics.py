@@ -326,7 +326,6 @@ class OpticalTrain:
                     "d": m["d"],
                     "d_t": np.ascontiguousarray(m["d"].T),
                     "d_ph_y": m["d_ph_y"],
-                    "d_ph_x_t": np.ascontiguousarray(m["d_ph_x"].T),
                     # the pupil's and the pinhole's right-hand MFTs stacked: one product for both
                     "d_cat_t": np.ascontiguousarray(np.concatenate([m["d"].T, m["d_ph_x"].T], axis=0)),
                 }

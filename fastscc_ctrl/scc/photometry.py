@@ -72,7 +72,7 @@ def add_photon_noise(image, n_photons, rng):
         raise ValueError("rng must be a numpy.random.Generator when photon_noise is on")
     image = np.asarray(image, dtype=np.float64)
     counts, bright = invert_counts(image, n_photons, rng.random(image.size))
-    if bright is None or (bright.size and not np.all(np.isfinite(image.flat[bright]))):
+    if bright is None:
         raise ValueError("image must be finite for photon noise")
     if bright.size:
         counts[bright] = rng.poisson(image.flat[bright] * n_photons)

@@ -258,8 +258,8 @@ class SideLobeSensor:
         self._by = (np.exp(2j * np.pi * np.outer(self.v, f[rows])) / n).astype(cdt)
         self._bxt = (np.exp(2j * np.pi * np.outer(self.u, f[cols] - sep)) / n).T.astype(cdt)
         self.dtype = np.dtype(dtype)
-        self._ay = (np.exp(-2j * np.pi * np.outer(f[rows], ud)) * w).astype(cdt)  # (2r - 1, n): all lobe rows
-        self._ay_t_ri = np.ascontiguousarray(np.hstack([self._ay.T.real, -self._ay.T.imag]), dtype=dtype)
+        ay = (np.exp(-2j * np.pi * np.outer(f[rows], ud)) * w).astype(cdt)  # (2r - 1, n): all lobe rows
+        self._ay_t_ri = np.ascontiguousarray(np.hstack([ay.T.real, -ay.T.imag]), dtype=dtype)  # the adjoint's
         # Positions of (Re, Im) of each inside point in the complex grid read as real pairs.
         inside = np.flatnonzero(self.inside.ravel())
         self._gather = np.empty(2 * inside.size, dtype=np.intp)
