@@ -98,6 +98,8 @@ def figure_scc_adaptive(result):
         for b in _changes(rows):
             ax.axvline(b * t_blk, color="0.5", lw=0.8, ls="-.")
         ax.grid(True, which="both", alpha=0.3)
+    lo, hi = ax_r.get_ylim()
+    ax_r.set_ylim(lo, hi * (hi / lo) ** 0.12)  # a band above the curves for the regimes' labels (log axis)
     for b in _changes(rows):
         ax_r.annotate(rows[b]["conditions"], (b * t_blk, 1.0), xycoords=("data", "axes fraction"),
                       xytext=(3, -12), textcoords="offset points", fontsize=8, color="0.3")
