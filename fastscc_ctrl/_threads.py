@@ -17,14 +17,22 @@ PSD of 1,024 modes x 2,000 frames (kernel, FFT, kernel per block of modes) took 
 against 40 ms with ``OMP_WAIT_POLICY=active`` (``python benchmarks/bench_gains.py``); a very short
 kernel pays the workers' wake-up instead (tens of us a call); a kernel's results do not depend on
 it.
+
+:func:`parallel_map` runs independent items of work on a shared pool of threads: for work that
+releases the interpreter's lock (BLAS products, numpy's element-wise loops, FFTs, compiled
+kernels declared ``nogil``), e.g. the frames of a batch of SCC images, each computed exactly as
+it would be alone, so that its result does not depend on the number of threads.
 """
 
+import concurrent.futures
+import functools
+import numbers
 import os
 import threading
 
 import numba
 
-__all__ = ["n_threads", "compiled_threads"]
+__all__ = ["n_threads", "compiled_threads", "parallel_map", "check_threads"]
 
 
 def n_threads():
@@ -72,3 +80,68 @@ def compiled_threads():
 
 _POOL_LOCK = threading.Lock()
 _POOL_STARTED = False
+
+
+def check_threads(threads, name="threads"):
+    """Validate a thread count.
+
+    Parameters
+    ----------
+    threads : int
+        Threads, >= 1.
+    name : str
+        What the caller calls it, for the error message.
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    ValueError
+        Not an integer >= 1.
+    """
+    if isinstance(threads, bool) or not isinstance(threads, (int, numbers.Integral)) or threads < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {threads!r}")
+    return int(threads)
+
+
+def parallel_map(fn, items, threads):
+    """``[fn(x) for x in items]``, the items shared among up to ``threads`` threads.
+
+    The threads are a pool kept for the process (one per thread count asked for, started on
+    first use). Serial with one worker or one item, and inside a task of a pool: a task that
+    maps again runs its own map (no nesting, no deadlock).
+
+    Parameters
+    ----------
+    fn : callable
+        Called once per item; it should release the interpreter's lock for most of its time
+        (module docstring), or the threads only take turns.
+    items : iterable
+    threads : int
+        Threads at most (>= 1).
+
+    Returns
+    -------
+    list
+        The results in the order of ``items``; the first exception an item raised is raised.
+    """
+    items = list(items)
+    n = min(int(threads), len(items))
+    if n <= 1 or getattr(_LOCAL, "in_pool", False):
+        return [fn(x) for x in items]
+    return list(_pool(n).map(fn, items))
+
+
+def _mark_pool_thread():
+    _LOCAL.in_pool = True
+
+
+@functools.lru_cache(maxsize=None)
+def _pool(n):
+    return concurrent.futures.ThreadPoolExecutor(n, thread_name_prefix="fastscc_ctrl",
+                                                 initializer=_mark_pool_thread)
+
+
+_LOCAL = threading.local()

@@ -61,7 +61,8 @@ def main(argv=None):
             config = config.relative_to(Path.cwd()) if config.is_relative_to(Path.cwd()) else config
             argvs.append(["simulate", str(config), "--out", str(folder), "--seed", str(args.seed)]
                          + (["--force"] if args.force else []))
-        os.environ["OMP_NUM_THREADS"] = "1"
+        if args.jobs > 1:  # the runs share the cores; one run alone shares its frames among them
+            os.environ["OMP_NUM_THREADS"] = "1"
         with ProcessPoolExecutor(args.jobs) as pool:
             codes = list(pool.map(cli_main, argvs))
         if any(codes):

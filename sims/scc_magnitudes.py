@@ -221,7 +221,8 @@ def main(argv=None):
         runs_dir.mkdir(parents=True, exist_ok=True)
         from fastscc_ctrl._atomic import atomic_path
 
-        os.environ["OMP_NUM_THREADS"] = "1"
+        if args.jobs > 1:  # the runs share the cores; one run alone shares its frames among them
+            os.environ["OMP_NUM_THREADS"] = "1"
         with ProcessPoolExecutor(args.jobs) as pool:
             for key, res in zip(todo, pool.map(_one, todo)):
                 with atomic_path(runs_dir / f"{_run_name(*key)}.json", force=True) as tmp:

@@ -32,3 +32,38 @@ def test_pool_starts_passive_and_leaves_the_environment_as_it_was(policy):
         pytest.skip(f"numba's threading layer is {layer}, not OpenMP")
     expected = "PASSIVE" if policy is None else "ACTIVE"
     assert f"OMP_WAIT_POLICY = '{expected}'" in out.stderr
+
+
+def test_parallel_map_keeps_order_runs_nested_maps_and_raises():
+    import threading
+
+    from fastscc_ctrl._threads import parallel_map
+
+    seen = set()
+
+    def square(x):
+        seen.add(threading.current_thread().name)
+        return x * x
+
+    assert parallel_map(square, range(50), 2) == [x * x for x in range(50)]
+    assert any(name.startswith("fastscc_ctrl") for name in seen)  # the pool's threads did the work
+    # a task that maps again runs its own map (a pool of two whose tasks wait on it would hang)
+    nested = parallel_map(lambda x: parallel_map(lambda y: (x, y), range(3), 2), range(4), 2)
+    assert nested == [[(x, y) for y in range(3)] for x in range(4)]
+    assert parallel_map(square, [], 2) == []
+
+    def fail(x):
+        if x == 3:
+            raise KeyError(x)
+        return x
+
+    with pytest.raises(KeyError):
+        parallel_map(fail, range(6), 2)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2", None])
+def test_check_threads_refuses_a_bad_count(bad):
+    from fastscc_ctrl._threads import check_threads
+
+    with pytest.raises(ValueError, match=r"threads must be an integer >= 1"):
+        check_threads(bad)

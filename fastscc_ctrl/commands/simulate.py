@@ -3,7 +3,7 @@
 import sys
 from pathlib import Path
 
-from ._common import SEED_HELP, add_common_options, command_line, nonnegative_int, print_json
+from ._common import SEED_HELP, add_common_options, command_line, nonnegative_int, positive_int, print_json
 
 __all__ = ["add_parser", "run", "output_files"]
 
@@ -28,6 +28,9 @@ def add_parser(subparsers):
                    help="simulation parameters (sims/configs/paper.toml, sims/configs/quick.toml)")
     p.add_argument("--out", metavar="DIR", help="write the report and data files into DIR")
     p.add_argument("--seed", type=nonnegative_int, default=1, help=SEED_HELP)
+    p.add_argument("--threads", type=positive_int, metavar="N",
+                   help="threads for the images, photon noise and reconstructions of a frame's loops, an "
+                   "integer >= 1 (default: the CPUs this process may use); the results do not depend on it")
     add_common_options(p, json_help="print the results as one JSON object (contrast_dh, photon_noise_limit, "
                        "n_frames, wall_s, ...)", force_help="overwrite existing files in --out")
     p.set_defaults(func=run)
@@ -72,13 +75,13 @@ def run(args):
         names = output_files(config)
         check_report_dir(args.out, names, args.force)  # before any work
         with staged_dir(args.out, names, args.force) as tmp:
-            summary, data = simulate(config, args.seed, tmp, progress=True)
+            summary, data = simulate(config, args.seed, tmp, progress=True, threads=args.threads)
             write_outputs(tmp, summary, data)
             write_closed_loop_figures(tmp, summary, data, config)
             (tmp / "README.md").write_text(closed_loop_markdown(summary, config, command_line(args),
                                                                data["load_average"]))
     else:
-        summary, _ = simulate(config, args.seed, None, progress=True)
+        summary, _ = simulate(config, args.seed, None, progress=True, threads=args.threads)
     summary = jsonable(summary)
     if args.json:
         print_json({k: summary[k] for k in JSON_KEYS})

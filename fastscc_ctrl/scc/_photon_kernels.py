@@ -10,7 +10,8 @@ p_k = p_{k-1} lambda / k from p_0 = exp(-lambda) (Devroye 1986, *Non-Uniform Ran
 Generation*, section X.3.2). A count is a non-decreasing function of its pixel's mean for a
 fixed variate, so two nearly equal images given the same stream get nearly the same counts
 (the common random numbers of paired loops and sweeps). Pixels of mean above :data:`INVERSION_LIMIT`
-are listed for the caller, which draws them with ``Generator.poisson``.
+are listed for the caller, which draws them with ``Generator.poisson``. The kernel releases the
+interpreter's lock: the loops of a closed-loop frame draw their noise on threads at once.
 """
 
 import math
@@ -24,7 +25,7 @@ __all__ = ["invert_counts", "INVERSION_LIMIT"]
 INVERSION_LIMIT = 30.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _invert(image, scale, u, limit, counts, bright):  # pragma: no cover - compiled
     n_bright = 0
     finite = True

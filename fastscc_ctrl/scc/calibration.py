@@ -34,6 +34,7 @@ import time
 
 import numpy as np
 
+from .._threads import parallel_map
 from .aberrations import modal_variance
 from .dm import DeformableMirror
 from .optics import pupil_support
@@ -239,7 +240,7 @@ def propagated_variance(optics, weights, mean_image, n_photons, batch=256):
     n_photons : float
         Photo-electrons per frame entering the optics.
     batch : int
-        Rows computed at once.
+        Rows computed at once (the batches shared among :attr:`OpticalTrain.threads`).
 
     Returns
     -------
@@ -249,9 +250,12 @@ def propagated_variance(optics, weights, mean_image, n_photons, batch=256):
     image = np.clip(np.asarray(mean_image, float), 0, None).ravel()
     w = np.asarray(weights, float)
     out = np.empty(w.shape[0])
-    for lo in range(0, w.shape[0], batch):
-        rows = w[lo:lo + batch]
-        out[lo:lo + rows.shape[0]] = (sensor.adjoint(rows).reshape(rows.shape[0], -1) ** 2) @ image
+
+    def rows(lo):  # a batch, on the optics' threads (each batch as alone)
+        r = w[lo:lo + batch]
+        out[lo:lo + r.shape[0]] = (sensor.adjoint(r).reshape(r.shape[0], -1) ** 2) @ image
+
+    parallel_map(rows, range(0, w.shape[0], batch), optics.threads)
     return out / n_photons
 
 

@@ -45,6 +45,7 @@ import zlib
 
 import numpy as np
 
+from .._threads import check_threads, n_threads, parallel_map
 from .aberrations import FrozenFlowScreen, static_aberrations
 from .atmosphere import make_atmosphere_model
 from .calibration import calibrate
@@ -213,13 +214,26 @@ class ClosedLoopEngine:
     duration : float, optional
         Seconds of atmosphere the runs will need (default: the open and closed loops of
         ``config``).
+    threads : int, optional
+        Threads (>= 1) for what the loops of a frame do apart, and for the calibration's probe
+        images: the images of every segment of every loop, each loop's photon noise and its
+        reconstruction (:func:`fastscc_ctrl._threads.parallel_map`; every result is the same
+        for any number of threads). Default :func:`fastscc_ctrl._threads.n_threads`. Meant to
+        run with BLAS on one thread (``threadpoolctl``), as the studies do.
+
+    Attributes
+    ----------
+    threads : int
+        The threads a frame's loops are shared among: ``threads``, or 1 where a frame is too
+        small to share (:meth:`OpticalTrain.useful_threads`).
     """
 
-    def __init__(self, config, seed, duration=None):
+    def __init__(self, config, seed, duration=None, threads=None):
         self.prof = dict.fromkeys(("calibration", "atmosphere", "optics", "photon_noise", "real_time",
                                    "contrast", "gain_maps", "other"), 0.0)
         c = config.scc
         self.config = config
+        threads = n_threads() if threads is None else check_threads(threads)
         self.ts = c.frame_time
         ss = np.random.SeedSequence(seed)
         # the first two children of the seed; the third is the root of the loops' noise streams
@@ -239,9 +253,10 @@ class ClosedLoopEngine:
         t0 = time.perf_counter()
         if config.static_aberrations:
             opd0, amp0 = static_aberrations(c, pupil_support(c), rng_static)
-            self.system = SCCSystem(c, opd0, amp0)
+            self.system = SCCSystem(c, opd0, amp0, threads=threads)
         else:
-            self.system = SCCSystem(c)
+            self.system = SCCSystem(c, threads=threads)
+        self.threads = self.system.optics.useful_threads(threads)
         self.mean_image = None
         if c.reconstructor == "map":
             # the open loop's long exposure, whose photon noise the MAP reconstructor weighs: the
@@ -319,14 +334,9 @@ class ClosedLoopEngine:
         """
         system, modes, prof = self.system, self.modes, self.prof
         t1 = time.perf_counter()
-        # the segments of a loop (split at the DM update) and of an open loop (module docstring);
-        # the atmosphere at every segment midpoint of the frame, in time order
+        # the segments of a loop (split at the DM update) and of an open loop (module docstring)
         segs = [(self.mid_open, self.weight_open) if r.controller is None else (self.mid, self.weight) for r in runs]
-        mids = sorted({float(m) for mid, _ in segs for m in mid})
-        t = [k * self.ts + m for m in mids]
-        if self.atm_time is not None:
-            t = [self.atm_time(x) for x in t]
-        screen = {m: self.atm.opd(x) + self.static for m, x in zip(mids, t)}
+        screen = self._screens(k, {float(m) for mid, _ in segs for m in mid})
         t2 = time.perf_counter()
         opd = []
         for r, (mid, _) in zip(runs, segs):
@@ -343,15 +353,14 @@ class ClosedLoopEngine:
             start += mid.size
         t3 = time.perf_counter()
         if self.config.photon_noise:
-            n_ph = system.n_photons * self.photon_scale
-            noisy = np.stack([add_photon_noise(clean[i], n_ph, r.rng) for i, r in enumerate(runs)])
+            noisy = np.stack(parallel_map(lambda i: add_photon_noise(clean[i], self._n_ph(), runs[i].rng),
+                                          range(len(runs)), self.threads))
         else:
             noisy = clean
         t4 = time.perf_counter()
-        out = []
-        for i, r in enumerate(runs):
-            y = r.rt.coefficients(noisy[i].astype(np.float32))
-            out.append(y)
+        out = parallel_map(lambda i: runs[i].rt.coefficients(noisy[i].astype(np.float32)), range(len(runs)),
+                           self.threads)
+        for r, y in zip(runs, out):
             if r.controller is not None:
                 yc, ys = modes.split_pairs(y)
                 r.last_u = modes.join_pairs(r.cos_state.step(yc), r.sin_state.step(ys))
@@ -364,6 +373,80 @@ class ClosedLoopEngine:
         prof["photon_noise"] += t4 - t3
         prof["real_time"] += t5 - t4
         return clean, noisy, out
+
+    def open_loop_frames(self, runs, first_frame, n):
+        """Frames ``first_frame`` .. ``first_frame + n - 1`` of open loops at once.
+
+        No frame of an open loop depends on the one before (its DM stays flat), so the block's
+        images are shared among the engine's threads together, the photon noise is drawn frame
+        after frame from each loop's stream, and the reconstructions of all the block's frames
+        are shared again: the same numbers as ``n`` calls of :meth:`frame`, in less time.
+
+        Parameters
+        ----------
+        runs : list of ClosedLoopRun
+            Open loops (no controller).
+        first_frame : int
+            Index of the first frame (t = first_frame T).
+        n : int
+            Frames (>= 1).
+
+        Returns
+        -------
+        clean, noisy : ndarray (n, n_runs, n_det, n_det)
+            The noiseless and the noisy frames.
+        coefficients : list of list of ndarray
+            Per frame, each run's measured coefficients.
+        """
+        if any(r.controller is not None for r in runs):
+            raise ValueError("open_loop_frames takes open loops (no controller); use frame for a loop")
+        system, prof = self.system, self.prof
+        mid, weight = self.mid_open, self.weight_open
+        t1 = time.perf_counter()
+        screens = [self._screens(k, mid) for k in range(first_frame, first_frame + n)]
+        t2 = time.perf_counter()
+        opd = [screen[float(m)] for screen in screens for _ in runs for m in mid]
+        imgs = system.optics.image(np.stack(opd), system.static_amplitude)
+        self.images_computed += len(opd)
+        clean = np.empty((n, len(runs), self.n_det, self.n_det))
+        for i in range(n):
+            for j in range(len(runs)):
+                start = (i * len(runs) + j) * mid.size
+                clean[i, j] = np.tensordot(weight, imgs[start:start + mid.size], axes=([0], [0]))
+        t3 = time.perf_counter()
+        if self.config.photon_noise:
+            noisy = np.empty_like(clean)
+
+            def draw(j):  # a loop's stream, frame after frame
+                for i in range(n):
+                    noisy[i, j] = add_photon_noise(clean[i, j], self._n_ph(), runs[j].rng)
+
+            parallel_map(draw, range(len(runs)), self.threads)
+        else:
+            noisy = clean
+        t4 = time.perf_counter()
+        pairs = [(i, j) for i in range(n) for j in range(len(runs))]
+        ys = parallel_map(lambda ij: runs[ij[1]].rt.coefficients(noisy[ij].astype(np.float32)), pairs, self.threads)
+        out = [ys[i * len(runs):(i + 1) * len(runs)] for i in range(n)]
+        t5 = time.perf_counter()
+        prof["atmosphere"] += t2 - t1
+        prof["optics"] += t3 - t2
+        prof["photon_noise"] += t4 - t3
+        prof["real_time"] += t5 - t4
+        return clean, noisy, out
+
+    def _screens(self, k, mids):
+        """The atmosphere (plus the static OPD) of frame k at the segment midpoints ``mids``
+        (from the frame's start), in time order: {midpoint: OPD}."""
+        mids = sorted(float(m) for m in mids)
+        t = [k * self.ts + m for m in mids]
+        if self.atm_time is not None:
+            t = [self.atm_time(x) for x in t]
+        return {m: self.atm.opd(x) + self.static for m, x in zip(mids, t)}
+
+    def _n_ph(self):
+        """Photo-electrons per frame now (the flux of an adaptive scenario may change)."""
+        return self.system.n_photons * self.photon_scale
 
     def closed_loops(self, runs, first_frame, n, samples, progress, desc, after=None):
         """Run ``runs`` in lockstep, accumulating each run's exposure.

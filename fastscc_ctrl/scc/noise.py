@@ -37,6 +37,7 @@ import numbers
 
 import numpy as np
 
+from .._threads import parallel_map
 from ..sensor_noise import AffineNoise
 from .sensing import SideLobeSensor
 from .system import SCCSystem
@@ -55,7 +56,8 @@ def photon_noise_law(system, reconstructor, batch=32, dimming=1.0):
     reconstructor : Reconstructor
         The calibrated least-squares reconstructor (:func:`~fastscc_ctrl.scc.calibration.calibrate`).
     batch : int
-        Probe images and pixel weights computed per batch.
+        Probe images and pixel weights computed per batch (the batches shared among the
+        system's threads, :attr:`OpticalTrain.threads`; the law does not depend on them).
     dimming : float
         The floor's light in the loop over the unaberrated floor's, in (0, 1] (module docstring:
         the measured optical gain G); 1 (default) for the unaberrated floor.
@@ -68,7 +70,8 @@ def photon_noise_law(system, reconstructor, batch=32, dimming=1.0):
     """
     if isinstance(dimming, bool) or not isinstance(dimming, numbers.Real) or not 0 < dimming <= 1:
         raise ValueError(f"dimming must be a number in (0, 1], got {dimming!r}")
-    clean = SCCSystem(system.config, apodizer=system.optics.apodizer)
+    threads = system.optics.threads
+    clean = SCCSystem(system.config, apodizer=system.optics.apodizer, threads=threads)
     modes = clean.modes
     amp = system.config.probe_amplitude
     sensor = SideLobeSensor(clean.optics, dtype=np.float64)
@@ -83,11 +86,14 @@ def photon_noise_law(system, reconstructor, batch=32, dimming=1.0):
         spots[:, lo:lo + idx.size] = (0.5 * (plus + minus) - floor_image).reshape(idx.size, -1).T
     m = modes.n_modes
     alpha, coupling = np.zeros(m), np.zeros((m, m))
-    for lo in range(0, active.size, batch):
+
+    def rows(lo):  # a batch of rows of the law, on the system's threads (each batch as alone)
         idx = active[lo:lo + batch]
         w2 = sensor.adjoint(reconstructor.matrix[idx]).reshape(idx.size, -1) ** 2  # G_i^2
         alpha[idx] = w2 @ floor_image.ravel()
         coupling[np.ix_(idx, active)] = w2.astype(np.float32) @ spots
+
+    parallel_map(rows, range(0, active.size, batch), threads)
     n = system.n_photons
     return AffineNoise(alpha * float(dimming) / n, np.maximum(coupling, 0.0) / n)
 

@@ -21,6 +21,7 @@ I_- is at +pinhole_separation along x.
 import numpy as np
 from scipy.sparse.linalg import LinearOperator, eigsh
 
+from .._threads import check_threads, parallel_map
 from .mft import centred_coordinates, mft_matrix, mft2
 
 __all__ = [
@@ -31,7 +32,12 @@ __all__ = [
     "fpm_transmission",
     "wavelengths",
     "OpticalTrain",
+    "MIN_SHARED_MACS",
 ]
+
+#: Multiply-adds of a frame below which its batch is not shared among threads
+#: (:meth:`OpticalTrain.useful_threads`).
+MIN_SHARED_MACS = 4_000_000
 
 
 def circular_aperture(x, y, diameter, center=(0.0, 0.0)):
@@ -230,9 +236,16 @@ class OpticalTrain:
         SCC mask surface error (m OPD) on :attr:`fpm_u` x :attr:`fpm_u`.
     dtype : numpy complex dtype
         ``complex64`` (fast) or ``complex128`` (tests against HCIPy).
+    threads : int
+        Threads that image the frames of a batch (:meth:`image`), >= 1; default 1.
 
     Attributes
     ----------
+    threads : int
+        As given; may be set.
+    macs_per_frame : int
+        Complex multiply-adds of the matrix products of one frame (all wavelengths): what a
+        frame costs, for :meth:`useful_threads`.
     x : ndarray
         Pupil coordinates (D); also the Lyot pupil window.
     x_pinhole, y_pinhole : ndarray
@@ -245,9 +258,10 @@ class OpticalTrain:
         Lambda of the prolate apodizer when it was computed here.
     """
 
-    def __init__(self, config, apodizer=None, fpm_surface_error=None, dtype=np.complex64):
+    def __init__(self, config, apodizer=None, fpm_surface_error=None, dtype=np.complex64, threads=1):
         self.config = config
         self.dtype = np.dtype(dtype)
+        self.threads = check_threads(threads)
         n = config.n_pupil
         dx = 1.0 / n
         self.x = centred_coordinates(n, dx)
@@ -297,6 +311,9 @@ class OpticalTrain:
                 }
             )
         self._prepare_fast_path()
+        n_f, n_ph, n_d = self.fpm_u.size, self.x_pinhole.size, n_det
+        self.macs_per_frame = self.lams.size * (2 * n_f * n * (n + n_f) + n_ph * n_f * (n_f + n_ph)
+                                                + n_d * (n * n + n_ph * n_ph) + n_d * (n + n_ph) * n_d)
 
     def _prepare_fast_path(self):
         """Constants of :meth:`image`, all in :attr:`dtype` (or its real type).
@@ -330,6 +347,28 @@ class OpticalTrain:
                     "d_cat_t": np.ascontiguousarray(np.concatenate([m["d"].T, m["d_ph_x"].T], axis=0)),
                 }
             )
+
+    def useful_threads(self, threads):
+        """The threads worth sharing frames among: ``threads``, or 1 for a frame of fewer than
+        :data:`MIN_SHARED_MACS` multiply-adds (:attr:`macs_per_frame`).
+
+        Below that the threads' hand-overs and their turns at the interpreter's lock (a small
+        frame is many short numpy calls) cost more than the sharing gains: on two cores a frame
+        of 0.62 M multiply-adds (the tests' 32-px pupil) took 2x as long on two threads as on
+        one, 2.2 M the same time, 6.5 M 1.5x less and the paper's 27 M 1.8x less
+        (``OpticalTrain.image`` of 8 frames, BLAS on one thread).
+
+        Parameters
+        ----------
+        threads : int
+            Threads available (>= 1).
+
+        Returns
+        -------
+        int
+        """
+        threads = check_threads(threads)
+        return threads if self.macs_per_frame >= MIN_SHARED_MACS else 1
 
     @property
     def n_det(self):
@@ -406,7 +445,7 @@ class OpticalTrain:
         e.imag = np.sin(phase)
         return e * a
 
-    def image(self, opd=None, amplitude=None, pinhole=True):
+    def image(self, opd=None, amplitude=None, pinhole=True, threads=None):
         """Detector intensity (fraction of entrance-pupil flux per pixel), summed over the band.
 
         The same computation as :meth:`image_reference` (pupil field, semi-analytic Lyot
@@ -418,7 +457,13 @@ class OpticalTrain:
         A batch of OPDs is imaged one frame at a time, into the output: one frame's arrays
         stay in the processor's caches, where a batch's of the paper's 352 x 352 detector do
         not, and a frame goes through the same products and element-wise steps as it would
-        alone, so its image is the same to the bit.
+        alone, so its image is the same to the bit. With ``threads`` > 1 the frames are shared
+        among that many threads (:func:`fastscc_ctrl._threads.parallel_map`), each frame still
+        computed alone: the images do not depend on it (a small frame stays on one thread:
+        :meth:`useful_threads`). Each thread's products run on the
+        threads BLAS is allowed (limit BLAS to one, e.g. with ``threadpoolctl``, as
+        :func:`fastscc_ctrl.studies.closed_loop.simulate` does, or the two kinds of thread
+        compete for the cores).
 
         Parameters
         ----------
@@ -428,11 +473,14 @@ class OpticalTrain:
             Amplitude aberration, the same for every frame.
         pinhole : bool
             False blocks the reference pinhole.
+        threads : int, optional
+            Threads for a batch (>= 1); default :attr:`threads`.
 
         Returns
         -------
         ndarray, float64, shape (..., n_det, n_det)
         """
+        threads = self.useful_threads(self.threads if threads is None else threads)
         rdt = self._rdtype
         a = self._apodizer_r if amplitude is None else self._apodizer_r * np.asarray(amplitude, dtype=rdt)
         n = self.n_det
@@ -443,8 +491,7 @@ class OpticalTrain:
         opd = np.asarray(opd, dtype=float)
         frames = opd.reshape((-1,) + opd.shape[-2:])
         out = np.empty((frames.shape[0], n, n))
-        for i, frame in enumerate(frames):
-            self._frame(frame, a, pinhole, out[i])
+        parallel_map(lambda i: self._frame(frames[i], a, pinhole, out[i]), range(frames.shape[0]), threads)
         return out.reshape(opd.shape[:-2] + (n, n))
 
     def _frame(self, opd, a, pinhole, out):

@@ -34,6 +34,8 @@ class SCCSystem:
         SCC mask surface error (m OPD) on ``optics.fpm_u``.
     dtype : numpy complex dtype
         ``complex64`` (default, fast) or ``complex128``.
+    threads : int
+        Threads that image a batch of frames (:attr:`OpticalTrain.threads`), >= 1; default 1.
 
     Attributes
     ----------
@@ -48,10 +50,11 @@ class SCCSystem:
     """
 
     def __init__(
-        self, config, static_opd=None, static_amplitude=None, apodizer=None, fpm_surface_error=None, dtype=np.complex64
+        self, config, static_opd=None, static_amplitude=None, apodizer=None, fpm_surface_error=None, dtype=np.complex64,
+        threads=1,
     ):
         self.config = config
-        self.optics = OpticalTrain(config, apodizer, fpm_surface_error, dtype)
+        self.optics = OpticalTrain(config, apodizer, fpm_surface_error, dtype, threads)
         self.dm = DeformableMirror(config, self.optics.x)
         transfer = self.dm.transfer if config.probe_normalisation == "pupil" else None
         self.modes = fourier_modes(config, self.dm.x_act, transfer)
@@ -60,6 +63,7 @@ class SCCSystem:
         self._fpm_surface_error = fpm_surface_error
         self.psf_peak = float(self.optics.reference_psf().max())
         self.n_photons = photons_per_frame(config)
+        self._dark_holes = {}  # inner radius -> mask (dark_hole)
 
     @classmethod
     def with_static_aberrations(cls, config, rng, **kwargs):
@@ -100,6 +104,7 @@ class SCCSystem:
             apodizer=self.optics.apodizer,
             fpm_surface_error=self._fpm_surface_error,
             dtype=self.optics.dtype,
+            threads=self.optics.threads,
         )
 
     def pupil_opd(self, dm_command=None, phase_screen=None):
@@ -177,11 +182,13 @@ class SCCSystem:
         Returns
         -------
         ndarray of bool
+            A new array each call (the masks are made once per inner radius and copied).
         """
         c = self.config
-        return dark_hole_mask(
-            self.optics.u_det, c.dark_hole_size, c.dark_hole == "half", c.effective_iwa if inner is None else inner
-        )
+        inner = c.effective_iwa if inner is None else float(inner)
+        if inner not in self._dark_holes:
+            self._dark_holes[inner] = dark_hole_mask(self.optics.u_det, c.dark_hole_size, c.dark_hole == "half", inner)
+        return self._dark_holes[inner].copy()
 
     def contrast(self, image):
         """5-sigma contrast over the dark hole (outside the effective IWA).

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import atomic_path
+from .._threads import check_threads, n_threads
 from ..scc.atmosphere import AtmosphereConfig
 from ..scc.calibration import noise_to_dm
 from ..scc.config import SCCConfig
@@ -638,7 +639,7 @@ def _optical_gain(eng, dither, truth_states, seed):
     return OpticalGain(g, g_se, gt, gt_se, ratio, t_ratio, ratio_se, t_se, np.hypot(modes.kx, modes.ky))
 
 
-def simulate(config, seed=1, workdir=None, progress=False, controllers=None):
+def simulate(config, seed=1, workdir=None, progress=False, controllers=None, threads=None):
     """Run the pipeline of the module docstring.
 
     Parameters
@@ -655,6 +656,11 @@ def simulate(config, seed=1, workdir=None, progress=False, controllers=None):
         (:class:`~fastscc_ctrl.controllers.FilterController`, ``Integrator``, ...) of shape ()
         or the pair layout ``(n_ky, n_kx)`` (:attr:`FourierModes.pair_shape`), one per
         sine/cosine pair; run beside the others over the same atmosphere.
+    threads : int, optional
+        Threads (>= 1) for the images, photon noise and reconstructions of a frame's loops and
+        for the probe images (:class:`~fastscc_ctrl.scc.engine.ClosedLoopEngine`); every result
+        is the same for any number. Default: the CPUs this process may use
+        (:func:`fastscc_ctrl._threads.n_threads`).
 
     Returns
     -------
@@ -672,13 +678,15 @@ def simulate(config, seed=1, workdir=None, progress=False, controllers=None):
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     extra = _check_extra(config, controllers)
+    threads = n_threads() if threads is None else check_threads(threads)
     if workdir is None:
         with tempfile.TemporaryDirectory() as tmp:
-            return simulate(config, seed, tmp, progress, controllers)
+            return simulate(config, seed, tmp, progress, controllers, threads)
     # Matrices of a frame are small (<= 352 x 128): BLAS threads only spin, and on a busy
-    # machine they slow a frame down ~20x (measured in benchmarks/bench_scc.py).
+    # machine they slow a frame down ~20x (measured in benchmarks/bench_scc.py); the frame's
+    # loops and images are shared among threads instead, each on one BLAS thread.
     with threadpool_limits(limits=1, user_api="blas"):
-        return _simulate(config, int(seed), Path(workdir), progress, extra)
+        return _simulate(config, int(seed), Path(workdir), progress, extra, threads)
 
 
 def _load():
@@ -698,11 +706,11 @@ def _say(progress, text):
         sys.stderr.flush()
 
 
-def _simulate(config, seed, workdir, progress, extra):
+def _simulate(config, seed, workdir, progress, extra, threads):
     t_start = time.perf_counter()
     cpu_start = time.process_time()
     load_start = _load()
-    eng = ClosedLoopEngine(config, seed)  # a bad atmosphere is refused here, before any line
+    eng = ClosedLoopEngine(config, seed, threads=threads)  # a bad atmosphere is refused here, before any line
     _say(progress, f"atmosphere ({config.atmosphere.model}) made and the SCC calibrated in "
                    f"{eng.prof['calibration']:.1f} s: {eng.recon.kind.upper()} reconstructor, "
                    f"{int(eng.modes.active.sum())} modes")
@@ -728,22 +736,30 @@ def _simulate(config, seed, workdir, progress, extra):
     truth_frames = set(np.linspace(n_ol - n_dither, n_ol - 1, 8).round().astype(int).tolist()) if n_dither else set()
     truth_states = []
     with progress_bar(progress, n_ol, "open loop (telemetry)") as bar:
-        for k in range(n_ol):
-            if n_dither and k == n_ol - n_dither:
-                # the dither run from here, its amplitude sized on the record so far
-                from ..scc.optical_gain import DitherController, daytime_response, dither_amplitude
+        k = 0
+        while k < n_ol - n_dither:  # the open loop alone: blocks of frames at once
+            n = min(4 * eng.threads, n_ol - n_dither - k)
+            clean, _, ys = eng.open_loop_frames([ol], k, n)
+            for i in range(n):
+                ol.coeffs[k + i] = ys[i][0]
+                ol_sum += clean[i, 0]
+            k += n
+            if bar is not None:
+                bar.update(n)
+        if n_dither:  # the dither run from here, its amplitude sized on the record so far
+            from ..scc.optical_gain import DitherController, daytime_response, dither_amplitude
 
-                dither_amp = dither_amplitude(ol.coeffs[:k], daytime_response(recon), eng.lag_weights, n_dither,
-                                              least=config.optical_gain)
-                dither = eng.new_run("dither", DitherController(modes.pair_shape, dither_amp, seed), rt, n_dither)
-            if dither is not None and k in truth_frames:  # the dither run's pupil over the frame's last segment
+            dither_amp = dither_amplitude(ol.coeffs[:n_ol - n_dither], daytime_response(recon), eng.lag_weights, n_dither,
+                                          least=config.optical_gain)
+            dither = eng.new_run("dither", DitherController(modes.pair_shape, dither_amp, seed), rt, n_dither)
+        for k in range(n_ol - n_dither, n_ol):
+            if k in truth_frames:  # the dither run's pupil over the frame's last segment
                 truth_states.append(eng.static + eng.atm.opd(k * ts + eng.mid[-1])
                                     + dither.dm_opd[eng.lag[-1] - 1])
-            clean, _, ys = frame([ol] if dither is None else [ol, dither], k)
+            clean, _, ys = frame([ol, dither], k)
             ol.coeffs[k] = ys[0]
             ol_sum += clean[0]
-            if dither is not None:
-                dither.coeffs[k - (n_ol - n_dither)] = ys[1]
+            dither.coeffs[k - (n_ol - n_dither)] = ys[1]
             if bar is not None:
                 bar.update(1)
     ol_mean = ol_sum / n_ol
@@ -1371,7 +1387,7 @@ def _rejection(runs, modes, config, optical_gain=1.0, filtered=None):
     return out
 
 
-def run_simulation(config, seed=1, out=None, progress=False, controllers=None):
+def run_simulation(config, seed=1, out=None, progress=False, controllers=None, threads=None):
     """Run :func:`simulate`; with ``out``, write its files there.
 
     Parameters
@@ -1387,13 +1403,15 @@ def run_simulation(config, seed=1, out=None, progress=False, controllers=None):
         Progress bars on stderr.
     controllers : dict, optional
         More closed loops, as in :func:`simulate`.
+    threads : int, optional
+        As in :func:`simulate`.
 
     Returns
     -------
     dict
         Exactly the JSON object ``fastscc-ctrl simulate --json`` prints.
     """
-    summary, data = simulate(config, seed, out, progress, controllers)
+    summary, data = simulate(config, seed, out, progress, controllers, threads)
     if out is not None:
         write_outputs(out, summary, data)
     return json.loads(json.dumps(jsonable({k: summary[k] for k in JSON_KEYS})))

@@ -226,3 +226,16 @@ def test_adaptive_loop_in_simulate():
     assert hist[-1] > 2 * hist[0]
     ann = summary["contrast_dh_annular"]
     assert ann["adaptive"] < ann["g0.2"]
+
+
+@pytest.mark.parametrize("value", ["0", "two"])
+def test_cli_bad_threads_exit_2_one_line_no_output(tmp_path, capsys, value):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:  # argparse's exit
+        main(["simulate", str(QUICK), "--threads", value, "--out", str(out)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--threads" in err and ("1" in err or "integer" in err)
+    assert not out.exists()
+    with pytest.raises(ValueError, match="threads must be an integer >= 1"):
+        simulate(SimulationConfig.from_toml(QUICK), threads=0)

@@ -70,6 +70,39 @@ def test_fast_image_any_batch_shape(systems):
     assert empty.shape == (0, ot.n_det, ot.n_det) and empty.dtype == np.float64
 
 
+def test_threads_give_the_same_images_to_the_bit(systems, monkeypatch):
+    # the frames of a batch shared among threads are each computed as alone; the small train is
+    # below the size worth sharing (useful_threads gives 1), so the threshold is lowered here
+    import fastscc_ctrl.scc.optics as optics_module
+
+    double, single, command = systems
+    for ot, system in ((single.optics, single), (double.optics, double)):
+        assert ot.useful_threads(2) == 1
+        opd = system.pupil_opd(3e-9 * np.random.default_rng(10).standard_normal((5,) + command.shape[1:]))
+        serial = ot.image(opd, system.static_amplitude, threads=1)
+        monkeypatch.setattr(optics_module, "MIN_SHARED_MACS", 0)
+        assert ot.useful_threads(2) == 2
+        assert np.array_equal(ot.image(opd, system.static_amplitude, threads=2), serial)
+        monkeypatch.undo()
+    with pytest.raises(ValueError, match="threads must be an integer >= 1"):
+        single.optics.image(None, threads=0)
+
+
+def test_macs_per_frame_counts_the_products_of_a_frame(systems):
+    # the count of useful_threads against the shapes of the matrices a frame multiplies
+    # (mask plane F E F^T, Lyot B G B^T, pinhole B_y G B_x^T, detector D L and [D L, D_ph P] [D; D_ph]^T)
+    _, single, _ = systems
+    ot = single.optics
+    m = ot._fast[0]
+    n = ot.x.size
+    macs = (m["f"].shape[0] * n * n + m["f"].shape[0] * n * m["f_t"].shape[1]
+            + m["b"].shape[0] * m["b"].shape[1] * m["b"].shape[1] + m["b"].shape[0] * m["b"].shape[1] * n
+            + m["b_ph_y"].shape[0] * m["b_ph_y"].shape[1] ** 2 + m["b_ph_y"].shape[0] ** 2 * m["b_ph_y"].shape[1]
+            + m["d"].shape[0] * n * n + m["d_ph_y"].shape[0] * m["d_ph_y"].shape[1] ** 2
+            + m["d_cat_t"].shape[0] * m["d"].shape[0] * m["d_cat_t"].shape[1])
+    assert ot.macs_per_frame == macs * ot.lams.size
+
+
 def test_dm_flushed_influence_matches_the_dense_formula():
     # The influence matrix drops entries below 1e-100 of its peak (subnormal products are slow):
     # the OPD equals the untruncated formula to double rounding.

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fastscc_ctrl.controllers import Integrator
 from fastscc_ctrl.loop import Plant
 from fastscc_ctrl.scc.engine import ClosedLoopEngine, frame_segments
 from fastscc_ctrl.studies.closed_loop import SimulationConfig, simulate
@@ -80,3 +81,49 @@ def test_open_loop_segments_are_the_equal_substeps():
     np.testing.assert_allclose(mid_ol, [0.0005, 0.0015, 0.0025, 0.0035])
     np.testing.assert_allclose(weight_ol, 0.25)
     assert weight.sum() == pytest.approx(1.0)
+
+
+def _same(a, b):
+    """Equal to the bit, through dicts, lists and arrays (NaN equal to NaN)."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return isinstance(b, (list, tuple)) and len(a) == len(b) and all(map(_same, a, b))
+    if isinstance(a, (np.ndarray, float, np.floating)):
+        return np.array_equal(a, b, equal_nan=True)
+    return a == b
+
+
+def test_threads_and_open_loop_blocks_change_no_number(runs, monkeypatch):
+    # The frame's loops, the open loop's blocks of frames and the probe images shared among
+    # threads (the small system's frames are below the size worth sharing, so the threshold is
+    # lowered): the same run as the serial one, to the bit.
+    import fastscc_ctrl.scc.optics as optics_module
+
+    monkeypatch.setattr(optics_module, "MIN_SHARED_MACS", 0)
+    summary, data = simulate(_config(gains=(0.2,)), seed=4, threads=2)
+    ref_summary, ref_data = runs["base"]
+    timing = {"wall_s", "cpu_s", "profile_s", "load_average"}
+    for key in set(ref_summary) - timing:
+        a, b = summary[key], ref_summary[key]
+        if key == "calibration":  # its time aside
+            a, b = ({k: v for k, v in x.items() if k != "calibration_s"} for x in (a, b))
+        assert _same(a, b), key
+    for key, value in ref_data.items():
+        if isinstance(value, np.ndarray):
+            assert np.array_equal(data[key], value, equal_nan=True), key
+
+
+def test_open_loop_frames_equal_frame_by_frame():
+    cfg = _config(gains=(0.2,))
+    engines = [ClosedLoopEngine(cfg, 5, threads=1) for _ in range(2)]
+    ols = [e.new_run("open_loop", None, e.recon.real_time(), 8) for e in engines]
+    clean, noisy, ys = engines[0].open_loop_frames([ols[0]], 3, 5)
+    assert clean.shape == noisy.shape == (5, 1) + (engines[0].n_det,) * 2
+    for i in range(5):
+        c, n, y = engines[1].frame([ols[1]], 3 + i)
+        assert np.array_equal(c[0], clean[i, 0]) and np.array_equal(n[0], noisy[i, 0])
+        assert np.array_equal(y[0], ys[i][0])
+    loop = engines[0].new_run("g0.2", Integrator(0.2), engines[0].recon.real_time(), 8)
+    with pytest.raises(ValueError, match="open loops"):
+        engines[0].open_loop_frames([loop], 0, 2)
