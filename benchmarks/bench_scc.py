@@ -17,22 +17,37 @@ SVD cutoff of ``SCCConfig``, full rank): median of
 product < 500 us, section 3.2.1) and the 300 us goal, beside the float64 reference route
 (:meth:`Reconstructor.coefficients` then :meth:`Reconstructor.dm_command`).
 
+Then a closed-loop frame of the paper's configuration (``sims/configs/paper.toml``: the open
+loop and five integrator loops over the same atmosphere, 11 images, six photon-noise draws and
+reconstructions, BLAS on one thread as ``simulate`` runs it), its loops on one thread against
+shared among the threads of :func:`fastscc_ctrl._threads.n_threads`, with the frames' results
+compared to the bit. With ``--simulate``, the whole paper run (``simulate``, as ``fastscc-ctrl
+simulate sims/configs/paper.toml`` does) on one thread and on all, back to back (~2.5 minutes).
+
 Usage::
 
     python benchmarks/bench_scc.py [--frames 50] [--sampling 2] [--rt-frames 1000] [--threads N]
+                                   [--loop-frames 20] [--simulate]
 
-``--threads`` limits the BLAS threads (threadpoolctl) for the whole run; the real-time path
-is also printed with one thread.
+``--threads`` limits the BLAS threads (threadpoolctl) for the imaging and real-time parts; the
+real-time path is also printed with one thread.
 """
 
 import argparse
 import time
+from pathlib import Path
 
 import hcipy
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from fastscc_ctrl._threads import n_threads
+from fastscc_ctrl.controllers import Integrator
 from fastscc_ctrl.scc import SCCConfig, SCCSystem, calibrate
+from fastscc_ctrl.scc.engine import ClosedLoopEngine
+from fastscc_ctrl.studies.closed_loop import SimulationConfig, simulate
+
+PAPER = Path(__file__).resolve().parents[1] / "sims" / "configs" / "paper.toml"
 
 
 def median_ms(func, n):
@@ -99,10 +114,59 @@ def main():
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--sampling", type=int, default=2, help="detector px per lambda/D (imaging only below 4)")
     p.add_argument("--rt-frames", type=int, default=1000, help="frames for the real-time latency median")
-    p.add_argument("--threads", type=int, default=None, help="BLAS threads for the whole run (default: all)")
+    p.add_argument("--threads", type=int, default=None, help="BLAS threads for the imaging and real-time parts "
+                   "(default: all)")
+    p.add_argument("--loop-frames", type=int, default=20, help="closed-loop frames timed per thread count")
+    p.add_argument("--simulate", action="store_true", help="also the whole paper run, one thread against all")
     args = p.parse_args()
     if args.threads is not None:
         threadpool_limits(limits=args.threads, user_api="blas")
+    image_and_real_time(args)
+    with threadpool_limits(limits=1, user_api="blas"):
+        closed_loop_frames(args.loop_frames)
+        if args.simulate:
+            whole_run()
+
+
+def closed_loop_frames(n_frames):
+    """The paper's six loops, a frame at a time: one thread against all (module docstring)."""
+    config = SimulationConfig.from_toml(PAPER)
+    n = n_threads()
+    times, results = {}, {}
+    for threads in (1, n):
+        eng = ClosedLoopEngine(config, 1, threads=threads)
+        rt = eng.recon.real_time()
+        runs = [eng.new_run("open_loop", None, rt, 1)] + [
+            eng.new_run(f"g{g:g}", Integrator(np.full(eng.modes.pair_shape, g)), rt, 1) for g in (0.2, 0.4, 0.6, 0.8, 1.1)]
+        eng.frame(runs, 0)  # warm-up
+        t0 = time.perf_counter()
+        out = [eng.frame(runs, k) for k in range(1, 1 + n_frames)]
+        times[threads] = (time.perf_counter() - t0) / n_frames
+        results[threads] = out
+    same = all(np.array_equal(a, b) for fa, fb in zip(results[1], results[n]) for a, b in
+               zip((fa[0], fa[1], *fa[2]), (fb[0], fb[1], *fb[2])))
+    print(f"closed-loop frame, paper configuration (6 loops, {eng.images_computed // (n_frames + 1)} images; "
+          f"BLAS on one thread; {n_frames} frames): 1 thread {times[1] * 1e3:.1f} ms, {n} threads "
+          f"{times[n] * 1e3:.1f} ms ({times[1] / times[n]:.2f}x); images, noise and coefficients equal to the bit: "
+          f"{'yes' if same else 'NO'}")
+
+
+def whole_run():
+    """``simulate`` of the paper's configuration, one thread against all, back to back."""
+    config = SimulationConfig.from_toml(PAPER)
+    n = n_threads()
+    walls, contrasts = {}, {}
+    for threads in (1, n):
+        t0 = time.perf_counter()
+        summary, _ = simulate(config, seed=1, threads=threads)
+        walls[threads] = time.perf_counter() - t0
+        contrasts[threads] = summary["contrast_dh"]
+    print(f"simulate sims/configs/paper.toml: 1 thread {walls[1]:.1f} s, {n} threads {walls[n]:.1f} s "
+          f"({walls[1] / walls[n]:.2f}x); the same contrasts: {'yes' if contrasts[1] == contrasts[n] else 'NO'}")
+
+
+def image_and_real_time(args):
+    """One frame against HCIPy's, then the real-time path (module docstring)."""
     cfg = SCCConfig(detector_sampling=args.sampling)
     rng = np.random.default_rng(1)
     system = SCCSystem.with_static_aberrations(cfg, rng)

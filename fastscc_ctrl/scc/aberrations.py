@@ -130,11 +130,19 @@ class FrozenFlowScreen:
         Precision of :meth:`opd` on the wind-along-an-axis path: ``float64`` (default) or
         ``float32`` (single-precision FFTs, ~1e-7 relative rounding, twice as fast).
 
+    Attributes
+    ----------
+    concurrent_opd : bool
+        True: :meth:`opd` changes nothing, so several threads may call it at once (the
+        closed-loop engine then computes a frame's screens on its threads).
+
     Notes
     -----
     With the wind along x or y, half of the 2-D inverse FFT is the same at every time and
     is computed once: one call then costs ``n_pupil`` 1-D FFTs of ``n_screen`` points.
     """
+
+    concurrent_opd = True
 
     def __init__(self, config, rng, screen_size=4, dtype=np.float64):
         if not isinstance(screen_size, int) or not 2 <= screen_size <= 64:
@@ -162,7 +170,8 @@ class FrozenFlowScreen:
         first = first - first[sel].mean()
         std = np.sqrt(np.mean(first[sel] ** 2))
         self._spec = spec * (config.atmosphere_rms / std if std > 0 else 0.0)
-        self._across = None  # the wind-independent transform across the wind, made once
+        self._across = None  # the wind-independent transform across the wind, made once, here
+        self._window(0.0)  # (so that opd only reads the screen: concurrent_opd)
 
     @property
     def wrap_time(self):

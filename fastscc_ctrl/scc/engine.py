@@ -336,7 +336,7 @@ class ClosedLoopEngine:
         t1 = time.perf_counter()
         # the segments of a loop (split at the DM update) and of an open loop (module docstring)
         segs = [(self.mid_open, self.weight_open) if r.controller is None else (self.mid, self.weight) for r in runs]
-        screen = self._screens(k, {float(m) for mid, _ in segs for m in mid})
+        screen = self._screens([k], {float(m) for mid, _ in segs for m in mid})[0]
         t2 = time.perf_counter()
         opd = []
         for r, (mid, _) in zip(runs, segs):
@@ -403,7 +403,7 @@ class ClosedLoopEngine:
         system, prof = self.system, self.prof
         mid, weight = self.mid_open, self.weight_open
         t1 = time.perf_counter()
-        screens = [self._screens(k, mid) for k in range(first_frame, first_frame + n)]
+        screens = self._screens(range(first_frame, first_frame + n), mid)
         t2 = time.perf_counter()
         opd = [screen[float(m)] for screen in screens for _ in runs for m in mid]
         imgs = system.optics.image(np.stack(opd), system.static_amplitude)
@@ -435,14 +435,17 @@ class ClosedLoopEngine:
         prof["real_time"] += t5 - t4
         return clean, noisy, out
 
-    def _screens(self, k, mids):
-        """The atmosphere (plus the static OPD) of frame k at the segment midpoints ``mids``
-        (from the frame's start), in time order: {midpoint: OPD}."""
+    def _screens(self, frames, mids):
+        """The atmosphere (plus the static OPD) of each of ``frames`` at the segment midpoints
+        ``mids`` (from the frame's start): per frame {midpoint: OPD}. Computed in time order, or
+        on the engine's threads where the atmosphere allows it (``concurrent_opd``)."""
         mids = sorted(float(m) for m in mids)
-        t = [k * self.ts + m for m in mids]
+        t = [k * self.ts + m for k in frames for m in mids]
         if self.atm_time is not None:
             t = [self.atm_time(x) for x in t]
-        return {m: self.atm.opd(x) + self.static for m, x in zip(mids, t)}
+        threads = self.threads if getattr(self.atm, "concurrent_opd", False) else 1
+        opd = parallel_map(lambda x: self.atm.opd(x) + self.static, t, threads)
+        return [dict(zip(mids, opd[i:i + len(mids)])) for i in range(0, len(opd), len(mids))]
 
     def _n_ph(self):
         """Photo-electrons per frame now (the flux of an adaptive scenario may change)."""
