@@ -332,7 +332,7 @@ class ClosedLoopEngine:
         coefficients : list of ndarray
             Each run's measured coefficients of the frame.
         """
-        system, modes, prof = self.system, self.modes, self.prof
+        system, modes = self.system, self.modes
         t1 = time.perf_counter()
         # the segments of a loop (split at the DM update) and of an open loop (module docstring)
         segs = [(self.mid_open, self.weight_open) if r.controller is None else (self.mid, self.weight) for r in runs]
@@ -368,10 +368,7 @@ class ClosedLoopEngine:
                 r.dm_opd.insert(0, system.dm.opd(cmd))
                 r.dm_opd.pop()
         t5 = time.perf_counter()
-        prof["atmosphere"] += t2 - t1
-        prof["optics"] += t3 - t2
-        prof["photon_noise"] += t4 - t3
-        prof["real_time"] += t5 - t4
+        self._stage_times(t1, t2, t3, t4, t5)
         return clean, noisy, out
 
     def open_loop_frames(self, runs, first_frame, n):
@@ -400,7 +397,7 @@ class ClosedLoopEngine:
         """
         if any(r.controller is not None for r in runs):
             raise ValueError("open_loop_frames takes open loops (no controller); use frame for a loop")
-        system, prof = self.system, self.prof
+        system = self.system
         mid, weight = self.mid_open, self.weight_open
         t1 = time.perf_counter()
         screens = self._screens(range(first_frame, first_frame + n), mid)
@@ -429,11 +426,14 @@ class ClosedLoopEngine:
         ys = parallel_map(lambda ij: runs[ij[1]].rt.coefficients(noisy[ij].astype(np.float32)), pairs, self.threads)
         out = [ys[i * len(runs):(i + 1) * len(runs)] for i in range(n)]
         t5 = time.perf_counter()
-        prof["atmosphere"] += t2 - t1
-        prof["optics"] += t3 - t2
-        prof["photon_noise"] += t4 - t3
-        prof["real_time"] += t5 - t4
+        self._stage_times(t1, t2, t3, t4, t5)
         return clean, noisy, out
+
+    def _stage_times(self, t1, t2, t3, t4, t5):
+        """Add a frame's (or a block's) stage times to ``prof``: atmosphere, optics, photon
+        noise, real time (the intervals between the five instants)."""
+        for key, a, b in (("atmosphere", t1, t2), ("optics", t2, t3), ("photon_noise", t3, t4), ("real_time", t4, t5)):
+            self.prof[key] += b - a
 
     def _screens(self, frames, mids):
         """The atmosphere (plus the static OPD) of each of ``frames`` at the segment midpoints

@@ -282,11 +282,12 @@ def _simulate_adaptive(config, sc, seed, progress):
 
     ol = eng.new_run("open_loop", None, rt, n_ol)
     with progress_bar(progress, n_ol, "open loop (telemetry)") as bar:
-        for k in range(n_ol):
-            _, _, (y,) = eng.frame([ol], k)
-            ol.coeffs[k] = y
+        for k in range(0, n_ol, 4 * eng.threads):  # blocks of frames at once (no frame depends on another)
+            n = min(4 * eng.threads, n_ol - k)
+            _, _, ys = eng.open_loop_frames([ol], k, n)
+            ol.coeffs[k:k + n] = [y for (y,) in ys]
             if bar is not None:
-                bar.update(1)
+                bar.update(n)
     cos, sin = _controlled(modes, act, ol.coeffs)
     g_ol = np.zeros(shape)
     g_ol[act] = open_loop_map(adapter, cos, sin)
