@@ -22,7 +22,9 @@ loop and five integrator loops over the same atmosphere, 11 images, six photon-n
 reconstructions, BLAS on one thread as ``simulate`` runs it), its loops on one thread against
 shared among the threads of :func:`fastscc_ctrl._threads.n_threads`, with the frames' results
 compared to the bit. With ``--simulate``, the whole paper run (``simulate``, as ``fastscc-ctrl
-simulate sims/configs/paper.toml`` does) on one thread and on all, back to back (~2.5 minutes).
+simulate sims/configs/paper.toml`` does) on one thread and on all, back to back (~2.5 minutes),
+and the floor its images set on this machine: the images it computes times a frame's
+multiply-adds, over the rate of the detector's matrix product on one thread and on all.
 
 Usage::
 
@@ -34,6 +36,7 @@ real-time path is also printed with one thread.
 """
 
 import argparse
+import itertools
 import time
 from pathlib import Path
 
@@ -41,10 +44,11 @@ import hcipy
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from fastscc_ctrl._threads import n_threads
+from fastscc_ctrl._threads import n_threads, parallel_map
 from fastscc_ctrl.controllers import Integrator
 from fastscc_ctrl.scc import SCCConfig, SCCSystem, calibrate
 from fastscc_ctrl.scc.engine import ClosedLoopEngine
+from fastscc_ctrl.scc.optics import OpticalTrain
 from fastscc_ctrl.studies.closed_loop import SimulationConfig, simulate
 
 PAPER = Path(__file__).resolve().parents[1] / "sims" / "configs" / "paper.toml"
@@ -151,18 +155,55 @@ def closed_loop_frames(n_frames):
           f"{'yes' if same else 'NO'}")
 
 
+def product_rate(threads, seconds=1.0):
+    """Complex64 multiply-adds per second of the detector's product (352 x 138 by 138 x 352,
+    BLAS on one thread) run on ``threads`` threads at once, as the engine runs its images."""
+    rng = np.random.default_rng(0)
+    a = (rng.standard_normal((352, 138)) + 1j * rng.standard_normal((352, 138))).astype(np.complex64)
+    b = (rng.standard_normal((138, 352)) + 1j * rng.standard_normal((138, 352))).astype(np.complex64)
+    out = np.empty((threads, a.shape[0], b.shape[1]), np.complex64)  # a product's output per thread
+    reps = 20
+
+    def run(i):
+        for _ in range(reps):
+            np.matmul(a, b, out=out[i])
+
+    parallel_map(run, range(threads), threads)  # warm-up
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        parallel_map(run, range(threads), threads)
+        n += threads * reps
+    return n * a.shape[0] * a.shape[1] * b.shape[1] / (time.perf_counter() - t0)
+
+
 def whole_run():
-    """``simulate`` of the paper's configuration, one thread against all, back to back."""
+    """``simulate`` of the paper's configuration, one thread against all, back to back, and the
+    floor its images set: their count times a frame's multiply-adds over the machine's rate."""
     config = SimulationConfig.from_toml(PAPER)
     n = n_threads()
     walls, contrasts = {}, {}
+    calls = itertools.count()
+    frame = OpticalTrain._frame
+
+    def counted(self, *args):
+        next(calls)
+        return frame(self, *args)
+
     for threads in (1, n):
+        OpticalTrain._frame = counted if threads == 1 else frame
         t0 = time.perf_counter()
         summary, _ = simulate(config, seed=1, threads=threads)
         walls[threads] = time.perf_counter() - t0
         contrasts[threads] = summary["contrast_dh"]
+    OpticalTrain._frame = frame
+    images = next(calls)
     print(f"simulate sims/configs/paper.toml: 1 thread {walls[1]:.1f} s, {n} threads {walls[n]:.1f} s "
           f"({walls[1] / walls[n]:.2f}x); the same contrasts: {'yes' if contrasts[1] == contrasts[n] else 'NO'}")
+    macs = SCCSystem(config.scc).optics.macs_per_frame
+    rates = {t: product_rate(t) for t in (1, n)}
+    print(f"  its {images:,} images x {macs / 1e6:.1f} M complex multiply-adds; the detector product runs at "
+          f"{rates[1] / 1e9:.1f} G/s on 1 thread, {rates[n] / 1e9:.1f} G/s on {n} ({rates[n] / rates[1]:.2f}x): "
+          f"the images alone need {images * macs / rates[1]:.1f} s / {images * macs / rates[n]:.1f} s at that rate")
 
 
 def image_and_real_time(args):
