@@ -110,7 +110,7 @@ def parallel_map(fn, items, threads):
     """``[fn(x) for x in items]``, the items shared among up to ``threads`` threads.
 
     The threads are a pool kept for the process (one per thread count asked for, started on
-    first use). Serial with one worker or one item, and inside a task of a pool: a task that
+    first use; a process forked from one that has a pool starts its own). Serial with one worker or one item, and inside a task of a pool: a task that
     maps again runs its own map (no nesting, no deadlock).
 
     Parameters
@@ -131,7 +131,7 @@ def parallel_map(fn, items, threads):
     n = min(int(threads), len(items))
     if n <= 1 or getattr(_LOCAL, "in_pool", False):
         return [fn(x) for x in items]
-    return list(_pool(n).map(fn, items))
+    return list(_pool(os.getpid(), n).map(fn, items))
 
 
 def _mark_pool_thread():
@@ -139,7 +139,8 @@ def _mark_pool_thread():
 
 
 @functools.lru_cache(maxsize=None)
-def _pool(n):
+def _pool(pid, n):
+    # keyed by the process too: a forked child has none of its parent's threads, so it starts its own
     return concurrent.futures.ThreadPoolExecutor(n, thread_name_prefix="fastscc_ctrl",
                                                  initializer=_mark_pool_thread)
 

@@ -67,3 +67,17 @@ def test_check_threads_refuses_a_bad_count(bad):
 
     with pytest.raises(ValueError, match=r"threads must be an integer >= 1"):
         check_threads(bad)
+
+
+def test_parallel_map_in_a_forked_child():
+    # a child forked after the parent's pool ran has none of its threads: it must start its own
+    # (the parent's pool, copied with idle threads that do not exist there, would never run a task)
+    import multiprocessing
+
+    from fastscc_ctrl._threads import parallel_map
+
+    assert parallel_map(abs, range(-4, 4), 2) == [4, 3, 2, 1, 0, 1, 2, 3]
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(1) as pool:
+        result = pool.apply_async(parallel_map, (abs, range(-4, 4), 2)).get(timeout=60)
+    assert result == [4, 3, 2, 1, 0, 1, 2, 3]
