@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 
+from .._threads import n_threads
 from ..scc.calibration import calibrate, noise_to_dm
 from ..scc.contrast import contrast_annular, contrast_curve
 from ..scc.sensing import fringe_visibility
@@ -64,7 +65,8 @@ def figure4_experiment(config, rng, n_timing=1000, progress=None):
     """
     # The matrices of a frame are small (<= 352 x 128): BLAS threads only spin, and on a busy
     # machine they made the calibration 13-20x slower, the more so for small pupils (n_pupil =
-    # 64 slower than 128); see benchmarks/bench_scc.py and studies.closed_loop.simulate.
+    # 64 slower than 128); see benchmarks/bench_scc.py and studies.closed_loop.simulate. The
+    # probe images are shared among threads of the package's own instead (the same images).
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
@@ -72,7 +74,7 @@ def figure4_experiment(config, rng, n_timing=1000, progress=None):
 
 
 def _figure4(config, rng, n_timing, step):
-    base = SCCSystem.with_static_aberrations(config, rng)
+    base = SCCSystem.with_static_aberrations(config, rng, threads=n_threads())  # the probe batches on threads
     scc = base if config.fpm == "scc" else base.variant(fpm="scc")
     opaque = scc.variant(fpm="opaque")
     before = scc.image()
