@@ -125,13 +125,23 @@ def parallel_map(fn, items, threads):
     Returns
     -------
     list
-        The results in the order of ``items``; the first exception an item raised is raised.
+        The results in the order of ``items``; where items raise, the exception of the first
+        of them in that order is raised.
+
+    Notes
+    -----
+    Meant for work whose matrix products run on one BLAS thread (``threadpoolctl``'s limit, as
+    the SCC studies set it). With an OpenBLAS built on OpenMP that limit holds for the thread
+    that set it only, so each of these threads could start BLAS threads of its own: slower,
+    never different.
     """
     items = list(items)
-    n = min(int(threads), len(items))
-    if n <= 1 or getattr(_LOCAL, "in_pool", False):
+    threads = check_threads(threads)
+    if threads == 1 or len(items) <= 1 or getattr(_LOCAL, "in_pool", False):
         return [fn(x) for x in items]
-    return list(_pool(os.getpid(), n).map(fn, items))
+    with _POOLS_LOCK:
+        pool = _pool(os.getpid(), threads)
+    return list(pool.map(fn, items))
 
 
 def _mark_pool_thread():
@@ -146,3 +156,4 @@ def _pool(pid, n):
 
 
 _LOCAL = threading.local()
+_POOLS_LOCK = threading.Lock()

@@ -69,6 +69,7 @@ def test_check_threads_refuses_a_bad_count(bad):
         check_threads(bad)
 
 
+@pytest.mark.filterwarnings("ignore:.*fork.*:DeprecationWarning")  # Python >= 3.12 warns of threads
 def test_parallel_map_in_a_forked_child():
     # a child forked after the parent's pool ran has none of its threads: it must start its own
     # (the parent's pool, copied with idle threads that do not exist there, would never run a task)

@@ -30,7 +30,8 @@ def add_parser(subparsers):
     p.add_argument("--seed", type=nonnegative_int, default=1, help=SEED_HELP)
     p.add_argument("--threads", type=positive_int, metavar="N",
                    help="threads for the images, photon noise and reconstructions of a frame's loops, an "
-                   "integer >= 1 (default: the CPUs this process may use); the results do not depend on it")
+                   "integer >= 1 (default: the CPUs this process may use, or OMP_NUM_THREADS where set); the results do "
+                   "not depend on it")
     add_common_options(p, json_help="print the results as one JSON object (contrast_dh, photon_noise_limit, "
                        "n_frames, wall_s, ...)", force_help="overwrite existing files in --out")
     p.set_defaults(func=run)

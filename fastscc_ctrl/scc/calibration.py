@@ -43,6 +43,8 @@ from .sensing import SideLobeSensor
 
 __all__ = ["calibrate", "Reconstructor", "element_noise", "noise_to_dm", "propagated_variance"]
 
+_TEMPORARY_BYTES = 512 * 2**20  # what propagated_variance's batches may hold at once
+
 
 class Reconstructor:
     """Least-squares SCC reconstructor from a calibration.
@@ -240,7 +242,8 @@ def propagated_variance(optics, weights, mean_image, n_photons, batch=256):
     n_photons : float
         Photo-electrons per frame entering the optics.
     batch : int
-        Rows computed at once (the batches shared among :attr:`OpticalTrain.threads`).
+        Rows computed at once (the batches shared among :attr:`OpticalTrain.threads`, as many
+        at once as 512 MB of temporaries allow).
 
     Returns
     -------
@@ -255,7 +258,9 @@ def propagated_variance(optics, weights, mean_image, n_photons, batch=256):
         r = w[lo:lo + batch]
         out[lo:lo + r.shape[0]] = (sensor.adjoint(r).reshape(r.shape[0], -1) ** 2) @ image
 
-    parallel_map(rows, range(0, w.shape[0], batch), optics.threads)
+    # each batch holds ~2 batch x n_det^2 float32 at once: threads up to a 512 MB budget
+    budget = max(1, _TEMPORARY_BYTES // (8 * batch * image.size))
+    parallel_map(rows, range(0, w.shape[0], batch), min(optics.threads, budget))
     return out / n_photons
 
 

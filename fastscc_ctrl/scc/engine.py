@@ -218,8 +218,10 @@ class ClosedLoopEngine:
         Threads (>= 1) for what the loops of a frame do apart, and for the calibration's probe
         images: the images of every segment of every loop, each loop's photon noise and its
         reconstruction (:func:`fastscc_ctrl._threads.parallel_map`; every result is the same
-        for any number of threads). Default :func:`fastscc_ctrl._threads.n_threads`. Meant to
-        run with BLAS on one thread (``threadpoolctl``), as the studies do.
+        for any number of threads); also the system's :attr:`OpticalTrain.threads`, which the
+        noise law's and the calibration's batches use. Default
+        :func:`fastscc_ctrl._threads.n_threads` (the CPUs, or ``OMP_NUM_THREADS`` where set).
+        Meant to run with BLAS on one thread (``threadpoolctl``), as the studies do.
 
     Attributes
     ----------
@@ -395,8 +397,10 @@ class ClosedLoopEngine:
         coefficients : list of list of ndarray
             Per frame, each run's measured coefficients.
         """
-        if any(r.controller is not None for r in runs):
-            raise ValueError("open_loop_frames takes open loops (no controller); use frame for a loop")
+        if not runs or any(r.controller is not None for r in runs):
+            raise ValueError("open_loop_frames takes one or more open loops (no controller); use frame for a loop")
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n must be an integer >= 1 (frames), got {n!r}")
         system = self.system
         mid, weight = self.mid_open, self.weight_open
         t1 = time.perf_counter()

@@ -659,8 +659,8 @@ def simulate(config, seed=1, workdir=None, progress=False, controllers=None, thr
     threads : int, optional
         Threads (>= 1) for the images, photon noise and reconstructions of a frame's loops and
         for the probe images (:class:`~fastscc_ctrl.scc.engine.ClosedLoopEngine`); every result
-        is the same for any number. Default: the CPUs this process may use
-        (:func:`fastscc_ctrl._threads.n_threads`).
+        is the same for any number. Default: the CPUs this process may use, fewer where
+        ``OMP_NUM_THREADS`` says so (:func:`fastscc_ctrl._threads.n_threads`; a dask worker's is 1).
 
     Returns
     -------
@@ -682,7 +682,7 @@ def simulate(config, seed=1, workdir=None, progress=False, controllers=None, thr
     if workdir is None:
         with tempfile.TemporaryDirectory() as tmp:
             return simulate(config, seed, tmp, progress, controllers, threads)
-    # Matrices of a frame are small (<= 352 x 128): BLAS threads only spin, and on a busy
+    # Matrices of a frame are small (<= 352 x 138): BLAS threads only spin, and on a busy
     # machine they slow a frame down ~20x (measured in benchmarks/bench_scc.py); the frame's
     # loops and images are shared among threads instead, each on one BLAS thread.
     with threadpool_limits(limits=1, user_api="blas"):

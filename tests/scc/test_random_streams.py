@@ -125,5 +125,6 @@ def test_open_loop_frames_equal_frame_by_frame():
         assert np.array_equal(c[0], clean[i, 0]) and np.array_equal(n[0], noisy[i, 0])
         assert np.array_equal(y[0], ys[i][0])
     loop = engines[0].new_run("g0.2", Integrator(0.2), engines[0].recon.real_time(), 8)
-    with pytest.raises(ValueError, match="open loops"):
-        engines[0].open_loop_frames([loop], 0, 2)
+    for runs, n in (([loop], 2), ([], 2), ([ols[0]], 0)):
+        with pytest.raises(ValueError, match="open loops|n must be an integer >= 1"):
+            engines[0].open_loop_frames(runs, 0, n)
