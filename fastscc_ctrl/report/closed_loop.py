@@ -633,6 +633,17 @@ def _noise_markdown(summary):
     return lines + [""]
 
 
+def _measured(load):
+    """The sentence of the run's conditions that opens "Where the time goes"."""
+    if not load:
+        return "Measured in this run (one BLAS thread)."
+    n = load["threads"]
+    shared = "on one thread" if n == 1 else f"shared among {n} threads (`simulate --threads`)"
+    return (f"Measured in this run (one BLAS thread; a frame's loops {shared}; load average {load['start']:.1f} at "
+            f"the start and {load['end']:.1f} at the end on {load['cpus']} CPUs; {load['cpu_s']:.0f} s of CPU time "
+            "for the process, all its threads).")
+
+
 def closed_loop_markdown(summary, config, command=None, load=None):
     """README.md of the closed-loop report.
 
@@ -644,7 +655,9 @@ def closed_loop_markdown(summary, config, command=None, load=None):
     command : str, optional
         The command that produced the report (provenance line).
     load : dict, optional
-        ``start``, ``end`` (load averages) and ``cpus`` of the machine during the run.
+        ``start``, ``end`` (load averages) and ``cpus`` of the machine during the run, the
+        process's ``cpu_s`` and the ``threads`` a frame's loops were shared among (the
+        ``load_average`` of :func:`~fastscc_ctrl.studies.closed_loop.simulate`'s data).
 
     Returns
     -------
@@ -851,10 +864,7 @@ def closed_loop_markdown(summary, config, command=None, load=None):
         "",
         "## Where the time goes",
         "",
-        "Measured in this run (one BLAS thread"
-        + (f"; load average {load['start']:.1f} at the start and {load['end']:.1f} at the end on "
-           f"{load['cpus']} CPUs; {load['cpu_s']:.0f} s of CPU time for the process, which is what the run "
-           "costs on an idle core" if load else "") + "). "
+        _measured(load) + " Each step's time is its wall time in the run. "
         "Optics: the images of every segment of every loop (pupil -> mask -> Lyot -> detector MFTs); photon "
         "noise: the Poisson draws; real time: the float32 reconstruction, the controllers and the DM; "
         "calibration: the probe images and the pseudo-inverse.",

@@ -957,7 +957,7 @@ def _simulate(config, seed, workdir, progress, extra, threads):
             "telemetry": (cos, sin), "closed_loop_coeffs": {r.name: modes.split_pairs(r.coeffs) for r in runs},
             "maps": maps, "floor_image": floor_img, "dark_hole": dh,
             "load_average": {"start": load_start, "end": _load(), "cpus": os.cpu_count(),
-                             "cpu_s": time.process_time() - cpu_start}}
+                             "cpu_s": time.process_time() - cpu_start, "threads": eng.threads}}
     prof["other"] += time.perf_counter() - t0
     summary["wall_s"] = time.perf_counter() - t_start
     return summary, data
