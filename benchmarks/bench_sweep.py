@@ -20,7 +20,8 @@ the speed-ups over the serial baseline, the machine's CPUs and load average (oth
 on the CPUs take the workers' share: on a busy machine the speed-up falls below 1), and the
 machine's own capacity: the speed-up of ``--workers`` copies of a fixed single-threaded
 probe run at once over one alone, the ceiling of any sweep here (on a virtual machine whose
-CPUs share physical cores it is well below the CPU count).
+CPUs share physical cores it is well below the CPU count), for a pure-Python probe and for a
+memory-bound numpy one (the processes then share the memory's bandwidth as well).
 """
 
 import argparse
@@ -87,19 +88,31 @@ def _probe(_=None):
     return time.perf_counter() - t0
 
 
-def capacity(n, rounds=5):
+def _memory_probe(_=None):
+    """A fixed single-threaded memory-bound load (numpy streams over 64 MB arrays): its wall time."""
+    a = np.ones(8_000_000)
+    b = np.empty_like(a)
+    t0 = time.perf_counter()
+    for _ in range(20):
+        np.multiply(a, 1.0001, out=b)
+        np.add(b, a, out=a)
+    return time.perf_counter() - t0
+
+
+def capacity(n, rounds=5, probe=_probe):
     """What n processes at once get from this machine: n x (one probe alone) / (n probes at once),
-    the best speed-up any n-worker sweep could show here (n on n free cores); the median of
-    ``rounds`` alternations (a virtual machine's speed drifts by tens of % within minutes)."""
+    the best speed-up any n-worker sweep of such work could show here (n on n free cores); the
+    median of ``rounds`` alternations (a virtual machine's speed drifts by tens of % within
+    minutes)."""
     import multiprocessing
 
     ratios = []
     with multiprocessing.get_context("spawn").Pool(n) as pool:
-        pool.map(_probe, range(n))  # start-up
+        pool.map(probe, range(n))  # start-up
         for _ in range(rounds):
-            alone = pool.apply(_probe)
+            alone = pool.apply(probe)
             t0 = time.perf_counter()
-            pool.map(_probe, range(n), chunksize=1)
+            pool.map(probe, range(n), chunksize=1)
             ratios.append(n * alone / (time.perf_counter() - t0))
     return float(np.median(ratios))
 
@@ -114,6 +127,7 @@ def main():
 
     load_before = os.getloadavg()[0]
     cap = capacity(args.workers)
+    cap_mem = capacity(args.workers, probe=_memory_probe)
     delays = ",".join(f"{d:.6g}" for d in np.linspace(0.001, 0.002, args.points))
     plan = plan_sweep("demo", grid=[f"delay={delays}"])
     with tempfile.TemporaryDirectory() as tmp:
@@ -150,8 +164,8 @@ def main():
           f"{t_nanny:.2f} s, speed-up {t_serial / t_nanny:.2f}x, a run on a worker "
           f"{nanny.table['wall_s'].median():.2f} s")
     print("  rows equal to the serial ones: yes")
-    print(f"  the machine's own capacity for {args.workers} single-threaded processes at once (a pure-Python "
-          f"probe, {args.workers} x alone / together): {cap:.2f}x")
+    print(f"  the machine's own capacity for {args.workers} single-threaded processes at once ({args.workers} x "
+          f"alone / together): {cap:.2f}x for a pure-Python probe, {cap_mem:.2f}x for a memory-bound numpy probe")
 
 
 if __name__ == "__main__":
