@@ -158,20 +158,19 @@ class FrozenFlowScreen:
         self.n_screen = screen_size * n
         self.pixel = config.diameter / n
         self.velocity = wind_vector(config.wind_speed, config.wind_direction_deg)
-        self._across = None  # the wind-independent transform across the wind, made once
         spec = _power_law_spectrum(self.n_screen, config.atmosphere_exponent, rng)
         # Scale so that the rms over the pupil window at t = 0 equals atmosphere_rms.
         x = (np.arange(n) - (n - 1) / 2) / n
         self._pupil = ((x[None, :] ** 2 + x[:, None] ** 2) <= 0.25).astype(float)
         self._spec = spec
         self._k = np.fft.fftfreq(self.n_screen)  # cycles per pixel
+        self._across = self._across_transform()
         first = self._window(0.0)
         sel = self._pupil > 0
         first = first - first[sel].mean()
         std = np.sqrt(np.mean(first[sel] ** 2))
         self._spec = spec * (config.atmosphere_rms / std if std > 0 else 0.0)
-        self._across = None  # the wind-independent transform across the wind, made once, here
-        self._window(0.0)  # (so that opd only reads the screen: concurrent_opd)
+        self._across = self._across_transform()  # of the scaled screen: opd only reads (concurrent_opd)
 
     @property
     def wrap_time(self):
@@ -193,22 +192,30 @@ class FrozenFlowScreen:
             half[..., -1] = x[..., n // 2]
         return np.moveaxis(half, -1, axis)
 
+    def _across_transform(self):
+        """With the wind along x (or y), the inverse FFT of the spectrum across the wind, pupil
+        rows (or columns) kept, as the Hermitian half along the wind (:meth:`_window`); it does
+        not depend on t. None for any other wind direction."""
+        if self.velocity[1] != 0 and self.velocity[0] != 0:
+            return None
+        along = 1 if self.velocity[1] == 0 else 0
+        n = self.n_pupil
+        across = np.fft.ifft(self._spec, axis=1 - along)
+        across = across[:n] if along == 1 else across[:, :n]
+        return self._hermitian_half(across, along).astype(self._cdtype)
+
     def _window(self, t):
         shift = -self.velocity * t / self.pixel  # s(x - v t): shift in pixels, (x, y)
         n = self.n_pupil
         cdt = self._cdtype
         half = self.n_screen // 2 + 1
-        if self.velocity[1] == 0 or self.velocity[0] == 0:
+        if self._across is not None:
             # Wind along x (or y): the inverse FFT across the wind (pupil rows kept) does not
-            # depend on t; along the wind the screen is real, so only the Hermitian half of its
-            # spectrum is shifted (the ramp e^{2 pi i k s} of k and -k are conjugates; the
-            # Nyquist bin's real part is what a real transform keeps) and transformed back by
-            # one real inverse FFT of n_screen points per pupil row.
+            # depend on t (:meth:`_across_transform`); along the wind the screen is real, so only
+            # the Hermitian half of its spectrum is shifted (the ramp e^{2 pi i k s} of k and -k
+            # are conjugates; the Nyquist bin's real part is what a real transform keeps) and
+            # transformed back by one real inverse FFT of n_screen points per pupil row.
             along = 1 if self.velocity[1] == 0 else 0
-            if self._across is None:
-                across = np.fft.ifft(self._spec, axis=1 - along)
-                across = across[:n] if along == 1 else across[:, :n]
-                self._across = self._hermitian_half(across, along).astype(cdt)
             ramp = np.exp(2j * np.pi * self._k[:half] * shift[1 - along]).astype(cdt)
             if self.n_screen % 2 == 0:
                 ramp[-1] = np.exp(-1j * np.pi * shift[1 - along])  # fftfreq's Nyquist is -1/2
