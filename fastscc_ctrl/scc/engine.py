@@ -433,6 +433,32 @@ class ClosedLoopEngine:
         self._stage_times(t1, t2, t3, t4, t5)
         return clean, noisy, out
 
+    def open_loop_blocks(self, runs, first_frame, n):
+        """Frames ``first_frame`` .. ``first_frame + n - 1`` of open loops, a block at a time.
+
+        Blocks of ``4 * threads`` frames (the last one shorter) of :meth:`open_loop_frames`:
+        enough frames to keep the threads busy, few enough images to stay small.
+
+        Parameters
+        ----------
+        runs : list of ClosedLoopRun
+            Open loops (no controller).
+        first_frame : int
+            Index of the first frame.
+        n : int
+            Frames in all (>= 0).
+
+        Yields
+        ------
+        k : int
+            The block's first frame.
+        clean, noisy, coefficients
+            As :meth:`open_loop_frames` returns them for the block.
+        """
+        block = 4 * self.threads
+        for k in range(first_frame, first_frame + n, block):
+            yield (k, *self.open_loop_frames(runs, k, min(block, first_frame + n - k)))
+
     def _stage_times(self, t1, t2, t3, t4, t5):
         """Add a frame's (or a block's) stage times to ``prof``: atmosphere, optics, photon
         noise, real time (the intervals between the five instants)."""

@@ -282,12 +282,10 @@ def _simulate_adaptive(config, sc, seed, progress):
 
     ol = eng.new_run("open_loop", None, rt, n_ol)
     with progress_bar(progress, n_ol, "open loop (telemetry)") as bar:
-        for k in range(0, n_ol, 4 * eng.threads):  # blocks of frames at once (no frame depends on another)
-            n = min(4 * eng.threads, n_ol - k)
-            _, _, ys = eng.open_loop_frames([ol], k, n)
-            ol.coeffs[k:k + n] = [y for (y,) in ys]
+        for k, _, _, ys in eng.open_loop_blocks([ol], 0, n_ol):
+            ol.coeffs[k:k + len(ys)] = [y for (y,) in ys]
             if bar is not None:
-                bar.update(n)
+                bar.update(len(ys))
     cos, sin = _controlled(modes, act, ol.coeffs)
     g_ol = np.zeros(shape)
     g_ol[act] = open_loop_map(adapter, cos, sin)

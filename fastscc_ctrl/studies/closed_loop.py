@@ -736,16 +736,12 @@ def _simulate(config, seed, workdir, progress, extra, threads):
     truth_frames = set(np.linspace(n_ol - n_dither, n_ol - 1, 8).round().astype(int).tolist()) if n_dither else set()
     truth_states = []
     with progress_bar(progress, n_ol, "open loop (telemetry)") as bar:
-        k = 0
-        while k < n_ol - n_dither:  # the open loop alone: blocks of frames at once
-            n = min(4 * eng.threads, n_ol - n_dither - k)
-            clean, _, ys = eng.open_loop_frames([ol], k, n)
-            for i in range(n):
-                ol.coeffs[k + i] = ys[i][0]
+        for k, clean, _, ys in eng.open_loop_blocks([ol], 0, n_ol - n_dither):  # the open loop alone
+            for i, (y,) in enumerate(ys):
+                ol.coeffs[k + i] = y
                 ol_sum += clean[i, 0]
-            k += n
             if bar is not None:
-                bar.update(n)
+                bar.update(len(ys))
         if n_dither:  # the dither run from here, its amplitude sized on the record so far
             from ..scc.optical_gain import DitherController, daytime_response, dither_amplitude
 

@@ -124,6 +124,12 @@ def test_open_loop_frames_equal_frame_by_frame():
         c, n, y = engines[1].frame([ols[1]], 3 + i)
         assert np.array_equal(c[0], clean[i, 0]) and np.array_equal(n[0], noisy[i, 0])
         assert np.array_equal(y[0], ys[i][0])
+    third = ClosedLoopEngine(cfg, 5, threads=1)  # blocks of 4 frames: 4 + 1
+    ol = third.new_run("open_loop", None, third.recon.real_time(), 8)
+    blocks = list(third.open_loop_blocks([ol], 3, 5))
+    assert [k for k, *_ in blocks] == [3, 7]
+    assert np.array_equal(np.concatenate([c for _, c, _, _ in blocks]), clean)
+    assert np.array_equal(np.concatenate([z for _, _, z, _ in blocks]), noisy)
     loop = engines[0].new_run("g0.2", Integrator(0.2), engines[0].recon.real_time(), 8)
     for runs, n in (([loop], 2), ([], 2), ([ols[0]], 0)):
         with pytest.raises(ValueError, match="open loops|n must be an integer >= 1"):
