@@ -110,8 +110,9 @@ def parallel_map(fn, items, threads):
     """``[fn(x) for x in items]``, the items shared among up to ``threads`` threads.
 
     The threads are a pool kept for the process (one per thread count asked for, started on
-    first use; a process forked from one that has a pool starts its own). Serial with one worker or one item, and inside a task of a pool: a task that
-    maps again runs its own map (no nesting, no deadlock).
+    first use; a process forked from one that has a pool starts its own). Serial with one
+    thread or one item, and inside a task of a pool: a task that maps again runs its own map
+    (no nesting, no deadlock).
 
     Parameters
     ----------
